@@ -1,0 +1,1 @@
+"""litmap recorder package."""

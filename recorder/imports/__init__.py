@@ -1,0 +1,80 @@
+"""Importers that turn foreign captures (pcap/pcapng, ROS 1/2 bags) into litmap MCAP recordings."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+PCAP_MAGICS = {b"\xd4\xc3\xb2\xa1", b"\xa1\xb2\xc3\xd4", b"\x4d\x3c\xb2\xa1", b"\xa1\xb2\x3c\x4d"}
+PCAPNG_MAGIC = b"\x0a\x0d\x0d\x0a"
+ROSBAG1_MAGIC = b"#ROSBAG V2.0"
+
+
+class ImportFormatError(Exception):
+    """The input is not a format litmap can import; the message is one line naming the file."""
+
+
+@dataclass
+class ImportReport:
+    """What an import wrote and what it skipped; ``problems`` are one-line, file-naming warnings."""
+
+    source: str
+    output: str
+    data_packets: int = 0
+    position_packets: int = 0
+    scans: int = 0
+    images: int = 0
+    camera_infos: int = 0
+    ignored: dict[str, int] = field(default_factory=dict)
+    truncated: bool = False
+    problems: list[str] = field(default_factory=list)
+
+    def ignore(self, reason: str, n: int = 1) -> None:
+        self.ignored[reason] = self.ignored.get(reason, 0) + n
+
+    def as_metadata(self) -> dict[str, str]:
+        meta = {"data_packets": self.data_packets, "position_packets": self.position_packets,
+                "scans": self.scans, "images": self.images, "camera_infos": self.camera_infos,
+                "truncated": str(self.truncated).lower()}
+        meta.update({f"ignored_{k}": v for k, v in self.ignored.items()})
+        if self.problems:
+            meta["problems"] = "\n".join(self.problems)
+        return {k: str(v) for k, v in meta.items()}
+
+
+def detect_format(path: str | os.PathLike[str]) -> str:
+    """'pcap', 'pcapng', 'rosbag1' or 'rosbag2', decided by content first and suffix second."""
+    p = Path(path)
+    if p.is_dir():
+        if (p / "metadata.yaml").exists() or any(p.glob("*.db3")) or any(p.glob("*.mcap")):
+            return "rosbag2"
+        raise ImportFormatError(f"{p}: folder is not a ROS 2 bag (no metadata.yaml, .db3 or .mcap inside)")
+    try:
+        with open(p, "rb") as f:
+            head = f.read(16)
+    except OSError as err:
+        raise ImportFormatError(f"{p}: cannot open: {err.strerror}") from None
+    if head[:4] in PCAP_MAGICS:
+        return "pcap"
+    if head[:4] == PCAPNG_MAGIC:
+        return "pcapng"
+    if head.startswith(ROSBAG1_MAGIC):
+        return "rosbag1"
+    if head.startswith(b"\x89MCAP0\r\n") or head.startswith(b"SQLite format 3"):
+        return "rosbag2"
+    raise ImportFormatError(f"{p}: unknown format (not pcap, pcapng, ROS 1 bag or ROS 2 bag); "
+                            f"first bytes {head[:8].hex()}")
+
+
+def import_recording(path: str | os.PathLike[str], out: str | os.PathLike[str], **kw: Any) -> ImportReport:
+    """Import any supported capture into the MCAP recording ``out``."""
+    fmt = detect_format(path)
+    if fmt in ("pcap", "pcapng"):
+        from .pcap import import_capture
+
+        return import_capture(path, out, **kw)
+    from .rosbag import import_bag
+
+    return import_bag(path, out, **kw)

@@ -1,0 +1,34 @@
+"""The Velodyne packet codec: models, decoding, encoding, scan assembly, position packets, calibration files.
+
+One module family used by the recorder, the simulator, the importers and the replay.
+"""
+
+from .calibration import CalibrationError, load_calibration
+from .decode import (
+    LAST,
+    SECOND_STRONGEST,
+    STRONGEST,
+    DecodedPoints,
+    beam_geometry,
+    decode_packets,
+    sensor_time_s,
+)
+from .encode import encode_points, encode_ranges, pack_dual_returns, to_distance_units
+from .models import MODELS, SensorModel, UnknownModelError, get_model, model_from_product_id
+from .packet import (
+    PACKET_DTYPE,
+    PACKET_SIZE,
+    POSITION_PACKET_SIZE,
+    RETURN_DUAL,
+    RETURN_LAST,
+    RETURN_MODE_NAMES,
+    RETURN_STRONGEST,
+    PacketProblems,
+    build_packets,
+    stack_payloads,
+    view_packets,
+)
+from .position import PositionFix, decode_position_packets
+from .scans import Scan, ScanAssembler, ScanCutter, assemble_scans
+
+__all__ = [name for name in dir() if not name.startswith("_")]

@@ -1,0 +1,243 @@
+"""Data packets → points, vectorised over many packets.
+
+Conventions (those of the ROS velodyne driver, which velodyne-decoder and most tools share):
+- frame: x forward, y left, z up, metres; the sensor's azimuth grows clockwise seen from above;
+- each channel's azimuth is the block azimuth advanced by the packet's mean rotation rate times the
+  channel's firing delay, rounded to the sensor's native 0.01°;
+- per-laser vertical angle, rotational correction and vertical/horizontal offsets come from the model
+  (or a calibration file loaded into it); a laser's vertical offset raises its beam's origin, as the
+  VLP-16 and Puck Hi-Res manuals' xyz formula has it;
+- dual return: of each block pair, the even block holds the last return and the odd block the strongest,
+  or the second strongest when the strongest is also the last; a pair with identical data is one return
+  and gives one point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .models import SensorModel
+from .packet import (
+    AZIMUTH_UNITS,
+    PACKET_SIZE,
+    RETURN_DUAL,
+    RETURN_LAST,
+    PacketProblems,
+    check_packets,
+    view_packets,
+)
+
+# return_type bits of a decoded point
+STRONGEST = 1
+LAST = 2
+SECOND_STRONGEST = 4
+
+DEFAULT_MIN_RANGE = 0.1
+DEFAULT_MAX_RANGE = 200.0
+
+
+@dataclass
+class DecodedPoints:
+    """Points of a batch of packets, one row per return, in packet order."""
+
+    xyz: np.ndarray  # (M, 3) float32, metres
+    intensity: np.ndarray  # (M,) uint8 calibrated reflectivity
+    ring: np.ndarray  # (M,) uint16, 0 = lowest beam
+    laser: np.ndarray  # (M,) uint8 laser id as in the packet
+    azimuth: np.ndarray  # (M,) uint16, 0.01°, after rotation-rate interpolation
+    distance: np.ndarray  # (M,) float32 metres along the beam
+    time: np.ndarray  # (M,) float64 seconds, absolute
+    return_type: np.ndarray  # (M,) uint8 bits: 1 strongest, 2 last, 4 second strongest
+    packet: np.ndarray  # (M,) int64 index of the packet in the input
+    channel: np.ndarray  # (M,) int16 block * 32 + channel inside the packet
+
+    def __len__(self) -> int:
+        return len(self.time)
+
+    def select(self, index: np.ndarray | slice) -> DecodedPoints:
+        return DecodedPoints(**{k: v[index] for k, v in self.__dict__.items()})
+
+    @classmethod
+    def concatenate(cls, parts: list[DecodedPoints]) -> DecodedPoints:
+        if not parts:
+            return empty_points()
+        return cls(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in cls.__dataclass_fields__})
+
+
+def empty_points() -> DecodedPoints:
+    return DecodedPoints(
+        xyz=np.zeros((0, 3), np.float32), intensity=np.zeros(0, np.uint8), ring=np.zeros(0, np.uint16),
+        laser=np.zeros(0, np.uint8), azimuth=np.zeros(0, np.uint16), distance=np.zeros(0, np.float32),
+        time=np.zeros(0, np.float64), return_type=np.zeros(0, np.uint8), packet=np.zeros(0, np.int64),
+        channel=np.zeros(0, np.int16),
+    )
+
+
+def sensor_time_s(timestamp_us: np.ndarray, host_stamps_s: np.ndarray | None) -> np.ndarray:
+    """The packets' own clock (µs past the hour) as absolute seconds, the hour taken from the host."""
+    past_hour = np.asarray(timestamp_us, dtype=np.float64) * 1e-6
+    if host_stamps_s is None:
+        return past_hour
+    host = np.asarray(host_stamps_s, dtype=np.float64)
+    hour = np.floor((host - past_hour + 1800.0) / 3600.0) * 3600.0
+    return hour + past_hour
+
+
+def _packet_rotation_rate(azimuth: np.ndarray, offsets: np.ndarray, dual: np.ndarray) -> np.ndarray:
+    """Mean rotation rate of each packet in 0.01°/s, from its first and last block (float32 as the driver)."""
+    diff = (azimuth[:, -1].astype(np.int32) - azimuth[:, 0].astype(np.int32) + AZIMUTH_UNITS) % AZIMUTH_UNITS
+    single, pair = offsets
+    duration = np.where(dual, np.float32(pair[11, 0] - pair[0, 0]), np.float32(single[11, 0] - single[0, 0]))
+    return diff.astype(np.float32) / duration.astype(np.float32)
+
+
+def _return_types(packets: np.ndarray, dual: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 12, 32) return-type bits and a mask of dual-return duplicates to drop."""
+    mode = packets["return_mode"]
+    single_type = np.where(mode == RETURN_LAST, LAST, STRONGEST).astype(np.uint8)
+    types = np.broadcast_to(single_type[:, None, None], (len(packets), 12, 32)).copy()
+    duplicate = np.zeros(types.shape, dtype=bool)
+    if dual.any():
+        ch = packets["blocks"]["channels"][dual]
+        last, other = ch[:, 0::2], ch[:, 1::2]
+        same = (last["distance"] == other["distance"]) & (last["reflectivity"] == other["reflectivity"])
+        last_is_strongest = same | (last["reflectivity"] >= other["reflectivity"])
+        pair_types = np.empty((int(dual.sum()), 12, 32), dtype=np.uint8)
+        pair_types[:, 0::2] = np.where(last_is_strongest, LAST | STRONGEST, LAST)
+        pair_types[:, 1::2] = np.where(last_is_strongest, SECOND_STRONGEST, STRONGEST)
+        types[dual] = pair_types
+        dup = np.zeros(pair_types.shape, dtype=bool)
+        dup[:, 1::2] = same
+        duplicate[dual] = dup
+    return types, duplicate
+
+
+def decode_packets(
+    raw: np.ndarray,
+    model: SensorModel,
+    stamps_s: np.ndarray | None = None,
+    *,
+    time_source: str = "host",
+    min_range: float = DEFAULT_MIN_RANGE,
+    max_range: float = DEFAULT_MAX_RANGE,
+) -> tuple[DecodedPoints, PacketProblems]:
+    """Decode (N, 1206) uint8 packets with `model`; corrupt packets are skipped and reported.
+
+    stamps_s are host receive times (s). Point time = packet time + firing delay, where packet time is
+    the host stamp (`time_source="host"`, what the ROS driver does) or the sensor's own clock
+    (`"sensor"`, µs past the hour placed in the host's hour).
+    """
+    raw = np.asarray(raw)
+    if raw.ndim != 2 or raw.shape[1] != PACKET_SIZE:
+        raise ValueError(f"packets must be (N, {PACKET_SIZE}) uint8, got shape {raw.shape}")
+    packets = view_packets(raw)
+    ok, problems = check_packets(packets)
+    index = np.flatnonzero(ok)
+    if len(index) != len(packets):
+        packets = packets[index]
+    if len(packets) == 0:
+        return empty_points(), problems
+
+    if stamps_s is not None:
+        stamps_s = np.asarray(stamps_s, dtype=np.float64)[index]
+    if time_source == "sensor" or stamps_s is None:
+        packet_time = sensor_time_s(packets["timestamp"], stamps_s)
+    elif time_source == "host":
+        packet_time = stamps_s
+    else:
+        raise ValueError(f"time_source must be 'host' or 'sensor', not {time_source!r}")
+
+    blocks = packets["blocks"]
+    channels = blocks["channels"].reshape(len(packets), 384)
+    dual = packets["return_mode"] == RETURN_DUAL
+    single_offsets = model.firing_offsets_s(False).astype(np.float32)
+    pair_offsets = model.firing_offsets_s(True).astype(np.float32)
+    rate = _packet_rotation_rate(blocks["azimuth"], (single_offsets, pair_offsets), dual)
+    # one table for both modes: row = dual * 384 + block * 32 + channel
+    firing_table = np.concatenate([single_offsets.ravel(), pair_offsets.ravel()])
+    delay_table = firing_table - np.concatenate(
+        [np.repeat(single_offsets[:, 0], 32), np.repeat(pair_offsets[:, 0], 32)])
+
+    distance_raw = channels["distance"]
+    resolution = np.float32(model.distance_resolution_m)
+    lo = int(np.ceil(min_range / model.distance_resolution_m - 1e-6))
+    hi = int(np.floor(max_range / model.distance_resolution_m + 1e-6))
+    keep = (distance_raw >= max(lo, 1)) & (distance_raw <= hi)
+    if dual.any():
+        types, duplicate = _return_types(packets, dual)
+        keep &= ~duplicate.reshape(len(packets), 384)
+    flat = np.flatnonzero(keep)
+    p = flat // 384
+    bc = flat - p * 384
+    row = bc + dual[p] * 384 if dual.any() else bc
+
+    az = blocks["azimuth"].ravel()[p * 12 + bc // 32].astype(np.float32)
+    az += rate[p] * delay_table[row]  # then + 36000, in this order, as the driver rounds
+    az += np.float32(AZIMUTH_UNITS)
+    azimuth = (np.floor(az + np.float32(0.5)).astype(np.int32) % AZIMUTH_UNITS).astype(np.uint16)
+
+    laser = model.laser_of_channel[bc % 32]
+    distance = distance_raw.ravel()[flat].astype(np.float32) * resolution
+    xyz = _xyz(model, azimuth, laser, distance)
+    if dual.any():
+        return_type = types.reshape(-1)[flat]
+    else:
+        single_type = np.where(packets["return_mode"] == RETURN_LAST, LAST, STRONGEST).astype(np.uint8)
+        return_type = single_type[p]
+
+    points = DecodedPoints(
+        xyz=xyz,
+        intensity=channels["reflectivity"].ravel()[flat],
+        ring=model.rings[laser],
+        laser=laser.astype(np.uint8),
+        azimuth=azimuth,
+        distance=distance,
+        time=packet_time[p] + firing_table[row].astype(np.float64),
+        return_type=return_type,
+        packet=index[p],
+        channel=bc.astype(np.int16),
+    )
+    return points, problems
+
+
+_TURN = np.deg2rad(np.arange(AZIMUTH_UNITS + 1) * 0.01)
+_COS = np.cos(_TURN).astype(np.float32)
+_SIN = np.sin(_TURN).astype(np.float32)
+
+
+def _xyz(model: SensorModel, azimuth: np.ndarray, laser: np.ndarray, distance: np.ndarray) -> np.ndarray:
+    """Same geometry as `beam_geometry`, in float32 with the driver's 0.01° sine tables (the hot path)."""
+    omega = np.deg2rad(model.vert_angles_deg)
+    rc = np.deg2rad(model.rot_corrections_deg)
+    cos_t, sin_t = _COS[azimuth], _SIN[azimuth]
+    if np.any(rc):
+        cos_rc, sin_rc = np.cos(rc).astype(np.float32)[laser], np.sin(rc).astype(np.float32)[laser]
+        cos_t, sin_t = cos_t * cos_rc + sin_t * sin_rc, sin_t * cos_rc - cos_t * sin_rc
+    xy = distance * np.cos(omega).astype(np.float32)[laser]
+    xyz = np.empty((len(distance), 3), dtype=np.float32)
+    np.multiply(xy, cos_t, out=xyz[:, 0])
+    np.multiply(xy, sin_t, out=xyz[:, 1])
+    np.negative(xyz[:, 1], out=xyz[:, 1])
+    xyz[:, 2] = distance * np.sin(omega).astype(np.float32)[laser] + model.vert_offsets_m.astype(np.float32)[laser]
+    if np.any(model.horiz_offsets_m):
+        ho = model.horiz_offsets_m.astype(np.float32)[laser]
+        xyz[:, 0] += ho * sin_t
+        xyz[:, 1] += ho * cos_t
+    return xyz
+
+
+def beam_geometry(model: SensorModel, azimuth_cdeg: np.ndarray, laser: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Origin and unit direction of each beam, so that point = origin + distance * direction.
+
+    The simulator casts its rays with this, and the encoder inverts it, so both agree with the decoder.
+    """
+    omega = np.deg2rad(model.vert_angles_deg)[laser]
+    theta = np.deg2rad(np.asarray(azimuth_cdeg, np.float64) * 0.01) - np.deg2rad(model.rot_corrections_deg)[laser]
+    vo = model.vert_offsets_m[laser]
+    ho = model.horiz_offsets_m[laser]
+    cos_t, sin_t, cos_o, sin_o = np.cos(theta), np.sin(theta), np.cos(omega), np.sin(omega)
+    direction = np.stack([cos_o * cos_t, -cos_o * sin_t, sin_o], axis=-1)
+    origin = np.stack([ho * sin_t, ho * cos_t, np.broadcast_to(vo, theta.shape)], axis=-1)
+    return origin, direction

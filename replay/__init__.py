@@ -1,0 +1,1 @@
+"""litmap replay package."""
