@@ -87,8 +87,12 @@ MSGDEFS: dict[str, str] = {
 _CDR_LE = b"\x00\x01\x00\x00"
 _PACKET_STRIDE = 1216  # int32 sec + uint32 nanosec + 1206 bytes + 2 bytes alignment padding
 _PACKET_DTYPE = np.dtype(
-    {"names": ["sec", "nsec", "data"], "formats": ["<i4", "<u4", ("u1", PACKET_SIZE)],
-     "offsets": [0, 4, 8], "itemsize": 8 + PACKET_SIZE}
+    {
+        "names": ["sec", "nsec", "data"],
+        "formats": ["<i4", "<u4", ("u1", PACKET_SIZE)],
+        "offsets": [0, 4, 8],
+        "itemsize": 8 + PACKET_SIZE,
+    }
 )
 
 
@@ -111,14 +115,17 @@ def _split_ns(ns: int) -> tuple[int, int]:
 # --------------------------------------------------------------------------------------------- CDR codec
 
 
-def encode_velodyne_scan(packets: np.ndarray, stamps_ns: np.ndarray, header_stamp_ns: int,
-                         frame_id: str = "velodyne") -> bytes:
+def encode_velodyne_scan(
+    packets: np.ndarray, stamps_ns: np.ndarray, header_stamp_ns: int, frame_id: str = "velodyne"
+) -> bytes:
     """CDR bytes of a VelodyneScan, built with numpy (no per-packet Python work)."""
     packets = np.asarray(packets, dtype=np.uint8)
     stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
     if packets.ndim != 2 or packets.shape[1] != PACKET_SIZE or stamps_ns.shape != (packets.shape[0],):
-        raise ValueError(f"packets must be (N, {PACKET_SIZE}) uint8 with N stamps, got {packets.shape} "
-                         f"and {stamps_ns.shape}")
+        raise ValueError(
+            f"packets must be (N, {PACKET_SIZE}) uint8 with N stamps, got {packets.shape} "
+            f"and {stamps_ns.shape}"
+        )
     n = packets.shape[0]
     fid = frame_id.encode() + b"\x00"
     head = bytearray(struct.pack("<iII", *_split_ns(header_stamp_ns), len(fid)) + fid)
@@ -151,7 +158,12 @@ def decode_velodyne_scan(data: bytes | memoryview) -> tuple[np.ndarray, np.ndarr
     if start + max(n * _PACKET_STRIDE - 2, 0) > len(buf):
         raise ValueError(f"VelodyneScan claims {n} packets but holds only {len(buf) - start} bytes")
     if n == 0:
-        return np.zeros((0, PACKET_SIZE), np.uint8), np.zeros(0, np.int64), sec * 1_000_000_000 + nsec, frame_id
+        return (
+            np.zeros((0, PACKET_SIZE), np.uint8),
+            np.zeros(0, np.int64),
+            sec * 1_000_000_000 + nsec,
+            frame_id,
+        )
     view = np.ndarray((n,), dtype=_PACKET_DTYPE, buffer=buf, offset=start, strides=(_PACKET_STRIDE,))
     stamps = view["sec"].astype(np.int64) * 1_000_000_000 + view["nsec"]
     return np.ascontiguousarray(view["data"]), stamps, sec * 1_000_000_000 + nsec, frame_id
@@ -163,7 +175,7 @@ def encode_position_packet(data: bytes, stamp_ns: int) -> bytes:
 
 def decode_position_packet(data: bytes | memoryview) -> tuple[bytes, int]:
     sec, nsec, n = struct.unpack_from("<iII", data, 4)
-    return bytes(data[16:16 + n]), sec * 1_000_000_000 + nsec
+    return bytes(data[16 : 16 + n]), sec * 1_000_000_000 + nsec
 
 
 # ------------------------------------------------------------------------------------------------ writer
@@ -183,8 +195,14 @@ class DiagnosticStatus:
 class RecordingWriter:
     """Writes a litmap MCAP recording; flushes to the OS after every message so a kill loses one chunk."""
 
-    def __init__(self, path: str | os.PathLike[str], *, chunk_size: int = 1 << 20, compression: str = "zstd",
-                 metadata: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        chunk_size: int = 1 << 20,
+        compression: str = "zstd",
+        metadata: dict[str, str] | None = None,
+    ) -> None:
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
         if compression not in comp:
             raise RecordingError(f"{path}: unknown compression {compression!r} (use zstd, lz4 or none)")
@@ -193,8 +211,9 @@ class RecordingWriter:
             self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
         except OSError as err:
             raise RecordingError(f"{path}: cannot create recording: {err.strerror}") from None
-        self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=comp[compression],
-                                index_types=IndexType.ALL)
+        self._mcap = McapWriter(
+            self._file, chunk_size=chunk_size, compression=comp[compression], index_types=IndexType.ALL
+        )
         self._mcap.start(profile="ros2", library=f"litmap-recorder/{RECORDER_VERSION}")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -223,59 +242,130 @@ class RecordingWriter:
             self._encoders[schema_name] = enc
         return enc(msg)
 
-    def write_raw(self, topic: str, schema_name: str, data: bytes, log_time_ns: int,
-                  publish_time_ns: int | None = None, *, msgdef: str | None = None) -> None:
+    def write_raw(
+        self,
+        topic: str,
+        schema_name: str,
+        data: bytes,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+        *,
+        msgdef: str | None = None,
+    ) -> None:
         """Write already-encoded CDR bytes (importers, recovery); ``msgdef`` for types not in MSGDEFS."""
         cid = self._channel(topic, schema_name, msgdef)
         seq = self._seq.get(cid, 0)
         self._seq[cid] = seq + 1
-        self._mcap.add_message(cid, log_time=int(log_time_ns), data=data,
-                               publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
-                               sequence=seq)
+        self._mcap.add_message(
+            cid,
+            log_time=int(log_time_ns),
+            data=data,
+            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
+            sequence=seq,
+        )
         self._file.flush()
 
-    def write_velodyne_scan(self, packets: np.ndarray, stamps_ns: np.ndarray, *, log_time_ns: int | None = None,
-                            frame_id: str = "velodyne") -> None:
+    def write_velodyne_scan(
+        self,
+        packets: np.ndarray,
+        stamps_ns: np.ndarray,
+        *,
+        log_time_ns: int | None = None,
+        frame_id: str = "velodyne",
+    ) -> None:
         """One VelodyneScan; header stamp and default log time = last packet's receive stamp."""
         stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
         if stamps_ns.size == 0:
             raise RecordingError(f"{self.path}: refusing to write an empty VelodyneScan")
         last = int(stamps_ns[-1])
         data = encode_velodyne_scan(packets, stamps_ns, last, frame_id)
-        self.write_raw(VELODYNE_TOPIC, VELODYNE_SCAN, data, last if log_time_ns is None else log_time_ns, last)
+        self.write_raw(
+            VELODYNE_TOPIC, VELODYNE_SCAN, data, last if log_time_ns is None else log_time_ns, last
+        )
 
     def write_position_packet(self, data: bytes, stamp_ns: int) -> None:
         self.write_raw(POSITION_TOPIC, POSITION_PACKET, encode_position_packet(data, stamp_ns), stamp_ns)
 
-    def write_compressed_image(self, camera: str, data: bytes, stamp_ns: int, *, log_time_ns: int | None = None,
-                               format: str = "jpeg", frame_id: str | None = None) -> None:
+    def write_compressed_image(
+        self,
+        camera: str,
+        data: bytes,
+        stamp_ns: int,
+        *,
+        log_time_ns: int | None = None,
+        format: str = "jpeg",
+        frame_id: str | None = None,
+    ) -> None:
         sec, nsec = _split_ns(stamp_ns)
-        msg = {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame_id or camera},
-               "format": format, "data": bytes(data)}
-        self.write_raw(camera_image_topic(camera), COMPRESSED_IMAGE, self._encode(COMPRESSED_IMAGE, msg),
-                       stamp_ns if log_time_ns is None else log_time_ns, stamp_ns)
+        msg = {
+            "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame_id or camera},
+            "format": format,
+            "data": bytes(data),
+        }
+        self.write_raw(
+            camera_image_topic(camera),
+            COMPRESSED_IMAGE,
+            self._encode(COMPRESSED_IMAGE, msg),
+            stamp_ns if log_time_ns is None else log_time_ns,
+            stamp_ns,
+        )
 
-    def write_camera_info(self, camera: str, width: int, height: int, K: Any, D: Iterable[float],
-                          distortion_model: str, stamp_ns: int, *, frame_id: str | None = None,
-                          R: Any = None, P: Any = None, log_time_ns: int | None = None) -> None:
+    def write_camera_info(
+        self,
+        camera: str,
+        width: int,
+        height: int,
+        K: Any,
+        D: Iterable[float],
+        distortion_model: str,
+        stamp_ns: int,
+        *,
+        frame_id: str | None = None,
+        R: Any = None,
+        P: Any = None,
+        log_time_ns: int | None = None,
+    ) -> None:
         """CameraInfo; R defaults to identity and P to [K | 0] (unrectified camera)."""
         k = np.asarray(K, dtype=float).reshape(3, 3)
         r = np.eye(3) if R is None else np.asarray(R, dtype=float).reshape(3, 3)
         p = np.hstack([k, np.zeros((3, 1))]) if P is None else np.asarray(P, dtype=float).reshape(3, 4)
         sec, nsec = _split_ns(stamp_ns)
-        msg = {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame_id or camera},
-               "height": int(height), "width": int(width), "distortion_model": distortion_model,
-               "d": [float(x) for x in D], "k": k.ravel().tolist(), "r": r.ravel().tolist(),
-               "p": p.ravel().tolist(), "binning_x": 0, "binning_y": 0,
-               "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False}}
-        self.write_raw(camera_info_topic(camera), CAMERA_INFO, self._encode(CAMERA_INFO, msg),
-                       stamp_ns if log_time_ns is None else log_time_ns, stamp_ns)
+        msg = {
+            "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame_id or camera},
+            "height": int(height),
+            "width": int(width),
+            "distortion_model": distortion_model,
+            "d": [float(x) for x in D],
+            "k": k.ravel().tolist(),
+            "r": r.ravel().tolist(),
+            "p": p.ravel().tolist(),
+            "binning_x": 0,
+            "binning_y": 0,
+            "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
+        }
+        self.write_raw(
+            camera_info_topic(camera),
+            CAMERA_INFO,
+            self._encode(CAMERA_INFO, msg),
+            stamp_ns if log_time_ns is None else log_time_ns,
+            stamp_ns,
+        )
 
     def write_diagnostics(self, stamp_ns: int, statuses: list[DiagnosticStatus]) -> None:
         sec, nsec = _split_ns(stamp_ns)
-        msg = {"header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": ""},
-               "status": [{"level": s.level, "name": s.name, "message": s.message, "hardware_id": s.hardware_id,
-                           "values": [{"key": k, "value": v} for k, v in s.values.items()]} for s in statuses]}
+        msg = {
+            "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": ""},
+            "status": [
+                {
+                    "level": s.level,
+                    "name": s.name,
+                    "message": s.message,
+                    "hardware_id": s.hardware_id,
+                    "values": [{"key": k, "value": v} for k, v in s.values.items()],
+                }
+                for s in statuses
+            ],
+        }
         self.write_raw(DIAGNOSTICS_TOPIC, DIAGNOSTIC_ARRAY, self._encode(DIAGNOSTIC_ARRAY, msg), stamp_ns)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
@@ -377,7 +467,9 @@ class _Index:
         self.channels: dict[int, Channel] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.units: list[_Unit] = []
-        self.index_counts: dict[int, list[int]] = {}  # channel id -> [count, first, last] from message indexes
+        self.index_counts: dict[
+            int, list[int]
+        ] = {}  # channel id -> [count, first, last] from message indexes
         self.finalised = False
         self.problem: str | None = None
         try:
@@ -404,8 +496,10 @@ class _Index:
             opcode, length = struct.unpack("<BQ", head)
             end = pos + 9 + length
             if end > self.size:
-                self.problem = (f"{self.path}: recording cut at byte {self.size} inside a record "
-                                f"(opcode 0x{opcode:02x}) starting at byte {pos}")
+                self.problem = (
+                    f"{self.path}: recording cut at byte {self.size} inside a record "
+                    f"(opcode 0x{opcode:02x}) starting at byte {pos}"
+                )
                 if opcode == 0x06 and in_data:
                     first = f.read(8)
                     if len(first) == 8:
@@ -449,7 +543,9 @@ class _Index:
                     self.problem = f"{self.path}: recording cut after its footer (closing magic missing)"
                 return
             elif opcode not in (0x01, 0x08, 0x09, 0x0A, 0x0B, 0x0D, 0x0E):
-                self.problem = f"{self.path}: unknown record opcode 0x{opcode:02x} at byte {pos}; stopped there"
+                self.problem = (
+                    f"{self.path}: unknown record opcode 0x{opcode:02x} at byte {pos}; stopped there"
+                )
                 return
             pos = end
 
@@ -461,11 +557,11 @@ class _Index:
             return body
         try:
             _s, _e, usize, _crc, clen = struct.unpack_from("<QQQII", body, 0)
-            compression = bytes(body[32:32 + clen]).decode()
+            compression = bytes(body[32 : 32 + clen]).decode()
             (dlen,) = struct.unpack_from("<Q", body, 32 + clen)
         except struct.error:
             return b""
-        data = body[40 + clen:40 + clen + dlen]
+        data = body[40 + clen : 40 + clen + dlen]
         if compression == "":
             return data
         if compression == "zstd":
@@ -485,8 +581,9 @@ class _Index:
                 return dec.decompress(bytes(data))
             except RuntimeError:
                 return b""
-        raise RecordingError(f"{self.path}: chunk at byte {unit.offset} uses unsupported compression "
-                             f"{compression!r}")
+        raise RecordingError(
+            f"{self.path}: chunk at byte {unit.offset} uses unsupported compression {compression!r}"
+        )
 
     def close(self) -> None:
         self._file.close()
@@ -499,7 +596,7 @@ def _chunk_records(buf: bytes | memoryview) -> Iterator[tuple[int, memoryview]]:
         opcode, length = struct.unpack_from("<BQ", mv, pos)
         if pos + 9 + length > n:
             return
-        yield opcode, mv[pos + 9:pos + 9 + length]
+        yield opcode, mv[pos + 9 : pos + 9 + length]
         pos += 9 + length
 
 
@@ -536,8 +633,11 @@ class RecordingReader:
         for i, unit in enumerate(units):
             while heap and heap[0][0] < suffix_min[i]:
                 yield heapq.heappop(heap)[2]
-            if (wanted is not None and unit.channel_ids
-                    and all(c in idx.channels and idx.channels[c].topic not in wanted for c in unit.channel_ids)):
+            if (
+                wanted is not None
+                and unit.channel_ids
+                and all(c in idx.channels and idx.channels[c].topic not in wanted for c in unit.channel_ids)
+            ):
                 continue
             try:
                 data = idx.read_unit(unit)
@@ -578,8 +678,11 @@ class RecordingReader:
                 t.first_log_time_ns = min(t.first_log_time_ns, first)
                 t.last_log_time_ns = max(t.last_log_time_ns, last)
 
-        if idx.finalised and all(c in idx.channels for c in idx.index_counts) and all(
-                u.channel_ids for u in idx.units):
+        if (
+            idx.finalised
+            and all(c in idx.channels for c in idx.index_counts)
+            and all(u.channel_ids for u in idx.units)
+        ):
             for cid, (count, first, last) in idx.index_counts.items():
                 ch = idx.channels[cid]
                 schema = idx.schemas.get(ch.schema_id)
@@ -613,10 +716,16 @@ class RecordingReader:
 
     def cameras(self) -> list[str]:
         """Camera names that have an image topic (scans the file if it was not finalised)."""
-        topics = ({c.topic for c in self._index.channels.values()} if not self.truncated
-                  else set(self.summary().topics))
-        return sorted(t[1:-len("/image_raw/compressed")] for t in topics
-                      if t.startswith("/") and t.endswith("/image_raw/compressed"))
+        topics = (
+            {c.topic for c in self._index.channels.values()}
+            if not self.truncated
+            else set(self.summary().topics)
+        )
+        return sorted(
+            t[1 : -len("/image_raw/compressed")]
+            for t in topics
+            if t.startswith("/") and t.endswith("/image_raw/compressed")
+        )
 
     def _decoded(self, topics: list[str]) -> Iterator[tuple[RawMessage, Any]]:
         decoders: dict[str, Any] = {}
@@ -632,16 +741,29 @@ class RecordingReader:
         cams = [camera] if camera else self.cameras()
         for msg, m in self._decoded([camera_image_topic(c) for c in cams]):
             st = m.header.stamp
-            yield CompressedImageMsg(msg.topic[1:-len("/image_raw/compressed")], st.sec * 1_000_000_000 + st.nanosec,
-                                     msg.log_time_ns, m.format, bytes(m.data))
+            yield CompressedImageMsg(
+                msg.topic[1 : -len("/image_raw/compressed")],
+                st.sec * 1_000_000_000 + st.nanosec,
+                msg.log_time_ns,
+                m.format,
+                bytes(m.data),
+            )
 
     def camera_infos(self, camera: str | None = None) -> Iterator[CameraInfoMsg]:
         cams = [camera] if camera else self.cameras()
         for msg, m in self._decoded([camera_info_topic(c) for c in cams]):
             st = m.header.stamp
-            yield CameraInfoMsg(msg.topic[1:-len("/camera_info")], st.sec * 1_000_000_000 + st.nanosec,
-                                m.width, m.height, m.distortion_model, np.array(m.k).reshape(3, 3),
-                                np.array(m.d, dtype=float), np.array(m.r).reshape(3, 3), np.array(m.p).reshape(3, 4))
+            yield CameraInfoMsg(
+                msg.topic[1 : -len("/camera_info")],
+                st.sec * 1_000_000_000 + st.nanosec,
+                m.width,
+                m.height,
+                m.distortion_model,
+                np.array(m.k).reshape(3, 3),
+                np.array(m.d, dtype=float),
+                np.array(m.r).reshape(3, 3),
+                np.array(m.p).reshape(3, 4),
+            )
 
 
 # ---------------------------------------------------------------------------------------------- salvage
@@ -661,8 +783,9 @@ def salvage_messages(path: str | os.PathLike[str]) -> tuple[RecordingReader, Ite
     return reader, reader.messages()
 
 
-def recover_recording(src: str | os.PathLike[str], dst: str | os.PathLike[str], *,
-                      chunk_size: int = 1 << 20) -> SalvageResult:
+def recover_recording(
+    src: str | os.PathLike[str], dst: str | os.PathLike[str], *, chunk_size: int = 1 << 20
+) -> SalvageResult:
     """Rewrite every complete message and metadata record of ``src`` into a finalised recording ``dst``."""
     if Path(src).resolve() == Path(dst).resolve():
         raise RecordingError(f"{dst}: recovery output must differ from the input file")
@@ -673,7 +796,13 @@ def recover_recording(src: str | os.PathLike[str], dst: str | os.PathLike[str], 
             out.add_metadata(name, data)
         schemas = {s.name: s.data.decode() for s in reader._index.schemas.values()}
         for msg in msgs:
-            out.write_raw(msg.topic, msg.schema_name, bytes(msg.data), msg.log_time_ns, msg.publish_time_ns,
-                          msgdef=MSGDEFS.get(msg.schema_name) or schemas.get(msg.schema_name, ""))
+            out.write_raw(
+                msg.topic,
+                msg.schema_name,
+                bytes(msg.data),
+                msg.log_time_ns,
+                msg.publish_time_ns,
+                msgdef=MSGDEFS.get(msg.schema_name) or schemas.get(msg.schema_name, ""),
+            )
             counts[msg.topic] = counts.get(msg.topic, 0) + 1
     return SalvageResult(sum(counts.values()), counts, reader.truncated, reader.problem)

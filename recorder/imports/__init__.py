@@ -35,9 +35,14 @@ class ImportReport:
         self.ignored[reason] = self.ignored.get(reason, 0) + n
 
     def as_metadata(self) -> dict[str, str]:
-        meta = {"data_packets": self.data_packets, "position_packets": self.position_packets,
-                "scans": self.scans, "images": self.images, "camera_infos": self.camera_infos,
-                "truncated": str(self.truncated).lower()}
+        meta = {
+            "data_packets": self.data_packets,
+            "position_packets": self.position_packets,
+            "scans": self.scans,
+            "images": self.images,
+            "camera_infos": self.camera_infos,
+            "truncated": str(self.truncated).lower(),
+        }
         meta.update({f"ignored_{k}": v for k, v in self.ignored.items()})
         if self.problems:
             meta["problems"] = "\n".join(self.problems)
@@ -64,8 +69,9 @@ def detect_format(path: str | os.PathLike[str]) -> str:
         return "rosbag1"
     if head.startswith(b"\x89MCAP0\r\n") or head.startswith(b"SQLite format 3"):
         return "rosbag2"
-    raise ImportFormatError(f"{p}: unknown format (not pcap, pcapng, ROS 1 bag or ROS 2 bag); "
-                            f"first bytes {head[:8].hex()}")
+    raise ImportFormatError(
+        f"{p}: unknown format (not pcap, pcapng, ROS 1 bag or ROS 2 bag); first bytes {head[:8].hex()}"
+    )
 
 
 def import_recording(path: str | os.PathLike[str], out: str | os.PathLike[str], **kw: Any) -> ImportReport:

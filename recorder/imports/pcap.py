@@ -63,7 +63,9 @@ def _pcap_frames(mm: memoryview, path: Path) -> Iterator[_Frame]:
         sec, frac, incl, _orig = rec.unpack_from(mm, pos)
         if pos + 16 + incl > n:
             raise _Truncated(pos)
-        yield _Frame(sec * 1_000_000_000 + frac * scale, linktype, mm[pos + 16:pos + 16 + incl], pos + 16 + incl)
+        yield _Frame(
+            sec * 1_000_000_000 + frac * scale, linktype, mm[pos + 16 : pos + 16 + incl], pos + 16 + incl
+        )
         pos += 16 + incl
 
 
@@ -73,8 +75,8 @@ def _pcapng_frames(mm: memoryview, path: Path) -> Iterator[_Frame]:
     while pos < n:
         if pos + 12 > n:
             raise _Truncated(pos)
-        if bytes(mm[pos:pos + 4]) == PCAPNG_MAGIC:
-            bom = bytes(mm[pos + 8:pos + 12])
+        if bytes(mm[pos : pos + 4]) == PCAPNG_MAGIC:
+            bom = bytes(mm[pos + 8 : pos + 12])
             endian = "<" if bom == b"\x4d\x3c\x2b\x1a" else ">"
             if bom not in (b"\x4d\x3c\x2b\x1a", b"\x1a\x2b\x3c\x4d"):
                 raise CaptureError(f"{path}: pcapng section header at byte {pos} has a bad byte-order magic")
@@ -84,7 +86,7 @@ def _pcapng_frames(mm: memoryview, path: Path) -> Iterator[_Frame]:
             raise CaptureError(f"{path}: corrupt pcapng block at byte {pos} (length {blen})")
         if pos + blen > n:
             raise _Truncated(pos)
-        body = mm[pos + 8:pos + blen - 4]
+        body = mm[pos + 8 : pos + blen - 4]
         if btype == 1:  # interface description
             linktype = struct.unpack_from(endian + "H", body, 0)[0]
             units = 1_000_000
@@ -95,7 +97,7 @@ def _pcapng_frames(mm: memoryview, path: Path) -> Iterator[_Frame]:
                     break
                 if code == 9 and olen >= 1:
                     r = body[opt + 4]
-                    units = 2 ** (r & 0x7F) if r & 0x80 else 10 ** r
+                    units = 2 ** (r & 0x7F) if r & 0x80 else 10**r
                 opt += 4 + olen + (-olen % 4)
             ifaces.append((linktype, units, 0))
         elif btype in (6, 2):  # enhanced packet / obsolete packet block
@@ -107,7 +109,7 @@ def _pcapng_frames(mm: memoryview, path: Path) -> Iterator[_Frame]:
                 raise CaptureError(f"{path}: packet block at byte {pos} names unknown interface {iface}")
             linktype, units, _ = ifaces[iface]
             ticks = (hi << 32) | lo
-            yield _Frame(ticks * 1_000_000_000 // units, linktype, body[20:20 + caplen], pos + blen)
+            yield _Frame(ticks * 1_000_000_000 // units, linktype, body[20 : 20 + caplen], pos + blen)
         pos += blen
 
 
@@ -120,7 +122,7 @@ def _ipv4_of(frame: _Frame) -> memoryview | None:
         while etype in (0x8100, 0x88A8, 0x9100) and len(d) >= off + 6:
             off += 4
             etype = struct.unpack_from(">H", d, off)[0]
-        return d[off + 2:] if etype == 0x0800 else None
+        return d[off + 2 :] if etype == 0x0800 else None
     if lt == _LINK_SLL:
         return d[16:] if len(d) >= 16 and struct.unpack_from(">H", d, 14)[0] == 0x0800 else None
     if lt == _LINK_SLL2:
@@ -132,8 +134,11 @@ def _ipv4_of(frame: _Frame) -> memoryview | None:
     return None
 
 
-def iter_udp(path: str | os.PathLike[str], report: ImportReport | None = None,
-             progress: Callable[[int, int], None] | None = None) -> Iterator[UdpPacket]:
+def iter_udp(
+    path: str | os.PathLike[str],
+    report: ImportReport | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Iterator[UdpPacket]:
     """Every IPv4/UDP packet of a capture; non-UDP traffic is counted in ``report.ignored``."""
     path = Path(path)
     try:
@@ -158,14 +163,20 @@ def iter_udp(path: str | os.PathLike[str], report: ImportReport | None = None,
             except _Truncated as cut:
                 if report is not None:
                     report.truncated = True
-                    report.problems.append(f"{path}: capture cut inside a record at byte {cut.offset} "
-                                           f"of {size}; kept every packet before it")
+                    report.problems.append(
+                        f"{path}: capture cut inside a record at byte {cut.offset} "
+                        f"of {size}; kept every packet before it"
+                    )
             finally:
                 del view
 
 
-def _udp_of(frames: Iterator[_Frame], report: ImportReport | None, progress: Callable[[int, int], None] | None,
-            size: int) -> Iterator[UdpPacket]:
+def _udp_of(
+    frames: Iterator[_Frame],
+    report: ImportReport | None,
+    progress: Callable[[int, int], None] | None,
+    size: int,
+) -> Iterator[UdpPacket]:
     count = 0
     for fr in frames:
         count += 1
@@ -187,19 +198,26 @@ def _udp_of(frames: Iterator[_Frame], report: ImportReport | None, progress: Cal
             if report is not None:
                 report.ignore("ip_fragment")
             continue
-        udp = ip[ihl:min(total, len(ip))]
+        udp = ip[ihl : min(total, len(ip))]
         if len(udp) < 8:
             if report is not None:
                 report.ignore("short_udp")
             continue
         _sport, dport, ulen = struct.unpack_from(">HHH", udp, 0)
         src = ".".join(str(b) for b in ip[12:16])
-        yield UdpPacket(fr.stamp_ns, src, dport, bytes(udp[8:max(ulen, 8)]))
+        yield UdpPacket(fr.stamp_ns, src, dport, bytes(udp[8 : max(ulen, 8)]))
 
 
-def import_capture(path: str | os.PathLike[str], out_mcap: str | os.PathLike[str], *, model: str | None = None,
-                   data_port: int = 2368, position_port: int = 8308,
-                   progress: Callable[[int, int], None] | None = None, chunk_size: int = 1 << 20) -> ImportReport:
+def import_capture(
+    path: str | os.PathLike[str],
+    out_mcap: str | os.PathLike[str],
+    *,
+    model: str | None = None,
+    data_port: int = 2368,
+    position_port: int = 8308,
+    progress: Callable[[int, int], None] | None = None,
+    chunk_size: int = 1 << 20,
+) -> ImportReport:
     """Write the Velodyne data (one VelodyneScan per rotation) and position packets of a capture."""
     path = Path(path)
     report = ImportReport(str(path), str(out_mcap))

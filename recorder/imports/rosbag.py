@@ -16,7 +16,7 @@ from typing import Any
 import cv2
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from ..recording import METADATA_NAME, PACKET_SIZE, RecordingWriter, decode_velodyne_scan
@@ -29,13 +29,28 @@ IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 JPEG_QUALITY = 95
 
-_VELODYNE_ROS1 = {SCAN: "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n",
-                  PACKET: "time stamp\nuint8[1206] data\n"}
-_VELODYNE_ROS2 = {SCAN: "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n",
-                  PACKET: "builtin_interfaces/Time stamp\nuint8[1206] data\n"}
-_SUFFIXES = ("/image_raw/compressed", "/image_rect_color/compressed", "/image_color/compressed",
-             "/image_rect/compressed", "/image/compressed", "/compressed", "/image_raw", "/image_rect_color",
-             "/image_color", "/image_rect", "/image", "/camera_info")
+_VELODYNE_ROS1 = {
+    SCAN: "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n",
+    PACKET: "time stamp\nuint8[1206] data\n",
+}
+_VELODYNE_ROS2 = {
+    SCAN: "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n",
+    PACKET: "builtin_interfaces/Time stamp\nuint8[1206] data\n",
+}
+_SUFFIXES = (
+    "/image_raw/compressed",
+    "/image_rect_color/compressed",
+    "/image_color/compressed",
+    "/image_rect/compressed",
+    "/image/compressed",
+    "/compressed",
+    "/image_raw",
+    "/image_rect_color",
+    "/image_color",
+    "/image_rect",
+    "/image",
+    "/camera_info",
+)
 
 
 class BagError(ImportFormatError):
@@ -92,8 +107,17 @@ def image_to_bgr(msg: Any) -> np.ndarray:
     """sensor_msgs/Image pixels as an 8-bit BGR or grey array; mono16 keeps its high byte."""
     enc, h, w, step = msg.encoding.lower(), int(msg.height), int(msg.width), int(msg.step)
     data = np.asarray(msg.data, np.uint8)
-    channels = {"rgb8": 3, "bgr8": 3, "mono8": 1, "8uc1": 1, "8uc3": 3, "bgra8": 4, "rgba8": 4, "mono16": 2,
-                "16uc1": 2}
+    channels = {
+        "rgb8": 3,
+        "bgr8": 3,
+        "mono8": 1,
+        "8uc1": 1,
+        "8uc3": 3,
+        "bgra8": 4,
+        "rgba8": 4,
+        "mono16": 2,
+        "16uc1": 2,
+    }
     if enc not in channels:
         raise ValueError(f"unsupported image encoding {msg.encoding!r}")
     rows = data[: h * step].reshape(h, step)[:, : w * channels[enc]]
@@ -117,8 +141,14 @@ def _bag_paths(path: Path) -> tuple[list[Path], bool]:
     return [folder], False
 
 
-def import_bag(path: str | os.PathLike[str], out_mcap: str | os.PathLike[str], *, model: str | None = None,
-               progress: Callable[[int, int], None] | None = None, chunk_size: int = 1 << 20) -> ImportReport:
+def import_bag(
+    path: str | os.PathLike[str],
+    out_mcap: str | os.PathLike[str],
+    *,
+    model: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    chunk_size: int = 1 << 20,
+) -> ImportReport:
     """Convert the Velodyne scans, images and camera infos of a ROS 1/2 bag; other topics are counted."""
     path = Path(path)
     paths, ros1 = _bag_paths(path)
@@ -129,8 +159,9 @@ def import_bag(path: str | os.PathLike[str], out_mcap: str | os.PathLike[str], *
         reader = AnyReader(paths, default_typestore=default)
         reader.open()
     except (AnyReaderError, OSError, ValueError, KeyError) as err:
-        raise BagError(f"{path}: cannot open bag: {str(err).splitlines()[0] if str(err) else type(err).__name__}"
-                       ) from None
+        raise BagError(
+            f"{path}: cannot open bag: {str(err).splitlines()[0] if str(err) else type(err).__name__}"
+        ) from None
     meta = {"source": path.name, "importer": "litmap.recorder.imports.rosbag"}
     if model:
         meta["lidar_model"] = model
@@ -144,8 +175,10 @@ def import_bag(path: str | os.PathLike[str], out_mcap: str | os.PathLike[str], *
         compressed_cams = {camera_name(c.topic) for c in conns if c.msgtype == COMPRESSED}
         for c in conns:
             if c.msgtype == IMAGE and camera_name(c.topic) in compressed_cams:
-                report.problems.append(f"{path}: raw image topic {c.topic} skipped; camera "
-                                       f"{camera_name(c.topic)!r} already has a compressed topic")
+                report.problems.append(
+                    f"{path}: raw image topic {c.topic} skipped; camera "
+                    f"{camera_name(c.topic)!r} already has a compressed topic"
+                )
         conns = [c for c in conns if not (c.msgtype == IMAGE and camera_name(c.topic) in compressed_cams)]
         total = sum(c.msgcount for c in conns)
         with RecordingWriter(out_mcap, metadata=meta, chunk_size=chunk_size) as writer:
@@ -153,16 +186,25 @@ def import_bag(path: str | os.PathLike[str], out_mcap: str | os.PathLike[str], *
                 _convert(reader, conns, writer, report, ros1, progress, total)
             except (AnyReaderError, OSError, ValueError, struct.error) as err:
                 report.truncated = True
-                report.problems.append(f"{path}: bag unreadable after {report.scans + report.images} "
-                                       f"messages: {str(err).splitlines()[0] if str(err) else type(err).__name__}")
+                report.problems.append(
+                    f"{path}: bag unreadable after {report.scans + report.images} "
+                    f"messages: {str(err).splitlines()[0] if str(err) else type(err).__name__}"
+                )
             writer.add_metadata(METADATA_NAME + "_import", report.as_metadata())
     finally:
         reader.close()
     return report
 
 
-def _convert(reader: AnyReader, conns: list[Any], writer: RecordingWriter, report: ImportReport, ros1: bool,
-             progress: Callable[[int, int], None] | None, total: int) -> None:
+def _convert(
+    reader: AnyReader,
+    conns: list[Any],
+    writer: RecordingWriter,
+    report: ImportReport,
+    ros1: bool,
+    progress: Callable[[int, int], None] | None,
+    total: int,
+) -> None:
     bad_encodings: set[str] = set()
     for done, (conn, t_ns, raw) in enumerate(reader.messages(connections=conns), 1):
         if progress is not None and done % 256 == 0:
@@ -182,9 +224,14 @@ def _convert(reader: AnyReader, conns: list[Any], writer: RecordingWriter, repor
         msg: Any = reader.deserialize(raw, conn.msgtype)
         cam = camera_name(conn.topic)
         if conn.msgtype == COMPRESSED:
-            writer.write_compressed_image(cam, np.asarray(msg.data, np.uint8).tobytes(), _stamp_ns(msg.header),
-                                          log_time_ns=t_ns, format=msg.format or "jpeg",
-                                          frame_id=msg.header.frame_id or None)
+            writer.write_compressed_image(
+                cam,
+                np.asarray(msg.data, np.uint8).tobytes(),
+                _stamp_ns(msg.header),
+                log_time_ns=t_ns,
+                format=msg.format or "jpeg",
+                frame_id=msg.header.frame_id or None,
+            )
             report.images += 1
         elif conn.msgtype == IMAGE:
             try:
@@ -199,21 +246,37 @@ def _convert(reader: AnyReader, conns: list[Any], writer: RecordingWriter, repor
             if not ok:
                 report.ignore("jpeg_encode_failed")
                 continue
-            writer.write_compressed_image(cam, jpg.tobytes(), _stamp_ns(msg.header), log_time_ns=t_ns,
-                                          format="jpeg", frame_id=msg.header.frame_id or None)
+            writer.write_compressed_image(
+                cam,
+                jpg.tobytes(),
+                _stamp_ns(msg.header),
+                log_time_ns=t_ns,
+                format="jpeg",
+                frame_id=msg.header.frame_id or None,
+            )
             report.images += 1
         else:
             k = getattr(msg, "k", None)
-            k = getattr(msg, "K") if k is None else k
+            k = msg.K if k is None else k
             d = getattr(msg, "d", None)
-            d = getattr(msg, "D") if d is None else d
+            d = msg.D if d is None else d
             r = getattr(msg, "r", None)
-            r = getattr(msg, "R") if r is None else r
+            r = msg.R if r is None else r
             p = getattr(msg, "p", None)
-            p = getattr(msg, "P") if p is None else p
-            writer.write_camera_info(cam, msg.width, msg.height, k, np.asarray(d, float).tolist(),
-                                     msg.distortion_model, _stamp_ns(msg.header),
-                                     frame_id=msg.header.frame_id or None, R=r, P=p, log_time_ns=t_ns)
+            p = msg.P if p is None else p
+            writer.write_camera_info(
+                cam,
+                msg.width,
+                msg.height,
+                k,
+                np.asarray(d, float).tolist(),
+                msg.distortion_model,
+                _stamp_ns(msg.header),
+                frame_id=msg.header.frame_id or None,
+                R=r,
+                P=p,
+                log_time_ns=t_ns,
+            )
             report.camera_infos += 1
     if progress is not None:
         progress(total, total)

@@ -149,55 +149,59 @@ def decode_packets(
     else:
         raise ValueError(f"time_source must be 'host' or 'sensor', not {time_source!r}")
 
+    tables = _tables(model)
     blocks = packets["blocks"]
-    channels = blocks["channels"].reshape(len(packets), 384)
+    n = len(packets)
+    channels = blocks["channels"].reshape(n, 384)
     dual = packets["return_mode"] == RETURN_DUAL
-    single_offsets = model.firing_offsets_s(False).astype(np.float32)
-    pair_offsets = model.firing_offsets_s(True).astype(np.float32)
-    rate = _packet_rotation_rate(blocks["azimuth"], (single_offsets, pair_offsets), dual)
-    # one table for both modes: row = dual * 384 + block * 32 + channel
-    firing_table = np.concatenate([single_offsets.ravel(), pair_offsets.ravel()])
-    delay_table = firing_table - np.concatenate(
-        [np.repeat(single_offsets[:, 0], 32), np.repeat(pair_offsets[:, 0], 32)])
+    any_dual = bool(dual.any())
+    rate = _packet_rotation_rate(blocks["azimuth"], (tables.single, tables.pair), dual)
 
     distance_raw = channels["distance"]
-    resolution = np.float32(model.distance_resolution_m)
-    lo = int(np.ceil(min_range / model.distance_resolution_m - 1e-6))
+    lo = max(1, int(np.ceil(min_range / model.distance_resolution_m - 1e-6)))
     hi = int(np.floor(max_range / model.distance_resolution_m + 1e-6))
-    keep = (distance_raw >= max(lo, 1)) & (distance_raw <= hi)
-    if dual.any():
+    keep = distance_raw >= lo
+    keep &= distance_raw <= hi
+    if any_dual:
         types, duplicate = _return_types(packets, dual)
-        keep &= ~duplicate.reshape(len(packets), 384)
+        keep &= ~duplicate.reshape(n, 384)
+
+    # dense over every slot (most hold a return), compacted once at the end
+    delay = np.where(dual[:, None], tables.pair_delay, tables.single_delay) if any_dual else tables.single_delay
+    az = np.repeat(blocks["azimuth"].astype(np.float32), 32, axis=1)
+    az += rate[:, None] * delay  # then + 36000, in this order, as the driver rounds
+    az += np.float32(AZIMUTH_UNITS + 0.5)
+    index_az = az.astype(np.int32)  # floor: values are positive
+    index_az -= AZIMUTH_UNITS
+    index_az[index_az >= AZIMUTH_UNITS] -= AZIMUTH_UNITS
+
     flat = np.flatnonzero(keep)
     p = flat // 384
-    bc = flat - p * 384
-    row = bc + dual[p] * 384 if dual.any() else bc
-
-    az = blocks["azimuth"].ravel()[p * 12 + bc // 32].astype(np.float32)
-    az += rate[p] * delay_table[row]  # then + 36000, in this order, as the driver rounds
-    az += np.float32(AZIMUTH_UNITS)
-    azimuth = (np.floor(az + np.float32(0.5)).astype(np.int32) % AZIMUTH_UNITS).astype(np.uint16)
-
-    laser = model.laser_of_channel[bc % 32]
-    distance = distance_raw.ravel()[flat].astype(np.float32) * resolution
-    xyz = _xyz(model, azimuth, laser, distance)
-    if dual.any():
+    bc = (flat - p * 384).astype(np.int16)
+    azimuth = index_az.ravel()[flat]
+    distance = distance_raw.ravel()[flat].astype(np.float32)
+    distance *= np.float32(model.distance_resolution_m)
+    laser = tables.laser[bc]
+    xyz = _xyz(tables, azimuth, laser, distance)
+    if any_dual:
         return_type = types.reshape(-1)[flat]
+        firing = np.where(dual[p], tables.pair.ravel()[bc], tables.single.ravel()[bc])
     else:
         single_type = np.where(packets["return_mode"] == RETURN_LAST, LAST, STRONGEST).astype(np.uint8)
         return_type = single_type[p]
+        firing = tables.single.ravel()[bc]
 
     points = DecodedPoints(
         xyz=xyz,
         intensity=channels["reflectivity"].ravel()[flat],
-        ring=model.rings[laser],
-        laser=laser.astype(np.uint8),
-        azimuth=azimuth,
+        ring=tables.ring[laser],
+        laser=laser,
+        azimuth=azimuth.astype(np.uint16),
         distance=distance,
-        time=packet_time[p] + firing_table[row].astype(np.float64),
+        time=packet_time[p] + firing,
         return_type=return_type,
         packet=index[p],
-        channel=bc.astype(np.int16),
+        channel=bc,
     )
     return points, problems
 
@@ -207,22 +211,67 @@ _COS = np.cos(_TURN).astype(np.float32)
 _SIN = np.sin(_TURN).astype(np.float32)
 
 
-def _xyz(model: SensorModel, azimuth: np.ndarray, laser: np.ndarray, distance: np.ndarray) -> np.ndarray:
-    """Same geometry as `beam_geometry`, in float32 with the driver's 0.01° sine tables (the hot path)."""
+@dataclass
+class _ModelTables:
+    """Per-model lookup tables for the hot path, built once per model object."""
+
+    model: SensorModel
+    single: np.ndarray  # (12, 32) float64 firing offsets
+    pair: np.ndarray
+    single_delay: np.ndarray  # (384,) float32 delay after the block's first firing
+    pair_delay: np.ndarray
+    laser: np.ndarray  # (384,) uint8
+    ring: np.ndarray  # per laser
+    cos_omega: np.ndarray  # per laser, float32
+    sin_omega: np.ndarray
+    vert_offset: np.ndarray
+    cos_rc: np.ndarray | None
+    sin_rc: np.ndarray | None
+    horiz_offset: np.ndarray | None
+
+
+_TABLE_CACHE: dict[int, _ModelTables] = {}
+
+
+def _tables(model: SensorModel) -> _ModelTables:
+    cached = _TABLE_CACHE.get(id(model))
+    if cached is not None and cached.model is model:
+        return cached
+    single, pair = model.firing_offsets_s(False), model.firing_offsets_s(True)
+    s32, p32 = single.astype(np.float32), pair.astype(np.float32)
     omega = np.deg2rad(model.vert_angles_deg)
     rc = np.deg2rad(model.rot_corrections_deg)
+    tables = _ModelTables(
+        model=model, single=single, pair=pair,
+        single_delay=(s32 - s32[:, :1]).ravel(), pair_delay=(p32 - p32[:, :1]).ravel(),
+        laser=np.tile(model.laser_of_channel, 12).astype(np.uint8), ring=model.rings,
+        cos_omega=np.cos(omega).astype(np.float32), sin_omega=np.sin(omega).astype(np.float32),
+        vert_offset=model.vert_offsets_m.astype(np.float32),
+        cos_rc=np.cos(rc).astype(np.float32) if np.any(rc) else None,
+        sin_rc=np.sin(rc).astype(np.float32) if np.any(rc) else None,
+        horiz_offset=model.horiz_offsets_m.astype(np.float32) if np.any(model.horiz_offsets_m) else None,
+    )
+    if len(_TABLE_CACHE) > 32:
+        _TABLE_CACHE.clear()
+    _TABLE_CACHE[id(model)] = tables
+    return tables
+
+
+def _xyz(tables: _ModelTables, azimuth: np.ndarray, laser: np.ndarray, distance: np.ndarray) -> np.ndarray:
+    """Same geometry as `beam_geometry`, in float32 with the driver's 0.01° sine tables (the hot path)."""
     cos_t, sin_t = _COS[azimuth], _SIN[azimuth]
-    if np.any(rc):
-        cos_rc, sin_rc = np.cos(rc).astype(np.float32)[laser], np.sin(rc).astype(np.float32)[laser]
+    if tables.cos_rc is not None:
+        cos_rc, sin_rc = tables.cos_rc[laser], tables.sin_rc[laser]
         cos_t, sin_t = cos_t * cos_rc + sin_t * sin_rc, sin_t * cos_rc - cos_t * sin_rc
-    xy = distance * np.cos(omega).astype(np.float32)[laser]
+    xy = distance * tables.cos_omega[laser]
     xyz = np.empty((len(distance), 3), dtype=np.float32)
     np.multiply(xy, cos_t, out=xyz[:, 0])
     np.multiply(xy, sin_t, out=xyz[:, 1])
     np.negative(xyz[:, 1], out=xyz[:, 1])
-    xyz[:, 2] = distance * np.sin(omega).astype(np.float32)[laser] + model.vert_offsets_m.astype(np.float32)[laser]
-    if np.any(model.horiz_offsets_m):
-        ho = model.horiz_offsets_m.astype(np.float32)[laser]
+    np.multiply(distance, tables.sin_omega[laser], out=xyz[:, 2])
+    xyz[:, 2] += tables.vert_offset[laser]
+    if tables.horiz_offset is not None:
+        ho = tables.horiz_offset[laser]
         xyz[:, 0] += ho * sin_t
         xyz[:, 1] += ho * cos_t
     return xyz

@@ -66,7 +66,9 @@ def test_real_pcap(shared_data: Path, tmp_path: Path, name: str, n_data: int, n_
     _check_rotations(out)
     with RecordingReader(out) as r:
         meta = r.metadata()["litmap"]
-        assert meta["source"] == src.name and meta["lidar_model"] == ("VLP-16" if name == VLP16 else "HDL-32E")
+        assert meta["source"] == src.name and meta["lidar_model"] == (
+            "VLP-16" if name == VLP16 else "HDL-32E"
+        )
         assert r.summary().topics["/velodyne_packets"].message_count == report.scans
     # VLP-16 at ~10 Hz over 2.52 s: 25 or 26 rotation messages (partial first/last)
     if name == VLP16:
@@ -82,12 +84,20 @@ def _to_pcapng(src: Path, dst: Path, *, nanoseconds: bool) -> None:
                 w.writepkt(buf, ts=ts)
             return
         opts = [dpkt.pcapng.PcapngOptionLE(code=9, data=b"\x09"), dpkt.pcapng.PcapngOptionLE(code=0)]
-        w = dpkt.pcapng.Writer(g, idb=dpkt.pcapng.InterfaceDescriptionBlockLE(snaplen=65535, linktype=1,
-                                                                               opts=opts))
+        w = dpkt.pcapng.Writer(
+            g, idb=dpkt.pcapng.InterfaceDescriptionBlockLE(snaplen=65535, linktype=1, opts=opts)
+        )
         for ts, buf in dpkt.pcap.Reader(f):
             ticks = round(ts * 1e6) * 1000
-            w.writepkt(dpkt.pcapng.EnhancedPacketBlockLE(pkt_data=buf, caplen=len(buf), pkt_len=len(buf),
-                                                         ts_high=ticks >> 32, ts_low=ticks & 0xFFFFFFFF))
+            w.writepkt(
+                dpkt.pcapng.EnhancedPacketBlockLE(
+                    pkt_data=buf,
+                    caplen=len(buf),
+                    pkt_len=len(buf),
+                    ts_high=ticks >> 32,
+                    ts_low=ticks & 0xFFFFFFFF,
+                )
+            )
 
 
 @pytest.mark.parametrize("nanoseconds", [False, True])
@@ -133,9 +143,13 @@ def test_cut_capture_keeps_packets_before_cut(shared_data: Path, tmp_path: Path)
     cut.write_bytes(blob[: off + 300])
     report = import_capture(cut, tmp_path / "cut.mcap")
     assert report.truncated
-    assert len(report.problems) == 1 and str(cut) in report.problems[0] and f"byte {off}" in report.problems[0]
+    assert (
+        len(report.problems) == 1 and str(cut) in report.problems[0] and f"byte {off}" in report.problems[0]
+    )
     with open(src, "rb") as f:
-        first = [(round(ts * 1e6), buf) for _, (ts, buf) in zip(range(1000), dpkt.pcap.Reader(f))]
+        first = [
+            (round(ts * 1e6), buf) for _, (ts, buf) in zip(range(1000), dpkt.pcap.Reader(f), strict=False)
+        ]
     n_data = sum(1 for _, b in first if len(b) == 14 + 20 + 8 + 1206)
     n_pos = sum(1 for _, b in first if len(b) == 14 + 20 + 8 + 512)
     assert (report.data_packets, report.position_packets) == (n_data, n_pos)
@@ -164,11 +178,16 @@ def _sll2(buf: bytes) -> bytes:
     return struct.pack(">HHIHBB8s", 0x0800, 0, 2, 1, 0, 6, buf[6:12] + b"\0\0") + buf[14:]
 
 
-@pytest.mark.parametrize(("linktype", "wrap"), [
-    (1, lambda b: b[:12] + b"\x81\x00\x00\x05" + b[12:]),  # 802.1Q VLAN
-    (1, lambda b: b[:12] + b"\x88\xa8\x00\x07\x81\x00\x00\x05" + b[12:]),  # QinQ
-    (113, _sll), (276, _sll2), (101, lambda b: b[14:]),
-])
+@pytest.mark.parametrize(
+    ("linktype", "wrap"),
+    [
+        (1, lambda b: b[:12] + b"\x81\x00\x00\x05" + b[12:]),  # 802.1Q VLAN
+        (1, lambda b: b[:12] + b"\x88\xa8\x00\x07\x81\x00\x00\x05" + b[12:]),  # QinQ
+        (113, _sll),
+        (276, _sll2),
+        (101, lambda b: b[14:]),
+    ],
+)
 def test_link_types(shared_data: Path, tmp_path: Path, linktype: int, wrap) -> None:  # noqa: ANN001
     src = shared_data / VLP16
     data, pos = _dpkt_udp(src)

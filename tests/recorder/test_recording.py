@@ -45,10 +45,16 @@ def test_velodyne_cdr_matches_mcap_ros2(tmp_path: Path) -> None:
     for frame_id in ("velodyne", "", "abc", "lidar_top_7"):
         packets, stamps = _scans(rng, 1, 7)[0]
         ours = encode_velodyne_scan(packets, stamps, int(stamps[-1]), frame_id)
-        msg = {"header": {"stamp": {"sec": int(stamps[-1]) // 10**9, "nanosec": int(stamps[-1]) % 10**9},
-                          "frame_id": frame_id},
-               "packets": [{"stamp": {"sec": int(s) // 10**9, "nanosec": int(s) % 10**9}, "data": p.tobytes()}
-                           for p, s in zip(packets, stamps, strict=True)]}
+        msg = {
+            "header": {
+                "stamp": {"sec": int(stamps[-1]) // 10**9, "nanosec": int(stamps[-1]) % 10**9},
+                "frame_id": frame_id,
+            },
+            "packets": [
+                {"stamp": {"sec": int(s) // 10**9, "nanosec": int(s) % 10**9}, "data": p.tobytes()}
+                for p, s in zip(packets, stamps, strict=True)
+            ],
+        }
         theirs = serialize_dynamic(VELODYNE_SCAN, VELODYNE_SCAN_DEF)[VELODYNE_SCAN](msg)
         assert ours == theirs
         p2, s2, h, f = decode_velodyne_scan(theirs)
@@ -68,7 +74,9 @@ def test_round_trip(tmp_path: Path) -> None:
         for i, (p, s) in enumerate(scans):
             w.write_velodyne_scan(p, s, log_time_ns=int(s[-1]) + 5)
             if i < len(jpegs):
-                w.write_compressed_image("front" if i % 2 else "rear", jpegs[i], T0 + i, log_time_ns=T0 + i + 7)
+                w.write_compressed_image(
+                    "front" if i % 2 else "rear", jpegs[i], T0 + i, log_time_ns=T0 + i + 7
+                )
         for d, t in pos:
             w.write_position_packet(d, t)
         w.write_camera_info("front", 640, 480, K, [-0.1, 0.01, 0.001, -0.002, 0.0], "plumb_bob", T0)
@@ -88,7 +96,8 @@ def test_round_trip(tmp_path: Path) -> None:
         imgs = list(r.images())
         assert sorted(i.data for i in imgs) == sorted(jpegs)
         assert {(i.camera, i.stamp_ns, i.log_time_ns - i.stamp_ns, i.format) for i in imgs} == {
-            ("front" if i % 2 else "rear", T0 + i, 7, "jpeg") for i in range(5)}
+            ("front" if i % 2 else "rear", T0 + i, 7, "jpeg") for i in range(5)
+        }
         (info,) = list(r.camera_infos("front"))
         assert (info.width, info.height, info.distortion_model) == (640, 480, "plumb_bob")
         assert np.array_equal(info.K, K) and np.allclose(info.D, [-0.1, 0.01, 0.001, -0.002, 0.0])
@@ -96,7 +105,10 @@ def test_round_trip(tmp_path: Path) -> None:
         summ = r.summary()
         vt = summ.topics["/velodyne_packets"]
         assert (vt.schema_name, vt.message_count) == ("velodyne_msgs/msg/VelodyneScan", 40)
-        assert vt.first_log_time_ns == int(scans[0][1][-1]) + 5 and vt.last_log_time_ns == int(scans[-1][1][-1]) + 5
+        assert (
+            vt.first_log_time_ns == int(scans[0][1][-1]) + 5
+            and vt.last_log_time_ns == int(scans[-1][1][-1]) + 5
+        )
         assert summ.topics["/velodyne_position"].message_count == 9
         assert summ.topics["/front/image_raw/compressed"].message_count == 2
         assert summ.topics["/diagnostics"].schema_name == "diagnostic_msgs/msg/DiagnosticArray"
@@ -118,8 +130,13 @@ def test_round_trip(tmp_path: Path) -> None:
     rerun = Path(__file__).resolve().parents[2] / ".venv" / "bin" / "rerun"
     rerun_cli = str(rerun) if rerun.exists() else shutil.which("rerun")
     if rerun_cli:
-        res = subprocess.run([rerun_cli, "mcap", "check", str(path)], capture_output=True, text=True, timeout=120,
-                             env={**os.environ, "RERUN_ANALYTICS": "false"})
+        res = subprocess.run(
+            [rerun_cli, "mcap", "check", str(path)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env={**os.environ, "RERUN_ANALYTICS": "false"},
+        )
         assert res.returncode == 0, res.stdout + res.stderr
 
 
@@ -133,11 +150,19 @@ def test_truncated_recording_keeps_complete_messages(tmp_path: Path) -> None:
     # where each chunk record ends and how many messages it holds, from the finalised file
     with RecordingReader(full) as r:
         chunk_ends = [(u.offset + 9 + u.length, u) for u in r._index.units]
-        per_chunk = [sum(1 for op, _ in _chunk_records(r._index.read_unit(u)) if op == 0x05)
-                     for u in r._index.units]
+        per_chunk = [
+            sum(1 for op, _ in _chunk_records(r._index.read_unit(u)) if op == 0x05) for u in r._index.units
+        ]
     assert sum(per_chunk) == 300 and len(per_chunk) > 20
-    for cut in (len(blob) - 1, chunk_ends[-1][0], chunk_ends[len(chunk_ends) // 2][0] + 3,
-                chunk_ends[5][0] - 100, chunk_ends[0][0] - 7, 4000, 100):
+    for cut in (
+        len(blob) - 1,
+        chunk_ends[-1][0],
+        chunk_ends[len(chunk_ends) // 2][0] + 3,
+        chunk_ends[5][0] - 100,
+        chunk_ends[0][0] - 7,
+        4000,
+        100,
+    ):
         part = tmp_path / f"cut{cut}.mcap"
         part.write_bytes(blob[:cut])
         complete = sum(n for (end, _), n in zip(chunk_ends, per_chunk, strict=True) if end <= cut)
@@ -180,7 +205,7 @@ def test_throughput(tmp_path: Path) -> None:
     t = time.perf_counter()
     with RecordingWriter(path) as w:
         for i in range(n_scans):
-            w.write_velodyne_scan(base, stamps[i * 150:(i + 1) * 150])
+            w.write_velodyne_scan(base, stamps[i * 150 : (i + 1) * 150])
     write_rate = 150 * n_scans / (time.perf_counter() - t)
     t = time.perf_counter()
     with RecordingReader(path) as r:
