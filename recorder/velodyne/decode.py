@@ -14,6 +14,8 @@ Conventions (those of the ROS velodyne driver, which velodyne-decoder and most t
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,8 +90,8 @@ def sensor_time_s(timestamp_us: np.ndarray, host_stamps_s: np.ndarray | None) ->
 def _packet_rotation_rate(azimuth: np.ndarray, offsets: np.ndarray, dual: np.ndarray) -> np.ndarray:
     """Mean rotation rate of each packet in 0.01°/s, from its first and last block (float32 as the driver)."""
     diff = (azimuth[:, -1].astype(np.int32) - azimuth[:, 0].astype(np.int32) + AZIMUTH_UNITS) % AZIMUTH_UNITS
-    single, pair = offsets
-    duration = np.where(dual, np.float32(pair[11, 0] - pair[0, 0]), np.float32(single[11, 0] - single[0, 0]))
+    single, pair = (np.asarray(o, dtype=np.float32).reshape(12, 32) for o in offsets)
+    duration = np.where(dual, pair[11, 0] - pair[0, 0], single[11, 0] - single[0, 0])
     return diff.astype(np.float32) / duration.astype(np.float32)
 
 
@@ -122,8 +124,12 @@ def decode_packets(
     time_source: str = "host",
     min_range: float = DEFAULT_MIN_RANGE,
     max_range: float = DEFAULT_MAX_RANGE,
+    workers: int | None = None,
 ) -> tuple[DecodedPoints, PacketProblems]:
     """Decode (N, 1206) uint8 packets with `model`; corrupt packets are skipped and reported.
+
+    Large batches are cut into cache-sized chunks decoded on `workers` threads (default: the cores,
+    at most 4; 1 = this thread only).
 
     stamps_s are host receive times (s). Point time = packet time + firing delay, where packet time is
     the host stamp (`time_source="host"`, what the ROS driver does) or the sensor's own clock
@@ -150,60 +156,97 @@ def decode_packets(
         raise ValueError(f"time_source must be 'host' or 'sensor', not {time_source!r}")
 
     tables = _tables(model)
+    lo = max(1, int(np.ceil(min_range / model.distance_resolution_m - 1e-6)))
+    hi = int(np.floor(max_range / model.distance_resolution_m + 1e-6))
+    step = CHUNK_PACKETS
+    if len(packets) <= 2 * step or workers == 1:
+        return _decode_chunk(packets, packet_time, index, tables, lo, hi), problems
+    starts = range(0, len(packets), step)
+    parts = list(_pool(workers).map(
+        lambda i: _decode_chunk(packets[i:i + step], packet_time[i:i + step], index[i:i + step], tables, lo, hi),
+        starts))
+    return DecodedPoints.concatenate(parts), problems
+
+
+CHUNK_PACKETS = 128  # small enough for the working set to stay in cache
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
+def _pool(workers: int | None) -> ThreadPoolExecutor:
+    """numpy releases the GIL inside its loops, so chunks decode in parallel on threads."""
+    workers = workers or min(4, os.cpu_count() or 1)
+    if workers not in _POOLS:
+        _POOLS[workers] = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="litmap-decode")
+    return _POOLS[workers]
+
+
+def _decode_chunk(
+    packets: np.ndarray, packet_time: np.ndarray, index: np.ndarray, tables: _ModelTables, lo: int, hi: int,
+) -> DecodedPoints:
+    model = tables.model
     blocks = packets["blocks"]
     n = len(packets)
-    channels = blocks["channels"].reshape(n, 384)
+    distance_raw, reflectivity_raw = _channel_views(packets)
     dual = packets["return_mode"] == RETURN_DUAL
     any_dual = bool(dual.any())
     rate = _packet_rotation_rate(blocks["azimuth"], (tables.single, tables.pair), dual)
 
-    distance_raw = channels["distance"]
-    lo = max(1, int(np.ceil(min_range / model.distance_resolution_m - 1e-6)))
-    hi = int(np.floor(max_range / model.distance_resolution_m + 1e-6))
     keep = distance_raw >= lo
     keep &= distance_raw <= hi
     if any_dual:
         types, duplicate = _return_types(packets, dual)
         keep &= ~duplicate.reshape(n, 384)
 
-    # dense over every slot (most hold a return), compacted once at the end
+    # dense over every slot (most hold a return), compacted once at the end; gathers use np.take
+    # with intp indices, several times faster than fancy indexing with small integer types
     delay = np.where(dual[:, None], tables.pair_delay, tables.single_delay) if any_dual else tables.single_delay
-    az = np.repeat(blocks["azimuth"].astype(np.float32), 32, axis=1)
-    az += rate[:, None] * delay  # then + 36000, in this order, as the driver rounds
-    az += np.float32(AZIMUTH_UNITS + 0.5)
-    index_az = az.astype(np.int32)  # floor: values are positive
+    az = blocks["azimuth"].astype(np.float32)[:, :, None] + (rate[:, None] * delay).reshape(n, 12, 32)
+    az += np.float32(AZIMUTH_UNITS)  # added after the delay term, in this order, as the driver rounds
+    az += np.float32(0.5)
+    index_az = az.astype(np.int32).reshape(n, 384)  # floor: values are positive
     index_az -= AZIMUTH_UNITS
     index_az[index_az >= AZIMUTH_UNITS] -= AZIMUTH_UNITS
 
     flat = np.flatnonzero(keep)
     p = flat // 384
-    bc = (flat - p * 384).astype(np.int16)
-    azimuth = index_az.ravel()[flat]
-    distance = distance_raw.ravel()[flat].astype(np.float32)
+    bc = flat - p * 384
+    azimuth = np.take(index_az, flat)
+    distance = np.take(distance_raw, flat).astype(np.float32)
     distance *= np.float32(model.distance_resolution_m)
-    laser = tables.laser[bc]
-    xyz = _xyz(tables, azimuth, laser, distance)
+    xyz = _xyz(tables, azimuth, bc, distance)
     if any_dual:
-        return_type = types.reshape(-1)[flat]
-        firing = np.where(dual[p], tables.pair.ravel()[bc], tables.single.ravel()[bc])
+        return_type = np.take(types, flat)
+        firing = np.where(np.take(dual, p), np.take(tables.pair, bc), np.take(tables.single, bc))
     else:
         single_type = np.where(packets["return_mode"] == RETURN_LAST, LAST, STRONGEST).astype(np.uint8)
-        return_type = single_type[p]
-        firing = tables.single.ravel()[bc]
+        return_type = np.take(single_type, p)
+        firing = np.take(tables.single, bc)
 
     points = DecodedPoints(
         xyz=xyz,
-        intensity=channels["reflectivity"].ravel()[flat],
-        ring=tables.ring[laser],
-        laser=laser,
+        intensity=np.take(reflectivity_raw, flat),
+        ring=np.take(tables.ring, bc),
+        laser=np.take(tables.laser, bc),
         azimuth=azimuth.astype(np.uint16),
         distance=distance,
-        time=packet_time[p] + firing,
+        time=np.take(packet_time, p) + firing,
         return_type=return_type,
-        packet=index[p],
-        channel=bc,
+        packet=np.take(index, p),
+        channel=bc.astype(np.int16),
     )
-    return points, problems
+    return points
+
+
+_SLOT_DTYPE = np.dtype([("distance", "<u2"), ("reflectivity", "u1")])
+
+
+def _channel_views(packets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 384) distance and reflectivity; one contiguous copy of the 96 data bytes of each block
+    viewed as 3-byte slots is several times faster than reshaping the nested structured field."""
+    n = len(packets)
+    raw = packets.view(np.uint8).reshape(n, PACKET_SIZE)
+    slots = np.ascontiguousarray(raw[:, :1200].reshape(n, 12, 100)[:, :, 4:]).view(_SLOT_DTYPE).reshape(n, 384)
+    return slots["distance"].copy(), slots["reflectivity"]
 
 
 _TURN = np.deg2rad(np.arange(AZIMUTH_UNITS + 1) * 0.01)
@@ -220,9 +263,10 @@ class _ModelTables:
     pair: np.ndarray
     single_delay: np.ndarray  # (384,) float32 delay after the block's first firing
     pair_delay: np.ndarray
-    laser: np.ndarray  # (384,) uint8
-    ring: np.ndarray  # per laser
-    cos_omega: np.ndarray  # per laser, float32
+    # the rest per slot (block * 32 + channel), (384,)
+    laser: np.ndarray
+    ring: np.ndarray
+    cos_omega: np.ndarray
     sin_omega: np.ndarray
     vert_offset: np.ndarray
     cos_rc: np.ndarray | None
@@ -241,15 +285,16 @@ def _tables(model: SensorModel) -> _ModelTables:
     s32, p32 = single.astype(np.float32), pair.astype(np.float32)
     omega = np.deg2rad(model.vert_angles_deg)
     rc = np.deg2rad(model.rot_corrections_deg)
+    laser = np.tile(model.laser_of_channel, 12)
     tables = _ModelTables(
-        model=model, single=single, pair=pair,
+        model=model, single=single.ravel(), pair=pair.ravel(),
         single_delay=(s32 - s32[:, :1]).ravel(), pair_delay=(p32 - p32[:, :1]).ravel(),
-        laser=np.tile(model.laser_of_channel, 12).astype(np.uint8), ring=model.rings,
-        cos_omega=np.cos(omega).astype(np.float32), sin_omega=np.sin(omega).astype(np.float32),
-        vert_offset=model.vert_offsets_m.astype(np.float32),
-        cos_rc=np.cos(rc).astype(np.float32) if np.any(rc) else None,
-        sin_rc=np.sin(rc).astype(np.float32) if np.any(rc) else None,
-        horiz_offset=model.horiz_offsets_m.astype(np.float32) if np.any(model.horiz_offsets_m) else None,
+        laser=laser.astype(np.uint8), ring=model.rings[laser],
+        cos_omega=np.cos(omega).astype(np.float32)[laser], sin_omega=np.sin(omega).astype(np.float32)[laser],
+        vert_offset=model.vert_offsets_m.astype(np.float32)[laser],
+        cos_rc=np.cos(rc).astype(np.float32)[laser] if np.any(rc) else None,
+        sin_rc=np.sin(rc).astype(np.float32)[laser] if np.any(rc) else None,
+        horiz_offset=model.horiz_offsets_m.astype(np.float32)[laser] if np.any(model.horiz_offsets_m) else None,
     )
     if len(_TABLE_CACHE) > 32:
         _TABLE_CACHE.clear()
@@ -257,24 +302,24 @@ def _tables(model: SensorModel) -> _ModelTables:
     return tables
 
 
-def _xyz(tables: _ModelTables, azimuth: np.ndarray, laser: np.ndarray, distance: np.ndarray) -> np.ndarray:
+def _xyz(tables: _ModelTables, azimuth: np.ndarray, slot: np.ndarray, distance: np.ndarray) -> np.ndarray:
     """Same geometry as `beam_geometry`, in float32 with the driver's 0.01° sine tables (the hot path)."""
-    cos_t, sin_t = _COS[azimuth], _SIN[azimuth]
+    cos_t, sin_t = np.take(_COS, azimuth), np.take(_SIN, azimuth)
     if tables.cos_rc is not None:
-        cos_rc, sin_rc = tables.cos_rc[laser], tables.sin_rc[laser]
+        cos_rc, sin_rc = np.take(tables.cos_rc, slot), np.take(tables.sin_rc, slot)
         cos_t, sin_t = cos_t * cos_rc + sin_t * sin_rc, sin_t * cos_rc - cos_t * sin_rc
-    xy = distance * tables.cos_omega[laser]
-    xyz = np.empty((len(distance), 3), dtype=np.float32)
-    np.multiply(xy, cos_t, out=xyz[:, 0])
-    np.multiply(xy, sin_t, out=xyz[:, 1])
-    np.negative(xyz[:, 1], out=xyz[:, 1])
-    np.multiply(distance, tables.sin_omega[laser], out=xyz[:, 2])
-    xyz[:, 2] += tables.vert_offset[laser]
+    xy = distance * np.take(tables.cos_omega, slot)
+    columns = np.empty((3, len(distance)), dtype=np.float32)  # (M, 3) in Fortran order: rows written whole
+    np.multiply(xy, cos_t, out=columns[0])
+    np.multiply(xy, sin_t, out=columns[1])
+    np.negative(columns[1], out=columns[1])
+    np.multiply(distance, np.take(tables.sin_omega, slot), out=columns[2])
+    columns[2] += np.take(tables.vert_offset, slot)
     if tables.horiz_offset is not None:
-        ho = tables.horiz_offset[laser]
-        xyz[:, 0] += ho * sin_t
-        xyz[:, 1] += ho * cos_t
-    return xyz
+        ho = np.take(tables.horiz_offset, slot)
+        columns[0] += ho * sin_t
+        columns[1] += ho * cos_t
+    return columns.T
 
 
 def beam_geometry(model: SensorModel, azimuth_cdeg: np.ndarray, laser: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -166,6 +166,22 @@ MODELS: dict[str, SensorModel] = {m.name: m for m in (VLP16, PUCK_HIRES, VLP32C,
 MODEL_BY_PRODUCT_ID: dict[int, SensorModel] = {m.product_id: m for m in MODELS.values()}
 
 
+def packet_interval_us(model: SensorModel) -> float:
+    """Time between two data packets in single-return mode: 12 blocks of firing sequences."""
+    return 12 * model.sequences_per_block * model.firing_cycle_us
+
+
+def models_fitting_interval(interval_us: float, dual: bool = False, tolerance: float = 0.02) -> list[SensorModel]:
+    """Models whose packet interval matches a measured one: tells a 16-laser stream from a 32-laser one
+    even when the product byte is wrong (early VLP-16 firmware says HDL-32E)."""
+    fits = []
+    for model in MODELS.values():
+        nominal = packet_interval_us(model) / (2 if dual else 1)  # dual: each firing fills two blocks
+        if abs(interval_us - nominal) <= tolerance * nominal:
+            fits.append(model)
+    return fits
+
+
 class UnknownModelError(ValueError):
     """A model name or product byte litmap has no table for."""
 

@@ -89,19 +89,25 @@ class ScanCutter:
 
 
 class ScanAssembler:
-    """Streaming packets → scans, for the recorder's live view and for replaying long recordings."""
+    """Streaming packets → scans, for the recorder's live view and for replaying long recordings.
+
+    Each batch is decoded in one call (cut into cache-sized chunks on threads), then split at the
+    packets where scans end.
+    """
 
     def __init__(
         self, model: SensorModel, cut_angle: float | None = None, *, time_source: str = "host",
         min_range: float = DEFAULT_MIN_RANGE, max_range: float = DEFAULT_MAX_RANGE,
-        max_duration: float = MAX_SCAN_DURATION,
+        max_duration: float = MAX_SCAN_DURATION, workers: int | None = None,
     ):
         self.model = model
-        self.decode_kw = dict(time_source=time_source, min_range=min_range, max_range=max_range)
+        self.time_source = time_source
+        self.decode_kw = dict(time_source=time_source, min_range=min_range, max_range=max_range, workers=workers)
         self.cutter = ScanCutter(cut_angle, max_duration)
         self.problems = PacketProblems()
-        self._raw: list[np.ndarray] = []
-        self._stamps: list[np.ndarray] = []
+        self._pending: list[DecodedPoints] = []
+        self._pending_packets = 0
+        self._last_stamp = 0.0
         self._seen = 0
         self._next_index = 0
 
@@ -111,8 +117,9 @@ class ScanAssembler:
         stamps_s = np.asarray(stamps_s, dtype=np.float64)
         if len(raw) == 0:
             return []
-        ok_az = view_packets(raw)["blocks"]["azimuth"].max(axis=1) <= AZIMUTH_UNITS
-        azimuth = np.where(ok_az, last_block_azimuth(view_packets(raw)), -1)
+        packets = view_packets(raw)
+        ok_az = packets["blocks"]["azimuth"].max(axis=1) <= AZIMUTH_UNITS
+        azimuth = np.where(ok_az, last_block_azimuth(packets), -1)
         cuts = []
         for i, (az, t) in enumerate(zip(azimuth.tolist(), stamps_s.tolist())):
             if az < 0:
@@ -122,37 +129,41 @@ class ScanAssembler:
                 cuts.append(i + 1)
             elif decision == "before":
                 cuts.append(i)
-        scans = []
-        start = 0
-        for cut in cuts:
-            self._raw.append(raw[start:cut])
-            self._stamps.append(stamps_s[start:cut])
-            scan = self._flush()
+        points, problems = decode_packets(raw, self.model, stamps_s, **self.decode_kw)
+        self.problems.extend(problems, offset=self._seen)
+        self._seen += len(raw)
+        packet_times = stamps_s
+        if self.time_source == "sensor":
+            packet_times = sensor_time_s(packets["timestamp"], stamps_s)
+        bounds = np.searchsorted(points.packet, cuts)
+        scans, start, first = [], 0, 0
+        for cut, bound in zip(cuts, bounds.tolist()):
+            self._pending.append(points.select(slice(start, bound)))
+            self._pending_packets += cut - first
+            if cut > 0:
+                self._last_stamp = float(packet_times[cut - 1])
+            scan = self._emit()
             if scan is not None:
                 scans.append(scan)
-            start = cut
-        self._raw.append(raw[start:])
-        self._stamps.append(stamps_s[start:])
+            start, first = bound, cut
+        self._pending.append(points.select(slice(start, None)))
+        self._pending_packets += len(raw) - first
+        self._last_stamp = float(packet_times[-1])
         return scans
 
     def finish(self) -> list[Scan]:
         """The last, usually partial, scan."""
-        scan = self._flush()
+        scan = self._emit()
         return [scan] if scan is not None else []
 
-    def _flush(self) -> Scan | None:
-        raw = np.concatenate(self._raw) if self._raw else np.zeros((0, 1206), np.uint8)
-        stamps = np.concatenate(self._stamps) if self._stamps else np.zeros(0)
-        self._raw, self._stamps = [], []
-        if len(raw) == 0:
+    def _emit(self) -> Scan | None:
+        if self._pending_packets == 0:
+            self._pending = []
             return None
-        points, problems = decode_packets(raw, self.model, stamps, **self.decode_kw)
-        self.problems.extend(problems, offset=self._seen)
-        self._seen += len(raw)
-        stamp = float(stamps[-1])
-        if self.decode_kw["time_source"] == "sensor":
-            stamp = float(sensor_time_s(view_packets(raw[-1:])["timestamp"], stamps[-1:])[0])
-        scan = Scan.from_points(self._next_index, stamp, points, len(raw))
+        parts = [p for p in self._pending if len(p)]
+        points = parts[0] if len(parts) == 1 else DecodedPoints.concatenate(parts)  # [] → empty
+        scan = Scan.from_points(self._next_index, self._last_stamp, points, self._pending_packets)
+        self._pending, self._pending_packets = [], 0
         self._next_index += 1
         return scan
 
@@ -162,7 +173,7 @@ def assemble_scans(
 ) -> Iterator[Scan]:
     """Every scan of a packet sequence, the last partial one included."""
     assembler = ScanAssembler(model, cut_angle, **kw)
-    step = 4096
+    step = 8192
     for start in range(0, len(raw), step):
         yield from assembler.add(raw[start:start + step], stamps_s[start:start + step])
     yield from assembler.finish()

@@ -1,0 +1,169 @@
+"""The `litmap` command. Subcommands import what they need when they run, so `litmap record` and every
+`--help` start fast and never load the processing stack."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import click
+
+USER_ERRORS = (
+    "recorder.recording.RecordingError",
+    "recorder.imports.ImportFormatError",
+    "recorder.velodyne.calibration.CalibrationError",
+    "recorder.velodyne.models.UnknownModelError",
+    "replay.source.SourceError",
+)
+
+
+def _is_user_error(err: BaseException) -> bool:
+    if isinstance(err, (OSError, ValueError)):
+        return True
+    for qualified in USER_ERRORS:
+        module, name = qualified.rsplit(".", 1)
+        cls = getattr(sys.modules.get(module), name, None)
+        if cls is not None and isinstance(err, cls):
+            return True
+    return False
+
+
+class LitmapGroup(click.Group):
+    """Turns errors into one line on stderr: what is wrong and where, never a traceback."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except (click.ClickException, click.exceptions.Exit, click.Abort, KeyboardInterrupt):
+            raise
+        except Exception as err:  # noqa: BLE001 - the user gets one line, developers the traceback
+            if os.environ.get("LITMAP_DEBUG"):
+                raise
+            kind = "error" if _is_user_error(err) else f"internal error ({type(err).__name__})"
+            click.echo(f"litmap: {kind}: {err}", err=True)
+            if kind != "error":
+                click.echo("litmap: set LITMAP_DEBUG=1 to see the traceback", err=True)
+            ctx.exit(2)
+
+
+def _progress(total: int | None, desc: str, unit: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True,
+                disable=not sys.stderr.isatty() and not os.environ.get("LITMAP_PROGRESS"))
+
+
+@click.group(cls=LitmapGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="litmap")
+def main() -> None:
+    """litmap: record Velodyne LiDAR and cameras in the field, colour the points, build coloured maps."""
+
+
+MODEL_HELP = "LiDAR model (VLP-16, Puck Hi-Res, VLP-32C, HDL-32E); overrides the packets' product byte."
+
+
+@main.command("import")
+@click.argument("source", type=click.Path(exists=True, path_type=Path))
+@click.option("-o", "--out", "out", required=True, type=click.Path(path_type=Path), help="MCAP file to write.")
+@click.option("--model", default=None, help=MODEL_HELP)
+@click.option("--data-port", default=2368, show_default=True, help="UDP port of Velodyne data packets (pcap).")
+@click.option("--position-port", default=8308, show_default=True, help="UDP port of position packets (pcap).")
+def import_cmd(source: Path, out: Path, model: str | None, data_port: int, position_port: int) -> None:
+    """Convert a pcap/pcapng capture or a ROS 1/ROS 2 bag into a litmap MCAP recording."""
+    from recorder.imports import detect_format, import_recording
+    from recorder.velodyne import get_model
+
+    if model:
+        model = get_model(model).name
+    fmt = detect_format(source)
+    kw = {"model": model}
+    if fmt in ("pcap", "pcapng"):
+        kw.update(data_port=data_port, position_port=position_port)
+    with _progress(None, f"import {source.name}", "B") as bar:
+        def progress(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        report = import_recording(source, out, progress=progress, **kw)
+    for problem in report.problems:
+        click.echo(f"litmap: warning: {problem}", err=True)
+    parts = [f"{report.data_packets} data packets in {report.scans} scans",
+             f"{report.position_packets} position packets", f"{report.images} images"]
+    click.echo(f"{out}: {', '.join(parts)}" + (" (input was truncated)" if report.truncated else ""))
+
+
+@main.command()
+@click.argument("recording", type=click.Path(exists=True, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON.")
+@click.option("--model", default=None, help=MODEL_HELP)
+def info(recording: Path, as_json: bool, model: str | None) -> None:
+    """Topics, counts, time span, rates, gaps, packet loss, rotation rate, return mode and model of a
+    recording (MCAP) or capture (pcap/pcapng)."""
+    from replay.info import format_info, recording_info
+
+    result = recording_info(recording, model)
+    click.echo(json.dumps(result, indent=2, default=str) if as_json else format_info(result))
+
+
+@main.command()
+@click.argument("recording", type=click.Path(exists=True, path_type=Path))
+@click.option("-o", "--out", "out", required=True, type=click.Path(path_type=Path), help="Folder to write frames to.")
+@click.option("--format", "fmt", type=click.Choice(["npz", "ply", "csv"]), default="npz", show_default=True)
+@click.option("--model", default=None, help=MODEL_HELP)
+@click.option("--calibration", type=click.Path(exists=True, path_type=Path), default=None,
+              help="VeloView .xml or ROS .yaml per-laser calibration replacing the built-in table.")
+@click.option("--cut-angle", type=float, default=None,
+              help="Azimuth (degrees) where rotations are cut; default: where the first packet started.")
+@click.option("--time-source", type=click.Choice(["host", "sensor"]), default="host", show_default=True,
+              help="Point times from receive stamps or from the sensor's own clock.")
+def export(recording: Path, out: Path, fmt: str, model: str | None, calibration: Path | None,
+           cut_angle: float | None, time_source: str) -> None:
+    """Write one file per rotation (x forward, y left, z up, metres), like VeloView's frame export."""
+    from replay.export import export_scans
+
+    with _progress(None, "export", "scan") as bar:
+        report = export_scans(recording, out, fmt=fmt, model=model, calibration=calibration,
+                              cut_angle=cut_angle, time_source=time_source, progress=bar.update)
+    for problem in report.problems:
+        click.echo(f"litmap: warning: {problem}", err=True)
+    click.echo(f"{out}: {len(report.files)} {fmt} frames, {report.points} points "
+               f"(model {report.model}, from {report.model_source})")
+
+
+@main.command()
+@click.argument("which", type=click.Choice(["decode", "all"]), default="all")
+@click.option("--shared-data", type=click.Path(path_type=Path), default=None,
+              help="Folder with the real recordings (default: ../shared/data next to the checkout).")
+@click.option("--repeats", default=5, show_default=True, help="Runs per measurement; the best is kept.")
+def bench(which: str, shared_data: Path | None, repeats: int) -> None:
+    """Throughput benchmarks against DESIGN.md's targets, each with its anchor run in the same process."""
+    from replay.bench import BENCHES, format_rows
+
+    data = shared_data or Path(__file__).resolve().parents[2] / "shared" / "data"
+    if not data.exists():
+        click.echo(f"litmap: note: {data} not found; benchmarking synthetic data only", err=True)
+        data = None
+    failed = False
+    for name, fn in BENCHES.items():
+        if which in (name, "all"):
+            rows = fn(data, repeats=repeats)
+            click.echo(format_rows(f"== {name} ==", rows))
+            failed |= any(r.ok is False for r in rows)
+    sys.exit(1 if failed else 0)
+
+
+def _register_optional() -> None:
+    """Commands that live with their packages (the simulator) join when those are importable."""
+    try:
+        from recorder.sim.command import sim
+    except ImportError:
+        return
+    main.add_command(sim)
+
+
+_register_optional()
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,215 @@
+"""`litmap info`: what a recording or capture holds, and how healthy its streams are."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from recorder.recording import RecordingReader
+from recorder.velodyne import RETURN_MODE_NAMES, decode_position_packets, get_model
+from recorder.velodyne.models import MODEL_BY_PRODUCT_ID, models_fitting_interval
+
+from .source import LidarSource, SourceError, open_lidar
+
+HOUR_US = 3_600_000_000
+
+
+def _count_lost(steps: np.ndarray, nominal: float) -> tuple[int, int]:
+    """(missing packets, number of gaps) for steps that are whole multiples of a nominal step."""
+    if nominal <= 0 or len(steps) == 0:
+        return 0, 0
+    k = np.rint(steps / nominal)
+    gaps = (steps > 1.5 * nominal) & (k > 1)
+    return int((k[gaps] - 1).sum()), int(gaps.sum())
+
+
+def velodyne_stats(
+    first_azimuth: np.ndarray, sensor_us: np.ndarray, stamps: np.ndarray, modes: np.ndarray, products: np.ndarray,
+) -> dict[str, Any]:
+    """Rates, rotation, return mode and packet-loss estimates from per-packet fields."""
+    n = len(stamps)
+    out: dict[str, Any] = {"packets": n}
+    if n == 0:
+        return out
+    span = float(stamps[-1] - stamps[0])
+    out["time_span_s"] = span
+    out["packet_rate_hz"] = (n - 1) / span if span > 0 else None
+    mode_values, mode_counts = np.unique(modes, return_counts=True)
+    mode = int(mode_values[np.argmax(mode_counts)])
+    out["return_mode"] = RETURN_MODE_NAMES.get(mode, f"0x{mode:02X} (unset: strongest assumed)")
+    prod_values, prod_counts = np.unique(products, return_counts=True)
+    prod = int(prod_values[np.argmax(prod_counts)])
+    out["product_byte"] = f"0x{prod:02X}"
+    out["product_byte_model"] = MODEL_BY_PRODUCT_ID[prod].name if prod in MODEL_BY_PRODUCT_ID else "unknown"
+    if n < 2:
+        return out
+    us = sensor_us.astype(np.int64)
+    dt_us = np.diff(us)
+    dt_us[dt_us < -HOUR_US // 2] += HOUR_US  # the sensor clock restarts at the top of each hour
+    daz = (np.diff(first_azimuth.astype(np.int64)) + 36000) % 36000
+    nominal_dt = float(np.median(dt_us))
+    nominal_daz = float(np.median(daz))
+    lost_t, gaps_t = _count_lost(dt_us.astype(np.float64), nominal_dt)
+    lost_a, gaps_a = _count_lost(daz.astype(np.float64), nominal_daz)
+    lost = max(lost_t, lost_a)
+    out["packet_interval_us"] = nominal_dt
+    out["lost_packets_by_timestamp"] = lost_t
+    out["lost_packets_by_azimuth"] = lost_a
+    out["estimated_lost_packets"] = lost
+    out["estimated_loss_percent"] = 100.0 * lost / (n + lost)
+    out["sensor_time_gaps"] = gaps_t
+    sensor_span = float(dt_us.sum()) * 1e-6
+    if sensor_span > 0 and nominal_dt > 0:
+        turns = float(daz[daz <= 1.5 * nominal_daz].sum() + nominal_daz * lost_a) / 36000.0
+        out["rotation_hz"] = turns / sensor_span
+        out["rpm"] = 60.0 * turns / sensor_span
+    host_dt = np.diff(stamps)
+    big = np.flatnonzero(host_dt > max(10 * nominal_dt * 1e-6, 0.05))
+    out["receive_gaps"] = [
+        {"after_s": float(stamps[i] - stamps[0]), "length_s": float(host_dt[i])}
+        for i in big[np.argsort(host_dt[big])[::-1][:5]]
+    ]
+    return out
+
+
+def _lidar_info(source: LidarSource) -> dict[str, Any]:
+    az, us, st, modes, prods = [], [], [], [], []
+    for raw, stamps in source.batches():
+        az.append(raw[:, 2].astype(np.uint16) | (raw[:, 3].astype(np.uint16) << 8))
+        us.append(raw[:, 1200:1204].copy().view("<u4")[:, 0])
+        modes.append(raw[:, 1204])
+        prods.append(raw[:, 1205])
+        st.append(stamps)
+    if not st:
+        return {"packets": 0}
+    return velodyne_stats(*(np.concatenate(x) for x in (az, us, st, modes, prods)))
+
+
+def _position_info(source: LidarSource) -> dict[str, Any]:
+    raw, stamps = [], []
+    for data, stamp in source.position_packets():
+        raw.append(np.frombuffer(data, dtype=np.uint8))
+        stamps.append(stamp)
+    if not raw:
+        return {"packets": 0}
+    fixes = decode_position_packets(np.stack(raw))
+    span = stamps[-1] - stamps[0]
+    pps = {}
+    for fix in fixes:
+        pps[fix.pps] = pps.get(fix.pps, 0) + 1
+    valid = [f for f in fixes if f.valid]
+    info: dict[str, Any] = {
+        "packets": len(fixes), "rate_hz": (len(fixes) - 1) / span if span > 0 else None,
+        "pps": pps, "valid_fixes": len(valid),
+    }
+    if valid:
+        info["last_fix"] = {"latitude": valid[-1].latitude, "longitude": valid[-1].longitude, "utc": valid[-1].utc}
+    return info
+
+
+def stream_stats(stamps: np.ndarray) -> dict[str, Any]:
+    """Count, rate and dropped frames of a camera-like stream from its stamps (s)."""
+    stamps = np.sort(np.asarray(stamps, dtype=np.float64))
+    out: dict[str, Any] = {"messages": len(stamps)}
+    if len(stamps) < 2:
+        return out
+    dt = np.diff(stamps)
+    nominal = float(np.median(dt))
+    span = float(stamps[-1] - stamps[0])
+    lost, gaps = _count_lost(dt, nominal)
+    out.update(time_span_s=span, rate_hz=(len(stamps) - 1) / span if span > 0 else None,
+               interval_ms=nominal * 1e3, gaps=gaps, estimated_dropped=lost,
+               largest_gap_s=float(dt.max()))
+    return out
+
+
+def recording_info(path: str | Path, model: str | None = None) -> dict[str, Any]:
+    """Everything `litmap info` reports, as plain data (the --json output)."""
+    source = open_lidar(path) if Path(path).is_file() else None
+    if source is None:
+        raise SourceError(f"{path}: not a file")
+    info: dict[str, Any] = {"file": str(path), "format": source.kind}
+    if source.kind == "mcap":
+        with RecordingReader(source.path) as reader:
+            summary = reader.summary()
+            info["truncated"] = summary.truncated
+            if summary.problem:
+                info["problem"] = summary.problem
+            info["metadata"] = {k: {kk: vv for kk, vv in v.items() if kk != "rig"} for k, v in summary.metadata.items()}
+            if summary.start_ns is not None:
+                info["start_s"] = summary.start_ns * 1e-9
+                info["duration_s"] = (summary.end_ns - summary.start_ns) * 1e-9
+            info["topics"] = {
+                t.topic: {"type": t.schema_name, "messages": t.message_count,
+                          "rate_hz": _rate(t.message_count, t.first_log_time_ns, t.last_log_time_ns)}
+                for t in summary.topics.values()
+            }
+            cameras = {}
+            for camera in reader.cameras():
+                stamps = [img.stamp_ns * 1e-9 for img in reader.images(camera)]
+                cameras[camera] = stream_stats(np.array(stamps))
+            info["cameras"] = cameras
+    lidar = _lidar_info(source)
+    meta_model = model or source.metadata.get("litmap", {}).get("lidar_model")
+    lidar["model"] = get_model(meta_model).name if meta_model else lidar.get("product_byte_model")
+    if lidar.get("packet_interval_us"):
+        fitting = [m.name for m in models_fitting_interval(lidar["packet_interval_us"], lidar["return_mode"] == "dual")]
+        if fitting and lidar["model"] not in fitting:
+            lidar["note"] = (f"packet interval {lidar['packet_interval_us']:.0f} µs fits {' or '.join(fitting)}, "
+                             f"not {lidar['model']}: pass --model")
+    info["lidar"] = lidar
+    info["position"] = _position_info(source)
+    if source.problems:
+        info["problems"] = source.problems
+    return info
+
+
+def _rate(count: int, first_ns: int, last_ns: int) -> float | None:
+    return (count - 1) / ((last_ns - first_ns) * 1e-9) if count > 1 and last_ns > first_ns else None
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.3f}" if abs(value) < 1e5 else f"{value:.1f}"
+    return str(value)
+
+
+def format_info(info: dict[str, Any]) -> str:
+    """The human-readable report."""
+    lines = [f"{info['file']}  ({info['format']}{', TRUNCATED' if info.get('truncated') else ''})"]
+    if "duration_s" in info:
+        lines.append(f"  duration   {info['duration_s']:.3f} s")
+    if info.get("problem"):
+        lines.append(f"  problem    {info['problem']}")
+    if info.get("topics"):
+        lines.append("  topics")
+        width = max(len(t) for t in info["topics"])
+        for topic, t in sorted(info["topics"].items()):
+            rate = f"{t['rate_hz']:.2f} Hz" if t["rate_hz"] else "-"
+            lines.append(f"    {topic:<{width}}  {t['messages']:>8} msgs  {rate:>11}  {t['type']}")
+    lidar = info["lidar"]
+    lines.append("  lidar")
+    keys = ["model", "product_byte", "return_mode", "packets", "packet_rate_hz", "rotation_hz", "rpm",
+            "estimated_lost_packets", "estimated_loss_percent", "lost_packets_by_timestamp",
+            "lost_packets_by_azimuth", "note"]
+    for key in keys:
+        if key in lidar and lidar[key] is not None:
+            lines.append(f"    {key.replace('_', ' '):<26} {_fmt(lidar[key])}")
+    for gap in lidar.get("receive_gaps", []):
+        lines.append(f"    gap of {gap['length_s']:.3f} s at +{gap['after_s']:.3f} s")
+    for camera, c in info.get("cameras", {}).items():
+        rate = f"{c['rate_hz']:.2f} fps" if c.get("rate_hz") else "-"
+        lines.append(f"  camera {camera}: {c['messages']} frames, {rate}, "
+                     f"{c.get('estimated_dropped', 0)} dropped in {c.get('gaps', 0)} gap(s)")
+    pos = info["position"]
+    if pos.get("packets"):
+        lines.append(f"  position   {pos['packets']} packets, {_fmt(pos.get('rate_hz'))} Hz, PPS {pos['pps']}, "
+                     f"{pos['valid_fixes']} valid GPS fixes")
+    for problem in info.get("problems", []):
+        lines.append(f"  warning    {problem}")
+    return "\n".join(lines)
+
+
+__all__ = ["recording_info", "format_info", "velodyne_stats", "stream_stats"]

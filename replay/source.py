@@ -1,0 +1,140 @@
+"""Velodyne packets from whatever the user points at: a litmap MCAP recording or a pcap/pcapng capture."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from recorder.imports import ImportFormatError, ImportReport, detect_format
+from recorder.recording import VELODYNE_TOPIC, RecordingReader
+from recorder.velodyne import PACKET_SIZE, POSITION_PACKET_SIZE, RETURN_DUAL, SensorModel, get_model, model_from_product_id
+from recorder.velodyne.models import models_fitting_interval
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+BATCH_PACKETS = 8192
+
+
+class SourceError(Exception):
+    """An input that holds no Velodyne data litmap can read; one line naming the file."""
+
+
+@dataclass
+class LidarSource:
+    """Packets of one input, read in batches so hours of data never sit in memory at once."""
+
+    path: Path
+    kind: str  # "mcap" or "capture"
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+    data_port: int = 2368
+    position_port: int = 8308
+
+    def batches(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """(packets (N, 1206) uint8, receive stamps (N,) float64 s), in time order."""
+        if self.kind == "mcap":
+            yield from self._mcap_batches()
+        else:
+            yield from self._capture_batches()
+
+    def position_packets(self) -> Iterator[tuple[bytes, float]]:
+        if self.kind == "mcap":
+            with RecordingReader(self.path) as reader:
+                for data, stamp_ns in reader.position_packets():
+                    yield data, stamp_ns * 1e-9
+        else:
+            from recorder.imports.pcap import iter_udp
+
+            for pkt in iter_udp(self.path, ImportReport(str(self.path), "")):
+                if pkt.dst_port == self.position_port and len(pkt.payload) == POSITION_PACKET_SIZE:
+                    yield bytes(pkt.payload), pkt.stamp_ns * 1e-9
+
+    def _mcap_batches(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        with RecordingReader(self.path) as reader:
+            raw, stamps, count = [], [], 0
+            for packets, stamps_ns, _log in reader.velodyne_scans():
+                raw.append(packets)
+                stamps.append(stamps_ns)
+                count += len(packets)
+                if count >= BATCH_PACKETS:
+                    yield np.concatenate(raw), np.concatenate(stamps) * 1e-9
+                    raw, stamps, count = [], [], 0
+            if raw:
+                yield np.concatenate(raw), np.concatenate(stamps) * 1e-9
+            if reader.problem:
+                self.problems.append(reader.problem)
+
+    def _capture_batches(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        from recorder.imports.pcap import iter_udp
+
+        report = ImportReport(str(self.path), "")
+        payloads: list[bytes] = []
+        stamps: list[int] = []
+        for pkt in iter_udp(self.path, report):
+            if pkt.dst_port != self.data_port:
+                continue
+            if len(pkt.payload) != PACKET_SIZE:
+                report.ignore("wrong_size")
+                continue
+            payloads.append(bytes(pkt.payload))
+            stamps.append(pkt.stamp_ns)
+            if len(payloads) >= BATCH_PACKETS:
+                yield _stack(payloads), np.array(stamps, dtype=np.float64) * 1e-9
+                payloads, stamps = [], []
+        if payloads:
+            yield _stack(payloads), np.array(stamps, dtype=np.float64) * 1e-9
+        self.problems.extend(report.problems)
+        if report.ignored.get("wrong_size"):
+            self.problems.append(
+                f"{self.path}: skipped {report.ignored['wrong_size']} packet(s) on port {self.data_port} "
+                f"that are not {PACKET_SIZE} bytes")
+
+    def resolve_model(self, name: str | None) -> tuple[SensorModel, str]:
+        """The model to decode with and where that choice came from (flag, recording, product byte)."""
+        if name:
+            return get_model(name), "--model"
+        meta_model = self.metadata.get("litmap", {}).get("lidar_model")
+        if meta_model:
+            return get_model(meta_model), "recording metadata"
+        raw, _ = next(iter(self.batches()), (None, None))
+        if raw is None or len(raw) == 0:
+            raise SourceError(f"{self.path}: no Velodyne data packets found")
+        product = int(raw[0, 1205])
+        model = model_from_product_id(product)
+        if len(raw) > 2:
+            us = raw[:, 1200:1204].copy().view("<u4")[:, 0].astype(np.int64)
+            fitting = models_fitting_interval(float(np.median(np.diff(us))), bool(raw[0, 1204] == RETURN_DUAL))
+            if fitting and model not in fitting:
+                raise SourceError(
+                    f"{self.path}: product byte 0x{product:02X} says {model.name}, but the packet rate fits "
+                    f"{' or '.join(m.name for m in fitting)}; pass --model")
+        return model, f"product byte 0x{product:02X}"
+
+
+def _stack(payloads: list[bytes]) -> np.ndarray:
+    return np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(-1, PACKET_SIZE)
+
+
+def open_lidar(path: str | Path, *, data_port: int = 2368, position_port: int = 8308) -> LidarSource:
+    """Open a recording or capture for reading Velodyne packets."""
+    path = Path(path)
+    if not path.exists():
+        raise SourceError(f"{path}: no such file")
+    if path.is_file():
+        with open(path, "rb") as f:
+            head = f.read(8)
+        if head == MCAP_MAGIC:
+            with RecordingReader(path) as reader:
+                meta = reader.metadata()
+                if VELODYNE_TOPIC not in {t for t in reader.summary().topics}:
+                    raise SourceError(f"{path}: recording has no {VELODYNE_TOPIC} topic")
+            return LidarSource(path, "mcap", meta, data_port=data_port, position_port=position_port)
+    try:
+        fmt = detect_format(path)
+    except ImportFormatError as err:
+        raise SourceError(str(err)) from None
+    if fmt not in ("pcap", "pcapng"):
+        raise SourceError(f"{path}: a {fmt} — run `litmap import` on it first")
+    return LidarSource(path, "capture", data_port=data_port, position_port=position_port)
