@@ -126,23 +126,27 @@ def _place(points: np.ndarray, centre, yaw_deg: float) -> np.ndarray:
     return points @ rot.T + np.asarray(centre, np.float64)
 
 
-def _structure(b: _MeshBuilder) -> None:
+def _structure(b: _MeshBuilder, rng: np.random.Generator) -> None:
+    """Floor, ceiling and walls; every surface gets its own texture offset so no two look alike."""
     w, e, h = HALF_WIDTH, ARM_END, HEIGHT
+
+    def off() -> tuple[float, float]:
+        return tuple(rng.uniform(0, 150, 2))
     # floor and ceiling: the east-west corridor and the two halves of the north-south one
     for z, mat, sign in ((0.0, "floor", 1), (h, "ceiling", -1)):
         for x0, y0, dx, dy in ((-e, -w, 2 * e, 2 * w), (-w, w, 2 * w, e - w), (-w, -e, 2 * w, e - w)):
             if sign > 0:
-                b.quad((x0, y0, z), (dx, 0, 0), (0, dy, 0), mat)
+                b.quad((x0, y0, z), (dx, 0, 0), (0, dy, 0), mat, offset=off())
             else:
-                b.quad((x0, y0, z), (0, dy, 0), (dx, 0, 0), mat)
+                b.quad((x0, y0, z), (0, dy, 0), (dx, 0, 0), mat, offset=off())
     # side walls, two per quadrant, ending at the corners of the crossing
     for sx in (-1, 1):
         for sy in (-1, 1):
-            b.quad((sx * w, sy * w, 0), (sx * (e - w), 0, 0), (0, 0, h), "wall")
-            b.quad((sx * w, sy * w, 0), (0, sy * (e - w), 0), (0, 0, h), "wall")
+            b.quad((sx * w, sy * w, 0), (sx * (e - w), 0, 0), (0, 0, h), "wall", offset=(off()[0], 0.0))
+            b.quad((sx * w, sy * w, 0), (0, sy * (e - w), 0), (0, 0, h), "wall", offset=(off()[0], 0.0))
     for s in (-1, 1):
-        b.quad((s * e, -w, 0), (0, 2 * w, 0), (0, 0, h), "end_wall")
-        b.quad((-w, s * e, 0), (2 * w, 0, 0), (0, 0, h), "end_wall")
+        b.quad((s * e, -w, 0), (0, 2 * w, 0), (0, 0, h), "end_wall", offset=(off()[0], 0.0))
+        b.quad((-w, s * e, 0), (2 * w, 0, 0), (0, 0, h), "end_wall", offset=(off()[0], 0.0))
 
 
 def _objects(b: _MeshBuilder, rng: np.random.Generator) -> list[SceneObject]:
@@ -294,7 +298,7 @@ def build_scene(seed: int = 0) -> Scene:
     """The corridor intersection for `seed` (same seed, same scene, same textures)."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5CE7E]))
     b = _MeshBuilder()
-    _structure(b)
+    _structure(b, rng)
     objects = _objects(b, rng)
     verts, tris, mat, obj, off = b.build()
     return Scene(seed, verts, tris, mat, obj, off, objects, textures.NoiseTables(seed))

@@ -98,7 +98,9 @@ def wall(noise: NoiseTables, u: np.ndarray, v: np.ndarray, base: np.ndarray) -> 
     joints = np.maximum(_lines(v, 0.2, 0.006), _lines(shifted, 0.4, 0.006))
     mott = noise.fbm(u, v, (0.9, 0.27, 0.08, 0.025), 0)
     block = noise.cell_random(np.floor(shifted / np.float32(0.4)), row, 5) - np.float32(0.5)
-    shade = 1 + 0.45 * mott + 0.12 * block - 0.45 * joints
+    grain = noise.fbm(u, v, (0.011, 0.005), 6)
+    pores = (noise.value(u, v, 0.004, 7) > 0.82).astype(np.float32)
+    shade = 1 + 0.45 * mott + 0.7 * grain - 0.45 * pores + 0.12 * block - 0.5 * joints
     grime = np.clip(1 - v / np.float32(0.5), 0, 1) * (0.3 + 0.3 * noise.value(u, v, 0.15, 6))
     rgb = base[None, :] * (shade * (1 - grime))[:, None]
     return _signs(noise, u, v, rgb, (1.7, 1.1), 0.35, 2)
@@ -107,10 +109,10 @@ def wall(noise: NoiseTables, u: np.ndarray, v: np.ndarray, base: np.ndarray) -> 
 def floor(noise: NoiseTables, u: np.ndarray, v: np.ndarray, base: np.ndarray) -> np.ndarray:
     """Concrete floor: coarse stains, fine speckle, saw-cut joints every 1.2 m."""
     stain = noise.fbm(u, v, (1.3, 0.4), 3)
-    speck = noise.fbm(u, v, (0.05, 0.016), 1)
+    speck = noise.fbm(u, v, (0.05, 0.016, 0.006), 1)
     joints = np.maximum(_lines(u, 1.2, 0.008), _lines(v, 1.2, 0.008))
     spots = (noise.value(u, v, 0.11, 7) > 0.86).astype(np.float32)
-    shade = 1 + 0.6 * stain + 0.5 * speck - 0.5 * joints - 0.35 * spots
+    shade = 1 + 0.6 * stain + 0.9 * speck - 0.5 * joints - 0.35 * spots
     return base[None, :] * np.clip(shade, 0.05, 2)[:, None]
 
 
@@ -118,7 +120,7 @@ def ceiling(noise: NoiseTables, u: np.ndarray, v: np.ndarray, base: np.ndarray) 
     """Suspended ceiling: 0.6 m panels with grid bars, some stained panels, fine fissures."""
     bars = np.maximum(_lines(u, 0.6, 0.015), _lines(v, 0.6, 0.015))
     panel = noise.cell_random(np.floor(u / np.float32(0.6)), np.floor(v / np.float32(0.6)), 4)
-    fissure = noise.fbm(u, v, (0.06, 0.02), 2)
+    fissure = noise.fbm(u, v, (0.06, 0.02, 0.007), 2)
     shade = 1 + 0.35 * fissure - 0.25 * (panel > 0.8) - 0.55 * bars
     rgb = base[None, :] * shade[:, None]
     return np.where(bars[:, None] > 0, np.array([0.35, 0.36, 0.38], np.float32), rgb)
@@ -126,7 +128,7 @@ def ceiling(noise: NoiseTables, u: np.ndarray, v: np.ndarray, base: np.ndarray) 
 
 def painted(noise: NoiseTables, u: np.ndarray, v: np.ndarray, base: np.ndarray) -> np.ndarray:
     """Painted or plastic object: mottled colour, horizontal ribs, scuffs and a printed label."""
-    mott = noise.fbm(u, v, (0.3, 0.09, 0.03), 4)
+    mott = noise.fbm(u, v, (0.3, 0.09, 0.03, 0.008), 4)
     ribs = _lines(v, 0.15, 0.01)
     shade = 1 + 0.5 * mott - 0.3 * ribs
     rgb = base[None, :] * shade[:, None]
@@ -135,7 +137,7 @@ def painted(noise: NoiseTables, u: np.ndarray, v: np.ndarray, base: np.ndarray) 
 
 def cardboard(noise: NoiseTables, u: np.ndarray, v: np.ndarray, base: np.ndarray) -> np.ndarray:
     """Cardboard: fibre noise, tape strip, printed labels."""
-    fibre = noise.fbm(u * 3, v, (0.2, 0.06, 0.02), 5)
+    fibre = noise.fbm(u * 3, v, (0.2, 0.06, 0.02, 0.007), 5)
     tape = (np.abs(np.mod(u, np.float32(0.5)) - 0.25) < 0.03).astype(np.float32)
     rgb = base[None, :] * (1 + 0.5 * fibre)[:, None]
     rgb = np.where(tape[:, None] > 0, np.array([0.72, 0.62, 0.42], np.float32), rgb)

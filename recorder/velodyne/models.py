@@ -8,6 +8,7 @@ per-laser tables.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -187,7 +188,7 @@ class UnknownModelError(ValueError):
 
 
 def _key(name: str) -> str:
-    return name.strip().lower().replace("_", "-")
+    return re.sub(r"[^a-z0-9]", "", name.lower())
 
 
 def get_model(name: str | SensorModel) -> SensorModel:
@@ -196,7 +197,7 @@ def get_model(name: str | SensorModel) -> SensorModel:
         return name
     wanted = _key(name)
     for model in MODELS.values():
-        if wanted == _key(model.name) or wanted in model.aliases:
+        if wanted == _key(model.name) or wanted in {_key(a) for a in model.aliases}:
             return model
     known = ", ".join(MODELS)
     raise UnknownModelError(f"unknown LiDAR model {name!r}; known models: {known}")

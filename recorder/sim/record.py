@@ -1,0 +1,252 @@
+"""`simulate`: a whole simulated recording (MCAP) plus its ground truth and a nominal rig file.
+
+Work is done in 0.1 s windows: the LiDAR packets of the window, then every camera frame captured in it
+(cameras in parallel threads; each frame's noise has its own seed, so threading never changes the bytes),
+and messages leave a small heap in log-time order. A camera whose rig pose has not changed reuses its render
+and sensor model, so a stationary recording costs one render per camera plus fresh noise per frame.
+"""
+
+from __future__ import annotations
+
+import heapq
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from recorder.recording import RECORDER_VERSION, RecordingWriter
+from recorder.velodyne import get_model
+
+from .camera import CameraSim, brightness
+from .lidar import LidarPackets, LidarSim
+from .rig import Rig, default_rig, dump_yaml, nominal_rig, rig_to_dict, sim_camera_dict, write_rig
+from .scene import Scene, build_scene
+from .trajectory import Trajectory, make_trajectory
+
+EPOCH_US = 1_714_558_354_250_000  # 2024-05-01 10:12:34.25 UTC: the simulated clock at t = 0
+WINDOW_S = 0.1
+STAMP_JITTER_S = 0.0004
+READOUT_S = 0.012
+CAMERA_INFO_PERIOD_S = 1.0
+
+
+@dataclass
+class SimResult:
+    mcap: Path
+    truth_yaml: Path
+    truth_npz: Path
+    rig_yaml: Path
+    rotations: int
+    packets: int
+    frames: dict[str, int]
+    mean_brightness: dict[str, float]
+    seconds: float
+
+
+@dataclass
+class _CameraState:
+    sim: CameraSim
+    index: int
+    pose_key: bytes | None = None
+    model: tuple[np.ndarray, np.ndarray] | None = None
+    exposure: Any = None
+    frames: list[tuple[float, float, float, float, int, float]] = field(default_factory=list)
+
+
+def sidecar_paths(out_mcap: str | Path) -> tuple[Path, Path, Path]:
+    """(truth yaml, truth npz, nominal rig yaml) next to a recording."""
+    p = Path(out_mcap)
+    stem = p.with_suffix("")
+    return Path(f"{stem}.truth.yaml"), Path(f"{stem}.truth.npz"), Path(f"{stem}.rig.yaml")
+
+
+def frame_times(fps: float, phase_s: float, duration: float) -> np.ndarray:
+    n = int(np.floor((duration - phase_s) * fps - 1e-9)) + 1
+    return phase_s + np.arange(max(n, 0)) / fps
+
+
+def _render_frames(state: _CameraState, traj: Trajectory, lux: float, seed: int,
+                   jobs: list[tuple[int, float]]) -> list[tuple[int, float, bytes, float]]:
+    """Frames (index, capture time) of one camera → (index, capture time, JPEG, brightness)."""
+    out = []
+    sim = state.sim
+    for k, t in jobs:
+        exp_guess = state.exposure.exposure_s if state.exposure is not None else sim.spec.sensor.max_exposure_s
+        t0, t1 = t - exp_guess / 2, t + exp_guess / 2
+        static = traj.is_static(t0 - 0.02, t1 + 0.02)
+        key = traj.poses(t).tobytes() if static else None
+        subframes = 1
+        if key is None or key != state.pose_key or state.model is None:
+            sharp = sim.render(traj.poses(t), ids=False)
+            state.exposure = sim.auto_exposure(sharp.linear, lux)
+            rendered = sharp if static else sim.render_exposure(traj, t, state.exposure.exposure_s, sharp)
+            subframes = rendered.subframes
+            state.model = sim.sensor_model(rendered.linear, state.exposure)
+            state.pose_key = key
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 0xCA3E, state.index, k]))
+        img = sim.expose(*state.model, rng)
+        jpeg = sim.encode(img)
+        state.frames.append((t, 0.0, state.exposure.exposure_s, state.exposure.gain, subframes, brightness(img)))
+        out.append((k, t, jpeg, brightness(img)))
+    return out
+
+
+def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, duration: float | None = None,
+             seed: int = 0, lidar: str = "puck-hires", dual: bool = False,
+             progress: Callable[[float, float], None] | None = None, workers: int = 2,
+             cameras: tuple[str, ...] | None = None) -> SimResult:
+    """Write a simulated recording to `out_mcap` and its truth and nominal rig beside it."""
+    start_clock = time.perf_counter()
+    out_mcap = Path(out_mcap)
+    traj = make_trajectory(scenario, duration)
+    scene = build_scene(seed)
+    truth = default_rig(seed, lidar=get_model(lidar).name, dual=dual)
+    if cameras is not None:
+        truth = Rig(truth.lidar, tuple(truth.camera(c) for c in cameras), truth.fusion)
+    nominal = nominal_rig(truth, seed)
+    lidar_sim = LidarSim(scene, truth.lidar, seed, EPOCH_US)
+    states = [_CameraState(CameraSim(c, scene), i) for i, c in enumerate(truth.cameras)]
+    epoch_ns = EPOCH_US * 1000
+    stamp_rng = np.random.default_rng(np.random.SeedSequence([seed, 0x57A3]))
+
+    truth_yaml, truth_npz, rig_yaml = sidecar_paths(out_mcap)
+    write_rig(nominal, rig_yaml)
+    metadata = {"source": "litmap sim", "recorder_version": RECORDER_VERSION, "scenario": scenario,
+                "lux": repr(float(lux)), "seed": str(seed), "duration_s": repr(traj.duration),
+                "lidar_model": truth.lidar.model, "return_mode": truth.lidar.return_mode,
+                "rig.yaml": dump_yaml(rig_to_dict(nominal))}
+
+    heap: list[tuple[int, int, Callable[[RecordingWriter], None]]] = []
+    seq = 0
+    pending: list[LidarPackets] = []
+    rot_packets: list[int] = []
+    rot_returns: list[int] = []
+    rot_index: list[int] = []
+    total_packets = 0
+    schedules = [frame_times(s.sim.spec.fps, s.sim.spec.phase_s, traj.duration) for s in states]
+    cursors = [0] * len(states)
+
+    def push(log_ns: int, fn: Callable[[RecordingWriter], None]) -> None:
+        nonlocal seq
+        heapq.heappush(heap, (log_ns, seq, fn))
+        seq += 1
+
+    def flush_rotation(parts: list[LidarPackets]) -> None:
+        pk = np.concatenate([p.packets for p in parts])
+        st = np.concatenate([p.stamps_ns for p in parts])
+        rot_index.append(int(parts[0].rotation[0]))
+        rot_packets.append(len(pk))
+        rot_returns.append(int(sum(int(p.returns.sum()) for p in parts)))
+        push(int(st[-1]), lambda w, pk=pk, st=st: w.write_velodyne_scan(pk, st))
+
+    with RecordingWriter(out_mcap, metadata=metadata) as writer, ThreadPoolExecutor(max(1, workers)) as pool:
+        for s in states:
+            c = nominal.camera(s.sim.spec.name)
+            for k in range(int(np.ceil(traj.duration / CAMERA_INFO_PERIOD_S))):
+                ns = epoch_ns + int(round(k * CAMERA_INFO_PERIOD_S * 1e9))
+                push(ns, lambda w, c=c, ns=ns: w.write_camera_info(c.name, c.width, c.height, c.K, c.D,
+                                                                      "plumb_bob", ns))
+        n_windows = int(np.ceil(traj.duration / WINDOW_S - 1e-9))
+        for win in range(n_windows):
+            w0, w1 = win * WINDOW_S, min((win + 1) * WINDOW_S, traj.duration)
+            lp = lidar_sim.simulate(traj, w0, w1, win)
+            total_packets += len(lp.packets)
+            for r in np.unique(lp.rotation):
+                part = _select(lp, lp.rotation == r)
+                if pending and pending[0].rotation[0] != r:
+                    flush_rotation(pending)
+                    pending = []
+                pending.append(part)
+            futures = []
+            for i, s in enumerate(states):
+                times = schedules[i]
+                jobs = []
+                while cursors[i] < len(times) and times[cursors[i]] < w1:
+                    jobs.append((cursors[i], float(times[cursors[i]])))
+                    cursors[i] += 1
+                if jobs:
+                    futures.append((s, pool.submit(_render_frames, s, traj, lux, seed, jobs)))
+            for s, fut in futures:
+                for k, t, jpeg, _b in fut.result():
+                    exp = s.frames[k][2]
+                    stamp = epoch_ns + int(round((t + stamp_rng.normal(0, STAMP_JITTER_S)) * 1e9))
+                    log = epoch_ns + int(round((t + exp / 2 + READOUT_S + stamp_rng.uniform(0.001, 0.003)) * 1e9))
+                    f = s.frames[k]
+                    s.frames[k] = (f[0], (stamp - epoch_ns) * 1e-9, *f[2:])
+                    name = s.sim.spec.name
+                    push(log, lambda w, name=name, jpeg=jpeg, stamp=stamp, log=log:
+                         w.write_compressed_image(name, jpeg, stamp, log_time_ns=log))
+            horizon = epoch_ns + int(round((w0 - 0.2) * 1e9))
+            while heap and heap[0][0] < horizon:
+                heapq.heappop(heap)[2](writer)
+            if progress is not None:
+                progress(w1, traj.duration)
+        if pending:
+            flush_rotation(pending)
+        while heap:
+            heapq.heappop(heap)[2](writer)
+
+    _write_truth(truth_yaml, truth_npz, scene, truth, traj, lux, seed, states, rot_index, rot_packets, rot_returns)
+    return SimResult(out_mcap, truth_yaml, truth_npz, rig_yaml, len(rot_packets), total_packets,
+                     {s.sim.spec.name: len(s.frames) for s in states},
+                     {s.sim.spec.name: float(np.mean([f[5] for f in s.frames])) if s.frames else 0.0
+                      for s in states},
+                     time.perf_counter() - start_clock)
+
+
+def _select(lp: LidarPackets, mask: np.ndarray) -> LidarPackets:
+    return LidarPackets(lp.packets[mask], lp.stamps_ns[mask], lp.time_s[mask], lp.rotation[mask], lp.returns[mask])
+
+
+def _write_truth(yaml_path: Path, npz_path: Path, scene: Scene, rig: Rig, traj: Trajectory, lux: float, seed: int,
+                 states: list[_CameraState], rot_index: list[int], rot_packets: list[int],
+                 rot_returns: list[int]) -> None:
+    doc = {
+        "scenario": traj.name, "duration_s": traj.duration, "lux": float(lux), "seed": seed,
+        "epoch_ns": EPOCH_US * 1000,
+        "time": "truth times are seconds since epoch_ns; recording stamps are epoch_ns + t",
+        "scene": {"seed": scene.seed, "objects": [
+            {"id": o.id, "kind": o.kind, "material": o.material, "centre": list(o.centre), "size": list(o.size),
+             "yaw_deg": o.yaw_deg} for o in scene.objects]},
+        "true_colour": "recorder.sim.scene.build_scene(scene.seed).true_colour(points_world): sRGB 0..1",
+        "lidar": {"model": rig.lidar.model, "rpm": rig.lidar.rpm, "return_mode": rig.lidar.return_mode,
+                  "range_noise_m": rig.lidar.range_noise_m, "max_range_m": rig.lidar.max_range_m},
+        "rig": rig_to_dict(rig),
+        "cameras": [sim_camera_dict(s.sim.spec) for s in states],
+    }
+    yaml_path.write_text(dump_yaml(doc))
+    t = np.arange(0.0, traj.duration + 1e-9, 0.01)
+    arrays: dict[str, np.ndarray] = {
+        "trajectory_t": t, "trajectory_world_T_lidar": traj.poses(t),
+        "rotation_index": np.asarray(rot_index, np.int64), "rotation_packets": np.asarray(rot_packets, np.int64),
+        "rotation_returns": np.asarray(rot_returns, np.int64),
+    }
+    for s in states:
+        f = np.asarray(s.frames, np.float64).reshape(-1, 6)
+        name = s.sim.spec.name
+        arrays[f"{name}/capture_t"] = f[:, 0]
+        arrays[f"{name}/stamp_t"] = f[:, 1]
+        arrays[f"{name}/exposure_s"] = f[:, 2]
+        arrays[f"{name}/gain"] = f[:, 3]
+        arrays[f"{name}/subframes"] = f[:, 4].astype(np.int64)
+        arrays[f"{name}/brightness"] = f[:, 5]
+        arrays[f"{name}/T_cam_lidar"] = s.sim.spec.T_cam_lidar
+        arrays[f"{name}/K"] = s.sim.spec.K
+        arrays[f"{name}/D"] = np.asarray(s.sim.spec.D)
+    np.savez_compressed(npz_path, **arrays)
+
+
+def load_truth(out_mcap_or_truth: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """(truth yaml mapping, truth arrays) of a simulated recording (pass the .mcap or the .truth.yaml)."""
+    p = Path(out_mcap_or_truth)
+    if p.name.endswith(".truth.yaml"):
+        p = Path(str(p)[: -len(".truth.yaml")] + ".mcap")
+    y, z, _ = sidecar_paths(p)
+    with np.load(z) as data:
+        arrays = {k: data[k] for k in data.files}
+    return yaml.safe_load(y.read_text()), arrays

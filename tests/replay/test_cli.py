@@ -1,0 +1,140 @@
+"""The `litmap` command end to end, in a subprocess as a user runs it, on real captures."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import dpkt
+import numpy as np
+import pytest
+
+from recorder.velodyne import assemble_scans, get_model
+from replay.export import read_ply
+from replay.source import open_lidar
+
+VLP16 = "vlp-16-test-90deg-1-50-frames.pcap"
+
+
+def litmap(*args: str, ok: bool = True) -> subprocess.CompletedProcess:
+    result = subprocess.run([sys.executable, "-m", "replay.cli", *map(str, args)], capture_output=True, text=True,
+                            timeout=300)
+    assert "Traceback" not in result.stderr, result.stderr
+    if ok:
+        assert result.returncode == 0, result.stderr
+    return result
+
+
+def _rewrite_pcap(src: Path, dst: Path, keep) -> int:
+    """Copy a capture keeping the records `keep(index, udp)` accepts; returns how many data packets it kept."""
+    kept = 0
+    with open(src, "rb") as f, open(dst, "wb") as out:
+        writer = dpkt.pcap.Writer(out)
+        for i, (ts, buf) in enumerate(dpkt.pcap.Reader(f)):
+            udp = dpkt.ethernet.Ethernet(buf).data.data
+            if keep(i, udp):
+                writer.writepkt(buf, ts)
+                kept += udp.dport == 2368
+    return kept
+
+
+def test_help_everywhere() -> None:
+    out = litmap("--help").stdout
+    for command in ("import", "info", "export", "bench"):
+        assert command in out
+        assert "Usage:" in litmap(command, "--help").stdout
+
+
+def test_import_info_export_real_capture(shared_data: Path, tmp_path: Path) -> None:
+    pcap = shared_data / "velodyne" / VLP16
+    mcap = tmp_path / "vlp16.mcap"
+    assert "1902 data packets" in litmap("import", pcap, "-o", mcap, "--model", "vlp16").stdout
+    info = json.loads(litmap("info", mcap, "--json").stdout)
+    lidar = info["lidar"]
+    assert lidar["packets"] == 1902 and lidar["model"] == "VLP-16" and lidar["return_mode"] == "strongest"
+    assert lidar["rotation_hz"] == pytest.approx(19.98, abs=0.05)  # "about 20 Hz spin"
+    assert lidar["packet_rate_hz"] == pytest.approx(754, abs=2)
+    assert lidar["estimated_lost_packets"] == 0
+    assert info["topics"]["/velodyne_position"]["messages"] == 367
+    assert "note" not in lidar
+    text = litmap("info", pcap).stdout
+    assert "fits VLP-16 or Puck Hi-Res, not HDL-32E" in text  # the early-firmware product byte
+
+    out = tmp_path / "frames"
+    litmap("export", mcap, "-o", out)
+    files = sorted(out.glob("frame_*.npz"))
+    raw, stamps = next(open_lidar(pcap).batches())
+    scans = list(assemble_scans(raw, stamps, get_model("VLP-16")))
+    assert len(files) == len(scans) == 51
+    for path, scan in zip(files, scans):
+        with np.load(path) as frame:
+            assert set(frame.files) >= {"xyz", "intensity", "ring", "time", "return_type"}
+            np.testing.assert_array_equal(frame["xyz"], scan.xyz)
+            np.testing.assert_array_equal(frame["time"], scan.time)
+    ply_dir = tmp_path / "ply"
+    litmap("export", pcap, "-o", ply_dir, "--model", "VLP-16", "--format", "ply")
+    vertices = read_ply(ply_dir / "frame_00003.ply")
+    with np.load(files[3]) as frame:
+        np.testing.assert_array_equal(vertices["x"], frame["xyz"][:, 0])
+        np.testing.assert_array_equal(vertices["ring"], frame["ring"])
+    csv_dir = tmp_path / "csv"
+    litmap("export", pcap, "-o", csv_dir, "--model", "VLP-16", "--format", "csv")
+    table = np.loadtxt(csv_dir / "frame_00003.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(table[:, :3], vertices[["x", "y", "z"]].tolist(), atol=1e-4)
+
+
+def test_info_counts_lost_packets(shared_data: Path, tmp_path: Path) -> None:
+    """Drop 7 data packets in two gaps: the estimate from azimuth and timestamp continuity finds all 7."""
+    pcap = tmp_path / "lossy.pcap"
+    data_index = iter(range(10**9))
+    dropped = set(range(200, 203)) | set(range(900, 904))
+    _rewrite_pcap(shared_data / "velodyne" / VLP16, pcap,
+                  lambda i, udp: udp.dport != 2368 or next(data_index) not in dropped)
+    lidar = json.loads(litmap("info", pcap, "--json", "--model", "VLP-16").stdout)["lidar"]
+    assert lidar["packets"] == 1902 - 7
+    assert lidar["lost_packets_by_timestamp"] == 7 and lidar["lost_packets_by_azimuth"] == 7
+    assert lidar["estimated_lost_packets"] == 7
+
+
+def test_truncated_capture_keeps_everything_before_the_cut(shared_data: Path, tmp_path: Path) -> None:
+    src = shared_data / "velodyne" / VLP16
+    cut = tmp_path / "cut.pcap"
+    data = src.read_bytes()
+    cut.write_bytes(data[: len(data) // 2 + 500])
+    result = litmap("export", cut, "-o", tmp_path / "out", "--model", "VLP-16")
+    assert "truncated" in result.stderr.lower() or "cut" in result.stderr.lower()
+    frames = sorted((tmp_path / "out").glob("*.npz"))
+    points = sum(len(np.load(f)["time"]) for f in frames)
+    # the same packets read by dpkt up to the last complete record
+    kept = []
+    with open(cut, "rb") as f:
+        reader = dpkt.pcap.Reader(f)
+        try:
+            for _, buf in reader:
+                udp = dpkt.ethernet.Ethernet(buf).data.data
+                if udp.dport == 2368 and len(udp.data) == 1206:
+                    kept.append(bytes(udp.data))
+        except (dpkt.NeedData, ValueError):
+            pass
+    raw = np.frombuffer(b"".join(kept), np.uint8).reshape(-1, 1206)
+    expected = sum(len(s) for s in assemble_scans(raw, np.arange(len(raw)) * 0.0013, get_model("VLP-16")))
+    assert points == expected > 0
+
+
+def test_errors_are_one_line(shared_data: Path, tmp_path: Path) -> None:
+    garbage = tmp_path / "garbage.pcap"
+    garbage.write_bytes(b"this is not a capture at all" * 10)
+    for args in (
+        ("info", garbage),
+        ("export", shared_data / "velodyne" / VLP16, "-o", tmp_path / "x"),  # product byte lies
+        ("export", shared_data / "velodyne" / VLP16, "-o", tmp_path / "x", "--model", "HDL-64E"),
+        ("import", garbage, "-o", tmp_path / "g.mcap"),
+    ):
+        result = litmap(*args, ok=False)
+        assert result.returncode == 2
+        lines = [line for line in result.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1 and lines[0].startswith("litmap: error:"), result.stderr
+    assert "pass --model" in litmap(*("export", shared_data / "velodyne" / VLP16, "-o", tmp_path / "x"),
+                                    ok=False).stderr
