@@ -133,6 +133,24 @@ def export(recording: Path, out: Path, fmt: str, model: str | None, calibration:
 
 
 @main.command()
+@click.argument("recording", type=click.Path(exists=True, path_type=Path))
+@click.option("-o", "--out", "out", required=True, type=click.Path(path_type=Path), help="The .rrd file to write.")
+@click.option("--model", default=None, help=MODEL_HELP)
+@click.option("--every", default=1, show_default=True, help="Log every n-th scan only (smaller files).")
+def review(recording: Path, out: Path, model: str | None, every: int) -> None:
+    """Write a raw recording or capture to a Rerun .rrd: scans coloured by intensity, camera frames,
+    on one timeline; open it with `rerun FILE.rrd` or the web viewer."""
+    from replay.review import write_review
+
+    with _progress(None, "review", "scan") as bar:
+        report = write_review(recording, out, model=model, every=max(1, every), progress=bar.update)
+    for problem in report.problems:
+        click.echo(f"litmap: warning: {problem}", err=True)
+    images = ", ".join(f"{n} {cam}" for cam, n in report.images.items()) or "no"
+    click.echo(f"{out}: {report.scans} scans ({report.points} points, {report.model}), {images} camera frames")
+
+
+@main.command()
 @click.argument("which", type=click.Choice(["decode", "all"]), default="all")
 @click.option("--shared-data", type=click.Path(path_type=Path), default=None,
               help="Folder with the real recordings (default: ../shared/data next to the checkout).")

@@ -155,6 +155,7 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
         for win in range(n_windows):
             w0, w1 = win * WINDOW_S, min((win + 1) * WINDOW_S, traj.duration)
             lp = lidar_sim.simulate(traj, w0, w1, win)
+            lp = _select(lp, lp.time_s + lidar_sim.offsets[-1, 0] < traj.duration)  # the sensor stops at the end
             total_packets += len(lp.packets)
             for r in np.unique(lp.rotation):
                 part = _select(lp, lp.rotation == r)

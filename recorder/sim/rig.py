@@ -64,7 +64,7 @@ class SensorSpec:
     ae_target: float = 0.45
     black_level_dn: int = 64
     adc_bits: int = 12
-    jpeg_quality: int = 90
+    jpeg_quality: int = 85
 
 
 @dataclass(frozen=True)

@@ -159,16 +159,18 @@ def decode_packets(
     lo = max(1, int(np.ceil(min_range / model.distance_resolution_m - 1e-6)))
     hi = int(np.floor(max_range / model.distance_resolution_m + 1e-6))
     step = CHUNK_PACKETS
-    if len(packets) <= 2 * step or workers == 1:
+    if len(packets) <= step:
         return _decode_chunk(packets, packet_time, index, tables, lo, hi), problems
+
+    def chunk(i: int) -> DecodedPoints:
+        return _decode_chunk(packets[i:i + step], packet_time[i:i + step], index[i:i + step], tables, lo, hi)
+
     starts = range(0, len(packets), step)
-    parts = list(_pool(workers).map(
-        lambda i: _decode_chunk(packets[i:i + step], packet_time[i:i + step], index[i:i + step], tables, lo, hi),
-        starts))
+    parts = list(map(chunk, starts) if workers == 1 else _pool(workers).map(chunk, starts))
     return DecodedPoints.concatenate(parts), problems
 
 
-CHUNK_PACKETS = 128  # small enough for the working set to stay in cache
+CHUNK_PACKETS = 160  # small enough for the working set to stay in cache
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .decode import DEFAULT_MAX_RANGE, DEFAULT_MIN_RANGE, DecodedPoints, decode_packets, sensor_time_s
+from .decode import DEFAULT_MAX_RANGE, DEFAULT_MIN_RANGE, DecodedPoints, _pool, decode_packets, sensor_time_s
 from .models import SensorModel
 from .packet import AZIMUTH_UNITS, PacketProblems, last_block_azimuth, view_packets
 
@@ -91,8 +91,9 @@ class ScanCutter:
 class ScanAssembler:
     """Streaming packets → scans, for the recorder's live view and for replaying long recordings.
 
-    Each batch is decoded in one call (cut into cache-sized chunks on threads), then split at the
-    packets where scans end.
+    Cuts are decided on the raw packets first; each complete scan is then decoded in one call (a
+    cache-sized working set), several scans in parallel on threads. A scan still open at the end of a
+    batch waits as raw packets, so decoded points are never copied or concatenated.
     """
 
     def __init__(
@@ -102,13 +103,13 @@ class ScanAssembler:
     ):
         self.model = model
         self.time_source = time_source
-        self.decode_kw = dict(time_source=time_source, min_range=min_range, max_range=max_range, workers=workers)
+        self.workers = workers
+        self.decode_kw = dict(time_source=time_source, min_range=min_range, max_range=max_range, workers=1)
         self.cutter = ScanCutter(cut_angle, max_duration)
         self.problems = PacketProblems()
-        self._pending: list[DecodedPoints] = []
-        self._pending_packets = 0
-        self._last_stamp = 0.0
-        self._seen = 0
+        self._raw: list[np.ndarray] = []
+        self._stamps: list[np.ndarray] = []
+        self._seen = 0  # packets handed to the decoder so far, for problem positions
         self._next_index = 0
 
     def add(self, raw: np.ndarray, stamps_s: np.ndarray) -> list[Scan]:
@@ -129,43 +130,48 @@ class ScanAssembler:
                 cuts.append(i + 1)
             elif decision == "before":
                 cuts.append(i)
-        points, problems = decode_packets(raw, self.model, stamps_s, **self.decode_kw)
-        self.problems.extend(problems, offset=self._seen)
-        self._seen += len(raw)
-        packet_times = stamps_s
-        if self.time_source == "sensor":
-            packet_times = sensor_time_s(packets["timestamp"], stamps_s)
-        bounds = np.searchsorted(points.packet, cuts)
-        scans, start, first = [], 0, 0
-        for cut, bound in zip(cuts, bounds.tolist()):
-            self._pending.append(points.select(slice(start, bound)))
-            self._pending_packets += cut - first
-            if cut > 0:
-                self._last_stamp = float(packet_times[cut - 1])
-            scan = self._emit()
-            if scan is not None:
-                scans.append(scan)
-            start, first = bound, cut
-        self._pending.append(points.select(slice(start, None)))
-        self._pending_packets += len(raw) - first
-        self._last_stamp = float(packet_times[-1])
-        return scans
+        complete: list[tuple[np.ndarray, np.ndarray]] = []
+        start = 0
+        for cut in cuts:
+            self._raw.append(raw[start:cut])
+            self._stamps.append(stamps_s[start:cut])
+            complete.append(self._take_pending())
+            start = cut
+        self._raw.append(raw[start:])
+        self._stamps.append(stamps_s[start:])
+        return self._decode(complete)
 
     def finish(self) -> list[Scan]:
         """The last, usually partial, scan."""
-        scan = self._emit()
-        return [scan] if scan is not None else []
+        return self._decode([self._take_pending()])
 
-    def _emit(self) -> Scan | None:
-        if self._pending_packets == 0:
-            self._pending = []
-            return None
-        parts = [p for p in self._pending if len(p)]
-        points = parts[0] if len(parts) == 1 else DecodedPoints.concatenate(parts)  # [] → empty
-        scan = Scan.from_points(self._next_index, self._last_stamp, points, self._pending_packets)
-        self._pending, self._pending_packets = [], 0
-        self._next_index += 1
-        return scan
+    def _take_pending(self) -> tuple[np.ndarray, np.ndarray]:
+        raw = self._raw[0] if len(self._raw) == 1 else np.concatenate(self._raw) if self._raw else np.zeros((0, 1206), np.uint8)
+        stamps = self._stamps[0] if len(self._stamps) == 1 else np.concatenate(self._stamps) if self._stamps else np.zeros(0)
+        self._raw, self._stamps = [], []
+        return raw, stamps
+
+    def _decode(self, pieces: list[tuple[np.ndarray, np.ndarray]]) -> list[Scan]:
+        pieces = [p for p in pieces if len(p[0])]
+        if not pieces:
+            return []
+        work = [(raw, stamps, self._seen + sum(len(r) for r, _ in pieces[:i])) for i, (raw, stamps) in enumerate(pieces)]
+        self._seen += sum(len(r) for r, _ in pieces)
+        results = list(map(self._decode_one, work) if len(work) == 1 or self.workers == 1
+                       else _pool(self.workers).map(self._decode_one, work))
+        scans = []
+        for (raw, stamps, offset), (points, problems) in zip(work, results):
+            self.problems.extend(problems, offset=offset)
+            stamp = float(stamps[-1])
+            if self.time_source == "sensor":
+                stamp = float(sensor_time_s(view_packets(raw[-1:])["timestamp"], stamps[-1:])[0])
+            scans.append(Scan.from_points(self._next_index, stamp, points, len(raw)))
+            self._next_index += 1
+        return scans
+
+    def _decode_one(self, work: tuple[np.ndarray, np.ndarray, int]) -> tuple[DecodedPoints, PacketProblems]:
+        raw, stamps, _ = work
+        return decode_packets(raw, self.model, stamps, **self.decode_kw)
 
 
 def assemble_scans(

@@ -1,0 +1,49 @@
+# Two commands set everything up on a fresh machine: `make demo` and `make test`.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+OUT    := out
+SHARED := ../shared/data
+
+.PHONY: demo test lint bench sysdeps clean
+
+# open3d loads libusb-1.0 at import time; install it from Debian when missing.
+sysdeps:
+	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    echo "installing libusb-1.0-0 (needed by open3d)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 >/dev/null; \
+	  else \
+	    echo "open3d needs the Debian package libusb-1.0-0; run:  sudo apt-get install -y libusb-1.0-0"; exit 1; \
+	  fi; \
+	fi
+
+$(STAMP): pyproject.toml
+	@$(MAKE) --no-print-directory sysdeps
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	@touch $@
+
+# The main job on real data: import the shared VLP-16 capture, summarise it, export its rotations and
+# write a Rerun file a reviewer can open.
+demo: $(STAMP)
+	@mkdir -p $(OUT)
+	$(BIN)/litmap import $(SHARED)/velodyne/vlp-16-test-90deg-1-50-frames.pcap -o $(OUT)/vlp16.mcap --model VLP-16
+	$(BIN)/litmap info $(OUT)/vlp16.mcap
+	$(BIN)/litmap export $(OUT)/vlp16.mcap -o $(OUT)/vlp16-frames --format ply
+	$(BIN)/litmap review $(OUT)/vlp16.mcap -o $(OUT)/vlp16.rrd
+	@echo "demo done: open $(OUT)/vlp16.rrd with '$(BIN)/rerun $(OUT)/vlp16.rrd'"
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check recorder replay calib fusion mapping tests
+
+bench: $(STAMP)
+	$(BIN)/litmap bench
+
+clean:
+	rm -rf $(OUT) .pytest_cache

@@ -1,0 +1,183 @@
+"""Calibration captures through a simulated camera: checkerboard sequences and a 24-patch colour chart.
+
+Targets are planes intersected analytically with the camera's exact lens rays, supersampled 2×2 so edges
+are anti-aliased as optics would, then exposed through the same sensor and response as the recordings.
+Each capture writes PNGs (lossless, so intrinsic calibration is measured, not JPEG) and a YAML with the
+truth: intrinsics, board poses and corner pixels, or patch pixels, reference values and true correction.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from . import lens, textures
+from .camera import PSF_SIGMA_PX, CameraSim
+from .rig import CameraSpec, dump_yaml, rotation
+from .scene import build_scene
+
+BOARD_SQUARES = (10, 7)
+BOARD_SQUARE_M = 0.040
+CHART_REFERENCE = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "colorchecker" / \
+    "colorchecker24_reference.csv"
+_SUB = ((-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25))
+
+
+def _sub_rays(spec: CameraSpec) -> list[np.ndarray]:
+    return [lens.pixel_rays(spec.width, spec.height, spec.K, np.asarray(spec.D, np.float64), s) for s in _SUB]
+
+
+def _plane_albedo(rays: np.ndarray, r: np.ndarray, t: np.ndarray, paint, background: np.ndarray) -> np.ndarray:
+    """Albedo (H, W, 3) where rays meet the plane z = 0 of a target posed X_cam = r X + t."""
+    n = r[:, 2]
+    denom = rays @ n
+    s = (t @ n) / np.where(np.abs(denom) < 1e-9, 1e-9, denom)
+    hit = rays * s[..., None]
+    local = (hit - t) @ r
+    colour = paint(local[..., 0], local[..., 1])
+    front = (s > 0)[..., None] & ~np.isnan(colour)
+    return np.where(front, np.nan_to_num(colour), background)
+
+
+def _background(spec: CameraSpec, seed: int) -> np.ndarray:
+    """A dim textured wall behind the target (so auto-exposure sees a room, not a void)."""
+    noise = textures.NoiseTables(seed)
+    v, u = np.mgrid[0:spec.height, 0:spec.width].astype(np.float32)
+    g = 0.22 * (1 + 0.6 * noise.fbm(u * 0.004, v * 0.004, (0.9, 0.3, 0.1), 1))
+    return np.repeat(g[..., None], 3, 2).astype(np.float32)
+
+
+def _expose(cam: CameraSim, albedo: np.ndarray, lux: float, rng: np.random.Generator) -> tuple[np.ndarray, Any]:
+    linear = cv2.GaussianBlur(albedo.astype(np.float32), (0, 0), PSF_SIGMA_PX)
+    exposure = cam.auto_exposure(linear, lux)
+    img = cam.expose(*cam.sensor_model(linear, exposure), rng)
+    return img, exposure
+
+
+def board_corners() -> np.ndarray:
+    """(54, 3) inner corners in the board frame, row-major as cv2.findChessboardCorners orders a 9×6 grid."""
+    nx, ny = BOARD_SQUARES[0] - 1, BOARD_SQUARES[1] - 1
+    j, i = np.mgrid[0:ny, 0:nx]
+    return np.stack([i.ravel() * BOARD_SQUARE_M, j.ravel() * BOARD_SQUARE_M, np.zeros(nx * ny)], 1)
+
+
+def _checker(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    s = BOARD_SQUARE_M
+    sx, sy = BOARD_SQUARES
+    ix, iy = np.floor(x / s + 1), np.floor(y / s + 1)
+    squares = (ix >= 0) & (ix < sx) & (iy >= 0) & (iy < sy)
+    board = (x > -1.6 * s) & (x < (sx - 1 + 0.6) * s) & (y > -1.6 * s) & (y < (sy - 1 + 0.6) * s)
+    black = squares & ((ix + iy) % 2 == 0)
+    value = np.where(black, 0.035, 0.82)[..., None] * np.ones(3)
+    return np.where(board[..., None], value, np.nan)
+
+
+def _board_pose(spec: CameraSpec, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A random board pose whose corners all land inside the image with a margin."""
+    corners = board_corners()
+    centre = corners.mean(0)
+    for _ in range(1000):
+        r = rotation(rng.normal(0, 1, 3) * np.deg2rad([20, 20, 10]))
+        px = rng.uniform([0.15 * spec.width, 0.15 * spec.height], [0.85 * spec.width, 0.85 * spec.height])
+        ray = np.append(lens.undistort(px[None], spec.K, spec.D)[0], 1.0)
+        t = ray / np.linalg.norm(ray) * rng.uniform(0.45, 0.95) - r @ centre
+        cam_pts = corners @ r.T + t
+        if np.any(cam_pts[:, 2] < 0.2) or abs(r[2, 2]) < 0.3:
+            continue
+        uv = lens.project(cam_pts, spec.K, spec.D)
+        if np.all((uv > 25) & (uv < [spec.width - 25, spec.height - 25])):
+            return r, t, uv
+    raise RuntimeError(f"{spec.name}: no board pose fits the image")
+
+
+def simulate_boards(spec: CameraSpec, out_dir: str | Path, count: int = 20, seed: int = 0, lux: float = 480.0
+                    ) -> Path:
+    """`count` checkerboard images (10×7 squares, 40 mm) at varied poses; returns the truth YAML path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB0A2D]))
+    cam = CameraSim(spec, build_scene(seed))
+    subs = _sub_rays(spec)
+    bg = _background(spec, seed)
+    views = []
+    for k in range(count):
+        r, t, uv = _board_pose(spec, rng)
+        albedo = sum(_plane_albedo(rays, r, t, _checker, bg) for rays in subs) / len(subs)
+        img, exposure = _expose(cam, albedo, lux, np.random.default_rng(np.random.SeedSequence([seed, 0xB0A2D, k])))
+        name = f"board_{k:03d}.png"
+        cv2.imwrite(str(out / name), img)
+        views.append({"image": name, "rvec": cv2.Rodrigues(r)[0].ravel().tolist(), "tvec": t.tolist(),
+                      "exposure_s": exposure.exposure_s, "gain": exposure.gain,
+                      "corners_px": np.round(uv, 4).tolist()})
+    doc = {"camera": spec.name, "width": spec.width, "height": spec.height, "K": spec.K.tolist(),
+           "D": np.asarray(spec.D).tolist(), "board": {"squares": list(BOARD_SQUARES),
+                                                     "inner_corners": [BOARD_SQUARES[0] - 1, BOARD_SQUARES[1] - 1],
+                                                     "square_m": BOARD_SQUARE_M},
+           "pose": "X_cam = R(rvec) X_board + tvec; board corner (i, j) at (i, j, 0) * square_m",
+           "views": views}
+    path = out / "boards.yaml"
+    path.write_text(dump_yaml(doc))
+    return path
+
+
+def chart_reference(path: str | Path = CHART_REFERENCE) -> list[dict[str, Any]]:
+    """The 24 patches, row-major from dark skin, with their commonly published 8-bit sRGB values."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return [{"index": int(r["index"]), "row": int(r["row"]), "col": int(r["col"]), "name": r["name"],
+             "srgb8": [int(r["sRGB8_R_commonly_published"]), int(r["sRGB8_G"]), int(r["sRGB8_B"])]} for r in rows]
+
+
+def simulate_chart(spec: CameraSpec, out_dir: str | Path, count: int = 3, seed: int = 0, lux: float = 480.0,
+                   reference: str | Path = CHART_REFERENCE) -> Path:
+    """`count` frames of a 24-patch chart filling the centre of the view, under one light."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    patches = chart_reference(reference)
+    albedos = textures.srgb_decode(np.array([p["srgb8"] for p in patches], np.float64) / 255.0).reshape(4, 6, 3)
+    size, gap = 0.05, 0.012
+    pitch = size + gap
+
+    def paint(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        col, row = np.floor(x / pitch), np.floor(y / pitch)
+        inside = (col >= 0) & (col < 6) & (row >= 0) & (row < 4)
+        in_patch = inside & (x - col * pitch < size) & (y - row * pitch < size)
+        frame = (x > -gap) & (x < 6 * pitch) & (y > -gap) & (y < 4 * pitch)
+        ci, ri = np.clip(col, 0, 5).astype(int), np.clip(row, 0, 3).astype(int)
+        colour = np.where(in_patch[..., None], albedos[ri, ci], 0.03)
+        return np.where(frame[..., None], colour, np.nan)
+
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xC4A27]))
+    cam = CameraSim(spec, build_scene(seed))
+    subs = _sub_rays(spec)
+    bg = _background(spec, seed)
+    views = []
+    width_m, height_m = 6 * pitch - gap, 4 * pitch - gap
+    for k in range(count):
+        r = rotation(rng.normal(0, np.deg2rad(5), 3))
+        dist = 0.42 + 0.04 * k
+        t = np.array([0.0, 0.0, dist]) - r @ np.array([width_m / 2, height_m / 2, 0])
+        albedo = sum(_plane_albedo(rays, r, t, paint, bg) for rays in subs) / len(subs)
+        img, exposure = _expose(cam, albedo, lux, np.random.default_rng(np.random.SeedSequence([seed, 0xC4A27, k])))
+        name = f"chart_{k:03d}.png"
+        cv2.imwrite(str(out / name), img)
+        corners = []
+        for p in patches:
+            x0, y0 = (p["col"] - 1) * pitch, (p["row"] - 1) * pitch
+            quad = np.array([[x0, y0, 0], [x0 + size, y0, 0], [x0 + size, y0 + size, 0], [x0, y0 + size, 0]])
+            corners.append(np.round(lens.project(quad @ r.T + t, spec.K, spec.D), 3).tolist())
+        views.append({"image": name, "exposure_s": exposure.exposure_s, "gain": exposure.gain,
+                      "patch_corners_px": corners})
+    gains, offsets = spec.response.correction()
+    doc = {"camera": spec.name, "lux": lux, "reference": "sRGB8_R/G/B commonly published (colorchecker24_reference.csv)",
+           "patches": patches, "views": views,
+           "true_response": {"gain": list(spec.response.gain), "offset": list(spec.response.offset),
+                             "gamma": list(spec.response.gamma)},
+           "true_correction": {"gains": gains, "offsets": offsets}}
+    path = out / "chart.yaml"
+    path.write_text(dump_yaml(doc))
+    return path

@@ -1,0 +1,94 @@
+"""`litmap sim`: simulated recordings and calibration captures from the command line.
+
+    litmap sim OUT.mcap --scenario eval|calib|walk [--lux 480] [--duration S] [--seed N] [--lidar ...] [--dual]
+    litmap sim boards --camera NAME OUT_DIR
+    litmap sim chart --camera NAME OUT_DIR
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from .rig import CAMERA_NAMES, default_rig
+from .trajectory import SCENARIOS
+
+
+class _RecordByDefault(click.Group):
+    """A group whose first argument is either a subcommand or the recording to write."""
+
+    def resolve_command(self, ctx: click.Context, args: list[str]):
+        if args and args[0] not in self.commands:
+            return "record", self.commands["record"], args
+        return super().resolve_command(ctx, args)
+
+
+@click.group("sim", cls=_RecordByDefault)
+def sim() -> None:
+    """Simulated rig: recordings (OUT.mcap) and calibration captures (boards, chart)."""
+
+
+@sim.command("record")
+@click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--scenario", type=click.Choice(SCENARIOS), default="eval", show_default=True)
+@click.option("--lux", type=float, default=480.0, show_default=True, help="illuminance (0.5 = DARK, 480 = LIGHT)")
+@click.option("--duration", type=float, default=None, help="seconds (default: eval 25, calib 20, walk 30)")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--lidar", type=click.Choice(["puck-hires", "vlp16"]), default="puck-hires", show_default=True)
+@click.option("--dual", is_flag=True, help="dual-return packets")
+@click.option("--workers", type=int, default=2, show_default=True, help="camera threads")
+def record(out: Path, scenario: str, lux: float, duration: float | None, seed: int, lidar: str, dual: bool,
+           workers: int) -> None:
+    """Write a simulated recording, its ground truth and a nominal rig file."""
+    from tqdm import tqdm
+
+    from .record import simulate
+
+    if lux <= 0:
+        raise click.BadParameter("must be positive", param_hint="--lux")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tqdm(total=100, unit="%", desc=f"sim {scenario}", leave=False) as bar:
+        def progress(done: float, total: float) -> None:
+            bar.n = round(100 * done / total)
+            bar.refresh()
+
+        res = simulate(out, scenario, lux=lux, duration=duration, seed=seed, lidar=lidar, dual=dual,
+                       progress=progress, workers=workers)
+    frames = sum(res.frames.values())
+    bright = ", ".join(f"{k} {v:.3f}" for k, v in res.mean_brightness.items())
+    click.echo(f"{res.mcap}: {res.rotations} rotations ({res.packets} packets), {frames} frames "
+               f"in {res.seconds:.1f} s; mean brightness {bright}")
+    click.echo(f"truth: {res.truth_yaml}, {res.truth_npz}; nominal rig: {res.rig_yaml}")
+
+
+def _camera_option():
+    return click.option("--camera", type=click.Choice(CAMERA_NAMES), required=True)
+
+
+@sim.command("boards")
+@_camera_option()
+@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--count", type=int, default=20, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--lux", type=float, default=480.0, show_default=True)
+def boards(camera: str, out_dir: Path, count: int, seed: int, lux: float) -> None:
+    """Checkerboard images (10×7 squares, 40 mm) at varied poses, with the true corners."""
+    from .captures import simulate_boards
+
+    path = simulate_boards(default_rig(seed).camera(camera), out_dir, count=count, seed=seed, lux=lux)
+    click.echo(f"{count} board images of {camera} in {out_dir}; truth {path}")
+
+
+@sim.command("chart")
+@_camera_option()
+@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--count", type=int, default=3, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--lux", type=float, default=480.0, show_default=True)
+def chart(camera: str, out_dir: Path, count: int, seed: int, lux: float) -> None:
+    """24-patch colour chart images under one light, with patch pixels and reference values."""
+    from .captures import simulate_chart
+
+    path = simulate_chart(default_rig(seed).camera(camera), out_dir, count=count, seed=seed, lux=lux)
+    click.echo(f"{count} chart images of {camera} in {out_dir}; truth {path}")

@@ -1,0 +1,78 @@
+"""`litmap review`: a raw recording as a Rerun `.rrd` — scans coloured by intensity and the camera
+frames on one timeline — so a reviewer can look at what was captured before any processing."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from recorder.recording import RecordingReader
+from recorder.velodyne import ScanAssembler
+
+from .source import open_lidar
+
+
+@dataclass
+class ReviewReport:
+    scans: int = 0
+    points: int = 0
+    images: dict[str, int] = field(default_factory=dict)
+    model: str = ""
+    problems: list[str] = field(default_factory=list)
+
+
+def intensity_colours(intensity: np.ndarray) -> np.ndarray:
+    """Turbo colour map over the 0–255 reflectivity scale, as VeloView shows it."""
+    import cv2
+
+    lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_TURBO)[:, 0, ::-1]
+    return lut[intensity]
+
+
+def write_review(
+    recording: str | Path, out: str | Path, *, model: str | None = None, every: int = 1,
+    progress: Callable[[int], None] | None = None,
+) -> ReviewReport:
+    """Log every `every`-th scan and every camera frame of `recording` into the Rerun file `out`."""
+    import rerun as rr
+
+    source = open_lidar(recording)
+    sensor, _ = source.resolve_model(model)
+    report = ReviewReport(model=sensor.name)
+    stream = rr.RecordingStream("litmap", recording_id=Path(recording).stem)
+    stream.save(str(out))
+    stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    assembler = ScanAssembler(sensor)
+
+    def log_scans(scans) -> None:
+        for scan in scans:
+            if scan.index % every:
+                continue
+            stream.set_time("time", timestamp=scan.stamp)
+            stream.log("world/lidar/scan", rr.Points3D(scan.xyz, colors=intensity_colours(scan.intensity), radii=0.015))
+            stream.log("plots/points_per_scan", rr.Scalars(float(len(scan))))
+            report.scans += 1
+            report.points += len(scan)
+            if progress:
+                progress(1)
+
+    for raw, stamps in source.batches():
+        log_scans(assembler.add(raw, stamps))
+    log_scans(assembler.finish())
+    if source.kind == "mcap":
+        with RecordingReader(source.path) as reader:
+            for image in reader.images():
+                stream.set_time("time", timestamp=image.stamp_ns * 1e-9)
+                media = "image/png" if "png" in image.format else "image/jpeg"
+                stream.log(f"cameras/{image.camera}", rr.EncodedImage(contents=bytes(image.data), media_type=media))
+                report.images[image.camera] = report.images.get(image.camera, 0) + 1
+    stream.flush()
+    stream.disconnect()
+    message = assembler.problems.message(str(recording))
+    if message:
+        report.problems.append(message)
+    report.problems.extend(source.problems)
+    return report
