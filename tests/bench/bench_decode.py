@@ -1,0 +1,17 @@
+"""Decoding throughput: litmap vs velodyne-decoder's StreamDecoder on the same packets.
+
+Run: `.venv/bin/python tests/bench/bench_decode.py` (the same as `litmap bench decode`).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from replay.bench import bench_decode, format_rows
+
+if __name__ == "__main__":
+    shared = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
+    rows = bench_decode(shared.resolve() if shared.exists() else None)
+    print(format_rows("== decode ==", rows))
+    sys.exit(1 if any(r.ok is False for r in rows) else 0)
