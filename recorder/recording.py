@@ -27,9 +27,9 @@ from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
+from recorder.velodyne.packet import PACKET_SIZE
+
 RECORDER_VERSION = "0.1.0"
-PACKET_SIZE = 1206
-POSITION_PACKET_SIZE = 512
 MAGIC = b"\x89MCAP0\r\n"
 
 VELODYNE_TOPIC = "/velodyne_packets"

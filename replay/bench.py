@@ -86,37 +86,43 @@ def bench_decode(shared_data: Path | None, repeats: int = 5) -> list[BenchRow]:
     vd_models = {"VLP-16": vd.Model.VLP16, "HDL-32E": vd.Model.HDL32E, "Puck Hi-Res": vd.Model.PuckHiRes}
     rows = []
     for label, model_name, raw, stamps in decode_inputs(shared_data):
-        model = get_model(model_name)
-        payloads = [bytes(p) for p in raw]
-        stamp_list = stamps.tolist()
-
-        def ours(workers: int | None = None) -> int:
-            return sum(len(s) for s in assemble_scans(raw, stamps, model, workers=workers))
-
-        def anchor() -> int:
-            decoder = vd.StreamDecoder(vd.Config(model=vd_models[model_name]))
-            n = 0
-            for t, p in zip(stamp_list, payloads):
-                result = decoder.decode(t, p)
-                if result is not None:
-                    n += len(result[1])
-            result = decoder.finish()
-            return n + (len(result[1]) if result is not None else 0)
-
-        rate_vd, points_vd = best_rate(anchor, len(raw), repeats)
-        rate_one, points_one = best_rate(lambda: ours(1), len(raw), repeats)
-        rate_all, points_all = best_rate(ours, len(raw), repeats)
-        same = points_vd == points_one == points_all
-        rows += [
-            BenchRow(f"{label}: velodyne-decoder StreamDecoder", rate_vd, "packets/s"),
-            BenchRow(f"{label}: litmap, 1 thread", rate_one, "packets/s"),
-            BenchRow(f"{label}: litmap, all cores", rate_all, "packets/s"),
-            BenchRow(f"{label}: ratio, 1 thread", rate_one / rate_vd, "x"),
-            BenchRow(f"{label}: ratio, all cores", rate_all / rate_vd, "x", f">= {DECODE_TARGET_RATIO:g}x",
-                     rate_all / rate_vd >= DECODE_TARGET_RATIO),
-            BenchRow(f"{label}: same point count", float(same), "bool", "1", same),
-        ]
+        rows += _decode_rows(label, model_name, raw, stamps, vd_models[model_name], repeats)
     return rows
+
+
+def _decode_rows(label: str, model_name: str, raw: np.ndarray, stamps: np.ndarray, vd_model, repeats: int):
+    import velodyne_decoder as vd
+
+    model = get_model(model_name)
+    payloads = [bytes(p) for p in raw]
+    stamp_list = stamps.tolist()
+
+    def ours(workers: int | None = None) -> int:
+        return sum(len(s) for s in assemble_scans(raw, stamps, model, workers=workers))
+
+    def anchor() -> int:
+        decoder = vd.StreamDecoder(vd.Config(model=vd_model))
+        n = 0
+        for t, p in zip(stamp_list, payloads):
+            result = decoder.decode(t, p)
+            if result is not None:
+                n += len(result[1])
+        result = decoder.finish()
+        return n + (len(result[1]) if result is not None else 0)
+
+    rate_vd, points_vd = best_rate(anchor, len(raw), repeats)
+    rate_one, points_one = best_rate(lambda: ours(1), len(raw), repeats)
+    rate_all, points_all = best_rate(ours, len(raw), repeats)
+    same = points_vd == points_one == points_all
+    return [
+        BenchRow(f"{label}: velodyne-decoder StreamDecoder", rate_vd, "packets/s"),
+        BenchRow(f"{label}: litmap, 1 thread", rate_one, "packets/s"),
+        BenchRow(f"{label}: litmap, all cores", rate_all, "packets/s"),
+        BenchRow(f"{label}: ratio, 1 thread", rate_one / rate_vd, "x"),
+        BenchRow(f"{label}: ratio, all cores", rate_all / rate_vd, "x", f">= {DECODE_TARGET_RATIO:g}x",
+                 rate_all / rate_vd >= DECODE_TARGET_RATIO),
+        BenchRow(f"{label}: same point count", float(same), "bool", "1", same),
+    ]
 
 
 def format_rows(title: str, rows: list[BenchRow]) -> str:

@@ -9,11 +9,18 @@ from pathlib import Path
 import numpy as np
 
 from recorder.imports import ImportFormatError, ImportReport, detect_format
+from recorder.recording import MAGIC as MCAP_MAGIC
 from recorder.recording import VELODYNE_TOPIC, RecordingReader
-from recorder.velodyne import PACKET_SIZE, POSITION_PACKET_SIZE, RETURN_DUAL, SensorModel, get_model, model_from_product_id
+from recorder.velodyne import (
+    PACKET_SIZE,
+    POSITION_PACKET_SIZE,
+    RETURN_DUAL,
+    SensorModel,
+    get_model,
+    model_from_product_id,
+)
 from recorder.velodyne.models import models_fitting_interval
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 BATCH_PACKETS = 8192
 
 

@@ -221,7 +221,10 @@ def _decode_chunk(
         firing = np.where(np.take(dual, p), np.take(tables.pair, bc), np.take(tables.single, bc))
     else:
         single_type = np.where(packets["return_mode"] == RETURN_LAST, LAST, STRONGEST).astype(np.uint8)
-        return_type = np.take(single_type, p)
+        if (single_type == single_type[0]).all():
+            return_type = np.full(len(flat), single_type[0], dtype=np.uint8)
+        else:
+            return_type = np.take(single_type, p)
         firing = np.take(tables.single, bc)
 
     points = DecodedPoints(
@@ -233,7 +236,7 @@ def _decode_chunk(
         distance=distance,
         time=np.take(packet_time, p) + firing,
         return_type=return_type,
-        packet=np.take(index, p),
+        packet=p + index[0] if index[-1] - index[0] == n - 1 else np.take(index, p),
         channel=bc.astype(np.int16),
     )
     return points

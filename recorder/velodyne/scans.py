@@ -15,7 +15,7 @@ import numpy as np
 
 from .decode import DEFAULT_MAX_RANGE, DEFAULT_MIN_RANGE, DecodedPoints, _pool, decode_packets, sensor_time_s
 from .models import SensorModel
-from .packet import AZIMUTH_UNITS, PacketProblems, last_block_azimuth, view_packets
+from .packet import AZIMUTH_UNITS, PACKET_SIZE, PacketProblems, last_block_azimuth, view_packets
 
 MAX_SCAN_DURATION = 0.3  # s: a rotation at the slowest rate (5 Hz) takes 0.2 s
 
@@ -146,8 +146,8 @@ class ScanAssembler:
         return self._decode([self._take_pending()])
 
     def _take_pending(self) -> tuple[np.ndarray, np.ndarray]:
-        raw = self._raw[0] if len(self._raw) == 1 else np.concatenate(self._raw) if self._raw else np.zeros((0, 1206), np.uint8)
-        stamps = self._stamps[0] if len(self._stamps) == 1 else np.concatenate(self._stamps) if self._stamps else np.zeros(0)
+        raw = np.concatenate(self._raw) if self._raw else np.zeros((0, PACKET_SIZE), np.uint8)
+        stamps = np.concatenate(self._stamps) if self._stamps else np.zeros(0)
         self._raw, self._stamps = [], []
         return raw, stamps
 
@@ -155,8 +155,9 @@ class ScanAssembler:
         pieces = [p for p in pieces if len(p[0])]
         if not pieces:
             return []
-        work = [(raw, stamps, self._seen + sum(len(r) for r, _ in pieces[:i])) for i, (raw, stamps) in enumerate(pieces)]
-        self._seen += sum(len(r) for r, _ in pieces)
+        offsets = self._seen + np.cumsum([0] + [len(raw) for raw, _ in pieces])
+        work = [(raw, stamps, int(offset)) for (raw, stamps), offset in zip(pieces, offsets)]
+        self._seen = int(offsets[-1])
         results = list(map(self._decode_one, work) if len(work) == 1 or self.workers == 1
                        else _pool(self.workers).map(self._decode_one, work))
         scans = []
