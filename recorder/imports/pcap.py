@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..recording import METADATA_NAME, PACKET_SIZE, POSITION_PACKET_SIZE, RecordingWriter
+from ..recording import METADATA_NAME, RecordingWriter
+from ..velodyne.packet import PACKET_SIZE, POSITION_PACKET_SIZE
 from . import PCAP_MAGICS, PCAPNG_MAGIC, ImportFormatError, ImportReport
 
 MAX_SCAN_NS = 500_000_000

@@ -19,7 +19,8 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from ..recording import METADATA_NAME, PACKET_SIZE, RecordingWriter, decode_velodyne_scan
+from ..recording import METADATA_NAME, RecordingWriter, decode_velodyne_scan
+from ..velodyne.packet import PACKET_SIZE
 from . import ImportFormatError, ImportReport, detect_format
 
 SCAN = "velodyne_msgs/msg/VelodyneScan"

@@ -101,11 +101,11 @@ def test_four_colour_responses_differ():
         exposure = cam.auto_exposure(np.full_like(linear, 0.3), 480.0)
         mean, _ = cam.sensor_model(linear, exposure)
         img = cam.expose(mean, np.zeros_like(mean), np.random.default_rng(0))
-        outputs.append(img[10:40].reshape(-1, 3).mean(0))
+        outputs.append(img[10:40].mean(0))  # (1280, 3): the ramp through this camera
     outputs = np.array(outputs)
     for i in range(4):
         for j in range(i + 1, 4):
-            assert np.max(np.abs(outputs[i] - outputs[j])) > 5  # grey levels, in some channel
+            assert np.max(np.abs(outputs[i] - outputs[j])) > 8  # grey levels, somewhere on the ramp
     # the true colour corrections in the rig differ per camera, and none is identity
     gains = np.array([c.colour_gains for c in rig.cameras])
     assert np.all(np.max(np.abs(gains - 1), axis=1) > 0.05)
