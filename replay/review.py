@@ -24,11 +24,13 @@ class ReviewReport:
     problems: list[str] = field(default_factory=list)
 
 
-def intensity_colours(intensity: np.ndarray) -> np.ndarray:
-    """Turbo colour map over the 0–255 reflectivity scale, as VeloView shows it."""
+def intensity_colours(intensity: np.ndarray, full_scale: int = 100) -> np.ndarray:
+    """Turbo colour map over 0..full_scale of the reflectivity (VeloView's default range: diffuse
+    surfaces report 0–100, retro-reflectors 101–255 and saturate)."""
     import cv2
 
-    lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_TURBO)[:, 0, ::-1]
+    levels = np.clip(np.arange(256) * 255.0 / full_scale, 0, 255).astype(np.uint8)
+    lut = cv2.applyColorMap(levels[:, None], cv2.COLORMAP_TURBO)[:, 0, ::-1]
     return lut[intensity]
 
 

@@ -173,7 +173,8 @@ def simulate_chart(spec: CameraSpec, out_dir: str | Path, count: int = 3, seed: 
         views.append({"image": name, "exposure_s": exposure.exposure_s, "gain": exposure.gain,
                       "patch_corners_px": corners})
     gains, offsets = spec.response.correction()
-    doc = {"camera": spec.name, "lux": lux, "reference": "sRGB8_R/G/B commonly published (colorchecker24_reference.csv)",
+    doc = {"camera": spec.name, "lux": lux,
+           "reference": "sRGB8_R/G/B commonly published (colorchecker24_reference.csv)",
            "patches": patches, "views": views,
            "true_response": {"gain": list(spec.response.gain), "offset": list(spec.response.offset),
                              "gamma": list(spec.response.gamma)},

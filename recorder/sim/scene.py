@@ -287,7 +287,7 @@ class Scene:
         return textures.srgb_encode(self.albedo(surface, prim)).astype(np.float64)
 
     def to_legacy_mesh(self) -> o3d.geometry.TriangleMesh:
-        """An Open3D legacy mesh (for viewing or export), triangles coloured by their base albedo."""
+        """The geometry as an Open3D legacy mesh, with normals, for viewing or export."""
         mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(self.vertices),
                                          o3d.utility.Vector3iVector(self.triangles.astype(np.int32)))
         mesh.compute_vertex_normals()

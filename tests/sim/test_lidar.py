@@ -33,7 +33,7 @@ def _range_residuals(path, truth):
     res = []
     for packets, stamps in _scans(path):
         pts, problems = decode_packets(packets, model, stamps * 1e-9, time_source="sensor")
-        assert problems.total == 0 if hasattr(problems, "total") else True
+        assert problems.count == 0
         origin, direction = beam_geometry(model, pts.azimuth, pts.laser)
         pose = traj.poses(pts.time - EPOCH_US * 1e-6)
         o = np.einsum("nij,nj->ni", pose[:, :3, :3], origin) + pose[:, :3, 3]

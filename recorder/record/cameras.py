@@ -1,0 +1,238 @@
+"""Camera capture: one thread per camera, JPEG bytes as the camera delivers them.
+
+A camera that delivers MJPEG is stored byte for byte (no decode and re-encode: no quality lost, little
+CPU); anything else is encoded once. A camera that fails is reported and reopened with backoff while the
+other streams keep recording, because an unplugged USB cable in a mine must not cost the LiDAR data.
+
+``sim:`` sources are a light moving test pattern (numpy + OpenCV only; the recorder never imports the
+simulator's 3-D stack) with the frame counter and time burned in, at the rig's size and fps.
+``sim:NAME?fail_after=N&down=S`` fails after N frames and stays failed for S seconds (default: for ever),
+to exercise the failure path like an unplugged camera.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+from urllib.parse import parse_qs
+
+import cv2
+import numpy as np
+
+from calib.rig import CameraConfig
+
+JPEG_QUALITY = 90
+BACKOFF_S = (0.5, 1.0, 2.0, 5.0, 10.0)
+
+
+class CameraFailure(Exception):
+    """A camera stopped delivering frames; the message says why, in one line."""
+
+
+class SourceEnded(CameraFailure):
+    """A finite source (a video file) has no more frames; it is not reopened (that would repeat data)."""
+
+
+@dataclass
+class CameraCounters:
+    """What the status line and /diagnostics show for one camera."""
+
+    frames: int = 0
+    bytes: int = 0
+    queue_drops: int = 0
+    failures: int = 0
+    state: str = "starting"  # starting, recording, failed, ended
+    message: str = ""
+    passthrough: bool = False  # True when the camera's own MJPEG bytes are stored
+    events: list[str] = field(default_factory=list)
+
+
+class FrameSource(Protocol):
+    def read(self) -> tuple[bytes, int]:
+        """Next JPEG and its capture time (ns); raises CameraFailure."""
+
+    def close(self) -> None: ...
+
+
+def _encode(image: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    if not ok:
+        raise CameraFailure("JPEG encoding failed")
+    return buf.tobytes()
+
+
+class SimPattern:
+    """A moving test pattern, paced at the rig's fps; encoded once per frame like a camera's MJPEG."""
+
+    def __init__(self, cfg: CameraConfig, options: dict[str, str], opened_at: float) -> None:
+        self.cfg = cfg
+        self.fail_after = int(options["fail_after"]) if "fail_after" in options else None
+        self.down_s = float(options.get("down", "inf"))
+        self.interval = 1.0 / cfg.fps
+        h, w = cfg.height, cfg.width
+        y, x = np.mgrid[0:h, 0:w]
+        base = np.empty((h, w, 3), np.uint8)
+        base[..., 0] = (x * 255 // max(w - 1, 1)).astype(np.uint8)
+        base[..., 1] = (y * 255 // max(h - 1, 1)).astype(np.uint8)
+        base[..., 2] = (((x // 40) + (y // 40)) % 2 * 160 + 40).astype(np.uint8)
+        self.base = base
+        self.count = 0
+        self.next_t = time.monotonic()
+        self._failed_at: float | None = None
+        SimPattern._state.setdefault(cfg.name, [0, None])
+        st = SimPattern._state[cfg.name]
+        if st[1] is not None and opened_at - st[1] < self.down_s:
+            raise CameraFailure(f"sim camera {cfg.name} is unplugged (simulated)")
+
+    _state: dict[str, list] = {}  # per camera: [frames delivered, time it failed]
+
+    def read(self) -> tuple[bytes, int]:
+        st = SimPattern._state[self.cfg.name]
+        if self.fail_after is not None and st[0] >= self.fail_after and st[1] is None:
+            st[1] = time.monotonic()
+            raise CameraFailure(f"sim camera {self.cfg.name} failed after {st[0]} frames (simulated unplug)")
+        delay = self.next_t - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        else:
+            self.next_t = time.monotonic()  # late: do not try to catch up with a burst
+        self.next_t += self.interval
+        stamp = time.time_ns()
+        frame = np.roll(self.base, (self.count * 8) % self.cfg.width, axis=1)
+        text = f"{self.cfg.name} #{self.count} {stamp / 1e9:.3f}"
+        cv2.putText(frame, text, (20, 60), cv2.FONT_HERSHEY_SIMPLEX, 1.5, (255, 255, 255), 3, cv2.LINE_AA)
+        self.count += 1
+        st[0] += 1
+        return _encode(frame), stamp
+
+    def close(self) -> None:
+        pass
+
+
+class OpenCvSource:
+    """A V4L2 device, a video file or a URL through OpenCV, asking for MJPEG at the rig's size and fps."""
+
+    def __init__(self, cfg: CameraConfig) -> None:
+        src = cfg.source
+        self.is_file = Path(src).is_file() and not src.startswith("/dev/")
+        self.is_device = src.isdigit() or src.startswith("/dev/video")
+        if self.is_device:
+            cap = cv2.VideoCapture(int(src) if src.isdigit() else src, cv2.CAP_V4L2)
+        else:
+            cap = cv2.VideoCapture(src)
+        if not cap.isOpened():
+            raise CameraFailure(f"cannot open camera source {src!r}")
+        self.passthrough = False
+        if self.is_device:
+            cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*"MJPG"))
+            cap.set(cv2.CAP_PROP_FRAME_WIDTH, cfg.width)
+            cap.set(cv2.CAP_PROP_FRAME_HEIGHT, cfg.height)
+            cap.set(cv2.CAP_PROP_FPS, cfg.fps)
+            fourcc = int(cap.get(cv2.CAP_PROP_FOURCC))
+            if fourcc == cv2.VideoWriter_fourcc(*"MJPG"):
+                # V4L2 hands over the camera's JPEG bytes untouched when conversion is off
+                self.passthrough = bool(cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)) or bool(
+                    cap.set(cv2.CAP_PROP_FORMAT, -1))
+        self.cap, self.cfg = cap, cfg
+        file_fps = cap.get(cv2.CAP_PROP_FPS) if self.is_file else 0.0
+        self.interval = 1.0 / (file_fps if file_fps and file_fps > 0 else cfg.fps) if self.is_file else 0.0
+        self.next_t = time.monotonic()
+        self.count = 0
+
+    def read(self) -> tuple[bytes, int]:
+        if self.interval:  # a file plays at its own frame rate, like a camera would deliver it
+            delay = self.next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            self.next_t = max(self.next_t + self.interval, time.monotonic() - self.interval)
+        ok, frame = self.cap.read()
+        stamp = time.time_ns()
+        if not ok or frame is None:
+            if self.is_file:
+                raise SourceEnded(f"video file {self.cfg.source} ended after {self.count} frames")
+            raise CameraFailure(f"camera {self.cfg.source} delivered no frame (unplugged or stalled?)")
+        self.count += 1
+        if self.passthrough and frame.ndim <= 2 and frame.size > 2 and frame.flat[0] == 0xFF and frame.flat[1] == 0xD8:
+            return frame.tobytes(), stamp
+        self.passthrough = False
+        return _encode(frame), stamp
+
+    def close(self) -> None:
+        self.cap.release()
+
+
+def open_source(cfg: CameraConfig) -> FrameSource:
+    """The source named by ``cfg.source``: ``sim:...``, a device index or path, a file or a URL."""
+    if cfg.source.startswith("sim:"):
+        _name, _, query = cfg.source[4:].partition("?")
+        options = {k: v[-1] for k, v in parse_qs(query).items()}
+        unknown = set(options) - {"fail_after", "down"}
+        if unknown:
+            raise CameraFailure(f"unknown sim option(s) {', '.join(sorted(unknown))} in {cfg.source!r}")
+        return SimPattern(cfg, options, time.monotonic())
+    return OpenCvSource(cfg)
+
+
+class CameraThread(threading.Thread):
+    """Reads one camera for ever; failures are reported through ``report`` and retried with backoff."""
+
+    def __init__(
+        self,
+        cfg: CameraConfig,
+        sink: Callable[[str, bytes, int], bool],
+        report: Callable[[str, int, str], None],
+        stop: threading.Event,
+    ) -> None:
+        super().__init__(name=f"camera-{cfg.name}", daemon=True)
+        self.cfg, self.sink, self.report, self.stop_event = cfg, sink, report, stop
+        self.counters = CameraCounters()
+
+    def _fail(self, message: str, level: int) -> None:
+        c = self.counters
+        c.failures += 1
+        c.message = message
+        c.events.append(message)
+        self.report(self.cfg.name, level, message)
+
+    def run(self) -> None:
+        c, attempt = self.counters, 0
+        while not self.stop_event.is_set():
+            try:
+                source = open_source(self.cfg)
+            except CameraFailure as err:
+                self._fail(str(err), 2)
+            except Exception as err:  # noqa: BLE001 - any camera fault is reported, never fatal
+                self._fail(f"camera {self.cfg.name}: {type(err).__name__}: {err}", 2)
+            else:
+                if attempt:
+                    self.report(self.cfg.name, 0, f"camera {self.cfg.name} is delivering frames again")
+                c.state, c.message = "recording", ""
+                c.passthrough = bool(getattr(source, "passthrough", False))
+                try:
+                    while not self.stop_event.is_set():
+                        jpeg, stamp = source.read()
+                        if self.sink(self.cfg.name, jpeg, stamp):
+                            c.frames += 1
+                            c.bytes += len(jpeg)
+                        else:
+                            c.queue_drops += 1
+                        attempt = 0
+                except SourceEnded as err:
+                    c.state = "ended"
+                    self._fail(str(err), 1)
+                    return
+                except CameraFailure as err:
+                    self._fail(str(err), 2)
+                except Exception as err:  # noqa: BLE001
+                    self._fail(f"camera {self.cfg.name}: {type(err).__name__}: {err}", 2)
+                finally:
+                    source.close()
+            c.state = "failed"
+            wait = BACKOFF_S[min(attempt, len(BACKOFF_S) - 1)]
+            attempt += 1
+            c.message = f"{c.message}; retrying in {wait:g} s"
+            self.stop_event.wait(wait)

@@ -1,0 +1,144 @@
+"""UDP receive threads for Velodyne data and position packets.
+
+A receive thread does the least possible work per packet (receive, stamp, enqueue) so the kernel queue
+never overflows while the writer compresses. The receive stamp is the kernel's (SO_TIMESTAMPNS) where
+Linux gives one, so a thread waiting for the GIL does not skew it, and the kernel's own drop counter
+(SO_RXQ_OVFL) tells packets lost before they ever reached us.
+"""
+
+from __future__ import annotations
+
+import errno
+import socket
+import struct
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+# Linux values; Python's socket module does not export them on every version.
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+_LINUX = sys.platform.startswith("linux")
+_CMSG_SPACE = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4) if _LINUX else 0
+DEFAULT_RCVBUF = 64 << 20
+
+
+class RecorderError(Exception):
+    """The recorder cannot start (port in use, bad address, unwritable folder); one line."""
+
+
+@dataclass
+class UdpCounters:
+    """Per-socket counts, written by one receive thread and read by the status and diagnostics."""
+
+    received: int = 0
+    bytes: int = 0
+    foreign: int = 0  # from an address other than the sensor's: counted and ignored
+    wrong_size: int = 0
+    kernel_drops: int = 0  # receive-queue overflows reported by the kernel (SO_RXQ_OVFL)
+    errors: int = 0
+    last_error: str = ""
+    rcvbuf: int = 0
+
+
+def open_udp_socket(bind: str, port: int, rcvbuf: int = DEFAULT_RCVBUF) -> tuple[socket.socket, int]:
+    """Bound socket and its granted receive buffer; raises RecorderError naming the address on failure."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    for opt in (_SO_RCVBUFFORCE, socket.SO_RCVBUF):  # FORCE passes rmem_max when we may (CAP_NET_ADMIN)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, rcvbuf)
+            break
+        except OSError:
+            continue
+    if _LINUX:
+        for opt in (_SO_TIMESTAMPNS, _SO_RXQ_OVFL):
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, opt, 1)
+            except OSError:
+                pass
+    try:
+        sock.bind((bind, port))
+    except OSError as err:
+        sock.close()
+        if err.errno == errno.EADDRINUSE:
+            raise RecorderError(f"UDP port {port} on {bind} is already in use (another recorder or driver?)") from None
+        if err.errno == errno.EADDRNOTAVAIL:
+            raise RecorderError(f"cannot bind {bind}:{port}: no interface has address {bind}") from None
+        if err.errno == errno.EACCES:
+            raise RecorderError(f"cannot bind {bind}:{port}: permission denied") from None
+        raise RecorderError(f"cannot bind UDP {bind}:{port}: {err.strerror or err}") from None
+    sock.settimeout(0.2)
+    granted = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    return sock, granted
+
+
+def _parse_cmsgs(ancdata: list[tuple[int, int, bytes]], counters: UdpCounters) -> int | None:
+    stamp = None
+    for level, kind, data in ancdata:
+        if level != socket.SOL_SOCKET:
+            continue
+        if kind == _SO_TIMESTAMPNS and len(data) >= 16:
+            sec, nsec = struct.unpack_from("@qq", data)
+            stamp = sec * 1_000_000_000 + nsec
+        elif kind == _SO_RXQ_OVFL and len(data) >= 4:
+            counters.kernel_drops = struct.unpack_from("@I", data)[0]  # cumulative since the socket opened
+    return stamp
+
+
+class UdpReceiver(threading.Thread):
+    """Receives one port; hands ``(stamp_ns, payload)`` of each accepted packet to ``sink``."""
+
+    def __init__(
+        self,
+        name: str,
+        sock: socket.socket,
+        sink: Callable[[int, bytes], None],
+        *,
+        packet_size: int,
+        sensor_ip: str | None,
+        stop: threading.Event,
+        counters: UdpCounters | None = None,
+    ) -> None:
+        super().__init__(name=f"udp-{name}", daemon=True)
+        self.sock, self.sink, self.packet_size, self.sensor_ip, self.stop_event = (
+            sock, sink, packet_size, sensor_ip, stop)
+        self.counters = counters or UdpCounters()
+        self.counters.rcvbuf = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+
+    def run(self) -> None:
+        c, sock, sink, size, sensor = self.counters, self.sock, self.sink, self.packet_size, self.sensor_ip
+        bufsize = max(2048, size + 64)
+        while not self.stop_event.is_set():
+            try:
+                if _LINUX:
+                    data, anc, _flags, addr = sock.recvmsg(bufsize, _CMSG_SPACE)
+                    stamp = _parse_cmsgs(anc, c) if anc else None
+                else:
+                    data, addr = sock.recvfrom(bufsize)
+                    stamp = None
+            except TimeoutError:
+                continue
+            except OSError as err:  # a socket error must not end the recording: count, back off, go on
+                c.errors += 1
+                c.last_error = str(err)
+                time.sleep(0.05)
+                continue
+            if stamp is None:
+                stamp = time.time_ns()
+            if sensor is not None and addr[0] != sensor:
+                c.foreign += 1
+                continue
+            if len(data) != size:
+                c.wrong_size += 1
+                continue
+            c.received += 1
+            c.bytes += len(data)
+            try:
+                sink(stamp, data)
+            except Exception as err:  # noqa: BLE001 - reported, the thread keeps receiving
+                c.errors += 1
+                c.last_error = f"{type(err).__name__}: {err}"
+        sock.close()
