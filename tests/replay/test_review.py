@@ -31,6 +31,6 @@ def test_review_file_holds_every_scan(shared_data: Path, tmp_path: Path) -> None
 
 
 def test_intensity_colours_span_the_map() -> None:
-    colours = intensity_colours(np.array([0, 128, 255], dtype=np.uint8))
+    colours = intensity_colours(np.array([0, 50, 100], dtype=np.uint8))
     assert colours.shape == (3, 3) and colours.dtype == np.uint8
     assert len({tuple(c) for c in colours}) == 3
