@@ -209,32 +209,51 @@ def _decode_chunk(
     index_az -= AZIMUTH_UNITS
     index_az[index_az >= AZIMUTH_UNITS] -= AZIMUTH_UNITS
 
+    # per-slot constants applied densely by broadcasting (no gathers), then each result compacted once
+    distance_dense = np.multiply(distance_raw, np.float32(model.distance_resolution_m), dtype=np.float32)
+    xy_dense = distance_dense * tables.cos_omega
+    z_dense = distance_dense * tables.sin_omega
+    z_dense += tables.vert_offset
+    if any_dual:
+        firing_dense = np.where(dual[:, None], tables.pair, tables.single)
+    else:
+        firing_dense = tables.single
+    time_dense = packet_time[:, None] + firing_dense
+
     flat = np.flatnonzero(keep)
     p = flat // 384
     bc = flat - p * 384
     azimuth = np.take(index_az, flat)
-    distance = np.take(distance_raw, flat).astype(np.float32)
-    distance *= np.float32(model.distance_resolution_m)
-    xyz = _xyz(tables, azimuth, bc, distance)
+    columns = np.empty((3, len(flat)), dtype=np.float32)  # (M, 3) in Fortran order: rows written whole
+    xy = np.take(xy_dense, flat)
+    cos_t, nsin_t = np.take(_COS, azimuth), np.take(_NSIN, azimuth)
+    if tables.cos_rc is not None:
+        cos_rc, sin_rc = np.take(tables.cos_rc, bc), np.take(tables.sin_rc, bc)
+        cos_t, nsin_t = cos_t * cos_rc - nsin_t * sin_rc, nsin_t * cos_rc + cos_t * sin_rc
+    np.multiply(xy, cos_t, out=columns[0])
+    np.multiply(xy, nsin_t, out=columns[1])
+    np.take(z_dense, flat, out=columns[2])
+    if tables.horiz_offset is not None:
+        ho = np.take(tables.horiz_offset, bc)
+        columns[0] -= ho * nsin_t
+        columns[1] += ho * cos_t
     if any_dual:
         return_type = np.take(types, flat)
-        firing = np.where(np.take(dual, p), np.take(tables.pair, bc), np.take(tables.single, bc))
     else:
         single_type = np.where(packets["return_mode"] == RETURN_LAST, LAST, STRONGEST).astype(np.uint8)
         if (single_type == single_type[0]).all():
             return_type = np.full(len(flat), single_type[0], dtype=np.uint8)
         else:
             return_type = np.take(single_type, p)
-        firing = np.take(tables.single, bc)
 
     points = DecodedPoints(
-        xyz=xyz,
-        intensity=np.take(reflectivity_raw, flat),
+        xyz=columns.T,
+        intensity=np.take(np.ascontiguousarray(reflectivity_raw), flat),
         ring=np.take(tables.ring, bc),
         laser=np.take(tables.laser, bc),
         azimuth=azimuth.astype(np.uint16),
-        distance=distance,
-        time=np.take(packet_time, p) + firing,
+        distance=np.take(distance_dense, flat),
+        time=np.take(time_dense, flat),
         return_type=return_type,
         packet=p + index[0] if index[-1] - index[0] == n - 1 else np.take(index, p),
         channel=bc.astype(np.int16),
@@ -256,7 +275,7 @@ def _channel_views(packets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 _TURN = np.deg2rad(np.arange(AZIMUTH_UNITS + 1) * 0.01)
 _COS = np.cos(_TURN).astype(np.float32)
-_SIN = np.sin(_TURN).astype(np.float32)
+_NSIN = (-np.sin(_TURN)).astype(np.float32)  # y = -xy·sin θ in the ROS frame
 
 
 @dataclass
@@ -305,26 +324,6 @@ def _tables(model: SensorModel) -> _ModelTables:
         _TABLE_CACHE.clear()
     _TABLE_CACHE[id(model)] = tables
     return tables
-
-
-def _xyz(tables: _ModelTables, azimuth: np.ndarray, slot: np.ndarray, distance: np.ndarray) -> np.ndarray:
-    """Same geometry as `beam_geometry`, in float32 with the driver's 0.01° sine tables (the hot path)."""
-    cos_t, sin_t = np.take(_COS, azimuth), np.take(_SIN, azimuth)
-    if tables.cos_rc is not None:
-        cos_rc, sin_rc = np.take(tables.cos_rc, slot), np.take(tables.sin_rc, slot)
-        cos_t, sin_t = cos_t * cos_rc + sin_t * sin_rc, sin_t * cos_rc - cos_t * sin_rc
-    xy = distance * np.take(tables.cos_omega, slot)
-    columns = np.empty((3, len(distance)), dtype=np.float32)  # (M, 3) in Fortran order: rows written whole
-    np.multiply(xy, cos_t, out=columns[0])
-    np.multiply(xy, sin_t, out=columns[1])
-    np.negative(columns[1], out=columns[1])
-    np.multiply(distance, np.take(tables.sin_omega, slot), out=columns[2])
-    columns[2] += np.take(tables.vert_offset, slot)
-    if tables.horiz_offset is not None:
-        ho = np.take(tables.horiz_offset, slot)
-        columns[0] += ho * sin_t
-        columns[1] += ho * cos_t
-    return columns.T
 
 
 def beam_geometry(model: SensorModel, azimuth_cdeg: np.ndarray, laser: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
