@@ -26,9 +26,9 @@ from .packet import (
     PACKET_SIZE,
     RETURN_DUAL,
     RETURN_LAST,
+    PacketFields,
     PacketProblems,
     check_packets,
-    view_packets,
 )
 
 # return_type bits of a decoded point
@@ -87,25 +87,27 @@ def sensor_time_s(timestamp_us: np.ndarray, host_stamps_s: np.ndarray | None) ->
     return hour + past_hour
 
 
-def _packet_rotation_rate(azimuth: np.ndarray, offsets: np.ndarray, dual: np.ndarray) -> np.ndarray:
+def _packet_rotation_rate(azimuth: np.ndarray, durations: tuple[np.float32, np.float32], dual: np.ndarray):
     """Mean rotation rate of each packet in 0.01°/s, from its first and last block (float32 as the driver)."""
-    diff = (azimuth[:, -1].astype(np.int32) - azimuth[:, 0].astype(np.int32) + AZIMUTH_UNITS) % AZIMUTH_UNITS
-    single, pair = (np.asarray(o, dtype=np.float32).reshape(12, 32) for o in offsets)
-    duration = np.where(dual, pair[11, 0] - pair[0, 0], single[11, 0] - single[0, 0])
-    return diff.astype(np.float32) / duration.astype(np.float32)
+    diff = azimuth[:, -1].astype(np.int32) - azimuth[:, 0]
+    diff[diff < 0] += AZIMUTH_UNITS
+    duration = np.where(dual, durations[1], durations[0]) if dual.any() else durations[0]
+    return diff.astype(np.float32) / duration
 
 
-def _return_types(packets: np.ndarray, dual: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _return_types(
+    mode: np.ndarray, distance: np.ndarray, reflectivity: np.ndarray, dual: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """(N, 12, 32) return-type bits and a mask of dual-return duplicates to drop."""
-    mode = packets["return_mode"]
+    n = len(mode)
     single_type = np.where(mode == RETURN_LAST, LAST, STRONGEST).astype(np.uint8)
-    types = np.broadcast_to(single_type[:, None, None], (len(packets), 12, 32)).copy()
+    types = np.broadcast_to(single_type[:, None, None], (n, 12, 32)).copy()
     duplicate = np.zeros(types.shape, dtype=bool)
     if dual.any():
-        ch = packets["blocks"]["channels"][dual]
-        last, other = ch[:, 0::2], ch[:, 1::2]
-        same = (last["distance"] == other["distance"]) & (last["reflectivity"] == other["reflectivity"])
-        last_is_strongest = same | (last["reflectivity"] >= other["reflectivity"])
+        d = distance.reshape(n, 12, 32)[dual]
+        r = reflectivity.reshape(n, 12, 32)[dual]
+        same = (d[:, 0::2] == d[:, 1::2]) & (r[:, 0::2] == r[:, 1::2])
+        last_is_strongest = same | (r[:, 0::2] >= r[:, 1::2])
         pair_types = np.empty((int(dual.sum()), 12, 32), dtype=np.uint8)
         pair_types[:, 0::2] = np.where(last_is_strongest, LAST | STRONGEST, LAST)
         pair_types[:, 1::2] = np.where(last_is_strongest, SECOND_STRONGEST, STRONGEST)
@@ -138,18 +140,17 @@ def decode_packets(
     raw = np.asarray(raw)
     if raw.ndim != 2 or raw.shape[1] != PACKET_SIZE:
         raise ValueError(f"packets must be (N, {PACKET_SIZE}) uint8, got shape {raw.shape}")
-    packets = view_packets(raw)
-    ok, problems = check_packets(packets)
+    fields = PacketFields(raw)
+    ok, problems = check_packets(fields)
     index = np.flatnonzero(ok)
-    if len(index) != len(packets):
-        packets = packets[index]
+    packets = fields.raw if len(index) == len(fields) else fields.raw[index]
     if len(packets) == 0:
         return empty_points(), problems
 
     if stamps_s is not None:
         stamps_s = np.asarray(stamps_s, dtype=np.float64)[index]
     if time_source == "sensor" or stamps_s is None:
-        packet_time = sensor_time_s(packets["timestamp"], stamps_s)
+        packet_time = sensor_time_s(PacketFields(packets).timestamp, stamps_s)
     elif time_source == "host":
         packet_time = stamps_s
     else:
@@ -186,23 +187,23 @@ def _decode_chunk(
     packets: np.ndarray, packet_time: np.ndarray, index: np.ndarray, tables: _ModelTables, lo: int, hi: int,
 ) -> DecodedPoints:
     model = tables.model
-    blocks = packets["blocks"]
+    fields = PacketFields(packets)
     n = len(packets)
     distance_raw, reflectivity_raw = _channel_views(packets)
-    dual = packets["return_mode"] == RETURN_DUAL
+    dual = fields.return_mode == RETURN_DUAL
     any_dual = bool(dual.any())
-    rate = _packet_rotation_rate(blocks["azimuth"], (tables.single, tables.pair), dual)
+    rate = _packet_rotation_rate(fields.azimuth, tables.durations, dual)
 
     keep = distance_raw >= lo
     keep &= distance_raw <= hi
     if any_dual:
-        types, duplicate = _return_types(packets, dual)
+        types, duplicate = _return_types(fields.return_mode, distance_raw, reflectivity_raw, dual)
         keep &= ~duplicate.reshape(n, 384)
 
     # dense over every slot (most hold a return), compacted once at the end; gathers use np.take
     # with intp indices, several times faster than fancy indexing with small integer types
     delay = np.where(dual[:, None], tables.pair_delay, tables.single_delay) if any_dual else tables.single_delay
-    az = blocks["azimuth"].astype(np.float32)[:, :, None] + (rate[:, None] * delay).reshape(n, 12, 32)
+    az = fields.azimuth.astype(np.float32)[:, :, None] + (rate[:, None] * delay).reshape(n, 12, 32)
     az += np.float32(AZIMUTH_UNITS)  # added after the delay term, in this order, as the driver rounds
     az += np.float32(0.5)
     index_az = az.astype(np.int32).reshape(n, 384)  # floor: values are positive
@@ -240,11 +241,11 @@ def _decode_chunk(
     if any_dual:
         return_type = np.take(types, flat)
     else:
-        single_type = np.where(packets["return_mode"] == RETURN_LAST, LAST, STRONGEST).astype(np.uint8)
-        if (single_type == single_type[0]).all():
-            return_type = np.full(len(flat), single_type[0], dtype=np.uint8)
+        mode = fields.return_mode
+        if (mode == mode[0]).all():
+            return_type = np.full(len(flat), LAST if mode[0] == RETURN_LAST else STRONGEST, dtype=np.uint8)
         else:
-            return_type = np.take(single_type, p)
+            return_type = np.take(np.where(mode == RETURN_LAST, LAST, STRONGEST).astype(np.uint8), p)
 
     points = DecodedPoints(
         xyz=columns.T,
@@ -264,11 +265,10 @@ def _decode_chunk(
 _SLOT_DTYPE = np.dtype([("distance", "<u2"), ("reflectivity", "u1")])
 
 
-def _channel_views(packets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _channel_views(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N, 384) distance and reflectivity; one contiguous copy of the 96 data bytes of each block
     viewed as 3-byte slots is several times faster than reshaping the nested structured field."""
-    n = len(packets)
-    raw = packets.view(np.uint8).reshape(n, PACKET_SIZE)
+    n = len(raw)
     slots = np.ascontiguousarray(raw[:, :1200].reshape(n, 12, 100)[:, :, 4:]).view(_SLOT_DTYPE).reshape(n, 384)
     return slots["distance"].copy(), slots["reflectivity"]
 
@@ -283,8 +283,9 @@ class _ModelTables:
     """Per-model lookup tables for the hot path, built once per model object."""
 
     model: SensorModel
-    single: np.ndarray  # (12, 32) float64 firing offsets
+    single: np.ndarray  # (384,) float64 firing offsets
     pair: np.ndarray
+    durations: tuple[np.float32, np.float32]  # first to last block, single and dual (float32 as the driver)
     single_delay: np.ndarray  # (384,) float32 delay after the block's first firing
     pair_delay: np.ndarray
     # the rest per slot (block * 32 + channel), (384,)
@@ -312,6 +313,7 @@ def _tables(model: SensorModel) -> _ModelTables:
     laser = np.tile(model.laser_of_channel, 12)
     tables = _ModelTables(
         model=model, single=single.ravel(), pair=pair.ravel(),
+        durations=(s32[11, 0] - s32[0, 0], p32[11, 0] - p32[0, 0]),
         single_delay=(s32 - s32[:, :1]).ravel(), pair_delay=(p32 - p32[:, :1]).ravel(),
         laser=laser.astype(np.uint8), ring=model.rings[laser],
         cos_omega=np.cos(omega).astype(np.float32)[laser], sin_omega=np.sin(omega).astype(np.float32)[laser],

@@ -90,23 +90,49 @@ def view_packets(raw: np.ndarray) -> np.ndarray:
     return raw.reshape(-1).view(PACKET_DTYPE)
 
 
-def check_packets(packets: np.ndarray) -> tuple[np.ndarray, PacketProblems]:
+class PacketFields:
+    """Cheap strided views of a (N, 1206) uint8 packet array's fields.
+
+    Reading nested structured-dtype fields goes through a slow generic path; the same fields as
+    16-bit words of the raw bytes are plain strided views (blocks are 100 bytes, so word 50·b is
+    block b's flag and word 50·b + 1 its azimuth).
+    """
+
+    def __init__(self, raw: np.ndarray):
+        self.raw = np.ascontiguousarray(raw, dtype=np.uint8).reshape(-1, PACKET_SIZE)
+        words = self.raw.view("<u2")
+        self.flags = words[:, 0:600:50]
+        self.azimuth = words[:, 1:600:50]
+        self.return_mode = self.raw[:, 1204]
+        self.product_id = self.raw[:, 1205]
+
+    def __len__(self) -> int:
+        return len(self.raw)
+
+    @property
+    def timestamp(self) -> np.ndarray:
+        """µs past the hour, (N,) uint32."""
+        return self.raw[:, 1200:1204].copy().view("<u4")[:, 0]
+
+
+def check_packets(packets: np.ndarray | PacketFields) -> tuple[np.ndarray, PacketProblems]:
     """Mask of structurally valid packets (every block flag right, every azimuth ≤ 360°).
 
     Real sensors do report exactly 36000 (= 0°) now and then; anything above is corruption.
     """
     problems = PacketProblems()
-    blocks = packets["blocks"]
-    flag_ok = np.all(blocks["flag"] == BLOCK_FLAG, axis=1)
-    azimuth_ok = np.all(blocks["azimuth"] <= AZIMUTH_UNITS, axis=1)
+    fields = packets if isinstance(packets, PacketFields) else PacketFields(packets.view(np.uint8))
+    flag_ok = (fields.flags == BLOCK_FLAG).all(axis=1)
+    azimuth_ok = (fields.azimuth <= AZIMUTH_UNITS).all(axis=1)
     problems.bad_flag.extend(np.flatnonzero(~flag_ok).tolist())
     problems.bad_azimuth.extend(np.flatnonzero(flag_ok & ~azimuth_ok).tolist())
     return flag_ok & azimuth_ok, problems
 
 
-def last_block_azimuth(packets: np.ndarray) -> np.ndarray:
+def last_block_azimuth(packets: np.ndarray | PacketFields) -> np.ndarray:
     """Azimuth of the last block of each packet, the one scan cutting is decided on."""
-    return packets["blocks"]["azimuth"][:, BLOCKS_PER_PACKET - 1].astype(np.int64)
+    fields = packets if isinstance(packets, PacketFields) else PacketFields(packets.view(np.uint8))
+    return fields.azimuth[:, BLOCKS_PER_PACKET - 1].astype(np.int64)
 
 
 def build_packets(

@@ -15,7 +15,7 @@ import numpy as np
 
 from .decode import DEFAULT_MAX_RANGE, DEFAULT_MIN_RANGE, DecodedPoints, _pool, decode_packets, sensor_time_s
 from .models import SensorModel
-from .packet import AZIMUTH_UNITS, PACKET_SIZE, PacketProblems, last_block_azimuth, view_packets
+from .packet import AZIMUTH_UNITS, PACKET_SIZE, PacketFields, PacketProblems, last_block_azimuth
 
 MAX_SCAN_DURATION = 0.3  # s: a rotation at the slowest rate (5 Hz) takes 0.2 s
 
@@ -118,9 +118,9 @@ class ScanAssembler:
         stamps_s = np.asarray(stamps_s, dtype=np.float64)
         if len(raw) == 0:
             return []
-        packets = view_packets(raw)
-        ok_az = packets["blocks"]["azimuth"].max(axis=1) <= AZIMUTH_UNITS
-        azimuth = np.where(ok_az, last_block_azimuth(packets), -1)
+        fields = PacketFields(raw)
+        ok_az = fields.azimuth.max(axis=1) <= AZIMUTH_UNITS
+        azimuth = np.where(ok_az, last_block_azimuth(fields), -1)
         cuts = []
         for i, (az, t) in enumerate(zip(azimuth.tolist(), stamps_s.tolist())):
             if az < 0:
@@ -165,7 +165,7 @@ class ScanAssembler:
             self.problems.extend(problems, offset=offset)
             stamp = float(stamps[-1])
             if self.time_source == "sensor":
-                stamp = float(sensor_time_s(view_packets(raw[-1:])["timestamp"], stamps[-1:])[0])
+                stamp = float(sensor_time_s(PacketFields(raw[-1:]).timestamp, stamps[-1:])[0])
             scans.append(Scan.from_points(self._next_index, stamp, points, len(raw)))
             self._next_index += 1
         return scans
