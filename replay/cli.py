@@ -3,10 +3,12 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import sys
 from pathlib import Path
+from typing import ClassVar
 
 import click
 
@@ -31,7 +33,35 @@ def _is_user_error(err: BaseException) -> bool:
 
 
 class LitmapGroup(click.Group):
-    """Turns errors into one line on stderr: what is wrong and where, never a traceback."""
+    """Turns errors into one line on stderr: what is wrong and where, never a traceback.
+
+    Commands that live with their packages are imported only when run (or asked for `--help`), so
+    `litmap record` never loads the simulator's open3d, and `litmap --help` loads nothing at all.
+    """
+
+    lazy: ClassVar[dict[str, tuple[str, str]]] = {
+        "record": ("recorder.record.command:record", "Record Velodyne UDP and cameras into MCAP files."),
+        "recover": ("recorder.record.command:recover", "Salvage every complete message of a cut recording."),
+        "replay-udp": ("recorder.record.command:replay_udp",
+                       "Send recorded Velodyne packets over UDP with their original timing."),
+        "sim": ("recorder.sim.command:sim", "The simulated rig: recordings, checkerboards, colour charts."),
+    }
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(set(super().list_commands(ctx)) | set(self.lazy))
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name in self.lazy and name not in self.commands:
+            module, attr = self.lazy[name][0].split(":")
+            command = getattr(importlib.import_module(module), attr)
+            self.add_command(command, name)
+        return super().get_command(ctx, name)
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        rows = [(name, self.lazy[name][1] if name in self.lazy and name not in self.commands
+                 else self.commands[name].get_short_help_str(60)) for name in self.list_commands(ctx)]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
 
     def invoke(self, ctx: click.Context):
         try:
@@ -172,16 +202,6 @@ def bench(which: str, shared_data: Path | None, repeats: int) -> None:
     sys.exit(1 if failed else 0)
 
 
-def _register_optional() -> None:
-    """Commands that live with their packages (the simulator) join when those are importable."""
-    try:
-        from recorder.sim.command import sim
-    except ImportError:
-        return
-    main.add_command(sim)
-
-
-_register_optional()
 
 if __name__ == "__main__":
     main()

@@ -27,6 +27,7 @@ from calib.rig import CameraConfig
 
 JPEG_QUALITY = 90
 BACKOFF_S = (0.5, 1.0, 2.0, 5.0, 10.0)
+SIM_MAX_LAG_S = 1.0
 
 
 class CameraFailure(Exception):
@@ -65,13 +66,25 @@ def _encode(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-class SimPattern:
-    """A moving test pattern, paced at the rig's fps; encoded once per frame like a camera's MJPEG."""
+_SIM_DELIVERED: dict[str, int] = {}  # frames each sim camera delivered in this process, across reopenings
+_SIM_FAILED_AT: dict[str, float] = {}  # when a sim camera with fail_after went down (monotonic s)
 
-    def __init__(self, cfg: CameraConfig, options: dict[str, str], opened_at: float) -> None:
+
+class SimPattern:
+    """A moving test pattern on a fixed frame clock, stamped with its frame time like a camera with
+    hardware timestamps; each frame is JPEG-encoded once, as a camera's MJPEG would be."""
+
+    def __init__(self, cfg: CameraConfig, options: dict[str, str]) -> None:
         self.cfg = cfg
         self.fail_after = int(options["fail_after"]) if "fail_after" in options else None
-        self.down_s = float(options.get("down", "inf"))
+        down_s = float(options.get("down", "inf"))
+        failed_at = _SIM_FAILED_AT.get(cfg.name)
+        if failed_at is not None:
+            if time.monotonic() - failed_at < down_s:
+                raise CameraFailure(f"sim camera {cfg.name} is unplugged (simulated)")
+            del _SIM_FAILED_AT[cfg.name]
+            self.fail_after = None  # plugged back in: it stays up
+        _SIM_DELIVERED.setdefault(cfg.name, 0)
         self.interval = 1.0 / cfg.fps
         h, w = cfg.height, cfg.width
         y, x = np.mgrid[0:h, 0:w]
@@ -81,32 +94,28 @@ class SimPattern:
         base[..., 2] = (((x // 40) + (y // 40)) % 2 * 160 + 40).astype(np.uint8)
         self.base = base
         self.count = 0
-        self.next_t = time.monotonic()
-        self._failed_at: float | None = None
-        SimPattern._state.setdefault(cfg.name, [0, None])
-        st = SimPattern._state[cfg.name]
-        if st[1] is not None and opened_at - st[1] < self.down_s:
-            raise CameraFailure(f"sim camera {cfg.name} is unplugged (simulated)")
-
-    _state: dict[str, list] = {}  # per camera: [frames delivered, time it failed]
+        self.mono0, self.wall0 = time.monotonic(), time.time_ns()
+        self.next_t = self.mono0
 
     def read(self) -> tuple[bytes, int]:
-        st = SimPattern._state[self.cfg.name]
-        if self.fail_after is not None and st[0] >= self.fail_after and st[1] is None:
-            st[1] = time.monotonic()
-            raise CameraFailure(f"sim camera {self.cfg.name} failed after {st[0]} frames (simulated unplug)")
-        delay = self.next_t - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-        else:
-            self.next_t = time.monotonic()  # late: do not try to catch up with a burst
+        name = self.cfg.name
+        if self.fail_after is not None and _SIM_DELIVERED[name] >= self.fail_after:
+            _SIM_FAILED_AT[name] = time.monotonic()
+            raise CameraFailure(f"sim camera {name} failed after {_SIM_DELIVERED[name]} frames (simulated unplug)")
+        now = time.monotonic()
+        if now > self.next_t + SIM_MAX_LAG_S:  # stalled for long: skip frames, like a camera's driver would
+            self.next_t += (now - self.next_t) // self.interval * self.interval
+        elif self.next_t > now:  # a short stall is caught up, so every frame of the clock is delivered
+            time.sleep(self.next_t - now)
+        stamp = self.wall0 + int((self.next_t - self.mono0) * 1e9)
         self.next_t += self.interval
-        stamp = time.time_ns()
         frame = np.roll(self.base, (self.count * 8) % self.cfg.width, axis=1)
-        text = f"{self.cfg.name} #{self.count} {stamp / 1e9:.3f}"
-        cv2.putText(frame, text, (20, 60), cv2.FONT_HERSHEY_SIMPLEX, 1.5, (255, 255, 255), 3, cv2.LINE_AA)
+        text = f"{name} #{self.count} {stamp / 1e9:.3f}"
+        scale = max(self.cfg.height / 480.0, 0.4)
+        cv2.putText(frame, text, (20, int(60 * scale)), cv2.FONT_HERSHEY_SIMPLEX, 1.5 * scale, (255, 255, 255),
+                    max(1, int(3 * scale)), cv2.LINE_AA)
         self.count += 1
-        st[0] += 1
+        _SIM_DELIVERED[name] += 1
         return _encode(frame), stamp
 
     def close(self) -> None:
@@ -173,7 +182,7 @@ def open_source(cfg: CameraConfig) -> FrameSource:
         unknown = set(options) - {"fail_after", "down"}
         if unknown:
             raise CameraFailure(f"unknown sim option(s) {', '.join(sorted(unknown))} in {cfg.source!r}")
-        return SimPattern(cfg, options, time.monotonic())
+        return SimPattern(cfg, options)
     return OpenCvSource(cfg)
 
 

@@ -26,8 +26,12 @@ _CMSG_SPACE = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4) if _LINUX else 0
 DEFAULT_RCVBUF = 64 << 20
 
 
-class RecorderError(Exception):
-    """The recorder cannot start (port in use, bad address, unwritable folder); one line."""
+class RecorderError(OSError):
+    """The recorder cannot start or go on (port in use, bad address, unwritable folder, disk full); one line.
+
+    An OSError because each of these is the operating system refusing a resource, which the CLI reports
+    as a user error in one line.
+    """
 
 
 @dataclass

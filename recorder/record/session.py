@@ -1,0 +1,189 @@
+"""One recording session: opens sockets, cameras and the writer, runs until told to stop, finalises.
+
+Everything that can be checked before the first packet (output folder, ports) is checked first, so a
+mistake on site costs one clear line, not an empty file. After that no single failure stops the session.
+"""
+
+from __future__ import annotations
+
+import platform
+import queue
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from calib.rig import Rig
+from recorder.recording import RECORDER_VERSION, DiagnosticStatus
+from recorder.velodyne.packet import PACKET_SIZE, POSITION_PACKET_SIZE
+
+from .cameras import CameraThread
+from .status import Monitor, StopSignal
+from .udp import RecorderError, UdpReceiver, open_udp_socket
+from .writer import DIAGNOSTICS, IMAGE, LIDAR, POSITION, STOP, Writer
+
+MAX_PENDING_IMAGE_BYTES = 512 << 20  # frames beyond this are dropped (and counted) rather than exhaust memory
+
+
+@dataclass
+class RecordOptions:
+    out_dir: Path
+    duration_s: float | None = None
+    split_size_mb: float | None = None
+    split_duration_s: float | None = None
+    bind: str | None = None
+    data_port: int | None = None
+    position_port: int | None = None
+    sensor_ip: str | None = None
+    min_free_mb: float = 500.0
+    status_every_s: float | None = None  # None: every second on a terminal, every 5 s otherwise
+
+
+@dataclass
+class RecordResult:
+    files: list[str]
+    packets: int
+    position_packets: int
+    images: dict[str, int]
+    kernel_drops: int
+    lost_by_gaps: int
+    camera_failures: dict[str, list[str]] = field(default_factory=dict)
+    stop_reason: str = ""
+    problems: list[str] = field(default_factory=list)
+
+
+def check_writable(out_dir: Path) -> None:
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out_dir, prefix=".litmap-write-test-"):
+            pass
+    except OSError as err:
+        raise RecorderError(f"output folder {out_dir} is not writable: {err.strerror or err}") from None
+
+
+def expected_rate(rig: Rig) -> float:
+    """Rough bytes/s of a session, to size compressed chunks for about half a second of data."""
+    lidar = (1508 if rig.lidar.return_mode == "dual" else 754) * (PACKET_SIZE + 10)
+    cams = sum(c.width * c.height * c.fps * 0.2 for c in rig.cameras)  # ~1.6 bits per pixel of MJPEG
+    return lidar + cams
+
+
+class Recorder:
+    """Runs one session; ``console`` receives status lines and events (``\\r``-prefixed: overwrite)."""
+
+    def __init__(self, rig: Rig, rig_text: str, opts: RecordOptions,
+                 console: Callable[[str], None] | None = None) -> None:
+        self.rig, self.rig_text, self.opts = rig, rig_text, opts
+        self.console = console or (lambda s: print(s, file=sys.stderr, flush=True))
+        self.stop = StopSignal()
+        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        self.problems: list[str] = []
+
+    def _image_sink(self, camera: str, jpeg: bytes, stamp: int) -> bool:
+        w = self.writer
+        with w.pending_lock:
+            if w.image_bytes_pending > MAX_PENDING_IMAGE_BYTES:
+                return False
+            w.image_bytes_pending += len(jpeg)
+        self.q.put((IMAGE, camera, jpeg, stamp))
+        return True
+
+    def _camera_event(self, camera: str, level: int, message: str) -> None:
+        self.console(("litmap: warning: " if level else "litmap: note: ") + message)
+        status = DiagnosticStatus(f"litmap recorder: camera {camera}", level, message, camera)
+        self.q.put((DIAGNOSTICS, time.time_ns(), [status]))
+
+    def _fatal(self, message: str) -> None:
+        self.problems.append(message)
+        self.console(f"litmap: error: {message}")
+        self.stop.set(message)
+
+    def run(self) -> RecordResult:
+        o, lid = self.opts, self.rig.lidar
+        bind = o.bind or lid.bind_address
+        data_port = o.data_port or lid.data_port
+        position_port = o.position_port or lid.position_port
+        sensor_ip = o.sensor_ip or lid.sensor_ip
+        if data_port == position_port:
+            raise RecorderError(f"data and position ports are both {data_port}")
+        check_writable(o.out_dir)
+        data_sock, _ = open_udp_socket(bind, data_port)
+        try:
+            pos_sock, _ = open_udp_socket(bind, position_port)
+        except RecorderError:
+            data_sock.close()
+            raise
+        metadata = {
+            "rig": self.rig_text, "recorder_version": RECORDER_VERSION, "lidar_model": lid.model,
+            "source": "litmap record", "hostname": platform.node(), "bind": f"{bind}:{data_port}/{position_port}",
+            "sensor_ip": sensor_ip or "any", "session_start_ns": str(time.time_ns()),
+        }
+        split = int(o.split_size_mb * 1e6) if o.split_size_mb else None
+        chunk = int(min(max(expected_rate(self.rig) * 0.5, 256 << 10), 8 << 20))
+        halt = self.stop.event
+        put = self.q.put
+        self.data_rx = UdpReceiver("data", data_sock, lambda s, d: put((LIDAR, s, d)), packet_size=PACKET_SIZE,
+                                   sensor_ip=sensor_ip, stop=halt)
+        self.pos_rx = UdpReceiver("position", pos_sock, lambda s, d: put((POSITION, s, d)),
+                                  packet_size=POSITION_PACKET_SIZE, sensor_ip=sensor_ip, stop=halt)
+        self.cameras = [CameraThread(c, self._image_sink, self._camera_event, halt) for c in self.rig.cameras]
+        self.monitor: Monitor
+        try:
+            self.writer = Writer(self.q, o.out_dir, metadata=metadata, cameras=self.rig.cameras,
+                                 diagnostics=lambda: self.monitor.diagnostics(), on_fatal=self._fatal,
+                                 split_size=split, split_duration_s=o.split_duration_s, chunk_size=chunk,
+                                 frame_id=lid.frame_id)
+        except Exception:
+            data_sock.close()
+            pos_sock.close()
+            raise
+        self.monitor = Monitor(o.out_dir, self.data_rx.counters, self.pos_rx.counters,
+                               {t.cfg.name: t.counters for t in self.cameras}, self.writer.counters, o.min_free_mb)
+        self.monitor.tick()
+        with self.stop:
+            for t in (self.data_rx, self.pos_rx, self.writer, *self.cameras):
+                t.start()
+            self.console(f"litmap: recording to {self.writer.counters.files[0]} (UDP {bind}:{data_port} and "
+                         f":{position_port}, {len(self.cameras)} camera(s)); Ctrl-C stops")
+            self._loop()
+            self._shutdown()
+        return self._result()
+
+    def _loop(self) -> None:
+        o = self.opts
+        tty = sys.stderr.isatty()
+        every = o.status_every_s or (1.0 if tty else 5.0)
+        start = last_line = time.monotonic()
+        while not self.stop.event.wait(max(0.0, 1.0 - (time.monotonic() - start) % 1.0)):
+            self.monitor.tick()
+            now = time.monotonic()
+            if now - last_line >= every - 1e-3:
+                last_line = now
+                self.console(("\r" if tty else "") + self.monitor.line())
+            if self.monitor.disk_low():
+                self._fatal(f"disk nearly full ({self.monitor.snapshot.disk_free_mb:.0f} MB free, "
+                            f"limit {o.min_free_mb:.0f} MB): stopping")
+            if o.duration_s is not None and now - start >= o.duration_s:
+                self.stop.set(f"duration {o.duration_s:g} s reached")
+            if not self.writer.is_alive():
+                self.stop.set("writer stopped")
+
+    def _shutdown(self) -> None:
+        for t in (self.data_rx, self.pos_rx):
+            t.join(timeout=2.0)
+        for t in self.cameras:
+            t.join(timeout=3.0)  # a camera stuck in the driver is abandoned (daemon), not waited for
+        self.monitor.tick()
+        self.q.put((STOP,))
+        self.writer.join()
+
+    def _result(self) -> RecordResult:
+        w = self.writer.counters
+        fails = {t.cfg.name: list(t.counters.events) for t in self.cameras if t.counters.events}
+        return RecordResult(
+            files=list(w.files), packets=w.packets, position_packets=w.position_packets, images=dict(w.images),
+            kernel_drops=self.data_rx.counters.kernel_drops + self.pos_rx.counters.kernel_drops,
+            lost_by_gaps=w.lost_by_gaps, camera_failures=fails, stop_reason=self.stop.reason,
+            problems=list(self.problems))

@@ -1,0 +1,241 @@
+"""The single writer thread: everything the receivers and cameras enqueue goes into MCAP files here.
+
+One writer keeps the files consistent without locks. Chunks are closed at least every ``CHUNK_MAX_S`` and
+fsynced about once a second, so a kill -9 or a power cut loses at most about a second. Files are split by
+size or duration at a message boundary: the next message goes into the next file, nothing in between.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from calib.rig import CameraConfig
+from recorder.recording import RecordingWriter
+from recorder.velodyne.health import velodyne_stats
+from recorder.velodyne.packet import PACKET_SIZE
+
+LIDAR, POSITION, IMAGE, DIAGNOSTICS, STOP = range(5)
+SCAN_SLICE_NS = 100_000_000  # one VelodyneScan per ~0.1 s of packets
+CHUNK_MAX_S = 0.5
+FSYNC_EVERY_S = 1.0
+
+
+class LiveRecordingWriter(RecordingWriter):
+    """RecordingWriter that can close its chunk on demand and knows its size, for time-bounded loss."""
+
+    def flush_chunk(self, fsync: bool = False) -> None:
+        self._mcap.flush()
+        if fsync:
+            os.fsync(self._file.fileno())
+
+    def size(self) -> int:
+        return self._file.tell()
+
+
+@dataclass
+class WriterCounters:
+    files: list[str] = field(default_factory=list)
+    bytes_done: int = 0  # bytes of files already closed
+    bytes_current: int = 0
+    scans: int = 0
+    packets: int = 0
+    position_packets: int = 0
+    images: dict[str, int] = field(default_factory=dict)
+    lost_by_gaps: int = 0  # packets missing from azimuth / sensor-time continuity
+    errors: int = 0
+    last_error: str = ""
+
+    @property
+    def bytes_written(self) -> int:
+        return self.bytes_done + self.bytes_current
+
+
+def next_index(out_dir: Path, prefix: str) -> int:
+    """First free file number, so a restarted recorder never overwrites an earlier session's files."""
+    taken = [int(p.stem[len(prefix) + 1:]) for p in out_dir.glob(f"{prefix}_*.mcap")
+             if p.stem[len(prefix) + 1:].isdigit()]
+    return max(taken, default=-1) + 1
+
+
+class GapCounter:
+    """Packets missing from the data stream, estimated per slice with the same continuity rule as
+    `litmap info` (recorder.velodyne.health)."""
+
+    def __init__(self) -> None:
+        self._stats = velodyne_stats
+        self._prev: np.ndarray | None = None
+
+    def add(self, packets: np.ndarray, stamps: np.ndarray) -> int:
+        raw = packets if self._prev is None else np.concatenate([self._prev[None], packets])
+        self._prev = packets[-1].copy()
+        if len(raw) < 3:
+            return 0
+        az = raw[:, 2].astype(np.uint16) | (raw[:, 3].astype(np.uint16) << 8)
+        us = raw[:, 1200:1204].copy().view("<u4")[:, 0]
+        st = np.zeros(len(raw), np.float64)  # host stamps are not used for the loss estimate
+        stats = self._stats(az, us, st, raw[:, 1204], raw[:, 1205])
+        return int(stats.get("estimated_lost_packets", 0))
+
+
+class Writer(threading.Thread):
+    """Consumes the recorder queue and writes numbered MCAP files in ``out_dir``."""
+
+    def __init__(
+        self,
+        q: queue.SimpleQueue,
+        out_dir: Path,
+        *,
+        metadata: dict[str, str],
+        cameras: list[CameraConfig],
+        diagnostics: Callable[[], list],
+        on_fatal: Callable[[str], None],
+        prefix: str = "rec",
+        split_size: int | None = None,
+        split_duration_s: float | None = None,
+        chunk_size: int = 2 << 20,
+        frame_id: str = "velodyne",
+    ) -> None:
+        super().__init__(name="writer", daemon=True)
+        self.q, self.out_dir, self.metadata, self.cameras = q, out_dir, metadata, cameras
+        self.diagnostics, self.on_fatal, self.prefix = diagnostics, on_fatal, prefix
+        self.split_size, self.split_duration_s, self.chunk_size, self.frame_id = (
+            split_size, split_duration_s, chunk_size, frame_id)
+        self.counters = WriterCounters()
+        self.gaps = GapCounter()
+        self.index = next_index(out_dir, prefix)
+        self.image_bytes_pending = 0
+        self.pending_lock = threading.Lock()
+        self._batch: list[bytes] = []
+        self._batch_stamps: list[int] = []
+        self._writer: LiveRecordingWriter | None = None
+        self._opened = 0.0
+        self._dirty = False
+        self.open_next()  # the first file opens now, so an unwritable folder fails before recording starts
+
+    # ---------------------------------------------------------------- files
+    def open_next(self) -> None:
+        if self._writer is not None:
+            self._writer.finish()
+            self.counters.bytes_done += self.counters.bytes_current
+            self.counters.bytes_current = 0
+            self.index += 1
+        path = self.out_dir / f"{self.prefix}_{self.index:04d}.mcap"
+        meta = dict(self.metadata, file_index=str(self.index), opened_ns=str(time.time_ns()))
+        self._writer = LiveRecordingWriter(path, chunk_size=self.chunk_size, metadata=meta)
+        self.counters.files.append(str(path))
+        self._opened = time.monotonic()
+        self._write_camera_infos(time.time_ns())
+
+    def _write_camera_infos(self, stamp: int) -> None:
+        for cam in self.cameras:
+            if cam.K is not None:
+                model = "equidistant" if cam.model == "fisheye" else "plumb_bob"
+                d = [] if cam.D is None else cam.D
+                self._writer.write_camera_info(cam.name, cam.width, cam.height, cam.K, d, model, stamp)
+
+    def _maybe_split(self) -> None:
+        w = self._writer
+        self.counters.bytes_current = w.size()
+        if (self.split_size and self.counters.bytes_current >= self.split_size) or (
+                self.split_duration_s and time.monotonic() - self._opened >= self.split_duration_s):
+            self._flush_batch()
+            self.open_next()
+
+    # ---------------------------------------------------------------- messages
+    def _flush_batch(self) -> None:
+        if not self._batch:
+            return
+        packets = np.frombuffer(b"".join(self._batch), np.uint8).reshape(-1, PACKET_SIZE)
+        stamps = np.array(self._batch_stamps, np.int64)
+        self._batch, self._batch_stamps = [], []
+        self._writer.write_velodyne_scan(packets, stamps, frame_id=self.frame_id)
+        self.counters.scans += 1
+        self.counters.packets += len(stamps)
+        self._dirty = True
+        try:
+            self.counters.lost_by_gaps += self.gaps.add(packets, stamps)
+        except Exception as err:  # noqa: BLE001 - loss estimation must never stop writing
+            self._error(f"loss estimate failed: {err}")
+
+    def _handle(self, item: tuple) -> None:
+        kind = item[0]
+        if kind == LIDAR:
+            if self._batch_stamps and item[1] - self._batch_stamps[0] >= SCAN_SLICE_NS:
+                self._flush_batch()
+            self._batch.append(item[2])
+            self._batch_stamps.append(item[1])
+            return
+        if kind == POSITION:
+            self._writer.write_position_packet(item[2], item[1])
+            self.counters.position_packets += 1
+        elif kind == IMAGE:
+            _k, camera, jpeg, stamp = item
+            with self.pending_lock:
+                self.image_bytes_pending -= len(jpeg)
+            self._writer.write_compressed_image(camera, jpeg, stamp)
+            self.counters.images[camera] = self.counters.images.get(camera, 0) + 1
+        elif kind == DIAGNOSTICS:
+            self._writer.write_diagnostics(item[1], item[2])
+        self._dirty = True
+
+    def _error(self, message: str) -> None:
+        self.counters.errors += 1
+        self.counters.last_error = message
+
+    # ---------------------------------------------------------------- loop
+    def run(self) -> None:
+        last_chunk = last_sync = last_diag = time.monotonic()
+        stopping = False
+        while True:
+            try:
+                item = self.q.get(timeout=0.05)
+            except queue.Empty:
+                item = None
+            try:
+                if item is not None:
+                    if item[0] == STOP:
+                        stopping = True
+                    else:
+                        self._handle(item)
+                now = time.monotonic()
+                if self._batch_stamps and time.time_ns() - self._batch_stamps[0] >= 2 * SCAN_SLICE_NS:
+                    self._flush_batch()  # a stalled sensor still gets its last packets written
+                if now - last_diag >= 1.0:
+                    last_diag = now
+                    stamp = time.time_ns()
+                    self._writer.write_diagnostics(stamp, self.diagnostics())
+                    self._write_camera_infos(stamp)
+                if now - last_chunk >= CHUNK_MAX_S and self._dirty:
+                    sync = now - last_sync >= FSYNC_EVERY_S
+                    self._writer.flush_chunk(fsync=sync)
+                    last_chunk, self._dirty = now, False
+                    last_sync = now if sync else last_sync
+                self._maybe_split()
+            except OSError as err:  # disk full or gone: nothing more can be written; stop cleanly
+                self.on_fatal(f"cannot write {self._writer.path}: {err.strerror or err}")
+                stopping = True
+            except Exception as err:  # noqa: BLE001 - one bad message must not end the recording
+                self._error(f"{type(err).__name__}: {err}")
+            if stopping:
+                break
+        self.close()
+
+    def close(self) -> None:
+        """Write what is left and finalise the current file."""
+        try:
+            self._flush_batch()
+            if self._writer is not None:
+                self._writer.write_diagnostics(time.time_ns(), self.diagnostics())
+                self._writer.finish()
+                self.counters.bytes_current = self._writer.path.stat().st_size
+        except OSError as err:
+            self.on_fatal(f"cannot finalise {self._writer.path}: {err.strerror or err}; "
+                          f"run `litmap recover` on it")

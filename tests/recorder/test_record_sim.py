@@ -1,0 +1,89 @@
+"""Simulated LiDAR over UDP plus `sim:` cameras: every stream present at its rate, split files seamless."""
+
+from __future__ import annotations
+
+import numpy as np
+from record_harness import (
+    PacedSender,
+    RecorderProcess,
+    free_udp_ports,
+    read_packets,
+    recorded_files,
+    topic_counts,
+    write_rig,
+)
+
+from recorder.recording import RecordingReader
+from replay.bench import synthetic_puck
+from replay.info import stream_stats
+
+K = [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]]
+
+
+def _cameras():
+    return [
+        {"name": "front", "source": "sim:front", "width": 320, "height": 240, "fps": 30, "K": K, "D": [0] * 5},
+        {"name": "left", "source": "sim:left", "width": 320, "height": 240, "fps": 15},
+    ]
+
+
+def test_lidar_and_two_cameras_at_their_rates(tmp_path):
+    raw, _ = synthetic_puck(3.0)
+    port, pos_port = free_udp_ports(2)
+    rig = write_rig(tmp_path / "rig.yaml", port, pos_port, _cameras())
+    rec = RecorderProcess(rig, tmp_path / "out")
+    rec.wait_ready()
+    sender = PacedSender(port, pos_port)
+    sender.send(raw, 754.0, position=bytes(512))
+    sender.close()
+    assert rec.stop() == 0, rec.stderr
+    files = recorded_files(tmp_path / "out")
+    packets, stamps = read_packets(files)
+    assert packets.tobytes() == raw[: sender.sent].tobytes()
+    rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9)
+    assert abs(rate - 754) < 754 * 0.05
+    with RecordingReader(files[0]) as r:
+        front = np.array([i.stamp_ns for i in r.images("front")]) * 1e-9
+        left = np.array([i.stamp_ns for i in r.images("left")]) * 1e-9
+        infos = list(r.camera_infos("front"))
+        diag = [m.log_time_ns for m in r.messages(["/diagnostics"])]
+        scans = [len(s) for _p, s, _t in r.velodyne_scans()]
+        positions = list(r.position_packets())
+    for stamps_s, fps in ((front, 30), (left, 15)):
+        stats = stream_stats(stamps_s)
+        assert abs(stats["rate_hz"] - fps) < fps * 0.05, stats
+        assert stats["estimated_dropped"] == 0, stats
+    assert infos and infos[0].width == 320 and np.allclose(infos[0].K, K)
+    periods = np.diff(diag[:-1]) * 1e-9  # the last one is written at stop
+    assert len(periods) >= 2 and np.all(np.abs(periods - 1.0) < 0.2), periods
+    assert np.median(scans) == 75 or abs(np.median(scans) - 75.4) < 2  # ~0.1 s of packets per VelodyneScan
+    assert len(positions) == sender.positions_sent
+
+
+def test_split_by_duration_is_seamless(tmp_path):
+    raw, _ = synthetic_puck(3.5)
+    port, pos_port = free_udp_ports(2)
+    rig = write_rig(tmp_path / "rig.yaml", port, pos_port, _cameras()[:1])
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "rec_0000.mcap").write_bytes(b"an earlier session")  # must not be overwritten
+    rec = RecorderProcess(rig, tmp_path / "out", "--split-duration", "1")
+    rec.wait_ready()
+    sender = PacedSender(port)
+    sender.send(raw, 754.0)
+    assert rec.stop() == 0, rec.stderr
+    assert (tmp_path / "out" / "rec_0000.mcap").read_bytes() == b"an earlier session"
+    files = recorded_files(tmp_path / "out")[1:]
+    assert len(files) >= 3
+    assert [f.name for f in files] == [f"rec_{i:04d}.mcap" for i in range(1, len(files) + 1)]
+    packets, _ = read_packets(files)
+    assert len(packets) == sender.sent, (rec.stdout, [f.name for f in files])
+    assert packets.tobytes() == raw[: sender.sent].tobytes()  # nothing lost or doubled at the seams
+    counts = [topic_counts([f]) for f in files]
+    assert all(c.get("/front/camera_info", 0) >= 1 for c in counts)  # every file stands on its own
+    frames = sum(c.get("/front/image_raw/compressed", 0) for c in counts)
+    stamps = []
+    for f in files:
+        with RecordingReader(f) as r:
+            stamps += [i.stamp_ns * 1e-9 for i in r.images("front")]
+            assert r.metadata()["litmap"]["file_index"] == str(int(f.stem[-4:]))
+    assert frames == len(stamps) and stream_stats(np.array(stamps))["estimated_dropped"] == 0
