@@ -368,6 +368,17 @@ class RecordingWriter:
         }
         self.write_raw(DIAGNOSTICS_TOPIC, DIAGNOSTIC_ARRAY, self._encode(DIAGNOSTIC_ARRAY, msg), stamp_ns)
 
+    def flush_chunk(self, fsync: bool = False) -> None:
+        """Close the open chunk now (and fsync), so a crash loses no more than what came after."""
+        self._mcap.flush()
+        if fsync:
+            os.fsync(self._file.fileno())
+
+    @property
+    def size(self) -> int:
+        """Bytes written so far, for splitting files by size."""
+        return self._file.tell()
+
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
         self._file.flush()

@@ -7,7 +7,6 @@ size or duration at a message boundary: the next message goes into the next file
 
 from __future__ import annotations
 
-import os
 import queue
 import threading
 import time
@@ -26,18 +25,6 @@ LIDAR, POSITION, IMAGE, DIAGNOSTICS, STOP = range(5)
 SCAN_SLICE_NS = 100_000_000  # one VelodyneScan per ~0.1 s of packets
 CHUNK_MAX_S = 0.5
 FSYNC_EVERY_S = 1.0
-
-
-class LiveRecordingWriter(RecordingWriter):
-    """RecordingWriter that can close its chunk on demand and knows its size, for time-bounded loss."""
-
-    def flush_chunk(self, fsync: bool = False) -> None:
-        self._mcap.flush()
-        if fsync:
-            os.fsync(self._file.fileno())
-
-    def size(self) -> int:
-        return self._file.tell()
 
 
 @dataclass
@@ -115,7 +102,7 @@ class Writer(threading.Thread):
         self.pending_lock = threading.Lock()
         self._batch: list[bytes] = []
         self._batch_stamps: list[int] = []
-        self._writer: LiveRecordingWriter | None = None
+        self._writer: RecordingWriter | None = None
         self._opened = 0.0
         self._dirty = False
         self.open_next()  # the first file opens now, so an unwritable folder fails before recording starts
@@ -129,7 +116,7 @@ class Writer(threading.Thread):
             self.index += 1
         path = self.out_dir / f"{self.prefix}_{self.index:04d}.mcap"
         meta = dict(self.metadata, file_index=str(self.index), opened_ns=str(time.time_ns()))
-        self._writer = LiveRecordingWriter(path, chunk_size=self.chunk_size, metadata=meta)
+        self._writer = RecordingWriter(path, chunk_size=self.chunk_size, metadata=meta)
         self.counters.files.append(str(path))
         self._opened = time.monotonic()
         self._write_camera_infos(time.time_ns())
@@ -143,7 +130,7 @@ class Writer(threading.Thread):
 
     def _maybe_split(self) -> None:
         w = self._writer
-        self.counters.bytes_current = w.size()
+        self.counters.bytes_current = w.size
         if (self.split_size and self.counters.bytes_current >= self.split_size) or (
                 self.split_duration_s and time.monotonic() - self._opened >= self.split_duration_s):
             self._flush_batch()
