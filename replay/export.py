@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from recorder.velodyne import Scan, ScanAssembler, load_calibration
+from recorder.velodyne import Scan, load_calibration
 
 from .source import open_lidar
 
@@ -87,23 +87,13 @@ def export_scans(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     report = ExportReport(model=sensor.name, model_source=origin)
-    assembler = ScanAssembler(sensor, cut_angle, time_source=time_source)
     write = WRITERS[fmt]
-
-    def emit(scans: list[Scan]) -> None:
-        for scan in scans:
-            path = out / f"frame_{scan.index:05d}.{fmt}"
-            write(scan, path)
-            report.files.append(path)
-            report.points += len(scan)
-            if progress:
-                progress(1)
-
-    for raw, stamps in source.batches():
-        emit(assembler.add(raw, stamps))
-    emit(assembler.finish())
-    message = assembler.problems.message(str(recording))
-    if message:
-        report.problems.append(message)
+    for scan in source.scans(sensor, cut_angle, time_source):
+        path = out / f"frame_{scan.index:05d}.{fmt}"
+        write(scan, path)
+        report.files.append(path)
+        report.points += len(scan)
+        if progress:
+            progress(1)
     report.problems.extend(source.problems)
     return report

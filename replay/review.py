@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 
 from recorder.recording import RecordingReader
-from recorder.velodyne import ScanAssembler
 
 from .source import open_lidar
 
@@ -47,23 +46,16 @@ def write_review(
     stream = rr.RecordingStream("litmap", recording_id=Path(recording).stem)
     stream.save(str(out))
     stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    assembler = ScanAssembler(sensor)
-
-    def log_scans(scans) -> None:
-        for scan in scans:
-            if scan.index % every:
-                continue
-            stream.set_time("time", timestamp=scan.stamp)
-            stream.log("world/lidar/scan", rr.Points3D(scan.xyz, colors=intensity_colours(scan.intensity), radii=0.015))
-            stream.log("plots/points_per_scan", rr.Scalars(float(len(scan))))
-            report.scans += 1
-            report.points += len(scan)
-            if progress:
-                progress(1)
-
-    for raw, stamps in source.batches():
-        log_scans(assembler.add(raw, stamps))
-    log_scans(assembler.finish())
+    for scan in source.scans(sensor):
+        if scan.index % every:
+            continue
+        stream.set_time("time", timestamp=scan.stamp)
+        stream.log("world/lidar/scan", rr.Points3D(scan.xyz, colors=intensity_colours(scan.intensity), radii=0.015))
+        stream.log("plots/points_per_scan", rr.Scalars(float(len(scan))))
+        report.scans += 1
+        report.points += len(scan)
+        if progress:
+            progress(1)
     if source.kind == "mcap":
         with RecordingReader(source.path) as reader:
             for image in reader.images():
@@ -73,8 +65,5 @@ def write_review(
                 report.images[image.camera] = report.images.get(image.camera, 0) + 1
     stream.flush()
     stream.disconnect()
-    message = assembler.problems.message(str(recording))
-    if message:
-        report.problems.append(message)
     report.problems.extend(source.problems)
     return report

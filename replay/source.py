@@ -15,6 +15,8 @@ from recorder.velodyne import (
     PACKET_SIZE,
     POSITION_PACKET_SIZE,
     RETURN_DUAL,
+    Scan,
+    ScanAssembler,
     SensorModel,
     get_model,
     model_from_product_id,
@@ -45,6 +47,16 @@ class LidarSource:
             yield from self._mcap_batches()
         else:
             yield from self._capture_batches()
+
+    def scans(self, model: SensorModel, cut_angle: float | None = None, time_source: str = "host") -> Iterator[Scan]:
+        """Every rotation, decoded; corrupt packets end up as one line in `problems`."""
+        assembler = ScanAssembler(model, cut_angle, time_source=time_source)
+        for raw, stamps in self.batches():
+            yield from assembler.add(raw, stamps)
+        yield from assembler.finish()
+        message = assembler.problems.message(str(self.path))
+        if message:
+            self.problems.append(message)
 
     def position_packets(self) -> Iterator[tuple[bytes, float]]:
         if self.kind == "mcap":
