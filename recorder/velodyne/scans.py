@@ -13,7 +13,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .decode import DEFAULT_MAX_RANGE, DEFAULT_MIN_RANGE, DecodedPoints, _pool, decode_packets, sensor_time_s
+from .decode import (
+    CHUNK_PACKETS,
+    DEFAULT_MAX_RANGE,
+    DEFAULT_MIN_RANGE,
+    DecodedPoints,
+    _pool,
+    decode_packets,
+    sensor_time_s,
+)
 from .models import SensorModel
 from .packet import AZIMUTH_UNITS, PACKET_SIZE, PacketFields, PacketProblems, last_block_azimuth
 
@@ -66,6 +74,18 @@ class ScanCutter:
         self._coverage = 0
         self._first_stamp = None
         self.pending = 0
+
+    def cuts(self, azimuth: list[int], stamps: list[float]) -> list[int]:
+        """Indices where a new scan starts, for a batch (azimuth -1 marks a corrupt packet to skip)."""
+        out = []
+        push = self.push
+        for i, (az, t) in enumerate(zip(azimuth, stamps)):
+            if az < 0:
+                continue  # corrupt packet: the decoder reports it; it must not move the cut
+            decision = push(az, t)
+            if decision:
+                out.append(i + 1 if decision == "end" else i)
+        return out
 
     def push(self, azimuth: int, stamp: float) -> str:
         """'' (packet joins the scan), 'end' (joins and ends it) or 'before' (scan ended before it)."""
@@ -121,57 +141,70 @@ class ScanAssembler:
         fields = PacketFields(raw)
         ok_az = fields.azimuth.max(axis=1) <= AZIMUTH_UNITS
         azimuth = np.where(ok_az, last_block_azimuth(fields), -1)
-        cuts = []
-        for i, (az, t) in enumerate(zip(azimuth.tolist(), stamps_s.tolist())):
-            if az < 0:
-                continue  # corrupt packet: the decoder reports it; it must not move the cut
-            decision = self.cutter.push(az, t)
-            if decision == "end":
-                cuts.append(i + 1)
-            elif decision == "before":
-                cuts.append(i)
-        complete: list[tuple[np.ndarray, np.ndarray]] = []
-        start = 0
-        for cut in cuts:
-            self._raw.append(raw[start:cut])
-            self._stamps.append(stamps_s[start:cut])
-            complete.append(self._take_pending())
-            start = cut
-        self._raw.append(raw[start:])
-        self._stamps.append(stamps_s[start:])
-        return self._decode(complete)
+        cuts = self.cutter.cuts(azimuth.tolist(), stamps_s.tolist())
+        if not cuts:
+            self._raw.append(raw)
+            self._stamps.append(stamps_s)
+            return []
+        # the scan open before this batch ends at the first cut; the scans between later cuts are
+        # views of this batch, merged into groups of at most CHUNK_PACKETS packets per decode call
+        self._raw.append(raw[:cuts[0]])
+        self._stamps.append(stamps_s[:cuts[0]])
+        head_raw, head_stamps = self._take_pending()
+        groups = [(head_raw, head_stamps, [len(head_raw)])]
+        group_start, lengths, prev = cuts[0], [], cuts[0]
+        for cut in cuts[1:]:
+            if lengths and cut - group_start > CHUNK_PACKETS:
+                groups.append((raw[group_start:prev], stamps_s[group_start:prev], lengths))
+                group_start, lengths = prev, []
+            lengths.append(cut - prev)
+            prev = cut
+        if lengths:
+            groups.append((raw[group_start:prev], stamps_s[group_start:prev], lengths))
+        self._raw.append(raw[prev:])
+        self._stamps.append(stamps_s[prev:])
+        return self._decode(groups)
 
     def finish(self) -> list[Scan]:
         """The last, usually partial, scan."""
-        return self._decode([self._take_pending()])
+        raw, stamps = self._take_pending()
+        return self._decode([(raw, stamps, [len(raw)])])
 
     def _take_pending(self) -> tuple[np.ndarray, np.ndarray]:
-        raw = np.concatenate(self._raw) if self._raw else np.zeros((0, PACKET_SIZE), np.uint8)
-        stamps = np.concatenate(self._stamps) if self._stamps else np.zeros(0)
+        raw = self._raw[0] if len(self._raw) == 1 else (
+            np.concatenate(self._raw) if self._raw else np.zeros((0, PACKET_SIZE), np.uint8))
+        stamps = self._stamps[0] if len(self._stamps) == 1 else (
+            np.concatenate(self._stamps) if self._stamps else np.zeros(0))
         self._raw, self._stamps = [], []
         return raw, stamps
 
-    def _decode(self, pieces: list[tuple[np.ndarray, np.ndarray]]) -> list[Scan]:
-        pieces = [p for p in pieces if len(p[0])]
-        if not pieces:
+    def _decode(self, groups: list[tuple[np.ndarray, np.ndarray, list[int]]]) -> list[Scan]:
+        """Decode groups of complete scans (a decode call has a fixed cost, so short scans share one),
+        groups in parallel; each scan's points are a view into its group's arrays, never a copy."""
+        groups = [g for g in groups if len(g[0])]
+        if not groups:
             return []
-        offsets = self._seen + np.cumsum([0] + [len(raw) for raw, _ in pieces])
-        work = [(raw, stamps, int(offset)) for (raw, stamps), offset in zip(pieces, offsets)]
-        self._seen = int(offsets[-1])
-        results = list(map(self._decode_one, work) if len(work) == 1 or self.workers == 1
-                       else _pool(self.workers).map(self._decode_one, work))
+        starts = self._seen + np.cumsum([0] + [len(g[0]) for g in groups])
+        self._seen = int(starts[-1])
+        results = list(map(self._decode_group, groups) if len(groups) == 1 or self.workers == 1
+                       else _pool(self.workers).map(self._decode_group, groups))
         scans = []
-        for (raw, stamps, offset), (points, problems) in zip(work, results):
-            self.problems.extend(problems, offset=offset)
-            stamp = float(stamps[-1])
-            if self.time_source == "sensor":
-                stamp = float(sensor_time_s(PacketFields(raw[-1:]).timestamp, stamps[-1:])[0])
-            scans.append(Scan.from_points(self._next_index, stamp, points, len(raw)))
-            self._next_index += 1
+        for (raw, stamps, lengths), start, (points, problems) in zip(groups, starts.tolist(), results):
+            self.problems.extend(problems, offset=start)
+            ends = np.cumsum(lengths)
+            cuts = np.searchsorted(points.packet, ends).tolist()
+            for end, length, a, b in zip(ends.tolist(), lengths, [0] + cuts[:-1], cuts):
+                if length == 0:
+                    continue
+                stamp = float(stamps[end - 1])
+                if self.time_source == "sensor":
+                    stamp = float(sensor_time_s(PacketFields(raw[end - 1:end]).timestamp, stamps[end - 1:end])[0])
+                scans.append(Scan.from_points(self._next_index, stamp, points.select(slice(a, b)), length))
+                self._next_index += 1
         return scans
 
-    def _decode_one(self, work: tuple[np.ndarray, np.ndarray, int]) -> tuple[DecodedPoints, PacketProblems]:
-        raw, stamps, _ = work
+    def _decode_group(self, group: tuple[np.ndarray, np.ndarray, list[int]]) -> tuple[DecodedPoints, PacketProblems]:
+        raw, stamps, _ = group
         return decode_packets(raw, self.model, stamps, **self.decode_kw)
 
 
