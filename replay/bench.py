@@ -97,8 +97,8 @@ def _decode_rows(label: str, model_name: str, raw: np.ndarray, stamps: np.ndarra
     payloads = [bytes(p) for p in raw]
     stamp_list = stamps.tolist()
 
-    def ours(workers: int | None = None) -> int:
-        return sum(len(s) for s in assemble_scans(raw, stamps, model, workers=workers))
+    def ours() -> int:
+        return sum(len(s) for s in assemble_scans(raw, stamps, model))
 
     def anchor() -> int:
         decoder = vd.StreamDecoder(vd.Config(model=vd_model))
@@ -110,17 +110,19 @@ def _decode_rows(label: str, model_name: str, raw: np.ndarray, stamps: np.ndarra
         result = decoder.finish()
         return n + (len(result[1]) if result is not None else 0)
 
-    rate_vd, points_vd = best_rate(anchor, len(raw), repeats)
-    rate_one, points_one = best_rate(lambda: ours(1), len(raw), repeats)
-    rate_all, points_all = best_rate(ours, len(raw), repeats)
-    same = points_vd == points_one == points_all
+    # interleave the two so both see the same machine load
+    rate_vd = rate_ours = 0.0
+    for _ in range(repeats):
+        r, points_vd = best_rate(anchor, len(raw), 1)
+        rate_vd = max(rate_vd, r)
+        r, points_ours = best_rate(ours, len(raw), 1)
+        rate_ours = max(rate_ours, r)
+    same = points_vd == points_ours
+    ratio = rate_ours / rate_vd
     return [
         BenchRow(f"{label}: velodyne-decoder StreamDecoder", rate_vd, "packets/s"),
-        BenchRow(f"{label}: litmap, 1 thread", rate_one, "packets/s"),
-        BenchRow(f"{label}: litmap, all cores", rate_all, "packets/s"),
-        BenchRow(f"{label}: ratio, 1 thread", rate_one / rate_vd, "x"),
-        BenchRow(f"{label}: ratio, all cores", rate_all / rate_vd, "x", f">= {DECODE_TARGET_RATIO:g}x",
-                 rate_all / rate_vd >= DECODE_TARGET_RATIO),
+        BenchRow(f"{label}: litmap scans", rate_ours, "packets/s"),
+        BenchRow(f"{label}: ratio", ratio, "x", f">= {DECODE_TARGET_RATIO:g}x", ratio >= DECODE_TARGET_RATIO),
         BenchRow(f"{label}: same point count", float(same), "bool", "1", same),
     ]
 

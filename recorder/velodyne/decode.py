@@ -14,8 +14,6 @@ Conventions (those of the ROS velodyne driver, which velodyne-decoder and most t
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -126,12 +124,11 @@ def decode_packets(
     time_source: str = "host",
     min_range: float = DEFAULT_MIN_RANGE,
     max_range: float = DEFAULT_MAX_RANGE,
-    workers: int | None = None,
 ) -> tuple[DecodedPoints, PacketProblems]:
     """Decode (N, 1206) uint8 packets with `model`; corrupt packets are skipped and reported.
 
-    Large batches are cut into cache-sized chunks decoded on `workers` threads (default: the cores,
-    at most 4; 1 = this thread only).
+    Large batches are decoded in cache-sized chunks (one thread: numpy's many short operations hold
+    the GIL, and measured here two decode threads were slower than one).
 
     stamps_s are host receive times (s). Point time = packet time + firing delay, where packet time is
     the host stamp (`time_source="host"`, what the ROS driver does) or the sensor's own clock
@@ -167,21 +164,11 @@ def decode_packets(
         return _decode_chunk(packets[i:i + step], packet_time[i:i + step], index[i:i + step], tables, lo, hi)
 
     starts = range(0, len(packets), step)
-    parts = list(map(chunk, starts) if workers == 1 else _pool(workers).map(chunk, starts))
+    parts = [chunk(i) for i in starts]
     return DecodedPoints.concatenate(parts), problems
 
 
 CHUNK_PACKETS = 160  # small enough for the working set to stay in cache
-_POOLS: dict[int, ThreadPoolExecutor] = {}
-
-
-def _pool(workers: int | None) -> ThreadPoolExecutor:
-    """numpy releases the GIL inside its loops, so chunks decode in parallel on threads."""
-    workers = workers or min(4, os.cpu_count() or 1)
-    if workers not in _POOLS:
-        _POOLS[workers] = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="litmap-decode")
-    return _POOLS[workers]
-
 
 def _decode_chunk(
     packets: np.ndarray, packet_time: np.ndarray, index: np.ndarray, tables: _ModelTables, lo: int, hi: int,

@@ -18,7 +18,6 @@ from .decode import (
     DEFAULT_MAX_RANGE,
     DEFAULT_MIN_RANGE,
     DecodedPoints,
-    _pool,
     decode_packets,
     sensor_time_s,
 )
@@ -111,20 +110,19 @@ class ScanCutter:
 class ScanAssembler:
     """Streaming packets → scans, for the recorder's live view and for replaying long recordings.
 
-    Cuts are decided on the raw packets first; each complete scan is then decoded in one call (a
-    cache-sized working set), several scans in parallel on threads. A scan still open at the end of a
-    batch waits as raw packets, so decoded points are never copied or concatenated.
+    Cuts are decided on the raw packets first; complete scans are then decoded in calls of a
+    cache-sized working set. A scan still open at the end of a batch waits as raw packets, so decoded
+    points are never copied or concatenated.
     """
 
     def __init__(
         self, model: SensorModel, cut_angle: float | None = None, *, time_source: str = "host",
         min_range: float = DEFAULT_MIN_RANGE, max_range: float = DEFAULT_MAX_RANGE,
-        max_duration: float = MAX_SCAN_DURATION, workers: int | None = None,
+        max_duration: float = MAX_SCAN_DURATION,
     ):
         self.model = model
         self.time_source = time_source
-        self.workers = workers
-        self.decode_kw = dict(time_source=time_source, min_range=min_range, max_range=max_range, workers=1)
+        self.decode_kw = dict(time_source=time_source, min_range=min_range, max_range=max_range)
         self.cutter = ScanCutter(cut_angle, max_duration)
         self.problems = PacketProblems()
         self._raw: list[np.ndarray] = []
@@ -179,15 +177,14 @@ class ScanAssembler:
         return raw, stamps
 
     def _decode(self, groups: list[tuple[np.ndarray, np.ndarray, list[int]]]) -> list[Scan]:
-        """Decode groups of complete scans (a decode call has a fixed cost, so short scans share one),
-        groups in parallel; each scan's points are a view into its group's arrays, never a copy."""
+        """Decode groups of complete scans (a decode call has a fixed cost, so short scans share one);
+        each scan's points are a view into its group's arrays, never a copy."""
         groups = [g for g in groups if len(g[0])]
         if not groups:
             return []
         starts = self._seen + np.cumsum([0] + [len(g[0]) for g in groups])
         self._seen = int(starts[-1])
-        results = list(map(self._decode_group, groups) if len(groups) == 1 or self.workers == 1
-                       else _pool(self.workers).map(self._decode_group, groups))
+        results = [self._decode_group(g) for g in groups]
         scans = []
         for (raw, stamps, lengths), start, (points, problems) in zip(groups, starts.tolist(), results):
             self.problems.extend(problems, offset=start)
