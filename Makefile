@@ -26,15 +26,19 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	@touch $@
 
-# The main job on real data: import the shared VLP-16 capture, summarise it, export its rotations and
-# write a Rerun file a reviewer can open.
+# The main job: a short recording of the simulated rig (a Puck Hi-Res and four cameras at the corridor
+# crossing), summarised, exported and written as a Rerun file; then the same on the public VLP-16 capture.
 demo: $(STAMP)
 	@mkdir -p $(OUT)
+	$(BIN)/litmap sim $(OUT)/demo.mcap --scenario eval --duration 3 --seed 0
+	$(BIN)/litmap info $(OUT)/demo.mcap
+	$(BIN)/litmap export $(OUT)/demo.mcap -o $(OUT)/demo-frames --format ply
+	$(BIN)/litmap review $(OUT)/demo.mcap -o $(OUT)/demo.rrd
 	$(BIN)/litmap import $(SHARED)/velodyne/vlp-16-test-90deg-1-50-frames.pcap -o $(OUT)/vlp16.mcap --model VLP-16
 	$(BIN)/litmap info $(OUT)/vlp16.mcap
 	$(BIN)/litmap export $(OUT)/vlp16.mcap -o $(OUT)/vlp16-frames --format ply
 	$(BIN)/litmap review $(OUT)/vlp16.mcap -o $(OUT)/vlp16.rrd
-	@echo "demo done: open $(OUT)/vlp16.rrd with '$(BIN)/rerun $(OUT)/vlp16.rrd'"
+	@echo "demo done: open $(OUT)/demo.rrd or $(OUT)/vlp16.rrd with '$(BIN)/rerun FILE'"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

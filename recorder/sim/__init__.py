@@ -8,12 +8,25 @@ from .camera import CameraSim, brightness
 from .captures import simulate_boards, simulate_chart
 from .lidar import LidarSim
 from .record import SimResult, load_truth, sidecar_paths, simulate
-from .rig import CameraSpec, ColourResponse, Rig, SensorSpec, default_rig, nominal_rig, rig_to_dict, write_rig
+from .rig import (
+                  CameraSpec,
+                  ColourResponse,
+                  Rig,
+                  SensorSpec,
+                  default_rig,
+                  from_config,
+                  nominal_rig,
+                  read_rig,
+                  rig_dict,
+                  to_config,
+                  write_rig,
+)
 from .scene import Scene, build_scene
 from .trajectory import SCENARIOS, Trajectory, make_trajectory
 
 __all__ = [
     "CameraSim", "CameraSpec", "ColourResponse", "LidarSim", "Rig", "SCENARIOS", "Scene", "SensorSpec", "SimResult",
-    "Trajectory", "brightness", "build_scene", "default_rig", "load_truth", "make_trajectory", "nominal_rig",
-    "rig_to_dict", "sidecar_paths", "simulate", "simulate_boards", "simulate_chart", "write_rig",
+    "Trajectory", "brightness", "build_scene", "default_rig", "from_config", "load_truth", "make_trajectory",
+    "nominal_rig", "read_rig", "rig_dict", "sidecar_paths", "simulate", "simulate_boards", "simulate_chart",
+    "to_config", "write_rig",
 ]

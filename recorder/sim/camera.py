@@ -3,16 +3,23 @@
 Signal chain (why each step is there):
 1. render: one ray per pixel centre through the exact OpenCV lens model (rays cached per camera), the hit
    surface's albedo (lighting is uniform, so albedo × illuminance is the irradiance); a 0.4 px Gaussian
-   stands for the lens PSF and anti-aliases the textures; several sub-frame renders are averaged when the
-   rig moves during the exposure (motion blur), never when it is still;
-2. auto-exposure: exposure time up to the sensor's maximum, then analogue gain up to its maximum, aiming
+   stands for the lens PSF and anti-aliases the textures. A still rig is rendered exactly, once per pose; a
+   moving rig goes through the warping renderer (`warp.py`: exact samples on a key canvas, reused while
+   the camera moves, so a frame costs a fraction of a full render);
+2. motion blur when the rig moves during the exposure: the image is integrated along each pixel's own image
+   motion, computed from the poses at the start and end of the exposure and the rendered geometry (so near
+   surfaces and the sides of a forward-moving camera blur more, and blur grows with speed and exposure
+   time, which is long in the dark); the integral is 2^k evenly spaced shifted copies of the one render
+   (at most 1.5 px apart, each read bilinearly, under the 0.4 px PSF), built in k rounds of cv2.remap, each
+   doubling the copies;
+3. auto-exposure: exposure time up to the sensor's maximum, then analogue gain up to its maximum, aiming
    the mean output at the sensor's target; in the dark both saturate and the image stays dark;
-3. sensor: RGGB mosaic, shot noise with Poisson variance plus Gaussian read noise (one normal draw per
+4. sensor: RGGB mosaic, shot noise with Poisson variance plus Gaussian read noise (one normal draw per
    photosite: a Gaussian approximation of Poisson that keeps a 25 s recording within minutes), 12-bit ADC
    with black level, then OpenCV demosaicing, so noise is spatially correlated across colours as on a
    real camera;
-4. response: sRGB encoding and the camera's own per-channel gain/gamma/offset, as one lookup table;
-5. JPEG via cv2.imencode.
+5. response: sRGB encoding and the camera's own per-channel gain/gamma/offset, as one lookup table;
+6. JPEG via cv2.imencode.
 Images are BGR uint8 (OpenCV order), as the JPEGs decode.
 """
 
@@ -27,9 +34,11 @@ from . import lens, textures
 from .rig import CameraSpec
 from .scene import Scene
 from .trajectory import Trajectory
+from .warp import WarpRenderer
 
 PSF_SIGMA_PX = 0.4
-MAX_SUBFRAMES = 6
+BLUR_SAMPLE_SPACING_PX = 1.5  # motion-blur copies at most this far apart (each read bilinearly, then the PSF)
+MAX_BLUR_ROUNDS = 7  # 128 copies: blur up to 190 px keeps that spacing
 _RAY_CACHE: dict[tuple, np.ndarray] = {}
 
 
@@ -48,7 +57,9 @@ class Render:
     linear: np.ndarray  # (H, W, 3) float32 RGB albedo seen through the lens (irradiance per lux)
     depth: np.ndarray  # (H, W) float32 distance along each pixel's ray (inf = nothing)
     object_id: np.ndarray  # (H, W) int16: 0 structure, k scene object k, -1 nothing
-    subframes: int = 1
+    subframes: int = 1  # image copies integrated over the exposure (1 = no motion blur)
+    blur_px: float = 0.0  # longest image motion during the exposure (99.5th percentile over the image)
+    grid_points: np.ndarray | None = None  # (gh, gw, 3) world points of the warping renderer's coarse rays
 
 
 @dataclass(frozen=True)
@@ -67,6 +78,14 @@ class CameraSim:
         self.rays = camera_rays(spec)
         self.T_lidar_cam = np.linalg.inv(spec.T_cam_lidar)
         self._lut = self._response_lut()
+        self._warp: WarpRenderer | None = None
+
+    @property
+    def warp(self) -> WarpRenderer:
+        if self._warp is None:
+            s = self.spec
+            self._warp = WarpRenderer(s.width, s.height, s.K, np.asarray(s.D, np.float64), self.rays, self.scene)
+        return self._warp
 
     # ------------------------------------------------------------------ geometry
     def world_T_cam(self, world_T_lidar: np.ndarray) -> np.ndarray:
@@ -85,42 +104,67 @@ class CameraSim:
         obj = self.scene.object_id(hits.prim).astype(np.int16).reshape(h, wd) if ids else np.zeros((h, wd), np.int16)
         return Render(linear, hits.t.reshape(h, wd), obj)
 
-    def motion_pixels(self, render: Render, pose_a: np.ndarray, pose_b: np.ndarray) -> float:
-        """Largest image motion (px) of the rendered surface points between two rig poses."""
-        step = 16
-        rays = self.rays[::step, ::step].reshape(-1, 3)
-        depth = render.depth[::step, ::step].reshape(-1)
-        ok = np.isfinite(depth)
-        if not ok.any():
-            return 0.0
-        pc = rays[ok] * depth[ok, None]
-        wa = self.world_T_cam(pose_a)
-        pw = pc @ wa[:3, :3].T + wa[:3, 3]
-        wb = np.linalg.inv(self.world_T_cam(pose_b))
-        pb = pw @ wb[:3, :3].T + wb[:3, 3]
-        front = (pc[:, 2] > 1e-3) & (pb[:, 2] > 1e-3)
-        k = self.spec.K
-        ua = pc[front, :2] / pc[front, 2:3] * k[0, 0]
-        ub = pb[front, :2] / pb[front, 2:3] * k[0, 0]
-        return float(np.max(np.hypot(*(ua - ub).T))) if front.any() else 0.0
+    def render_moving(self, world_T_lidar: np.ndarray) -> Render:
+        """A sharp render at one pose of a moving rig, through the warping renderer (ids are not kept)."""
+        r = self.warp.render(self.world_T_cam(world_T_lidar))
+        linear = cv2.GaussianBlur(r.linear, (0, 0), PSF_SIGMA_PX)
+        return Render(linear, r.depth, np.zeros(r.depth.shape, np.int16), grid_points=r.grid_points)
 
-    def render_exposure(self, traj: Trajectory, t_mid: float, exposure_s: float, sharp: Render | None = None
+    def image_motion(self, points_world: np.ndarray, pose_a: np.ndarray, pose_b: np.ndarray) -> np.ndarray:
+        """Image displacement (..., 2) px of world points between rig poses a and b (0 where not in front)."""
+        p = points_world.reshape(-1, 3)
+        uv = []
+        ok = np.isfinite(p).all(1)
+        for pose in (pose_a, pose_b):
+            inv = np.linalg.inv(self.world_T_cam(pose))
+            pc = np.where(ok[:, None], p, 0) @ inv[:3, :3].T + inv[:3, 3]
+            ok &= pc[:, 2] > 1e-2
+            pc[:, 2] = np.where(ok, pc[:, 2], 1.0)
+            uv.append(lens.project(pc, self.spec.K, np.asarray(self.spec.D, np.float64)))
+        flow = np.where(ok[:, None], uv[1] - uv[0], 0.0)
+        return flow.reshape(points_world.shape[:-1] + (2,))
+
+    def motion_blur(self, mid: Render, pose_start: np.ndarray, pose_end: np.ndarray) -> Render:
+        """`mid` (rendered at the exposure's middle) integrated over the image motion from start to end."""
+        if mid.grid_points is None:
+            raise ValueError("motion blur needs a render from render_moving (its coarse geometry)")
+        flow = self.image_motion(mid.grid_points, pose_start, pose_end).astype(np.float32)
+        w = self.warp
+        fx = cv2.remap(np.ascontiguousarray(flow[..., 0]), *w.grid_maps, cv2.INTER_LINEAR)
+        fy = cv2.remap(np.ascontiguousarray(flow[..., 1]), *w.grid_maps, cv2.INTER_LINEAR)
+        length = float(np.percentile(np.hypot(flow[..., 0], flow[..., 1]), 99.5))
+        if length < BLUR_SAMPLE_SPACING_PX:
+            return Render(mid.linear, mid.depth, mid.object_id, 1, length, mid.grid_points)
+        rounds = int(np.clip(np.ceil(np.log2(length / BLUR_SAMPLE_SPACING_PX)), 1, MAX_BLUR_ROUNDS))
+        # Round 1 averages copies at ±F/4 (F: a pixel's motion over the exposure); round k > 1 averages the
+        # result with itself moved on by F/2^k, which doubles the copies and moves their centre by F/2^(k+1).
+        # Round 1 is placed early by the sum of those moves, so the 2^rounds copies, F/2^rounds apart, end up
+        # centred on the mid-exposure image: a box blur along the motion, one remap per round after the first.
+        img = mid.linear
+        lead = sum(0.5 ** (k + 1) for k in range(2, rounds + 1))
+        copies = []
+        for a in (-0.25 - lead, 0.25 - lead):
+            copies.append(cv2.remap(img, cv2.scaleAdd(fx, a, w.pixel_x), cv2.scaleAdd(fy, a, w.pixel_y),
+                                    cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
+        img = cv2.addWeighted(copies[0], 0.5, copies[1], 0.5, 0.0)
+        for k in range(2, rounds + 1):
+            a = 0.5 ** k
+            moved = cv2.remap(img, cv2.scaleAdd(fx, a, w.pixel_x), cv2.scaleAdd(fy, a, w.pixel_y),
+                              cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            img = cv2.addWeighted(img, 0.5, moved, 0.5, 0.0)
+        return Render(img, mid.depth, mid.object_id, 2 ** rounds, length, mid.grid_points)
+
+    def render_exposure(self, traj: Trajectory, t_mid: float, exposure_s: float, mid: Render | None = None
                         ) -> Render:
-        """The image integrated over [t_mid - exposure/2, t_mid + exposure/2]: motion blur if the rig moves."""
-        pose_mid = traj.poses(t_mid)
-        sharp = sharp if sharp is not None else self.render(pose_mid)
+        """The image integrated over [t_mid - exposure/2, t_mid + exposure/2]: exact and sharp when the rig is
+        still, otherwise the warping renderer's image at t_mid blurred along the motion."""
         t0, t1 = t_mid - exposure_s / 2, t_mid + exposure_s / 2
-        if exposure_s <= 0 or traj.is_static(t0, t1):
-            return sharp
-        motion = self.motion_pixels(sharp, traj.poses(t0), traj.poses(t1))
-        n = int(np.clip(np.ceil(motion / 0.75), 1, MAX_SUBFRAMES))
-        if n == 1:
-            return sharp
-        times = t0 + (np.arange(n) + 0.5) / n * exposure_s
-        acc = np.zeros_like(sharp.linear)
-        for t in times:
-            acc += self.render(traj.poses(float(t)), ids=False).linear
-        return Render(acc / np.float32(n), sharp.depth, sharp.object_id, n)
+        if traj.is_static(t0, t1):
+            return mid if mid is not None and mid.grid_points is None else self.render(traj.poses(t_mid), ids=False)
+        mid = mid if mid is not None and mid.grid_points is not None else self.render_moving(traj.poses(t_mid))
+        if exposure_s <= 0:
+            return mid
+        return self.motion_blur(mid, traj.poses(t0), traj.poses(t1))
 
     # ------------------------------------------------------------------ exposure and sensor
     def auto_exposure(self, linear: np.ndarray, lux: float) -> Exposure:

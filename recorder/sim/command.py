@@ -1,6 +1,7 @@
 """`litmap sim`: simulated recordings and calibration captures from the command line.
 
     litmap sim OUT.mcap --scenario eval|calib|walk [--lux 480] [--duration S] [--seed N] [--lidar ...] [--dual]
+    litmap sim --live --port 2368 [--host 127.0.0.1] [--scenario ...] [--duration S] [--seed N] [--lidar ...] [--dual]
     litmap sim boards --camera NAME OUT_DIR
     litmap sim chart --camera NAME OUT_DIR
 """
@@ -16,7 +17,14 @@ from .trajectory import SCENARIOS
 
 
 class _RecordByDefault(click.Group):
-    """A group whose first argument is either a subcommand or the recording to write."""
+    """A group whose first argument is either a subcommand or the recording to write; `--live` anywhere
+    selects live mode."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        if "--live" in args:
+            rest = [a for a in args if a != "--live"]
+            args = rest if rest[:1] == ["live"] else ["live", *rest]
+        return super().parse_args(ctx, args)
 
     def resolve_command(self, ctx: click.Context, args: list[str]):
         if args and args[0] not in self.commands:
@@ -26,7 +34,7 @@ class _RecordByDefault(click.Group):
 
 @click.group("sim", cls=_RecordByDefault)
 def sim() -> None:
-    """Simulated rig: recordings (OUT.mcap) and calibration captures (boards, chart)."""
+    """Simulated rig: recordings (OUT.mcap), live UDP packets (--live) and calibration captures (boards, chart)."""
 
 
 @sim.command("record")
@@ -60,6 +68,30 @@ def record(out: Path, scenario: str, lux: float, duration: float | None, seed: i
     click.echo(f"{res.mcap}: {res.rotations} rotations ({res.packets} packets), {frames} frames "
                f"in {res.seconds:.1f} s; mean brightness {bright}")
     click.echo(f"truth: {res.truth_yaml}, {res.truth_npz}; nominal rig: {res.rig_yaml}")
+
+
+@sim.command("live")
+@click.option("--port", type=click.IntRange(1, 65535), default=2368, show_default=True, help="UDP data port")
+@click.option("--host", default="127.0.0.1", show_default=True, help="the only address packets are sent to")
+@click.option("--scenario", type=click.Choice(SCENARIOS), default="eval", show_default=True)
+@click.option("--duration", type=float, default=None, help="seconds (default: eval 25, calib 20, walk 30)")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--lidar", type=click.Choice(["puck-hires", "vlp16"]), default="puck-hires", show_default=True)
+@click.option("--dual", is_flag=True, help="dual-return packets")
+def live(port: int, host: str, scenario: str, duration: float | None, seed: int, lidar: str, dual: bool) -> None:
+    """Send the simulated LiDAR's packets over UDP at the real rate (the bytes `litmap sim OUT.mcap` writes
+    for the same options); cameras are read by the recorder as `sim:` sources."""
+    from .live import send_live
+
+    if duration is not None and duration <= 0:
+        raise click.BadParameter("must be positive", param_hint="--duration")
+    try:
+        res = send_live(host, port, scenario, duration, seed, lidar, dual)
+    except ValueError as err:
+        raise click.BadParameter(str(err), param_hint="--host") from None
+    except KeyboardInterrupt:
+        raise click.exceptions.Exit(130) from None
+    click.echo(f"sent {res.packets} packets to {res.host}:{res.port} in {res.seconds:.2f} s ({res.rate:.1f}/s)")
 
 
 def _camera_option():

@@ -151,7 +151,11 @@ class LidarSim:
         d_other = np.where(ok2, h2.t + rng.normal(0.0, self.spec.range_noise_m, h2.t.shape), np.nan)
         distinct = ok2 & (np.abs(d_other - main_d) > 0.5)
         t2 = np.where(np.isfinite(h2.t), h2.t, 0.0)
-        r_other = self._shade(t2, h2.prim, h2.normal, d2w, o2w + t2[..., None] * d2w) * 0.45
+        r_other = np.zeros(h2.t.shape, np.float32)  # only distinct second surfaces are written: shade just those
+        if distinct.any():
+            o_s, d_s = np.broadcast_to(o2w, d2w.shape)[distinct], d2w[distinct]
+            r_other[distinct] = self._shade(t2[distinct], h2.prim[distinct], h2.normal[distinct], d_s,
+                                            o_s + t2[distinct][:, None] * d_s) * 0.45
         r_other = np.clip(np.rint(r_other), 1, 255).astype(np.uint8)
         # the edge return is the weaker one, so the decoder labels the main return strongest
         r_other = np.where(r_other >= main_r, np.maximum(main_r.astype(np.int64) - 1, 0), r_other).astype(np.uint8)

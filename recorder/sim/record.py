@@ -1,17 +1,19 @@
 """`simulate`: a whole simulated recording (MCAP) plus its ground truth and a nominal rig file.
 
-Work is done in 0.1 s windows: the LiDAR packets of the window, then every camera frame captured in it
-(cameras in parallel threads; each frame's noise has its own seed, so threading never changes the bytes),
-and messages leave a small heap in log-time order. A camera whose rig pose has not changed reuses its render
-and sensor model, so a stationary recording costs one render per camera plus fresh noise per frame.
+Work is done in 0.1 s windows: every camera frame captured in the window is handed to the camera workers
+(processes, each owning some cameras and their renderer state for the whole recording; each frame's noise has
+its own seed and each camera's frames are made in order by one worker, so the split never changes the bytes),
+the LiDAR packets of the window are made meanwhile, and messages leave a small heap in log-time order. A
+camera whose rig pose has not changed reuses its render and sensor model, so a stationary recording costs
+one render per camera plus fresh noise per frame; a moving one goes through the warping renderer.
 """
 
 from __future__ import annotations
 
 import heapq
+import multiprocessing as mp
 import time
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,7 +26,7 @@ from recorder.velodyne import get_model
 
 from .camera import CameraSim, brightness
 from .lidar import LidarPackets, LidarSim
-from .rig import Rig, default_rig, dump_yaml, nominal_rig, rig_to_dict, sim_camera_dict, write_rig
+from .rig import CameraSpec, Rig, default_rig, dump_yaml, nominal_rig, rig_dict, sim_camera_dict, write_rig
 from .scene import Scene, build_scene
 from .trajectory import Trajectory, make_trajectory
 
@@ -55,7 +57,17 @@ class _CameraState:
     pose_key: bytes | None = None
     model: tuple[np.ndarray, np.ndarray] | None = None
     exposure: Any = None
-    frames: list[tuple[float, float, float, float, int, float]] = field(default_factory=list)
+    rendered: Any = None
+
+
+@dataclass
+class _CameraTrack:
+    """What the recording keeps of a camera: its spec and one truth row per frame (capture t, stamp t,
+    exposure s, gain, blur copies, blur px, brightness)."""
+
+    spec: CameraSpec
+    index: int
+    frames: list[tuple[float, float, float, float, int, float, float]] = field(default_factory=list)
 
 
 def sidecar_paths(out_mcap: str | Path) -> tuple[Path, Path, Path]:
@@ -71,8 +83,12 @@ def frame_times(fps: float, phase_s: float, duration: float) -> np.ndarray:
 
 
 def _render_frames(state: _CameraState, traj: Trajectory, lux: float, seed: int,
-                   jobs: list[tuple[int, float]]) -> list[tuple[int, float, bytes, float]]:
-    """Frames (index, capture time) of one camera → (index, capture time, JPEG, brightness)."""
+                   jobs: list[tuple[int, float]]) -> list[tuple[int, float, bytes, tuple]]:
+    """Frames (index, capture time) of one camera → (index, capture time, JPEG, truth row of the frame).
+
+    A still rig renders exactly, once per pose (later frames reuse the render and sensor model, with fresh
+    noise); a moving rig renders every frame through the warping renderer at the exposure's middle, then
+    blurs it along the image motion of that exposure."""
     out = []
     sim = state.sim
     for k, t in jobs:
@@ -80,20 +96,136 @@ def _render_frames(state: _CameraState, traj: Trajectory, lux: float, seed: int,
         t0, t1 = t - exp_guess / 2, t + exp_guess / 2
         static = traj.is_static(t0 - 0.02, t1 + 0.02)
         key = traj.poses(t).tobytes() if static else None
-        subframes = 1
         if key is None or key != state.pose_key or state.model is None:
-            sharp = sim.render(traj.poses(t), ids=False)
-            state.exposure = sim.auto_exposure(sharp.linear, lux)
-            rendered = sharp if static else sim.render_exposure(traj, t, state.exposure.exposure_s, sharp)
-            subframes = rendered.subframes
-            state.model = sim.sensor_model(rendered.linear, state.exposure)
+            mid = sim.render(traj.poses(t), ids=False) if static else sim.render_moving(traj.poses(t))
+            state.exposure = sim.auto_exposure(mid.linear, lux)
+            state.rendered = sim.render_exposure(traj, t, state.exposure.exposure_s, mid)
+            state.model = sim.sensor_model(state.rendered.linear, state.exposure)
             state.pose_key = key
         rng = np.random.default_rng(np.random.SeedSequence([seed, 0xCA3E, state.index, k]))
         img = sim.expose(*state.model, rng)
         jpeg = sim.encode(img)
-        state.frames.append((t, 0.0, state.exposure.exposure_s, state.exposure.gain, subframes, brightness(img)))
-        out.append((k, t, jpeg, brightness(img)))
+        r = state.rendered
+        row = (t, 0.0, state.exposure.exposure_s, state.exposure.gain, r.subframes, r.blur_px, brightness(img))
+        out.append((k, t, jpeg, row))
     return out
+
+
+class _InProcessCameras:
+    """Camera frames rendered here, one camera after another (workers ≤ 1)."""
+
+    def __init__(self, specs: tuple[CameraSpec, ...], scene: Scene, traj: Trajectory, lux: float, seed: int):
+        self.states = [_CameraState(CameraSim(c, scene), i) for i, c in enumerate(specs)]
+        self.args = (traj, lux, seed)
+        self.jobs: dict[int, list[tuple[int, float]]] = {}
+
+    def submit(self, jobs: dict[int, list[tuple[int, float]]]) -> None:
+        self.jobs = jobs
+
+    def collect(self) -> dict[int, list[tuple[int, float, bytes, tuple]]]:
+        return {i: _render_frames(self.states[i], *self.args, j) for i, j in sorted(self.jobs.items())}
+
+    def close(self) -> None:
+        self.states = []
+
+
+def _camera_worker(conn: Any, seed: int, scenario: str, duration: float, lux: float,
+                   specs: dict[int, CameraSpec]) -> None:
+    """A worker process owning some cameras: it keeps their renderer state between windows."""
+    import cv2
+
+    cv2.setNumThreads(1)  # one core per worker process
+    try:
+        scene = build_scene(seed)
+        traj = make_trajectory(scenario, duration)
+        states = {i: _CameraState(CameraSim(spec, scene), i) for i, spec in specs.items()}
+        while (jobs := conn.recv()) is not None:
+            conn.send({i: _render_frames(states[i], traj, lux, seed, j) for i, j in sorted(jobs.items())})
+    except BaseException as err:  # reported to the parent, which raises it
+        conn.send(err)
+    finally:
+        conn.close()
+
+
+class _ProcessCameras:
+    """Camera frames rendered by `n` worker processes, neighbouring cameras on one worker (so a camera
+    facing along the motion, whose frames cost most, shares a worker with one facing sideways). Threads would
+    share one interpreter lock, and much of a frame's work is short numpy calls that hold it."""
+
+    def __init__(self, specs: tuple[CameraSpec, ...], n: int, scenario: str, duration: float, lux: float,
+                 seed: int):
+        ctx = mp.get_context("spawn")
+        self.owner = {i: i * n // len(specs) for i in range(len(specs))}
+        self.conns, self.procs = [], []
+        for w in range(n):
+            mine = {i: spec for i, spec in enumerate(specs) if self.owner[i] == w}
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_camera_worker, args=(child, seed, scenario, duration, lux, mine),
+                               name=f"sim-cameras-{w}", daemon=True)
+            proc.start()
+            child.close()
+            self.conns.append(parent)
+            self.procs.append(proc)
+        self.waiting: list[int] = []
+
+    def submit(self, jobs: dict[int, list[tuple[int, float]]]) -> None:
+        self.waiting = []
+        for w, conn in enumerate(self.conns):
+            mine = {i: j for i, j in jobs.items() if self.owner[i] == w}
+            if mine:
+                conn.send(mine)
+                self.waiting.append(w)
+
+    def collect(self) -> dict[int, list[tuple[int, float, bytes, tuple]]]:
+        out: dict[int, list[tuple[int, float, bytes, tuple]]] = {}
+        for w in self.waiting:
+            reply = self.conns[w].recv()
+            if isinstance(reply, BaseException):
+                raise reply
+            out.update(reply)
+        self.waiting = []
+        return dict(sorted(out.items()))
+
+    def close(self) -> None:
+        for conn in self.conns:
+            try:
+                conn.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+        for proc in self.procs:
+            proc.join(timeout=10)
+            if proc.is_alive():
+                proc.terminate()
+        for conn in self.conns:
+            conn.close()
+
+
+def lidar_setup(scenario: str, duration: float | None, seed: int, lidar: str, dual: bool
+                ) -> tuple[Trajectory, Scene, Rig, LidarSim]:
+    """The trajectory, scene, true rig and simulated LiDAR of a recording (shared by `simulate` and live mode,
+    so both produce the same packets for the same arguments)."""
+    traj = make_trajectory(scenario, duration)
+    scene = build_scene(seed)
+    truth = default_rig(seed, lidar=get_model(lidar).name, dual=dual)
+    return traj, scene, truth, LidarSim(scene, truth.lidar, seed, EPOCH_US)
+
+
+def window_bounds(traj: Trajectory) -> list[tuple[float, float]]:
+    """The recording's 0.1 s work windows (start s, end s)."""
+    n_windows = int(np.ceil(traj.duration / WINDOW_S - 1e-9))
+    return [(win * WINDOW_S, min((win + 1) * WINDOW_S, traj.duration)) for win in range(n_windows)]
+
+
+def lidar_window(lidar_sim: LidarSim, traj: Trajectory, win: int, w0: float, w1: float) -> LidarPackets:
+    """The packets of one window (the window index seeds the range noise)."""
+    lp = lidar_sim.simulate(traj, w0, w1, win)
+    return _select(lp, lp.time_s + lidar_sim.offsets[-1, 0] < traj.duration)  # the sensor stops at the end
+
+
+def lidar_windows(lidar_sim: LidarSim, traj: Trajectory) -> Iterator[tuple[int, float, float, LidarPackets]]:
+    """(window index, start s, end s, packets) for every window of the recording, in time order."""
+    for win, (w0, w1) in enumerate(window_bounds(traj)):
+        yield win, w0, w1, lidar_window(lidar_sim, traj, win, w0, w1)
 
 
 def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, duration: float | None = None,
@@ -103,14 +235,11 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
     """Write a simulated recording to `out_mcap` and its truth and nominal rig beside it."""
     start_clock = time.perf_counter()
     out_mcap = Path(out_mcap)
-    traj = make_trajectory(scenario, duration)
-    scene = build_scene(seed)
-    truth = default_rig(seed, lidar=get_model(lidar).name, dual=dual)
+    traj, scene, truth, lidar_sim = lidar_setup(scenario, duration, seed, lidar, dual)
     if cameras is not None:
         truth = Rig(truth.lidar, tuple(truth.camera(c) for c in cameras), truth.fusion)
     nominal = nominal_rig(truth, seed)
-    lidar_sim = LidarSim(scene, truth.lidar, seed, EPOCH_US)
-    states = [_CameraState(CameraSim(c, scene), i) for i, c in enumerate(truth.cameras)]
+    tracks = [_CameraTrack(c, i) for i, c in enumerate(truth.cameras)]
     epoch_ns = EPOCH_US * 1000
     stamp_rng = np.random.default_rng(np.random.SeedSequence([seed, 0x57A3]))
 
@@ -119,7 +248,7 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
     metadata = {"source": "litmap sim", "recorder_version": RECORDER_VERSION, "scenario": scenario,
                 "lux": repr(float(lux)), "seed": str(seed), "duration_s": repr(traj.duration),
                 "lidar_model": truth.lidar.model, "return_mode": truth.lidar.return_mode,
-                "rig.yaml": dump_yaml(rig_to_dict(nominal))}
+                "rig.yaml": dump_yaml(rig_dict(nominal))}
 
     heap: list[tuple[int, int, Callable[[RecordingWriter], None]]] = []
     seq = 0
@@ -128,8 +257,8 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
     rot_returns: list[int] = []
     rot_index: list[int] = []
     total_packets = 0
-    schedules = [frame_times(s.sim.spec.fps, s.sim.spec.phase_s, traj.duration) for s in states]
-    cursors = [0] * len(states)
+    schedules = [frame_times(s.spec.fps, s.spec.phase_s, traj.duration) for s in tracks]
+    cursors = [0] * len(tracks)
 
     def push(log_ns: int, fn: Callable[[RecordingWriter], None]) -> None:
         nonlocal seq
@@ -144,59 +273,62 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
         rot_returns.append(int(sum(int(p.returns.sum()) for p in parts)))
         push(int(st[-1]), lambda w, pk=pk, st=st: w.write_velodyne_scan(pk, st))
 
-    with RecordingWriter(out_mcap, metadata=metadata) as writer, ThreadPoolExecutor(max(1, workers)) as pool:
-        for s in states:
-            c = nominal.camera(s.sim.spec.name)
-            for k in range(int(np.ceil(traj.duration / CAMERA_INFO_PERIOD_S))):
-                ns = epoch_ns + int(round(k * CAMERA_INFO_PERIOD_S * 1e9))
-                push(ns, lambda w, c=c, ns=ns: w.write_camera_info(c.name, c.width, c.height, c.K, c.D,
-                                                                      "plumb_bob", ns))
-        n_windows = int(np.ceil(traj.duration / WINDOW_S - 1e-9))
-        for win in range(n_windows):
-            w0, w1 = win * WINDOW_S, min((win + 1) * WINDOW_S, traj.duration)
-            lp = lidar_sim.simulate(traj, w0, w1, win)
-            lp = _select(lp, lp.time_s + lidar_sim.offsets[-1, 0] < traj.duration)  # the sensor stops at the end
-            total_packets += len(lp.packets)
-            for r in np.unique(lp.rotation):
-                part = _select(lp, lp.rotation == r)
-                if pending and pending[0].rotation[0] != r:
-                    flush_rotation(pending)
-                    pending = []
-                pending.append(part)
-            futures = []
-            for i, s in enumerate(states):
-                times = schedules[i]
-                jobs = []
-                while cursors[i] < len(times) and times[cursors[i]] < w1:
-                    jobs.append((cursors[i], float(times[cursors[i]])))
-                    cursors[i] += 1
-                if jobs:
-                    futures.append((s, pool.submit(_render_frames, s, traj, lux, seed, jobs)))
-            for s, fut in futures:
-                for k, t, jpeg, _b in fut.result():
-                    exp = s.frames[k][2]
-                    stamp = epoch_ns + int(round((t + stamp_rng.normal(0, STAMP_JITTER_S)) * 1e9))
-                    log = epoch_ns + int(round((t + exp / 2 + READOUT_S + stamp_rng.uniform(0.001, 0.003)) * 1e9))
-                    f = s.frames[k]
-                    s.frames[k] = (f[0], (stamp - epoch_ns) * 1e-9, *f[2:])
-                    name = s.sim.spec.name
-                    push(log, lambda w, name=name, jpeg=jpeg, stamp=stamp, log=log:
-                         w.write_compressed_image(name, jpeg, stamp, log_time_ns=log))
-            horizon = epoch_ns + int(round((w0 - 0.2) * 1e9))
-            while heap and heap[0][0] < horizon:
+    if not tracks:
+        cams: _InProcessCameras | _ProcessCameras = _InProcessCameras((), scene, traj, lux, seed)
+    elif workers <= 1:
+        cams = _InProcessCameras(truth.cameras, scene, traj, lux, seed)
+    else:
+        cams = _ProcessCameras(truth.cameras, min(workers, len(tracks)), scenario, traj.duration, lux, seed)
+    try:
+        with RecordingWriter(out_mcap, metadata=metadata) as writer:
+            for s in tracks:
+                c = nominal.camera(s.spec.name)
+                for k in range(int(np.ceil(traj.duration / CAMERA_INFO_PERIOD_S))):
+                    ns = epoch_ns + int(round(k * CAMERA_INFO_PERIOD_S * 1e9))
+                    push(ns, lambda w, c=c, ns=ns: w.write_camera_info(c.name, c.width, c.height, c.K, c.D,
+                                                                          "plumb_bob", ns))
+            for win, (w0, w1) in enumerate(window_bounds(traj)):
+                jobs: dict[int, list[tuple[int, float]]] = {}
+                for i, times in enumerate(schedules):
+                    while cursors[i] < len(times) and times[cursors[i]] < w1:
+                        jobs.setdefault(i, []).append((cursors[i], float(times[cursors[i]])))
+                        cursors[i] += 1
+                cams.submit(jobs)  # cameras render while this process makes the window's packets
+                lp = lidar_window(lidar_sim, traj, win, w0, w1)
+                total_packets += len(lp.packets)
+                for r in np.unique(lp.rotation):
+                    part = _select(lp, lp.rotation == r)
+                    if pending and pending[0].rotation[0] != r:
+                        flush_rotation(pending)
+                        pending = []
+                    pending.append(part)
+                for i, frames in cams.collect().items():
+                    s = tracks[i]
+                    for _k, t, jpeg, row in frames:
+                        exp = row[2]
+                        stamp = epoch_ns + int(round((t + stamp_rng.normal(0, STAMP_JITTER_S)) * 1e9))
+                        log = epoch_ns + int(round((t + exp / 2 + READOUT_S + stamp_rng.uniform(0.001, 0.003)) * 1e9))
+                        s.frames.append((row[0], (stamp - epoch_ns) * 1e-9, *row[2:]))
+                        name = s.spec.name
+                        push(log, lambda w, name=name, jpeg=jpeg, stamp=stamp, log=log:
+                             w.write_compressed_image(name, jpeg, stamp, log_time_ns=log))
+                horizon = epoch_ns + int(round((w0 - 0.2) * 1e9))
+                while heap and heap[0][0] < horizon:
+                    heapq.heappop(heap)[2](writer)
+                if progress is not None:
+                    progress(w1, traj.duration)
+            if pending:
+                flush_rotation(pending)
+            while heap:
                 heapq.heappop(heap)[2](writer)
-            if progress is not None:
-                progress(w1, traj.duration)
-        if pending:
-            flush_rotation(pending)
-        while heap:
-            heapq.heappop(heap)[2](writer)
+    finally:
+        cams.close()
 
-    _write_truth(truth_yaml, truth_npz, scene, truth, traj, lux, seed, states, rot_index, rot_packets, rot_returns)
+    _write_truth(truth_yaml, truth_npz, scene, truth, traj, lux, seed, tracks, rot_index, rot_packets, rot_returns)
     return SimResult(out_mcap, truth_yaml, truth_npz, rig_yaml, len(rot_packets), total_packets,
-                     {s.sim.spec.name: len(s.frames) for s in states},
-                     {s.sim.spec.name: float(np.mean([f[5] for f in s.frames])) if s.frames else 0.0
-                      for s in states},
+                     {s.spec.name: len(s.frames) for s in tracks},
+                     {s.spec.name: float(np.mean([f[6] for f in s.frames])) if s.frames else 0.0
+                      for s in tracks},
                      time.perf_counter() - start_clock)
 
 
@@ -205,7 +337,7 @@ def _select(lp: LidarPackets, mask: np.ndarray) -> LidarPackets:
 
 
 def _write_truth(yaml_path: Path, npz_path: Path, scene: Scene, rig: Rig, traj: Trajectory, lux: float, seed: int,
-                 states: list[_CameraState], rot_index: list[int], rot_packets: list[int],
+                 tracks: list[_CameraTrack], rot_index: list[int], rot_packets: list[int],
                  rot_returns: list[int]) -> None:
     doc = {
         "scenario": traj.name, "duration_s": traj.duration, "lux": float(lux), "seed": seed,
@@ -217,8 +349,8 @@ def _write_truth(yaml_path: Path, npz_path: Path, scene: Scene, rig: Rig, traj: 
         "true_colour": "recorder.sim.scene.build_scene(scene.seed).true_colour(points_world): sRGB 0..1",
         "lidar": {"model": rig.lidar.model, "rpm": rig.lidar.rpm, "return_mode": rig.lidar.return_mode,
                   "range_noise_m": rig.lidar.range_noise_m, "max_range_m": rig.lidar.max_range_m},
-        "rig": rig_to_dict(rig),
-        "cameras": [sim_camera_dict(s.sim.spec) for s in states],
+        "rig": rig_dict(rig),
+        "cameras": [sim_camera_dict(s.spec) for s in tracks],
     }
     yaml_path.write_text(dump_yaml(doc))
     t = np.arange(0.0, traj.duration + 1e-9, 0.01)
@@ -227,18 +359,19 @@ def _write_truth(yaml_path: Path, npz_path: Path, scene: Scene, rig: Rig, traj: 
         "rotation_index": np.asarray(rot_index, np.int64), "rotation_packets": np.asarray(rot_packets, np.int64),
         "rotation_returns": np.asarray(rot_returns, np.int64),
     }
-    for s in states:
-        f = np.asarray(s.frames, np.float64).reshape(-1, 6)
-        name = s.sim.spec.name
+    for s in tracks:
+        f = np.asarray(s.frames, np.float64).reshape(-1, 7)
+        name = s.spec.name
         arrays[f"{name}/capture_t"] = f[:, 0]
         arrays[f"{name}/stamp_t"] = f[:, 1]
         arrays[f"{name}/exposure_s"] = f[:, 2]
         arrays[f"{name}/gain"] = f[:, 3]
         arrays[f"{name}/subframes"] = f[:, 4].astype(np.int64)
-        arrays[f"{name}/brightness"] = f[:, 5]
-        arrays[f"{name}/T_cam_lidar"] = s.sim.spec.T_cam_lidar
-        arrays[f"{name}/K"] = s.sim.spec.K
-        arrays[f"{name}/D"] = np.asarray(s.sim.spec.D)
+        arrays[f"{name}/blur_px"] = f[:, 5]
+        arrays[f"{name}/brightness"] = f[:, 6]
+        arrays[f"{name}/T_cam_lidar"] = s.spec.T_cam_lidar
+        arrays[f"{name}/K"] = s.spec.K
+        arrays[f"{name}/D"] = np.asarray(s.spec.D)
     np.savez_compressed(npz_path, **arrays)
 
 

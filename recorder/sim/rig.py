@@ -17,7 +17,10 @@ from typing import Any
 import numpy as np
 import yaml
 
-FUSION_DEFAULTS: dict[str, float] = {"sync_window_s": 0.016, "blur_threshold": 150.0, "dark_threshold": 0.12}
+from calib.rig import FUSION_DEFAULTS, CameraConfig, LidarConfig, load_rig, save_rig
+from calib.rig import Rig as RigConfig
+from calib.rig import rig_to_dict as config_to_dict
+
 CAMERA_NAMES = ("cam_front", "cam_left", "cam_back", "cam_right")
 
 
@@ -226,27 +229,58 @@ def nominal_rig(truth: Rig, seed: int = 0) -> Rig:
 
 
 # ------------------------------------------------------------------------------------------- rig file
+# The rig file is calib.rig's (one format, one loader and writer for everything that reads rig.yaml); the
+# simulator converts its rig to and from calib.rig.Rig and keeps only its own truth (colour response, sensor,
+# frame phase, LiDAR noise) to itself.
 
 
-def _lst(a: Any) -> Any:
-    return np.asarray(a, np.float64).round(12).tolist()
+def to_config(rig: Rig) -> RigConfig:
+    """The rig-file view of a simulated rig (cameras read as `sim:<name>` sources)."""
+    lid = rig.lidar
+    cameras = [CameraConfig(name=c.name, source=f"sim:{c.name}", width=c.width, height=c.height, fps=float(c.fps),
+                            topic=c.topic, model=c.model, K=np.asarray(c.K, np.float64),
+                            D=np.asarray(c.D, np.float64), T_cam_lidar=np.asarray(c.T_cam_lidar, np.float64),
+                            colour_gains=np.asarray(c.colour_gains, np.float64),
+                            colour_offsets=np.asarray(c.colour_offsets, np.float64))
+               for c in rig.cameras]
+    return RigConfig(LidarConfig(model=lid.model, rpm=float(lid.rpm), return_mode=lid.return_mode,
+                                 data_port=lid.data_port, position_port=lid.position_port),
+                     cameras, {k: float(v) for k, v in rig.fusion.items()})
 
 
-def rig_to_dict(rig: Rig) -> dict[str, Any]:
-    """The rig-file mapping (what `rig.yaml` holds)."""
-    return {
-        "version": 1,
-        "lidar": {"model": rig.lidar.model, "rpm": float(rig.lidar.rpm), "return_mode": rig.lidar.return_mode,
-                  "data_port": rig.lidar.data_port, "position_port": rig.lidar.position_port,
-                  "topic": "/velodyne_packets", "frame_id": "velodyne"},
-        "cameras": [
-            {"name": c.name, "topic": c.topic, "source": f"sim:{c.name}", "width": c.width, "height": c.height,
-             "fps": float(c.fps), "model": c.model, "K": _lst(c.K), "D": _lst(c.D), "T_cam_lidar": _lst(c.T_cam_lidar),
-             "colour": {"gains": _lst(c.colour_gains), "offsets": _lst(c.colour_offsets)}}
-            for c in rig.cameras
-        ],
-        "fusion": {k: float(v) for k, v in rig.fusion.items()},
-    }
+def from_config(config: RigConfig, truth: Rig | None = None) -> Rig:
+    """A simulated rig from a rig file's contents. Each camera's simulator-only truth (response, sensor,
+    phase) comes from the camera of the same name in `truth` when given, else takes its defaults."""
+    known = {c.name: c for c in truth.cameras} if truth is not None else {}
+    cams = []
+    for c in config.cameras:
+        if c.K is None or c.D is None or c.T_cam_lidar is None:
+            raise ValueError(f"camera {c.name}: the simulator needs K, D and T_cam_lidar in the rig file")
+        base = known.get(c.name)
+        extras = {"response": base.response, "sensor": base.sensor, "phase_s": base.phase_s} if base else {}
+        cams.append(CameraSpec(name=c.name, width=c.width, height=c.height, fps=float(c.fps), K=c.K.copy(),
+                               D=c.D.copy(), T_cam_lidar=c.T_cam_lidar.copy(),
+                               colour_gains=tuple(float(v) for v in c.colour_gains),
+                               colour_offsets=tuple(float(v) for v in c.colour_offsets), model=c.model, **extras))
+    lid = config.lidar
+    noise = {"range_noise_m": truth.lidar.range_noise_m, "max_range_m": truth.lidar.max_range_m} if truth else {}
+    return Rig(LidarSpec(model=lid.model, rpm=float(lid.rpm), return_mode=lid.return_mode, data_port=lid.data_port,
+                         position_port=lid.position_port, **noise), tuple(cams), dict(config.fusion))
+
+
+def rig_dict(rig: Rig) -> dict[str, Any]:
+    """The rig-file mapping of a simulated rig (calib.rig's format)."""
+    return config_to_dict(to_config(rig))
+
+
+def write_rig(rig: Rig, path: str | Path) -> Path:
+    """Write a simulated rig as rig.yaml, through calib.rig."""
+    return save_rig(to_config(rig), path)
+
+
+def read_rig(path: str | Path, truth: Rig | None = None) -> Rig:
+    """Read and validate rig.yaml through calib.rig, as a simulated rig (see `from_config`)."""
+    return from_config(load_rig(path), truth)
 
 
 def sim_camera_dict(cam: CameraSpec) -> dict[str, Any]:
@@ -259,28 +293,5 @@ def sim_camera_dict(cam: CameraSpec) -> dict[str, Any]:
             "sensor": {k: getattr(s, k) for k in s.__dataclass_fields__}}
 
 
-def rig_from_dict(d: dict[str, Any]) -> Rig:
-    """A Rig from a rig-file mapping (simulator fields take their defaults)."""
-    lid = d["lidar"]
-    cams = tuple(
-        CameraSpec(name=c["name"], width=int(c["width"]), height=int(c["height"]), fps=float(c["fps"]),
-                   K=np.asarray(c["K"], np.float64), D=np.asarray(c["D"], np.float64),
-                   T_cam_lidar=np.asarray(c["T_cam_lidar"], np.float64),
-                   colour_gains=tuple(c["colour"]["gains"]), colour_offsets=tuple(c["colour"]["offsets"]),
-                   model=c.get("model", "pinhole"))
-        for c in d["cameras"]
-    )
-    return Rig(LidarSpec(model=lid["model"], rpm=float(lid.get("rpm", 600)),
-                         return_mode=lid.get("return_mode", "strongest"),
-                         data_port=int(lid.get("data_port", 2368)), position_port=int(lid.get("position_port", 8308))),
-               cams, dict(d.get("fusion", FUSION_DEFAULTS)))
-
-
 def dump_yaml(data: Any) -> str:
     return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=140)
-
-
-def write_rig(rig: Rig, path: str | Path) -> Path:
-    path = Path(path)
-    path.write_text(dump_yaml(rig_to_dict(rig)))
-    return path

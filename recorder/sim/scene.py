@@ -206,6 +206,7 @@ class Scene:
     _caster: o3d.t.geometry.RaycastingScene = field(init=False, repr=False)
     _tri_normal: np.ndarray = field(init=False, repr=False)
     _tri_axis: np.ndarray = field(init=False, repr=False)
+    tri_plane: np.ndarray = field(init=False, repr=False)  # (T,) int32: triangles sharing plane and texture
 
     def __post_init__(self) -> None:
         mesh = o3d.t.geometry.TriangleMesh()
@@ -217,6 +218,12 @@ class Scene:
         n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
         self._tri_normal = (n / np.linalg.norm(n, axis=1, keepdims=True)).astype(np.float32)
         self._tri_axis = np.argmax(np.abs(self._tri_normal), axis=1).astype(np.int8)
+        # one id per textured plane: the albedo is continuous across triangles with the same id, so an image
+        # sample of one id may stand in for a nearby point of the same id (the camera's warping renderer)
+        offset_d = np.einsum("ij,ij->i", self._tri_normal.astype(np.float64), v[:, 0])
+        key = np.column_stack([np.round(self._tri_normal, 4), np.round(offset_d, 4), self.tri_material,
+                               self.tri_offset, self._tri_axis])
+        self.tri_plane = np.unique(key, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int32)
 
     # ------------------------------------------------------------------ geometry queries
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> Hits:
@@ -274,6 +281,10 @@ class Scene:
         """Material LiDAR reflectivity per triangle (0 for misses)."""
         table = np.array([m.reflectivity for m in MATERIALS], np.float32)
         return np.where(prim >= 0, table[self.tri_material[np.maximum(prim, 0)]], np.float32(0.0))
+
+    def plane_id(self, prim: np.ndarray) -> np.ndarray:
+        """Textured-plane id per triangle (-1 = miss)."""
+        return np.where(prim >= 0, self.tri_plane[np.maximum(prim, 0)], -1).astype(np.int32)
 
     def object_id(self, prim: np.ndarray) -> np.ndarray:
         """Object id per triangle (0 = structure, -1 = miss)."""

@@ -10,9 +10,11 @@ Albedo is linear reflectance in 0..1, RGB.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 TABLE_SIZE = 512
+_REMAP_ROW = 4096
 _MASK = TABLE_SIZE - 1
 
 
@@ -22,25 +24,35 @@ class NoiseTables:
     def __init__(self, seed: int, layers: int = 8) -> None:
         rng = np.random.default_rng(np.random.SeedSequence([seed, 0x7E87]))
         self.tables = rng.random((layers, TABLE_SIZE, TABLE_SIZE), dtype=np.float32)
+        # one wrapped row and column more, so the lookup at the last cell interpolates towards the first
+        self._padded = [np.pad(t, ((0, 1), (0, 1)), mode="wrap") for t in self.tables]
 
     def value(self, u: np.ndarray, v: np.ndarray, cell: float, layer: int) -> np.ndarray:
-        """Smooth value noise in 0..1 with lattice spacing `cell` metres."""
-        x = u / np.float32(cell)
-        y = v / np.float32(cell)
-        x0 = np.floor(x)
-        y0 = np.floor(y)
-        fx = x - x0
-        fy = y - y0
-        fx = fx * fx * (3 - 2 * fx)
-        fy = fy * fy * (3 - 2 * fy)
-        ix = x0.astype(np.int64) & _MASK
-        iy = y0.astype(np.int64) & _MASK
-        jx = (ix + 1) & _MASK
-        jy = (iy + 1) & _MASK
-        t = self.tables[layer % len(self.tables)]
-        a = t[iy, ix] + (t[iy, jx] - t[iy, ix]) * fx
-        b = t[jy, ix] + (t[jy, jx] - t[jy, ix]) * fx
-        return a + (b - a) * fy
+        """Smooth value noise in 0..1 with lattice spacing `cell` metres.
+
+        Smoothstep interpolation between lattice values, computed as OpenCV's bilinear lookup at coordinates
+        whose fractional part has been passed through the smoothstep (a C gather instead of four numpy ones;
+        OpenCV resolves the fraction to 1/32, a step far below the texture's contrast)."""
+        shape = np.shape(u)
+        n = int(np.prod(shape))
+        if n == 0:
+            return np.zeros(shape, np.float32)
+        cols = _REMAP_ROW if n >= _REMAP_ROW else n
+        rows = -(-n // cols)
+        maps = []
+        for w in (u, v):
+            x = np.ravel(w).astype(np.float32, copy=False) * np.float32(1.0 / cell)
+            x0 = np.floor(x)
+            f = x - x0
+            f = f * f * (np.float32(3) - np.float32(2) * f)
+            m = np.empty(rows * cols, np.float32)
+            m[n:] = 0
+            np.mod(x0, np.float32(TABLE_SIZE), out=x0)
+            np.add(x0, f, out=m[:n])
+            maps.append(m.reshape(rows, cols))
+        t = self._padded[layer % len(self.tables)]
+        out = cv2.remap(t, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        return out.reshape(-1)[:n].reshape(shape)
 
     def fbm(self, u: np.ndarray, v: np.ndarray, cells: tuple[float, ...], layer: int) -> np.ndarray:
         """Sum of octaves (coarse to fine, halving weights), centred on 0, roughly in -0.5..0.5."""

@@ -82,7 +82,7 @@ _CALIB_MOVES = np.array([
 
 
 def _calib(t: np.ndarray, duration: float) -> Pose6:
-    still = max(3.0, 0.3 * duration)
+    still = max(0.5, 0.3 * duration)  # 6 s of a 20 s capture; short test captures move after 0.5 s
     move, hold = 1.5, 1.0
     base = np.array(_EVAL_POSE)
     keys = np.vstack([np.zeros(6), _CALIB_MOVES])

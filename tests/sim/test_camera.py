@@ -9,6 +9,7 @@ from click.testing import CliRunner
 
 from recorder.recording import RecordingReader
 from recorder.sim import CameraSim, build_scene, default_rig, load_truth, make_trajectory
+from recorder.sim.camera import camera_rays
 from recorder.sim.captures import board_corners
 from recorder.sim.command import sim
 
@@ -118,3 +119,98 @@ def test_frame_stamps_jitter_around_capture(light):
     assert np.allclose(np.diff(cap), 1 / 30)
     jitter = stamp - cap
     assert 0 < np.std(jitter) < 0.002 and np.max(np.abs(jitter)) < 0.005
+
+
+def _lap(bgr: np.ndarray) -> float:
+    return float(cv2.Laplacian(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), cv2.CV_64F).var())
+
+
+def _sobel(bgr: np.ndarray, dx: int, dy: int) -> float:
+    return float(cv2.Sobel(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), cv2.CV_64F, dx, dy).var())
+
+
+def test_still_frames_are_sharp(light):
+    """Every camera of the stationary recording passes the fusion's blur test (variance of the Laplacian)."""
+    for cam in ("cam_front", "cam_left", "cam_back", "cam_right"):
+        assert all(_lap(f) > 150 for f in _frames(light.mcap, cam, 3)), cam
+
+
+def test_moving_frames_blur_along_the_motion():
+    """At walking speed a side camera's frame is blurred horizontally (the motion), not vertically; the blur
+    length is the image motion of the scene over the exposure, computed independently with projectPoints, and
+    grows with exposure time (DARK) and speed."""
+    scene, rig = build_scene(0), default_rig(0)
+    traj = make_trajectory("walk")
+    t = 5.0
+    spec = rig.camera("cam_left")
+    cam = CameraSim(spec, scene)
+    pose = traj.poses(t)
+    still = cam.render(pose, ids=False)
+    light = cam.auto_exposure(still.linear, 480.0)
+    dark = cam.auto_exposure(still.linear, 0.5)
+    sharp = cam.expose(*cam.sensor_model(still.linear, light), np.random.default_rng(0))
+    mid = cam.render_moving(pose)
+    moving = cam.render_exposure(traj, t, light.exposure_s, mid)
+    blurred = cam.expose(*cam.sensor_model(moving.linear, light), np.random.default_rng(0))
+    assert _lap(sharp) > 150
+    assert _lap(blurred) < 0.5 * _lap(sharp) and _lap(blurred) < 150
+    assert _sobel(blurred, 1, 0) / _sobel(sharp, 1, 0) < 0.8 * _sobel(blurred, 0, 1) / _sobel(sharp, 0, 1)
+    # independent image motion of 20000 scene points seen by the camera, between the exposure's ends
+    rays = camera_rays(spec).reshape(-1, 3)[np.random.default_rng(1).choice(spec.width * spec.height, 20000)]
+    w = cam.world_T_cam(pose)
+    d = rays @ w[:3, :3].T
+    points = w[:3, 3] + scene.cast(w[:3, 3].astype(np.float32), d.astype(np.float32)).t[:, None] * d
+    uv = []
+    for tt in (t - light.exposure_s / 2, t + light.exposure_s / 2):
+        inv = np.linalg.inv(cam.world_T_cam(traj.poses(tt)))
+        p, _ = cv2.projectPoints(points, cv2.Rodrigues(inv[:3, :3])[0], inv[:3, 3], spec.K, spec.D)
+        uv.append(p.reshape(-1, 2))
+    expected = np.percentile(np.hypot(*(uv[1] - uv[0]).T), 99.5)
+    assert abs(moving.blur_px - expected) < 0.05 * expected and expected > 2.0
+    long = cam.render_exposure(traj, t, dark.exposure_s, mid)
+    ratio = dark.exposure_s / light.exposure_s
+    assert ratio > 3 and abs(long.blur_px / moving.blur_px - ratio) < 0.05 * ratio
+    assert long.subframes > moving.subframes > 1
+    assert cam.render_exposure(traj, 0.5, light.exposure_s).blur_px < 0.5 * moving.blur_px  # still speeding up
+
+
+def test_recorded_walk_blurs_as_the_rig_speeds_up(walk):
+    """In the recording, blur grows from nothing as the walk starts, and the last frames are blurrier than the
+    same views rendered still."""
+    truth, arrays = load_truth(walk.mcap)
+    traj = make_trajectory("walk", truth["duration_s"])
+    scene, rig = build_scene(truth["scene"]["seed"]), default_rig(truth["seed"])
+    for name in ("cam_front", "cam_left", "cam_back", "cam_right"):
+        blur = arrays[f"{name}/blur_px"]
+        assert blur[0] < 0.5 and blur[-1] > 1.5, (name, blur)
+        assert np.all(np.diff(blur) > -0.2), name  # speeding up: no frame much sharper than the one before
+    frames = _frames(walk.mcap, "cam_left", 30)
+    spec = rig.camera("cam_left")
+    cam = CameraSim(spec, scene)
+    t, exposure_s, gain = (arrays[f"cam_left/{k}"][len(frames) - 1] for k in ("capture_t", "exposure_s", "gain"))
+    still = cam.render(traj.poses(t), ids=False)
+    exposure = cam.auto_exposure(still.linear, truth["lux"])
+    assert abs(exposure.exposure_s - exposure_s) < 0.1 * exposure_s and abs(exposure.gain - gain) < 0.1 * gain
+    sharp = cam.expose(*cam.sensor_model(still.linear, exposure), np.random.default_rng(0))
+    assert _lap(frames[-1]) < 0.8 * _lap(sharp)
+
+
+def test_warping_renderer_matches_exact_render():
+    """A frame made by warping a key rendered 0.3 s earlier (9 cm back along the walk) agrees with the exact
+    render of its own pose: same image at low frequency, most of the detail, hardly any pixel re-evaluated."""
+    scene, rig = build_scene(0), default_rig(0)
+    traj = make_trajectory("walk")
+
+    def grey(img, sigma=0.0):
+        g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+        return cv2.GaussianBlur(g, (0, 0), sigma) if sigma else g
+
+    for spec in rig.cameras:
+        cam = CameraSim(spec, scene)
+        cam.render_moving(traj.poses(5.0))
+        warped = cam.render_moving(traj.poses(5.3)).linear
+        exact = cam.render(traj.poses(5.3), ids=False).linear
+        assert cam.warp.keys_made == 1 and cam.warp.last_direct < 0.01, spec.name
+        assert np.mean(np.abs(grey(warped, 2) - grey(exact, 2))) < 0.015, spec.name
+        lap = [cv2.Laplacian(grey(x), cv2.CV_32F).var() for x in (warped, exact)]
+        assert lap[0] > 0.5 * lap[1], spec.name

@@ -73,3 +73,27 @@ def test_true_colour_matches_ideal_render():
     ids = scene.object_id(hits.prim)
     assert set(np.unique(ids)) >= {0}
     assert len(scene.objects) >= 6 and len({o.kind for o in scene.objects}) >= 5
+
+
+def test_rig_files_go_through_calib_rig(light, tmp_path):
+    """The simulator writes and reads rig.yaml with calib.rig: the nominal rig beside a recording loads, and a
+    true rig survives the round trip (its simulator-only truth taken back from the truth rig)."""
+    from calib.rig import load_rig
+    from calib.rig import rig_to_dict as config_to_dict
+    from recorder.sim import default_rig, read_rig, to_config, write_rig
+
+    nominal = load_rig(light.rig_yaml)
+    assert [c.source for c in nominal.cameras] == [f"sim:{c.name}" for c in nominal.cameras]
+    with RecordingReader(light.mcap) as r:
+        assert yaml.safe_load(r.metadata()["litmap"]["rig.yaml"]) == config_to_dict(nominal)
+    truth = default_rig(3)
+    back = read_rig(write_rig(truth, tmp_path / "rig.yaml"), truth)
+    assert back.lidar == truth.lidar and back.fusion == truth.fusion
+    for a, b in zip(truth.cameras, back.cameras):
+        np.testing.assert_allclose(b.K, a.K, atol=1e-9)
+        np.testing.assert_allclose(b.D, a.D, atol=1e-12)
+        np.testing.assert_allclose(b.T_cam_lidar, a.T_cam_lidar, atol=1e-12)
+        np.testing.assert_allclose(b.colour_gains, a.colour_gains, atol=1e-12)
+        assert (b.name, b.width, b.height, b.fps, b.response, b.sensor, b.phase_s) == \
+            (a.name, a.width, a.height, a.fps, a.response, a.sensor, a.phase_s)
+    assert config_to_dict(to_config(back)) == config_to_dict(to_config(truth))
