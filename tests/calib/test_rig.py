@@ -32,7 +32,8 @@ def test_round_trip(tmp_path: Path) -> None:
 
 
 def test_simulator_rig_loads(tmp_path: Path) -> None:
-    sim_rig = pytest.importorskip("recorder.sim.rig")
+    from recorder.sim import rig as sim_rig
+
     path = sim_rig.write_rig(sim_rig.default_rig(seed=1), tmp_path / "sim.rig.yaml")
     rig = load_rig(path)
     assert len(rig.cameras) == 4 and all(c.K is not None and c.T_cam_lidar is not None for c in rig.cameras)

@@ -7,11 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import velodyne_decoder as vd  # the dev extra's independent oracle
 
 from recorder.velodyne import assemble_scans, decode_packets, get_model, load_calibration, view_packets
 from replay.source import open_lidar
-
-vd = pytest.importorskip("velodyne_decoder", reason="velodyne-decoder is the dev extra's test oracle")
 
 CASES = {
     "vlp16": ("vlp-16-test-90deg-1-50-frames.pcap", "VLP-16", 0x22, "vlp-16.test", 16),
