@@ -115,6 +115,11 @@ def _split_ns(ns: int) -> tuple[int, int]:
 # --------------------------------------------------------------------------------------------- CDR codec
 
 
+def _header(stamp_ns: int, frame_id: str) -> dict[str, Any]:
+    sec, nsec = _split_ns(stamp_ns)
+    return {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame_id}
+
+
 def encode_velodyne_scan(
     packets: np.ndarray, stamps_ns: np.ndarray, header_stamp_ns: int, frame_id: str = "velodyne"
 ) -> bytes:
@@ -296,9 +301,8 @@ class RecordingWriter:
         format: str = "jpeg",
         frame_id: str | None = None,
     ) -> None:
-        sec, nsec = _split_ns(stamp_ns)
         msg = {
-            "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame_id or camera},
+            "header": _header(stamp_ns, frame_id or camera),
             "format": format,
             "data": bytes(data),
         }
@@ -329,9 +333,8 @@ class RecordingWriter:
         k = np.asarray(K, dtype=float).reshape(3, 3)
         r = np.eye(3) if R is None else np.asarray(R, dtype=float).reshape(3, 3)
         p = np.hstack([k, np.zeros((3, 1))]) if P is None else np.asarray(P, dtype=float).reshape(3, 4)
-        sec, nsec = _split_ns(stamp_ns)
         msg = {
-            "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame_id or camera},
+            "header": _header(stamp_ns, frame_id or camera),
             "height": int(height),
             "width": int(width),
             "distortion_model": distortion_model,
@@ -352,9 +355,8 @@ class RecordingWriter:
         )
 
     def write_diagnostics(self, stamp_ns: int, statuses: list[DiagnosticStatus]) -> None:
-        sec, nsec = _split_ns(stamp_ns)
         msg = {
-            "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": ""},
+            "header": _header(stamp_ns, ""),
             "status": [
                 {
                     "level": s.level,

@@ -13,7 +13,6 @@ from recorder.recording import MAGIC as MCAP_MAGIC
 from recorder.recording import VELODYNE_TOPIC, RecordingReader
 from recorder.velodyne import (
     PACKET_SIZE,
-    POSITION_PACKET_SIZE,
     RETURN_DUAL,
     Scan,
     ScanAssembler,
@@ -64,11 +63,14 @@ class LidarSource:
                 for data, stamp_ns in reader.position_packets():
                     yield data, stamp_ns * 1e-9
         else:
-            from recorder.imports.pcap import iter_udp
+            for kind, payload, stamp_ns in self._capture_packets(ImportReport(str(self.path), "")):
+                if kind == "position":
+                    yield bytes(payload), stamp_ns * 1e-9
 
-            for pkt in iter_udp(self.path, ImportReport(str(self.path), "")):
-                if pkt.dst_port == self.position_port and len(pkt.payload) == POSITION_PACKET_SIZE:
-                    yield bytes(pkt.payload), pkt.stamp_ns * 1e-9
+    def _capture_packets(self, report: ImportReport):
+        from recorder.imports.pcap import velodyne_packets
+
+        return velodyne_packets(self.path, report, data_port=self.data_port, position_port=self.position_port)
 
     def _mcap_batches(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         with RecordingReader(self.path) as reader:
@@ -86,19 +88,14 @@ class LidarSource:
                 self.problems.append(reader.problem)
 
     def _capture_batches(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-        from recorder.imports.pcap import iter_udp
-
         report = ImportReport(str(self.path), "")
         payloads: list[bytes] = []
         stamps: list[int] = []
-        for pkt in iter_udp(self.path, report):
-            if pkt.dst_port != self.data_port:
+        for kind, payload, stamp_ns in self._capture_packets(report):
+            if kind != "data":
                 continue
-            if len(pkt.payload) != PACKET_SIZE:
-                report.ignore("wrong_size")
-                continue
-            payloads.append(bytes(pkt.payload))
-            stamps.append(pkt.stamp_ns)
+            payloads.append(bytes(payload))
+            stamps.append(stamp_ns)
             if len(payloads) >= BATCH_PACKETS:
                 yield _stack(payloads), np.array(stamps, dtype=np.float64) * 1e-9
                 payloads, stamps = [], []
@@ -107,7 +104,7 @@ class LidarSource:
         self.problems.extend(report.problems)
         if report.ignored.get("wrong_size"):
             self.problems.append(
-                f"{self.path}: skipped {report.ignored['wrong_size']} packet(s) on port {self.data_port} "
+                f"{self.path}: skipped {report.ignored['wrong_size']} packet(s) on the Velodyne ports "
                 f"that are not {PACKET_SIZE} bytes")
 
     def resolve_model(self, name: str | None) -> tuple[SensorModel, str]:

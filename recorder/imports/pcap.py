@@ -209,6 +209,24 @@ def _udp_of(
         yield UdpPacket(fr.stamp_ns, src, dport, bytes(udp[8 : max(ulen, 8)]))
 
 
+def velodyne_packets(
+    path: str | os.PathLike[str], report: ImportReport, *, data_port: int = 2368, position_port: int = 8308,
+    progress: Callable[[int, int], None] | None = None,
+) -> Iterator[tuple[str, memoryview, int]]:
+    """("data" | "position", payload, capture stamp ns) for each Velodyne packet of a capture; packets on
+    those ports with the wrong size, and other ports, are counted in `report.ignored`."""
+    for pkt in iter_udp(path, report, progress):
+        n = len(pkt.payload)
+        if pkt.dst_port == data_port and n == PACKET_SIZE:
+            yield "data", pkt.payload, pkt.stamp_ns
+        elif pkt.dst_port == position_port and n == POSITION_PACKET_SIZE:
+            yield "position", pkt.payload, pkt.stamp_ns
+        elif pkt.dst_port in (data_port, position_port):
+            report.ignore("wrong_size")
+        else:
+            report.ignore("other_port")
+
+
 def import_capture(
     path: str | os.PathLike[str],
     out_mcap: str | os.PathLike[str],
@@ -241,23 +259,19 @@ def import_capture(
                 packets.clear()
                 stamps.clear()
 
-        for pkt in iter_udp(path, report, progress):
-            n = len(pkt.payload)
-            if pkt.dst_port == data_port and n == PACKET_SIZE:
-                az = pkt.payload[2] | (pkt.payload[3] << 8)
-                if packets and (az < last_az or pkt.stamp_ns - stamps[0] > MAX_SCAN_NS):
+        for kind, payload, stamp_ns in velodyne_packets(
+                path, report, data_port=data_port, position_port=position_port, progress=progress):
+            if kind == "data":
+                az = payload[2] | (payload[3] << 8)
+                if packets and (az < last_az or stamp_ns - stamps[0] > MAX_SCAN_NS):
                     flush()
                 last_az = az
-                packets.append(pkt.payload)
-                stamps.append(pkt.stamp_ns)
+                packets.append(payload)
+                stamps.append(stamp_ns)
                 report.data_packets += 1
-            elif pkt.dst_port == position_port and n == POSITION_PACKET_SIZE:
-                writer.write_position_packet(pkt.payload, pkt.stamp_ns)
-                report.position_packets += 1
-            elif pkt.dst_port in (data_port, position_port):
-                report.ignore("wrong_size")
             else:
-                report.ignore("other_port")
+                writer.write_position_packet(payload, stamp_ns)
+                report.position_packets += 1
         flush()
         writer.add_metadata(METADATA_NAME + "_import", report.as_metadata())
     if progress is not None:
