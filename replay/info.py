@@ -9,7 +9,7 @@ import numpy as np
 
 from recorder.recording import RecordingReader
 from recorder.velodyne import decode_position_packets, get_model
-from recorder.velodyne.health import count_lost, velodyne_stats
+from recorder.velodyne.health import count_lost, header_fields, velodyne_stats
 from recorder.velodyne.models import models_fitting_interval
 
 from .source import LidarSource, SourceError, open_lidar
@@ -18,10 +18,11 @@ from .source import LidarSource, SourceError, open_lidar
 def _lidar_info(source: LidarSource) -> dict[str, Any]:
     az, us, st, modes, prods = [], [], [], [], []
     for raw, stamps in source.batches():
-        az.append(raw[:, 2].astype(np.uint16) | (raw[:, 3].astype(np.uint16) << 8))
-        us.append(raw[:, 1200:1204].copy().view("<u4")[:, 0])
-        modes.append(raw[:, 1204])
-        prods.append(raw[:, 1205])
+        first_azimuth, sensor_us, mode, product = header_fields(raw)
+        az.append(first_azimuth)
+        us.append(sensor_us)
+        modes.append(mode)
+        prods.append(product)
         st.append(stamps)
     if not st:
         return {"packets": 0}

@@ -14,6 +14,7 @@ from recorder.recording import VELODYNE_TOPIC, RecordingReader
 from recorder.velodyne import (
     PACKET_SIZE,
     RETURN_DUAL,
+    PacketFields,
     Scan,
     ScanAssembler,
     SensorModel,
@@ -104,8 +105,8 @@ class LidarSource:
         self.problems.extend(report.problems)
         if report.ignored.get("wrong_size"):
             self.problems.append(
-                f"{self.path}: skipped {report.ignored['wrong_size']} packet(s) on the Velodyne ports "
-                f"that are not {PACKET_SIZE} bytes")
+                f"{self.path}: skipped {report.ignored['wrong_size']} packet(s) of the wrong size on the "
+                "Velodyne ports")
 
     def resolve_model(self, name: str | None) -> tuple[SensorModel, str]:
         """The model to decode with and where that choice came from (flag, recording, product byte)."""
@@ -117,11 +118,12 @@ class LidarSource:
         raw, _ = next(iter(self.batches()), (None, None))
         if raw is None or len(raw) == 0:
             raise SourceError(f"{self.path}: no Velodyne data packets found")
-        product = int(raw[0, 1205])
+        fields = PacketFields(raw)
+        product = int(fields.product_id[0])
         model = model_from_product_id(product)
         if len(raw) > 2:
-            us = raw[:, 1200:1204].copy().view("<u4")[:, 0].astype(np.int64)
-            fitting = models_fitting_interval(float(np.median(np.diff(us))), bool(raw[0, 1204] == RETURN_DUAL))
+            us = fields.timestamp.astype(np.int64)
+            fitting = models_fitting_interval(float(np.median(np.diff(us))), bool(fields.return_mode[0] == RETURN_DUAL))
             if fitting and model not in fitting:
                 raise SourceError(
                     f"{self.path}: product byte 0x{product:02X} says {model.name}, but the packet rate fits "

@@ -18,7 +18,7 @@ import numpy as np
 
 from calib.rig import CameraConfig
 from recorder.recording import RecordingWriter
-from recorder.velodyne.health import velodyne_stats
+from recorder.velodyne.health import header_fields, velodyne_stats
 from recorder.velodyne.packet import PACKET_SIZE
 
 LIDAR, POSITION, IMAGE, DIAGNOSTICS, STOP = range(5)
@@ -57,7 +57,6 @@ class GapCounter:
     `litmap info` (recorder.velodyne.health)."""
 
     def __init__(self) -> None:
-        self._stats = velodyne_stats
         self._prev: np.ndarray | None = None
 
     def add(self, packets: np.ndarray, stamps: np.ndarray) -> int:
@@ -65,10 +64,9 @@ class GapCounter:
         self._prev = packets[-1].copy()
         if len(raw) < 3:
             return 0
-        az = raw[:, 2].astype(np.uint16) | (raw[:, 3].astype(np.uint16) << 8)
-        us = raw[:, 1200:1204].copy().view("<u4")[:, 0]
+        az, us, modes, products = header_fields(raw)
         st = np.zeros(len(raw), np.float64)  # host stamps are not used for the loss estimate
-        stats = self._stats(az, us, st, raw[:, 1204], raw[:, 1205])
+        stats = velodyne_stats(az, us, st, modes, products)
         return int(stats.get("estimated_lost_packets", 0))
 
 

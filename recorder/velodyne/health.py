@@ -11,9 +11,16 @@ from typing import Any
 import numpy as np
 
 from .models import MODEL_BY_PRODUCT_ID
-from .packet import RETURN_MODE_NAMES
+from .packet import RETURN_MODE_NAMES, PacketFields
 
 HOUR_US = 3_600_000_000
+
+
+def header_fields(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What the health figures need of each packet: first-block azimuth, sensor µs, return mode, product byte
+    (small arrays, so long recordings can be judged without keeping their packets)."""
+    fields = PacketFields(raw)
+    return fields.azimuth[:, 0].copy(), fields.timestamp, fields.return_mode.copy(), fields.product_id.copy()
 
 
 def count_lost(steps: np.ndarray, nominal: float) -> tuple[int, int]:
