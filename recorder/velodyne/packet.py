@@ -115,13 +115,12 @@ class PacketFields:
         return self.raw[:, 1200:1204].copy().view("<u4")[:, 0]
 
 
-def check_packets(packets: np.ndarray | PacketFields) -> tuple[np.ndarray, PacketProblems]:
+def check_packets(fields: PacketFields) -> tuple[np.ndarray, PacketProblems]:
     """Mask of structurally valid packets (every block flag right, every azimuth ≤ 360°).
 
     Real sensors do report exactly 36000 (= 0°) now and then; anything above is corruption.
     """
     problems = PacketProblems()
-    fields = packets if isinstance(packets, PacketFields) else PacketFields(packets.view(np.uint8))
     flag_ok = (fields.flags == BLOCK_FLAG).all(axis=1)
     azimuth_ok = (fields.azimuth <= AZIMUTH_UNITS).all(axis=1)
     problems.bad_flag.extend(np.flatnonzero(~flag_ok).tolist())
@@ -129,9 +128,8 @@ def check_packets(packets: np.ndarray | PacketFields) -> tuple[np.ndarray, Packe
     return flag_ok & azimuth_ok, problems
 
 
-def last_block_azimuth(packets: np.ndarray | PacketFields) -> np.ndarray:
+def last_block_azimuth(fields: PacketFields) -> np.ndarray:
     """Azimuth of the last block of each packet, the one scan cutting is decided on."""
-    fields = packets if isinstance(packets, PacketFields) else PacketFields(packets.view(np.uint8))
     return fields.azimuth[:, BLOCKS_PER_PACKET - 1].astype(np.int64)
 
 
