@@ -9,9 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from recorder.velodyne import assemble_scans, encode_ranges, get_model
+from recorder.velodyne import assemble_scans, get_model, synthetic_puck
 
 DECODE_TARGET_RATIO = 3.0
+# The public recordings next to a checkout (`../shared/data`): the benchmarks' real inputs and the tests'.
+SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
 @dataclass
@@ -36,22 +38,6 @@ def best_rate(fn: Callable[[], int], items: int, repeats: int, min_time: float =
                 break
         best = max(best, items * count / elapsed)
     return best, result
-
-
-def synthetic_puck(seconds: float = 2.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Puck Hi-Res packets of a 10 Hz spin in a room (ranges 1–30 m), for runs without real data."""
-    model = get_model("Puck Hi-Res")
-    rng = np.random.default_rng(seed)
-    n = int(seconds * 754)
-    offsets = model.firing_offsets_s(False)
-    t_us = np.arange(n) * 1327.104
-    block_t = t_us[:, None] + offsets[:, 0][None, :] * 1e6
-    azimuth = np.rint(block_t * 1e-6 * 36000 * 10).astype(np.int64) % 36000
-    distance = rng.uniform(1, 30, (n, 12, 32))
-    distance[rng.random(distance.shape) < 0.03] = 0
-    reflectivity = rng.integers(0, 255, distance.shape)
-    raw = encode_ranges(model, azimuth, distance, reflectivity, t_us.astype(np.int64))
-    return raw, 1.7e9 + t_us * 1e-6 + 0.0013
 
 
 def _load_pcap(path: Path, model_byte: int | None) -> tuple[np.ndarray, np.ndarray]:
@@ -137,4 +123,73 @@ def format_rows(title: str, rows: list[BenchRow]) -> str:
     return "\n".join(lines)
 
 
-BENCHES: dict[str, Callable[..., list[BenchRow]]] = {"decode": bench_decode}
+def bench_recording(shared_data: Path | None, repeats: int = 3) -> list[BenchRow]:
+    """MCAP write and read of VelodyneScan messages, against 10× the fastest Velodyne packet rate."""
+    import tempfile
+
+    from recorder.recording import RecordingReader, RecordingWriter
+
+    target = 10 * 3016
+    rng = np.random.default_rng(4)
+    base = rng.integers(0, 64, (150, 1206), dtype=np.uint8)  # low-entropy payloads like real returns
+    n_msgs = 200
+    stamps = 1_700_000_000_000_000_000 + np.arange(150 * n_msgs, dtype=np.int64) * 1_326_000
+    write = read = 0.0
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.mcap"
+        for _ in range(repeats):
+            start = time.perf_counter()
+            with RecordingWriter(path) as w:
+                for i in range(n_msgs):
+                    w.write_velodyne_scan(base, stamps[i * 150:(i + 1) * 150])
+            write = max(write, len(stamps) / (time.perf_counter() - start))
+            start = time.perf_counter()
+            with RecordingReader(path) as r:
+                n = sum(len(s) for _, s, _ in r.velodyne_messages())
+            read = max(read, n / (time.perf_counter() - start))
+    return [BenchRow("MCAP write, VelodyneScan", write, "packets/s", f">= {target:,}", write >= target),
+            BenchRow("MCAP read, VelodyneScan", read, "packets/s", f">= {target:,}", read >= target)]
+
+
+def bench_live(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
+    """`litmap sim --live` over loopback: the packet rate a receiver sees against the sensor's own."""
+    import socket
+    import threading
+
+    from recorder.sim.live import send_live
+
+    nominal = 1.0 / (12 * 2 * 55.296e-6)  # Puck Hi-Res, strongest return
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.5)
+    arrivals: list[float] = []
+    done = threading.Event()
+
+    def receive() -> None:
+        while not done.is_set():
+            try:
+                sock.recv(2048)
+            except TimeoutError:
+                continue
+            arrivals.append(time.perf_counter())
+
+    thread = threading.Thread(target=receive, daemon=True)
+    thread.start()
+    send_live("127.0.0.1", sock.getsockname()[1], "eval", duration=2.0, seed=3)
+    time.sleep(0.5)
+    done.set()
+    thread.join()
+    sock.close()
+    t = np.asarray(arrivals)
+    rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 else 0.0
+    per_50ms = np.histogram(t, bins=np.arange(t[0], t[-1], 0.05))[0] if len(t) > 1 else np.zeros(1)
+    ok = abs(rate - nominal) <= 0.02 * nominal
+    return [BenchRow("live UDP rate (Puck Hi-Res, 2 s)", rate, "packets/s", f"{nominal:.1f} ±2%", ok),
+            BenchRow("live UDP packets per 50 ms, median", float(np.median(per_50ms)), "packets",
+                     f"{0.05 * nominal:.1f}"),
+            BenchRow("live UDP packets per 50 ms, worst", float(per_50ms.max()), "packets",
+                     f"<= {2.5 * 0.05 * nominal:.0f}", bool(per_50ms.max() <= 2.5 * 0.05 * nominal))]
+
+
+BENCHES: dict[str, Callable[..., list[BenchRow]]] = {"decode": bench_decode, "recording": bench_recording,
+                                                     "live": bench_live}

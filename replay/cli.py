@@ -16,7 +16,7 @@ USER_ERRORS = (
     "recorder.recording.RecordingError",
     "recorder.imports.ImportFormatError",
     "recorder.velodyne.calibration.CalibrationError",
-    "recorder.velodyne.models.UnknownModelError",
+    "calib.lidar_models.UnknownModelError",
     "replay.source.SourceError",
 )
 
@@ -181,15 +181,15 @@ def review(recording: Path, out: Path, model: str | None, every: int) -> None:
 
 
 @main.command()
-@click.argument("which", type=click.Choice(["decode", "all"]), default="all")
+@click.argument("which", type=click.Choice(["decode", "recording", "live", "all"]), default="all")
 @click.option("--shared-data", type=click.Path(path_type=Path), default=None,
               help="Folder with the real recordings (default: ../shared/data next to the checkout).")
 @click.option("--repeats", default=5, show_default=True, help="Runs per measurement; the best is kept.")
 def bench(which: str, shared_data: Path | None, repeats: int) -> None:
     """Throughput benchmarks against DESIGN.md's targets, each with its anchor run in the same process."""
-    from replay.bench import BENCHES, format_rows
+    from replay.bench import BENCHES, SHARED_DATA, format_rows
 
-    data = shared_data or Path(__file__).resolve().parents[2] / "shared" / "data"
+    data = shared_data or SHARED_DATA
     if not data.exists():
         click.echo(f"litmap: note: {data} not found; benchmarking synthetic data only", err=True)
         data = None

@@ -7,10 +7,10 @@ from typing import Any
 
 import numpy as np
 
-from recorder.recording import RecordingReader
+from calib.lidar_models import models_fitting_interval
+from recorder.recording import META_LIDAR_MODEL, METADATA_NAME, RecordingReader
 from recorder.velodyne import decode_position_packets, get_model
-from recorder.velodyne.health import count_lost, header_fields, velodyne_stats
-from recorder.velodyne.models import models_fitting_interval
+from recorder.velodyne.health import header_fields, stream_stats, velodyne_stats
 
 from .source import LidarSource, SourceError, open_lidar
 
@@ -51,22 +51,6 @@ def _position_info(source: LidarSource) -> dict[str, Any]:
     return info
 
 
-def stream_stats(stamps: np.ndarray) -> dict[str, Any]:
-    """Count, rate and dropped frames of a camera-like stream from its stamps (s)."""
-    stamps = np.sort(np.asarray(stamps, dtype=np.float64))
-    out: dict[str, Any] = {"messages": len(stamps)}
-    if len(stamps) < 2:
-        return out
-    dt = np.diff(stamps)
-    nominal = float(np.median(dt))
-    span = float(stamps[-1] - stamps[0])
-    lost, gaps = count_lost(dt, nominal)
-    out.update(time_span_s=span, rate_hz=(len(stamps) - 1) / span if span > 0 else None,
-               interval_ms=nominal * 1e3, gaps=gaps, estimated_dropped=lost,
-               largest_gap_s=float(dt.max()))
-    return out
-
-
 def recording_info(path: str | Path, model: str | None = None) -> dict[str, Any]:
     """Everything `litmap info` reports, as plain data (the --json output)."""
     source = open_lidar(path) if Path(path).is_file() else None
@@ -94,7 +78,7 @@ def recording_info(path: str | Path, model: str | None = None) -> dict[str, Any]
                 cameras[camera] = stream_stats(np.array(stamps))
             info["cameras"] = cameras
     lidar = _lidar_info(source)
-    meta_model = model or source.metadata.get("litmap", {}).get("lidar_model")
+    meta_model = model or source.metadata.get(METADATA_NAME, {}).get(META_LIDAR_MODEL)
     lidar["model"] = get_model(meta_model).name if meta_model else lidar.get("product_byte_model")
     if lidar.get("packet_interval_us"):
         fitting = [m.name for m in models_fitting_interval(lidar["packet_interval_us"], lidar["return_mode"] == "dual")]
@@ -154,4 +138,4 @@ def format_info(info: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["recording_info", "format_info", "stream_stats"]
+__all__ = ["recording_info", "format_info"]

@@ -8,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.lidar_models import models_fitting_interval
 from recorder.imports import ImportFormatError, ImportReport, detect_format
 from recorder.recording import MAGIC as MCAP_MAGIC
-from recorder.recording import VELODYNE_TOPIC, RecordingReader
+from recorder.recording import META_LIDAR_MODEL, METADATA_NAME, VELODYNE_TOPIC, RecordingReader
 from recorder.velodyne import (
     PACKET_SIZE,
     RETURN_DUAL,
@@ -21,7 +22,6 @@ from recorder.velodyne import (
     get_model,
     model_from_product_id,
 )
-from recorder.velodyne.models import models_fitting_interval
 
 BATCH_PACKETS = 8192
 
@@ -76,7 +76,7 @@ class LidarSource:
     def _mcap_batches(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         with RecordingReader(self.path) as reader:
             raw, stamps, count = [], [], 0
-            for packets, stamps_ns, _log in reader.velodyne_scans():
+            for packets, stamps_ns, _log in reader.velodyne_messages():
                 raw.append(packets)
                 stamps.append(stamps_ns)
                 count += len(packets)
@@ -112,7 +112,7 @@ class LidarSource:
         """The model to decode with and where that choice came from (flag, recording, product byte)."""
         if name:
             return get_model(name), "--model"
-        meta_model = self.metadata.get("litmap", {}).get("lidar_model")
+        meta_model = self.metadata.get(METADATA_NAME, {}).get(META_LIDAR_MODEL)
         if meta_model:
             return get_model(meta_model), "recording metadata"
         raw, _ = next(iter(self.batches()), (None, None))

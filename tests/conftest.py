@@ -1,4 +1,8 @@
-"""Shared fixtures: locating the public test data in ``<root>/shared/data`` next to the repository."""
+"""Shared fixtures: the public test data next to the repository, and short simulated recordings.
+
+Simulated recordings are made once per session and shared by every test folder (the simulator, the
+recorder, fusion, replay), each as short as its checks allow, so the suite stays quick on 2 cores.
+"""
 
 from __future__ import annotations
 
@@ -7,15 +11,63 @@ from pathlib import Path
 
 import pytest
 
-SHARED_DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+from replay.bench import SHARED_DATA
 
 
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     """``../shared/data``; missing data fails under CI=true and skips (with the reason) elsewhere."""
     if not SHARED_DATA.is_dir():
-        reason = f"shared test data not found at {SHARED_DATA.resolve()}"
+        reason = f"shared test data not found at {SHARED_DATA}"
         if os.environ.get("CI", "").lower() == "true":
             pytest.fail(reason)
         pytest.skip(reason)
-    return SHARED_DATA.resolve()
+    return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def sim_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("sim")
+
+
+def _simulate(*args, **kw):
+    from recorder.sim import simulate
+
+    return simulate(*args, **kw)
+
+
+@pytest.fixture(scope="session")
+def light(sim_dir: Path):
+    return _simulate(sim_dir / "light.mcap", "eval", lux=480, duration=1.0, seed=3)
+
+
+@pytest.fixture(scope="session")
+def dark(sim_dir: Path):
+    return _simulate(sim_dir / "dark.mcap", "eval", lux=0.5, duration=0.5, seed=3)
+
+
+@pytest.fixture(scope="session")
+def walk_lidar(sim_dir: Path):
+    return _simulate(sim_dir / "walk.mcap", "walk", duration=1.5, seed=1, cameras=())
+
+
+@pytest.fixture(scope="session")
+def dual_lidar(sim_dir: Path):
+    return _simulate(sim_dir / "dual.mcap", "walk", duration=0.5, seed=2, dual=True, cameras=())
+
+
+@pytest.fixture(scope="session")
+def walk(sim_dir: Path):
+    """The walk's first second with all four cameras: the rig starts moving, so frames blur more and more."""
+    return _simulate(sim_dir / "walk_cams.mcap", "walk", duration=1.0, seed=1)
+
+
+@pytest.fixture(scope="session")
+def calib_moving(sim_dir: Path):
+    """A short calibration capture: still for 0.5 s, then the first move (two cameras)."""
+    return _simulate(sim_dir / "calib.mcap", "calib", duration=1.5, seed=2, cameras=("cam_left", "cam_back"))
+
+
+@pytest.fixture(scope="session")
+def vlp16(sim_dir: Path):
+    return _simulate(sim_dir / "vlp16.mcap", "eval", duration=0.5, seed=5, lidar="vlp16", cameras=())

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..recording.schemas import MAGIC as MCAP_MAGIC
+
 PCAP_MAGICS = {b"\xd4\xc3\xb2\xa1", b"\xa1\xb2\xc3\xd4", b"\x4d\x3c\xb2\xa1", b"\xa1\xb2\x3c\x4d"}
 PCAPNG_MAGIC = b"\x0a\x0d\x0d\x0a"
 ROSBAG1_MAGIC = b"#ROSBAG V2.0"
@@ -67,7 +69,7 @@ def detect_format(path: str | os.PathLike[str]) -> str:
         return "pcapng"
     if head.startswith(ROSBAG1_MAGIC):
         return "rosbag1"
-    if head.startswith(b"\x89MCAP0\r\n") or head.startswith(b"SQLite format 3"):
+    if head.startswith(MCAP_MAGIC) or head.startswith(b"SQLite format 3"):
         return "rosbag2"
     raise ImportFormatError(
         f"{p}: unknown format (not pcap, pcapng, ROS 1 bag or ROS 2 bag); first bytes {head[:8].hex()}"

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..recording import METADATA_NAME, RecordingWriter
+from ..recording import META_LIDAR_MODEL, META_SOURCE, METADATA_NAME, RecordingWriter
 from ..velodyne.packet import PACKET_SIZE, POSITION_PACKET_SIZE
 from . import PCAP_MAGICS, PCAPNG_MAGIC, ImportFormatError, ImportReport
 
@@ -227,6 +227,22 @@ def velodyne_packets(
             report.ignore("other_port")
 
 
+def read_capture(path: str | os.PathLike[str], *, data_port: int = 2368, position_port: int = 8308
+                 ) -> tuple[np.ndarray, np.ndarray, list[tuple[bytes, int]]]:
+    """A whole (small) capture in memory: data packets (N, 1206) uint8, their stamps (N,) float64 s, and the
+    position packets as (payload, stamp ns). For tests and tools; long captures go through `velodyne_packets`."""
+    report = ImportReport(str(path), "")
+    data, stamps, positions = [], [], []
+    for kind, payload, stamp_ns in velodyne_packets(path, report, data_port=data_port, position_port=position_port):
+        if kind == "data":
+            data.append(bytes(payload))
+            stamps.append(stamp_ns)
+        else:
+            positions.append((bytes(payload), stamp_ns))
+    raw = np.frombuffer(b"".join(data), np.uint8).reshape(-1, PACKET_SIZE).copy()
+    return raw, np.asarray(stamps, np.float64) * 1e-9, positions
+
+
 def import_capture(
     path: str | os.PathLike[str],
     out_mcap: str | os.PathLike[str],
@@ -240,9 +256,9 @@ def import_capture(
     """Write the Velodyne data (one VelodyneScan per rotation) and position packets of a capture."""
     path = Path(path)
     report = ImportReport(str(path), str(out_mcap))
-    meta = {"source": path.name, "importer": "litmap.recorder.imports.pcap"}
+    meta = {META_SOURCE: path.name, "importer": "litmap.recorder.imports.pcap"}
     if model:
-        meta["lidar_model"] = model
+        meta[META_LIDAR_MODEL] = model
     with open(path, "rb") as f:  # fail with our one-line error before creating the output
         if f.read(4) not in PCAP_MAGICS | {PCAPNG_MAGIC}:
             raise CaptureError(f"{path}: not a pcap/pcapng capture")

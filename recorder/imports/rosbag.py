@@ -19,27 +19,35 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from ..recording import METADATA_NAME, RecordingWriter, decode_velodyne_scan
+from ..recording import (
+    CAMERA_INFO,
+    COMPRESSED_IMAGE,
+    IMAGE_TOPIC_SUFFIX,
+    META_LIDAR_MODEL,
+    META_SOURCE,
+    METADATA_NAME,
+    VELODYNE_SCAN,
+    RecordingWriter,
+    decode_velodyne_scan,
+)
+from ..recording.schemas import CAMERA_INFO_TOPIC_SUFFIX
 from ..velodyne.packet import PACKET_SIZE
 from . import ImportFormatError, ImportReport, detect_format
 
-SCAN = "velodyne_msgs/msg/VelodyneScan"
 PACKET = "velodyne_msgs/msg/VelodynePacket"
-COMPRESSED = "sensor_msgs/msg/CompressedImage"
 IMAGE = "sensor_msgs/msg/Image"
-CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 JPEG_QUALITY = 95
 
 _VELODYNE_ROS1 = {
-    SCAN: "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n",
+    VELODYNE_SCAN: "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n",
     PACKET: "time stamp\nuint8[1206] data\n",
 }
 _VELODYNE_ROS2 = {
-    SCAN: "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n",
+    VELODYNE_SCAN: "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n",
     PACKET: "builtin_interfaces/Time stamp\nuint8[1206] data\n",
 }
-_SUFFIXES = (
-    "/image_raw/compressed",
+_SUFFIXES = (  # how other tools name image topics, most specific first
+    IMAGE_TOPIC_SUFFIX,
     "/image_rect_color/compressed",
     "/image_color/compressed",
     "/image_rect/compressed",
@@ -50,7 +58,7 @@ _SUFFIXES = (
     "/image_color",
     "/image_rect",
     "/image",
-    "/camera_info",
+    CAMERA_INFO_TOPIC_SUFFIX,
 )
 
 
@@ -163,17 +171,17 @@ def import_bag(
         raise BagError(
             f"{path}: cannot open bag: {str(err).splitlines()[0] if str(err) else type(err).__name__}"
         ) from None
-    meta = {"source": path.name, "importer": "litmap.recorder.imports.rosbag"}
+    meta = {META_SOURCE: path.name, "importer": "litmap.recorder.imports.rosbag"}
     if model:
-        meta["lidar_model"] = model
+        meta[META_LIDAR_MODEL] = model
     try:
         _register_velodyne(reader.typestore, ros1)
-        wanted = {SCAN, COMPRESSED, IMAGE, CAMERA_INFO}
+        wanted = {VELODYNE_SCAN, COMPRESSED_IMAGE, IMAGE, CAMERA_INFO}
         conns = [c for c in reader.connections if c.msgtype in wanted]
         for c in reader.connections:
             if c.msgtype not in wanted:
                 report.ignore(f"topic {c.topic} ({c.msgtype})", c.msgcount)
-        compressed_cams = {camera_name(c.topic) for c in conns if c.msgtype == COMPRESSED}
+        compressed_cams = {camera_name(c.topic) for c in conns if c.msgtype == COMPRESSED_IMAGE}
         for c in conns:
             if c.msgtype == IMAGE and camera_name(c.topic) in compressed_cams:
                 report.problems.append(
@@ -210,7 +218,7 @@ def _convert(
     for done, (conn, t_ns, raw) in enumerate(reader.messages(connections=conns), 1):
         if progress is not None and done % 256 == 0:
             progress(done, total)
-        if conn.msgtype == SCAN:
+        if conn.msgtype == VELODYNE_SCAN:
             try:
                 packets, stamps = _scan_ros1(raw) if ros1 else decode_velodyne_scan(raw)[:2]
             except (ValueError, struct.error):
@@ -224,7 +232,7 @@ def _convert(
             continue
         msg: Any = reader.deserialize(raw, conn.msgtype)
         cam = camera_name(conn.topic)
-        if conn.msgtype == COMPRESSED:
+        if conn.msgtype == COMPRESSED_IMAGE:
             writer.write_compressed_image(
                 cam,
                 np.asarray(msg.data, np.uint8).tobytes(),

@@ -4,10 +4,11 @@ A camera that delivers MJPEG is stored byte for byte (no decode and re-encode: n
 CPU); anything else is encoded once. A camera that fails is reported and reopened with backoff while the
 other streams keep recording, because an unplugged USB cable in a mine must not cost the LiDAR data.
 
-``sim:`` sources are a light moving test pattern (numpy + OpenCV only; the recorder never imports the
-simulator's 3-D stack) with the frame counter and time burned in, at the rig's size and fps.
-``sim:NAME?fail_after=N&down=S`` fails after N frames and stays failed for S seconds (default: for ever),
-to exercise the failure path like an unplugged camera.
+``testpattern:`` sources are a light moving test pattern (numpy + OpenCV only) with the frame counter and
+time burned in, at the rig's size and fps. ``testpattern:NAME?fail_after=N&down=S`` fails after N frames
+and stays failed for S seconds (default: for ever), to exercise the failure path like an unplugged camera.
+``sim:`` sources are cameras of the simulated rig, which only `litmap sim` renders (the recorder never
+imports the simulator's 3-D stack): the recorder refuses them before it starts.
 """
 
 from __future__ import annotations
@@ -23,11 +24,11 @@ from urllib.parse import parse_qs
 import cv2
 import numpy as np
 
-from calib.rig import CameraConfig
+from calib.rig import SIM_SCHEME, TEST_PATTERN_SCHEME, CameraConfig, Rig, RigError
 
 JPEG_QUALITY = 90
 BACKOFF_S = (0.5, 1.0, 2.0, 5.0, 10.0)
-SIM_MAX_LAG_S = 1.0
+PATTERN_MAX_LAG_S = 1.0
 
 
 class CameraFailure(Exception):
@@ -66,11 +67,11 @@ def _encode(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-_SIM_DELIVERED: dict[str, int] = {}  # frames each sim camera delivered in this process, across reopenings
-_SIM_FAILED_AT: dict[str, float] = {}  # when a sim camera with fail_after went down (monotonic s)
+_PATTERN_DELIVERED: dict[str, int] = {}  # frames each test pattern delivered in this process, across reopenings
+_PATTERN_FAILED_AT: dict[str, float] = {}  # when a test pattern with fail_after went down (monotonic s)
 
 
-class SimPattern:
+class PatternCamera:
     """A moving test pattern on a fixed frame clock, stamped with its frame time like a camera with
     hardware timestamps; each frame is JPEG-encoded once, as a camera's MJPEG would be."""
 
@@ -78,13 +79,13 @@ class SimPattern:
         self.cfg = cfg
         self.fail_after = int(options["fail_after"]) if "fail_after" in options else None
         down_s = float(options.get("down", "inf"))
-        failed_at = _SIM_FAILED_AT.get(cfg.name)
+        failed_at = _PATTERN_FAILED_AT.get(cfg.name)
         if failed_at is not None:
             if time.monotonic() - failed_at < down_s:
-                raise CameraFailure(f"sim camera {cfg.name} is unplugged (simulated)")
-            del _SIM_FAILED_AT[cfg.name]
+                raise CameraFailure(f"test pattern {cfg.name} is unplugged (simulated)")
+            del _PATTERN_FAILED_AT[cfg.name]
             self.fail_after = None  # plugged back in: it stays up
-        _SIM_DELIVERED.setdefault(cfg.name, 0)
+        _PATTERN_DELIVERED.setdefault(cfg.name, 0)
         self.interval = 1.0 / cfg.fps
         h, w = cfg.height, cfg.width
         y, x = np.mgrid[0:h, 0:w]
@@ -99,11 +100,12 @@ class SimPattern:
 
     def read(self) -> tuple[bytes, int]:
         name = self.cfg.name
-        if self.fail_after is not None and _SIM_DELIVERED[name] >= self.fail_after:
-            _SIM_FAILED_AT[name] = time.monotonic()
-            raise CameraFailure(f"sim camera {name} failed after {_SIM_DELIVERED[name]} frames (simulated unplug)")
+        if self.fail_after is not None and _PATTERN_DELIVERED[name] >= self.fail_after:
+            _PATTERN_FAILED_AT[name] = time.monotonic()
+            raise CameraFailure(f"test pattern {name} failed after {_PATTERN_DELIVERED[name]} frames "
+                                "(simulated unplug)")
         now = time.monotonic()
-        if now > self.next_t + SIM_MAX_LAG_S:  # stalled for long: skip frames, like a camera's driver would
+        if now > self.next_t + PATTERN_MAX_LAG_S:  # stalled for long: skip frames, like a camera's driver would
             self.next_t += (now - self.next_t) // self.interval * self.interval
         elif self.next_t > now:  # a short stall is caught up, so every frame of the clock is delivered
             time.sleep(self.next_t - now)
@@ -115,7 +117,7 @@ class SimPattern:
         cv2.putText(frame, text, (20, int(60 * scale)), cv2.FONT_HERSHEY_SIMPLEX, 1.5 * scale, (255, 255, 255),
                     max(1, int(3 * scale)), cv2.LINE_AA)
         self.count += 1
-        _SIM_DELIVERED[name] += 1
+        _PATTERN_DELIVERED[name] += 1
         return _encode(frame), stamp
 
     def close(self) -> None:
@@ -175,15 +177,42 @@ class OpenCvSource:
 
 
 def open_source(cfg: CameraConfig) -> FrameSource:
-    """The source named by ``cfg.source``: ``sim:...``, a device index or path, a file or a URL."""
-    if cfg.source.startswith("sim:"):
-        _name, _, query = cfg.source[4:].partition("?")
-        options = {k: v[-1] for k, v in parse_qs(query).items()}
-        unknown = set(options) - {"fail_after", "down"}
-        if unknown:
-            raise CameraFailure(f"unknown sim option(s) {', '.join(sorted(unknown))} in {cfg.source!r}")
-        return SimPattern(cfg, options)
+    """The source named by ``cfg.source``: ``testpattern:...``, a device index or path, a file or a URL."""
+    if cfg.source.startswith(TEST_PATTERN_SCHEME):
+        return PatternCamera(cfg, pattern_options(cfg.source))
     return OpenCvSource(cfg)
+
+
+def pattern_options(source: str) -> dict[str, str]:
+    """The options of ``testpattern:NAME?fail_after=N&down=S``."""
+    _name, _, query = source[len(TEST_PATTERN_SCHEME):].partition("?")
+    options = {k: v[-1] for k, v in parse_qs(query).items()}
+    unknown = set(options) - {"fail_after", "down"}
+    if unknown:
+        raise CameraFailure(f"unknown test pattern option(s) {', '.join(sorted(unknown))} in {source!r}")
+    try:
+        int(options.get("fail_after", "0"))
+        float(options.get("down", "0"))
+    except ValueError:
+        raise CameraFailure(f"test pattern options must be numbers in {source!r}") from None
+    return options
+
+
+def check_sources(rig: Rig, rig_path: str) -> None:
+    """Refuse, before recording starts, cameras the recorder cannot open at all (one line, naming the field)."""
+    for i, cam in enumerate(rig.cameras):
+        where = f"{rig_path}: cameras[{i}].source"
+        if not cam.source:
+            raise RigError(f"{where}: missing; the recorder needs a V4L2 device, a video file, a URL or "
+                           f"{TEST_PATTERN_SCHEME}{cam.name}")
+        if cam.source.startswith(SIM_SCHEME):
+            raise RigError(f"{where}: {cam.source} is a camera of the simulated rig, which only `litmap sim` "
+                           f"renders; use {TEST_PATTERN_SCHEME}{cam.name} for a test pattern")
+        if cam.source.startswith(TEST_PATTERN_SCHEME):
+            try:
+                pattern_options(cam.source)
+            except CameraFailure as err:
+                raise RigError(f"{where}: {err}") from None
 
 
 class CameraThread(threading.Thread):

@@ -38,6 +38,7 @@ def record(rig_path: Path, out_dir: Path, duration: float | None, split_size: fl
     everything else keeps recording.
     """
     from calib.rig import load_rig
+    from recorder.record.cameras import check_sources
     from recorder.record.session import Recorder, RecordOptions
     from recorder.record.udp import RecorderError
 
@@ -46,6 +47,7 @@ def record(rig_path: Path, out_dir: Path, duration: float | None, split_size: fl
         if value is not None and value <= 0:
             raise click.BadParameter(f"must be positive, got {value:g}", param_hint=name)
     rig = load_rig(rig_path)
+    check_sources(rig, str(rig_path))
     opts = RecordOptions(out_dir, duration, split_size, split_duration, bind, data_port, position_port, sensor_ip,
                          min_free, status_every)
     tty = sys.stderr.isatty()

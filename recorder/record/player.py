@@ -36,7 +36,7 @@ def _mcap_packets(path: Path, problems: list[str]) -> Iterator[tuple[int, int, b
     # two readers: each iterates its own file handle, so the two topics can be merged by time
     with RecordingReader(path) as scans, RecordingReader(path) as positions:
         def data() -> Iterator[tuple[int, int, bytes]]:
-            for packets, stamps, _log in scans.velodyne_scans():
+            for packets, stamps, _log in scans.velodyne_messages():
                 for i in range(len(stamps)):
                     yield int(stamps[i]), DATA, packets[i].tobytes()
 

@@ -16,7 +16,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from calib.rig import Rig
-from recorder.recording import RECORDER_VERSION, DiagnosticStatus
+from recorder.recording import (
+    META_LIDAR_MODEL,
+    META_RECORDER_VERSION,
+    META_RIG,
+    META_SOURCE,
+    RECORDER_VERSION,
+    DiagnosticStatus,
+)
 from recorder.velodyne.packet import PACKET_SIZE, POSITION_PACKET_SIZE
 
 from .cameras import CameraThread
@@ -116,8 +123,8 @@ class Recorder:
             data_sock.close()
             raise
         metadata = {
-            "rig": self.rig_text, "recorder_version": RECORDER_VERSION, "lidar_model": lid.model,
-            "source": "litmap record", "hostname": platform.node(), "bind": f"{bind}:{data_port}/{position_port}",
+            META_RIG: self.rig_text, META_RECORDER_VERSION: RECORDER_VERSION, META_LIDAR_MODEL: lid.model,
+            META_SOURCE: "litmap record", "hostname": platform.node(), "bind": f"{bind}:{data_port}/{position_port}",
             "sensor_ip": sensor_ip or "any", "session_start_ns": str(time.time_ns()),
         }
         split = int(o.split_size_mb * 1e6) if o.split_size_mb else None

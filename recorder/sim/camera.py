@@ -30,8 +30,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from . import lens, textures
-from .rig import CameraSpec
+from calib.camera import pixel_rays, project, srgb_encode
+from calib.rig import CameraConfig
+
+from .rig import CameraTruth
 from .scene import Scene
 from .trajectory import Trajectory
 from .warp import WarpRenderer
@@ -42,12 +44,13 @@ MAX_BLUR_ROUNDS = 7  # 128 copies: blur up to 190 px keeps that spacing
 _RAY_CACHE: dict[tuple, np.ndarray] = {}
 
 
-def camera_rays(spec: CameraSpec) -> np.ndarray:
+def camera_rays(camera: CameraConfig) -> np.ndarray:
     """(H, W, 3) float32 unit rays in the camera frame, computed once per distinct lens."""
-    key = (spec.width, spec.height, spec.K.tobytes(), np.asarray(spec.D, np.float64).tobytes())
+    key = (camera.width, camera.height, camera.model, camera.K.tobytes(), np.asarray(camera.D, np.float64).tobytes())
     rays = _RAY_CACHE.get(key)
     if rays is None:
-        rays = lens.pixel_rays(spec.width, spec.height, spec.K, np.asarray(spec.D, np.float64))
+        rays = pixel_rays(camera.width, camera.height, camera.K, np.asarray(camera.D, np.float64),
+                               model=camera.model)
         _RAY_CACHE[key] = rays
     return rays
 
@@ -72,19 +75,20 @@ class Exposure:
 class CameraSim:
     """Renders and exposes one camera of the rig in a scene."""
 
-    def __init__(self, spec: CameraSpec, scene: Scene) -> None:
-        self.spec = spec
+    def __init__(self, truth: CameraTruth, scene: Scene) -> None:
+        self.truth = truth
+        self.camera = truth.camera
         self.scene = scene
-        self.rays = camera_rays(spec)
-        self.T_lidar_cam = np.linalg.inv(spec.T_cam_lidar)
+        self.rays = camera_rays(truth.camera)
+        self.T_lidar_cam = np.linalg.inv(truth.camera.T_cam_lidar)
         self._lut = self._response_lut()
         self._warp: WarpRenderer | None = None
 
     @property
     def warp(self) -> WarpRenderer:
         if self._warp is None:
-            s = self.spec
-            self._warp = WarpRenderer(s.width, s.height, s.K, np.asarray(s.D, np.float64), self.rays, self.scene)
+            c = self.camera
+            self._warp = WarpRenderer(c.width, c.height, c.K, np.asarray(c.D, np.float64), self.rays, self.scene)
         return self._warp
 
     # ------------------------------------------------------------------ geometry
@@ -99,7 +103,7 @@ class CameraSim:
         t = np.where(hits.hit, hits.t, 0.0)
         points = w[:3, 3] + t[:, None] * d
         albedo = self.scene.albedo(points, hits.prim)
-        h, wd = self.spec.height, self.spec.width
+        h, wd = self.camera.height, self.camera.width
         linear = cv2.GaussianBlur(albedo.reshape(h, wd, 3), (0, 0), PSF_SIGMA_PX)
         obj = self.scene.object_id(hits.prim).astype(np.int16).reshape(h, wd) if ids else np.zeros((h, wd), np.int16)
         return Render(linear, hits.t.reshape(h, wd), obj)
@@ -120,7 +124,7 @@ class CameraSim:
             pc = np.where(ok[:, None], p, 0) @ inv[:3, :3].T + inv[:3, 3]
             ok &= pc[:, 2] > 1e-2
             pc[:, 2] = np.where(ok, pc[:, 2], 1.0)
-            uv.append(lens.project(pc, self.spec.K, np.asarray(self.spec.D, np.float64)))
+            uv.append(project(pc, self.camera.K, np.asarray(self.camera.D, np.float64), self.camera.model))
         flow = np.where(ok[:, None], uv[1] - uv[0], 0.0)
         return flow.reshape(points_world.shape[:-1] + (2,))
 
@@ -169,12 +173,12 @@ class CameraSim:
     # ------------------------------------------------------------------ exposure and sensor
     def auto_exposure(self, linear: np.ndarray, lux: float) -> Exposure:
         """Exposure time, then gain, so the mean output reaches the target (or both at their maximum)."""
-        s = self.spec.sensor
+        s = self.truth.sensor
         sample = linear[::8, ::8].reshape(-1, 3)
         lo, hi = -12.0, 6.0
         for _ in range(30):  # bisection on log signal scale for the mean sRGB output
             mid = (lo + hi) / 2
-            if float(np.mean(textures.srgb_encode(sample * np.exp(mid)))) < s.ae_target:
+            if float(np.mean(srgb_encode(sample * np.exp(mid)))) < s.ae_target:
                 lo = mid
             else:
                 hi = mid
@@ -186,17 +190,17 @@ class CameraSim:
 
     def _response_lut(self) -> np.ndarray:
         """(3, 4096) uint8 tables from raw ADC codes to the output, in B, G, R order."""
-        s = self.spec.sensor
+        s = self.truth.sensor
         full = (1 << s.adc_bits) - 1
         code = np.arange(full + 1, dtype=np.float64)
         v = np.clip((code - s.black_level_dn) / (full - s.black_level_dn), 0, 1)
-        enc = textures.srgb_encode(v)
-        rgb = self.spec.response.apply(np.repeat(enc[:, None], 3, 1))
+        enc = srgb_encode(v)
+        rgb = self.truth.response.apply(np.repeat(enc[:, None], 3, 1))
         return np.rint(rgb[:, ::-1].T * 255).astype(np.uint8)
 
     def sensor_model(self, linear: np.ndarray, exposure: Exposure) -> tuple[np.ndarray, np.ndarray]:
         """Mean and standard deviation (ADC codes) per photosite of the RGGB mosaic."""
-        s = self.spec.sensor
+        s = self.truth.sensor
         mosaic = np.empty(linear.shape[:2], np.float32)
         mosaic[0::2, 0::2] = linear[0::2, 0::2, 0]
         mosaic[0::2, 1::2] = linear[0::2, 1::2, 1]
@@ -211,7 +215,7 @@ class CameraSim:
 
     def expose(self, mean: np.ndarray, std: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """One noisy frame (H, W, 3) BGR uint8 from the sensor model."""
-        full = (1 << self.spec.sensor.adc_bits) - 1
+        full = (1 << self.truth.sensor.adc_bits) - 1
         noise = rng.standard_normal(mean.shape, dtype=np.float32)
         noise *= std
         noise += mean
@@ -223,12 +227,7 @@ class CameraSim:
         return out
 
     def encode(self, bgr: np.ndarray) -> bytes:
-        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, self.spec.sensor.jpeg_quality])
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, self.truth.sensor.jpeg_quality])
         if not ok:
-            raise RuntimeError(f"{self.spec.name}: JPEG encoding failed")
+            raise RuntimeError(f"{self.camera.name}: JPEG encoding failed")
         return buf.tobytes()
-
-
-def brightness(bgr: np.ndarray) -> float:
-    """Mean brightness on a 0..1 scale (all channels), the figure the dark threshold is compared with."""
-    return float(np.mean(bgr)) / 255.0

@@ -8,27 +8,28 @@ truth: intrinsics, board poses and corner pixels, or patch pixels, reference val
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
-from . import lens, textures
+from calib.camera import pixel_rays, project, rotation, srgb_decode, undistort
+from calib.chart import CHART_COLS, CHART_ROWS, chart_patches, reference_srgb
+from calib.rig import CameraConfig
+
+from . import textures
 from .camera import PSF_SIGMA_PX, CameraSim
-from .rig import CameraSpec, dump_yaml, rotation
+from .rig import CameraTruth, dump_yaml
 from .scene import build_scene
 
 BOARD_SQUARES = (10, 7)
 BOARD_SQUARE_M = 0.040
-CHART_REFERENCE = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "colorchecker" / \
-    "colorchecker24_reference.csv"
 _SUB = ((-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25))
 
 
-def _sub_rays(spec: CameraSpec) -> list[np.ndarray]:
-    return [lens.pixel_rays(spec.width, spec.height, spec.K, np.asarray(spec.D, np.float64), s) for s in _SUB]
+def _sub_rays(cam: CameraConfig) -> list[np.ndarray]:
+    return [pixel_rays(cam.width, cam.height, cam.K, np.asarray(cam.D, np.float64), s, cam.model) for s in _SUB]
 
 
 def _plane_albedo(rays: np.ndarray, r: np.ndarray, t: np.ndarray, paint, background: np.ndarray) -> np.ndarray:
@@ -43,7 +44,7 @@ def _plane_albedo(rays: np.ndarray, r: np.ndarray, t: np.ndarray, paint, backgro
     return np.where(front, np.nan_to_num(colour), background)
 
 
-def _background(spec: CameraSpec, seed: int) -> np.ndarray:
+def _background(spec: CameraConfig, seed: int) -> np.ndarray:
     """A dim textured wall behind the target (so auto-exposure sees a room, not a void)."""
     noise = textures.NoiseTables(seed)
     v, u = np.mgrid[0:spec.height, 0:spec.width].astype(np.float32)
@@ -76,31 +77,32 @@ def _checker(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.where(board[..., None], value, np.nan)
 
 
-def _board_pose(spec: CameraSpec, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _board_pose(spec: CameraConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A random board pose whose corners all land inside the image with a margin."""
     corners = board_corners()
     centre = corners.mean(0)
     for _ in range(1000):
         r = rotation(rng.normal(0, 1, 3) * np.deg2rad([20, 20, 10]))
         px = rng.uniform([0.15 * spec.width, 0.15 * spec.height], [0.85 * spec.width, 0.85 * spec.height])
-        ray = np.append(lens.undistort(px[None], spec.K, spec.D)[0], 1.0)
+        ray = np.append(undistort(px[None], spec.K, spec.D, spec.model)[0], 1.0)
         t = ray / np.linalg.norm(ray) * rng.uniform(0.45, 0.95) - r @ centre
         cam_pts = corners @ r.T + t
         if np.any(cam_pts[:, 2] < 0.2) or abs(r[2, 2]) < 0.3:
             continue
-        uv = lens.project(cam_pts, spec.K, spec.D)
+        uv = project(cam_pts, spec.K, spec.D, spec.model)
         if np.all((uv > 25) & (uv < [spec.width - 25, spec.height - 25])):
             return r, t, uv
     raise RuntimeError(f"{spec.name}: no board pose fits the image")
 
 
-def simulate_boards(spec: CameraSpec, out_dir: str | Path, count: int = 20, seed: int = 0, lux: float = 480.0
+def simulate_boards(truth: CameraTruth, out_dir: str | Path, count: int = 20, seed: int = 0, lux: float = 480.0
                     ) -> Path:
     """`count` checkerboard images (10×7 squares, 40 mm) at varied poses; returns the truth YAML path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB0A2D]))
-    cam = CameraSim(spec, build_scene(seed))
+    spec = truth.camera
+    cam = CameraSim(truth, build_scene(seed))
     subs = _sub_rays(spec)
     bg = _background(spec, seed)
     views = []
@@ -124,21 +126,13 @@ def simulate_boards(spec: CameraSpec, out_dir: str | Path, count: int = 20, seed
     return path
 
 
-def chart_reference(path: str | Path = CHART_REFERENCE) -> list[dict[str, Any]]:
-    """The 24 patches, row-major from dark skin, with their commonly published 8-bit sRGB values."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    return [{"index": int(r["index"]), "row": int(r["row"]), "col": int(r["col"]), "name": r["name"],
-             "srgb8": [int(r["sRGB8_R_commonly_published"]), int(r["sRGB8_G"]), int(r["sRGB8_B"])]} for r in rows]
-
-
-def simulate_chart(spec: CameraSpec, out_dir: str | Path, count: int = 3, seed: int = 0, lux: float = 480.0,
-                   reference: str | Path = CHART_REFERENCE) -> Path:
+def simulate_chart(truth: CameraTruth, out_dir: str | Path, count: int = 3, seed: int = 0, lux: float = 480.0,
+                   reference: str = "xrite2014") -> Path:
     """`count` frames of a 24-patch chart filling the centre of the view, under one light."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    patches = chart_reference(reference)
-    albedos = textures.srgb_decode(np.array([p["srgb8"] for p in patches], np.float64) / 255.0).reshape(4, 6, 3)
+    patches = chart_patches(reference)
+    albedos = srgb_decode(reference_srgb(reference)).reshape(CHART_ROWS, CHART_COLS, 3)
     size, gap = 0.05, 0.012
     pitch = size + gap
 
@@ -152,7 +146,8 @@ def simulate_chart(spec: CameraSpec, out_dir: str | Path, count: int = 3, seed: 
         return np.where(frame[..., None], colour, np.nan)
 
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xC4A27]))
-    cam = CameraSim(spec, build_scene(seed))
+    spec = truth.camera
+    cam = CameraSim(truth, build_scene(seed))
     subs = _sub_rays(spec)
     bg = _background(spec, seed)
     views = []
@@ -167,17 +162,18 @@ def simulate_chart(spec: CameraSpec, out_dir: str | Path, count: int = 3, seed: 
         cv2.imwrite(str(out / name), img)
         corners = []
         for p in patches:
-            x0, y0 = (p["col"] - 1) * pitch, (p["row"] - 1) * pitch
+            x0, y0 = (p.col - 1) * pitch, (p.row - 1) * pitch
             quad = np.array([[x0, y0, 0], [x0 + size, y0, 0], [x0 + size, y0 + size, 0], [x0, y0 + size, 0]])
-            corners.append(np.round(lens.project(quad @ r.T + t, spec.K, spec.D), 3).tolist())
+            corners.append(np.round(project(quad @ r.T + t, spec.K, spec.D, spec.model), 3).tolist())
         views.append({"image": name, "exposure_s": exposure.exposure_s, "gain": exposure.gain,
                       "patch_corners_px": corners})
-    gains, offsets = spec.response.correction()
+    gains, offsets = truth.response.correction()
     doc = {"camera": spec.name, "lux": lux,
-           "reference": "sRGB8_R/G/B commonly published (colorchecker24_reference.csv)",
-           "patches": patches, "views": views,
-           "true_response": {"gain": list(spec.response.gain), "offset": list(spec.response.offset),
-                             "gamma": list(spec.response.gamma)},
+           "reference": f"{reference}: X-Rite xyY (D50) as sRGB (D65, Bradford), via colour-science",
+           "patches": [{"index": p.index, "row": p.row, "col": p.col, "name": p.name, "srgb": list(p.srgb)}
+                       for p in patches], "views": views,
+           "true_response": {"gain": list(truth.response.gain), "offset": list(truth.response.offset),
+                             "gamma": list(truth.response.gamma)},
            "true_correction": {"gains": gains, "offsets": offsets}}
     path = out / "chart.yaml"
     path.write_text(dump_yaml(doc))

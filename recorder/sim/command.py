@@ -80,7 +80,8 @@ def record(out: Path, scenario: str, lux: float, duration: float | None, seed: i
 @click.option("--dual", is_flag=True, help="dual-return packets")
 def live(port: int, host: str, scenario: str, duration: float | None, seed: int, lidar: str, dual: bool) -> None:
     """Send the simulated LiDAR's packets over UDP at the real rate (the bytes `litmap sim OUT.mcap` writes
-    for the same options); cameras are read by the recorder as `sim:` sources."""
+    for the same options). The recorder records its rig's cameras meanwhile (`testpattern:NAME` sources for a
+    test pattern)."""
     from .live import send_live
 
     if duration is not None and duration <= 0:

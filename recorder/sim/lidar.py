@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calib.rig import LidarConfig
 from recorder.velodyne import (
     RETURN_DUAL,
     RETURN_STRONGEST,
@@ -23,7 +24,7 @@ from recorder.velodyne import (
     pack_dual_returns,
 )
 
-from .rig import LidarSpec
+from .rig import LidarTruth
 from .scene import MATERIALS, Scene
 from .trajectory import Trajectory
 
@@ -57,13 +58,14 @@ def channel_azimuths(model: SensorModel, block_az: np.ndarray, dual: bool) -> np
 
 
 class LidarSim:
-    """Ray-casting Velodyne of `spec.model` spinning at `spec.rpm` in `scene`."""
+    """Ray-casting Velodyne of `config.model` spinning at `config.rpm` in `scene`."""
 
-    def __init__(self, scene: Scene, spec: LidarSpec, seed: int, epoch_us: int) -> None:
+    def __init__(self, scene: Scene, config: LidarConfig, truth: LidarTruth, seed: int, epoch_us: int) -> None:
         self.scene = scene
-        self.spec = spec
-        self.model = get_model(spec.model)
-        self.dual = spec.return_mode == "dual"
+        self.config = config
+        self.truth = truth
+        self.model = get_model(config.model)
+        self.dual = config.return_mode == "dual"
         self.seed = seed
         self.epoch_us = int(epoch_us)
         self.period_s = packet_period_s(self.model, self.dual)
@@ -73,7 +75,7 @@ class LidarSim:
 
     def phase_cdeg(self, t: np.ndarray) -> np.ndarray:
         """Unwrapped spin azimuth (0.01°) at time t; 0 at the recording start, increasing (clockwise)."""
-        return 36000.0 * self.spec.rpm / 60.0 * np.asarray(t, np.float64)
+        return 36000.0 * self.config.rpm / 60.0 * np.asarray(t, np.float64)
 
     def packet_times(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
         """Indices and start times (s, on the sensor's µs clock) of the packets starting in [t0, t1)."""
@@ -118,8 +120,8 @@ class LidarSim:
             poses = traj.poses(fire_t)
         origin_l, dir_l = beam_geometry(m, az, laser)
         hits, o, d = self._cast(poses, origin_l, dir_l)
-        ok = np.isfinite(hits.t) & (hits.t <= self.spec.max_range_m)
-        dist = np.where(ok, hits.t + rng.normal(0.0, self.spec.range_noise_m, hits.t.shape), np.nan)
+        ok = np.isfinite(hits.t) & (hits.t <= self.truth.max_range_m)
+        dist = np.where(ok, hits.t + rng.normal(0.0, self.truth.range_noise_m, hits.t.shape), np.nan)
         ok &= dist > MIN_RANGE_M
         dist[~ok] = np.nan
         t_safe = np.where(np.isfinite(hits.t), hits.t, 0.0)
@@ -147,8 +149,8 @@ class LidarSim:
         o2, d2 = beam_geometry(m, az[:, 0::2] + BEAM_HALF_DIVERGENCE_CDEG, laser[:, 0::2])
         h2, o2w, d2w = self._cast(pose_even, o2, d2)
         main_d, main_r, main_ok = dist[:, 0::2], refl[:, 0::2], ok[:, 0::2]
-        ok2 = np.isfinite(h2.t) & (h2.t <= self.spec.max_range_m) & main_ok
-        d_other = np.where(ok2, h2.t + rng.normal(0.0, self.spec.range_noise_m, h2.t.shape), np.nan)
+        ok2 = np.isfinite(h2.t) & (h2.t <= self.truth.max_range_m) & main_ok
+        d_other = np.where(ok2, h2.t + rng.normal(0.0, self.truth.range_noise_m, h2.t.shape), np.nan)
         distinct = ok2 & (np.abs(d_other - main_d) > 0.5)
         t2 = np.where(np.isfinite(h2.t), h2.t, 0.0)
         r_other = np.zeros(h2.t.shape, np.float32)  # only distinct second surfaces are written: shade just those

@@ -5,8 +5,8 @@ mode (both take them from `record.lidar_window`); each leaves when its simulated
 this machine's clock, so a Puck Hi-Res at 10 Hz arrives at ~754 packets/s (twice that in dual-return mode).
 Producer processes simulate a few windows ahead of the sender, so ray casting never delays a packet (two in
 dual-return mode, whose windows take about as long to simulate as to send). Cameras are not sent:
-a recorder reads them as `sim:` sources itself. The simulated rig makes no position packets, so only data
-packets are sent (to `port`).
+a recorder given `testpattern:` cameras records a test pattern for each. The simulated rig makes no position
+packets, so only data packets are sent (to `port`).
 """
 
 from __future__ import annotations

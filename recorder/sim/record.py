@@ -21,12 +21,21 @@ from typing import Any
 import numpy as np
 import yaml
 
-from recorder.recording import RECORDER_VERSION, RecordingWriter
+from calib.camera import brightness
+from calib.rig import dump_rig, rig_to_dict, save_rig
+from recorder.recording import (
+    META_LIDAR_MODEL,
+    META_RECORDER_VERSION,
+    META_RIG,
+    META_SOURCE,
+    RECORDER_VERSION,
+    RecordingWriter,
+)
 from recorder.velodyne import get_model
 
-from .camera import CameraSim, brightness
+from .camera import CameraSim
 from .lidar import LidarPackets, LidarSim
-from .rig import CameraSpec, Rig, default_rig, dump_yaml, nominal_rig, rig_dict, sim_camera_dict, write_rig
+from .rig import CameraTruth, SimRig, default_rig, dump_yaml, nominal_rig, sim_camera_dict
 from .scene import Scene, build_scene
 from .trajectory import Trajectory, make_trajectory
 
@@ -62,10 +71,10 @@ class _CameraState:
 
 @dataclass
 class _CameraTrack:
-    """What the recording keeps of a camera: its spec and one truth row per frame (capture t, stamp t,
+    """What the recording keeps of a camera: its truth and one truth row per frame (capture t, stamp t,
     exposure s, gain, blur copies, blur px, brightness)."""
 
-    spec: CameraSpec
+    truth: CameraTruth
     index: int
     frames: list[tuple[float, float, float, float, int, float, float]] = field(default_factory=list)
 
@@ -92,7 +101,7 @@ def _render_frames(state: _CameraState, traj: Trajectory, lux: float, seed: int,
     out = []
     sim = state.sim
     for k, t in jobs:
-        exp_guess = state.exposure.exposure_s if state.exposure is not None else sim.spec.sensor.max_exposure_s
+        exp_guess = state.exposure.exposure_s if state.exposure is not None else sim.truth.sensor.max_exposure_s
         t0, t1 = t - exp_guess / 2, t + exp_guess / 2
         static = traj.is_static(t0 - 0.02, t1 + 0.02)
         key = traj.poses(t).tobytes() if static else None
@@ -114,8 +123,8 @@ def _render_frames(state: _CameraState, traj: Trajectory, lux: float, seed: int,
 class _InProcessCameras:
     """Camera frames rendered here, one camera after another (workers ≤ 1)."""
 
-    def __init__(self, specs: tuple[CameraSpec, ...], scene: Scene, traj: Trajectory, lux: float, seed: int):
-        self.states = [_CameraState(CameraSim(c, scene), i) for i, c in enumerate(specs)]
+    def __init__(self, truths: tuple[CameraTruth, ...], scene: Scene, traj: Trajectory, lux: float, seed: int):
+        self.states = [_CameraState(CameraSim(c, scene), i) for i, c in enumerate(truths)]
         self.args = (traj, lux, seed)
         self.jobs: dict[int, list[tuple[int, float]]] = {}
 
@@ -130,7 +139,7 @@ class _InProcessCameras:
 
 
 def _camera_worker(conn: Any, seed: int, scenario: str, duration: float, lux: float,
-                   specs: dict[int, CameraSpec]) -> None:
+                   truths: dict[int, CameraTruth]) -> None:
     """A worker process owning some cameras: it keeps their renderer state between windows."""
     import cv2
 
@@ -138,7 +147,7 @@ def _camera_worker(conn: Any, seed: int, scenario: str, duration: float, lux: fl
     try:
         scene = build_scene(seed)
         traj = make_trajectory(scenario, duration)
-        states = {i: _CameraState(CameraSim(spec, scene), i) for i, spec in specs.items()}
+        states = {i: _CameraState(CameraSim(truth, scene), i) for i, truth in truths.items()}
         while (jobs := conn.recv()) is not None:
             conn.send({i: _render_frames(states[i], traj, lux, seed, j) for i, j in sorted(jobs.items())})
     except BaseException as err:  # reported to the parent, which raises it
@@ -152,13 +161,13 @@ class _ProcessCameras:
     facing along the motion, whose frames cost most, shares a worker with one facing sideways). Threads would
     share one interpreter lock, and much of a frame's work is short numpy calls that hold it."""
 
-    def __init__(self, specs: tuple[CameraSpec, ...], n: int, scenario: str, duration: float, lux: float,
+    def __init__(self, truths: tuple[CameraTruth, ...], n: int, scenario: str, duration: float, lux: float,
                  seed: int):
         ctx = mp.get_context("spawn")
-        self.owner = {i: i * n // len(specs) for i in range(len(specs))}
+        self.owner = {i: i * n // len(truths) for i in range(len(truths))}
         self.conns, self.procs = [], []
         for w in range(n):
-            mine = {i: spec for i, spec in enumerate(specs) if self.owner[i] == w}
+            mine = {i: truth for i, truth in enumerate(truths) if self.owner[i] == w}
             parent, child = ctx.Pipe()
             proc = ctx.Process(target=_camera_worker, args=(child, seed, scenario, duration, lux, mine),
                                name=f"sim-cameras-{w}", daemon=True)
@@ -201,13 +210,13 @@ class _ProcessCameras:
 
 
 def lidar_setup(scenario: str, duration: float | None, seed: int, lidar: str, dual: bool
-                ) -> tuple[Trajectory, Scene, Rig, LidarSim]:
+                ) -> tuple[Trajectory, Scene, SimRig, LidarSim]:
     """The trajectory, scene, true rig and simulated LiDAR of a recording (shared by `simulate` and live mode,
     so both produce the same packets for the same arguments)."""
     traj = make_trajectory(scenario, duration)
     scene = build_scene(seed)
     truth = default_rig(seed, lidar=get_model(lidar).name, dual=dual)
-    return traj, scene, truth, LidarSim(scene, truth.lidar, seed, EPOCH_US)
+    return traj, scene, truth, LidarSim(scene, truth.rig.lidar, truth.lidar, seed, EPOCH_US)
 
 
 def window_bounds(traj: Trajectory) -> list[tuple[float, float]]:
@@ -237,18 +246,18 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
     out_mcap = Path(out_mcap)
     traj, scene, truth, lidar_sim = lidar_setup(scenario, duration, seed, lidar, dual)
     if cameras is not None:
-        truth = Rig(truth.lidar, tuple(truth.camera(c) for c in cameras), truth.fusion)
+        truth = truth.with_cameras(cameras)
     nominal = nominal_rig(truth, seed)
     tracks = [_CameraTrack(c, i) for i, c in enumerate(truth.cameras)]
     epoch_ns = EPOCH_US * 1000
     stamp_rng = np.random.default_rng(np.random.SeedSequence([seed, 0x57A3]))
 
     truth_yaml, truth_npz, rig_yaml = sidecar_paths(out_mcap)
-    write_rig(nominal, rig_yaml)
-    metadata = {"source": "litmap sim", "recorder_version": RECORDER_VERSION, "scenario": scenario,
+    save_rig(nominal, rig_yaml)
+    metadata = {META_SOURCE: "litmap sim", META_RECORDER_VERSION: RECORDER_VERSION, "scenario": scenario,
                 "lux": repr(float(lux)), "seed": str(seed), "duration_s": repr(traj.duration),
-                "lidar_model": truth.lidar.model, "return_mode": truth.lidar.return_mode,
-                "rig.yaml": dump_yaml(rig_dict(nominal))}
+                META_LIDAR_MODEL: truth.rig.lidar.model, "return_mode": truth.rig.lidar.return_mode,
+                META_RIG: dump_rig(nominal)}
 
     heap: list[tuple[int, int, Callable[[RecordingWriter], None]]] = []
     seq = 0
@@ -257,7 +266,7 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
     rot_returns: list[int] = []
     rot_index: list[int] = []
     total_packets = 0
-    schedules = [frame_times(s.spec.fps, s.spec.phase_s, traj.duration) for s in tracks]
+    schedules = [frame_times(s.truth.camera.fps, s.truth.phase_s, traj.duration) for s in tracks]
     cursors = [0] * len(tracks)
 
     def push(log_ns: int, fn: Callable[[RecordingWriter], None]) -> None:
@@ -282,7 +291,7 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
     try:
         with RecordingWriter(out_mcap, metadata=metadata) as writer:
             for s in tracks:
-                c = nominal.camera(s.spec.name)
+                c = nominal.camera(s.truth.name)
                 for k in range(int(np.ceil(traj.duration / CAMERA_INFO_PERIOD_S))):
                     ns = epoch_ns + int(round(k * CAMERA_INFO_PERIOD_S * 1e9))
                     push(ns, lambda w, c=c, ns=ns: w.write_camera_info(c.name, c.width, c.height, c.K, c.D,
@@ -309,7 +318,7 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
                         stamp = epoch_ns + int(round((t + stamp_rng.normal(0, STAMP_JITTER_S)) * 1e9))
                         log = epoch_ns + int(round((t + exp / 2 + READOUT_S + stamp_rng.uniform(0.001, 0.003)) * 1e9))
                         s.frames.append((row[0], (stamp - epoch_ns) * 1e-9, *row[2:]))
-                        name = s.spec.name
+                        name = s.truth.name
                         push(log, lambda w, name=name, jpeg=jpeg, stamp=stamp, log=log:
                              w.write_compressed_image(name, jpeg, stamp, log_time_ns=log))
                 horizon = epoch_ns + int(round((w0 - 0.2) * 1e9))
@@ -326,8 +335,8 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
 
     _write_truth(truth_yaml, truth_npz, scene, truth, traj, lux, seed, tracks, rot_index, rot_packets, rot_returns)
     return SimResult(out_mcap, truth_yaml, truth_npz, rig_yaml, len(rot_packets), total_packets,
-                     {s.spec.name: len(s.frames) for s in tracks},
-                     {s.spec.name: float(np.mean([f[6] for f in s.frames])) if s.frames else 0.0
+                     {s.truth.name: len(s.frames) for s in tracks},
+                     {s.truth.name: float(np.mean([f[6] for f in s.frames])) if s.frames else 0.0
                       for s in tracks},
                      time.perf_counter() - start_clock)
 
@@ -336,7 +345,7 @@ def _select(lp: LidarPackets, mask: np.ndarray) -> LidarPackets:
     return LidarPackets(lp.packets[mask], lp.stamps_ns[mask], lp.time_s[mask], lp.rotation[mask], lp.returns[mask])
 
 
-def _write_truth(yaml_path: Path, npz_path: Path, scene: Scene, rig: Rig, traj: Trajectory, lux: float, seed: int,
+def _write_truth(yaml_path: Path, npz_path: Path, scene: Scene, truth: SimRig, traj: Trajectory, lux: float, seed: int,
                  tracks: list[_CameraTrack], rot_index: list[int], rot_packets: list[int],
                  rot_returns: list[int]) -> None:
     doc = {
@@ -347,10 +356,11 @@ def _write_truth(yaml_path: Path, npz_path: Path, scene: Scene, rig: Rig, traj: 
             {"id": o.id, "kind": o.kind, "material": o.material, "centre": list(o.centre), "size": list(o.size),
              "yaw_deg": o.yaw_deg} for o in scene.objects]},
         "true_colour": "recorder.sim.scene.build_scene(scene.seed).true_colour(points_world): sRGB 0..1",
-        "lidar": {"model": rig.lidar.model, "rpm": rig.lidar.rpm, "return_mode": rig.lidar.return_mode,
-                  "range_noise_m": rig.lidar.range_noise_m, "max_range_m": rig.lidar.max_range_m},
-        "rig": rig_dict(rig),
-        "cameras": [sim_camera_dict(s.spec) for s in tracks],
+        "lidar": {"model": truth.rig.lidar.model, "rpm": truth.rig.lidar.rpm,
+                  "return_mode": truth.rig.lidar.return_mode, "range_noise_m": truth.lidar.range_noise_m,
+                  "max_range_m": truth.lidar.max_range_m},
+        "rig": rig_to_dict(truth.rig),
+        "cameras": [sim_camera_dict(s.truth) for s in tracks],
     }
     yaml_path.write_text(dump_yaml(doc))
     t = np.arange(0.0, traj.duration + 1e-9, 0.01)
@@ -361,7 +371,7 @@ def _write_truth(yaml_path: Path, npz_path: Path, scene: Scene, rig: Rig, traj: 
     }
     for s in tracks:
         f = np.asarray(s.frames, np.float64).reshape(-1, 7)
-        name = s.spec.name
+        name = s.truth.name
         arrays[f"{name}/capture_t"] = f[:, 0]
         arrays[f"{name}/stamp_t"] = f[:, 1]
         arrays[f"{name}/exposure_s"] = f[:, 2]
@@ -369,9 +379,9 @@ def _write_truth(yaml_path: Path, npz_path: Path, scene: Scene, rig: Rig, traj: 
         arrays[f"{name}/subframes"] = f[:, 4].astype(np.int64)
         arrays[f"{name}/blur_px"] = f[:, 5]
         arrays[f"{name}/brightness"] = f[:, 6]
-        arrays[f"{name}/T_cam_lidar"] = s.spec.T_cam_lidar
-        arrays[f"{name}/K"] = s.spec.K
-        arrays[f"{name}/D"] = np.asarray(s.spec.D)
+        arrays[f"{name}/T_cam_lidar"] = s.truth.camera.T_cam_lidar
+        arrays[f"{name}/K"] = s.truth.camera.K
+        arrays[f"{name}/D"] = np.asarray(s.truth.camera.D)
     np.savez_compressed(npz_path, **arrays)
 
 

@@ -11,15 +11,13 @@ identity colour correction. The rig frame is the LiDAR frame.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
-from calib.rig import FUSION_DEFAULTS, CameraConfig, LidarConfig, load_rig, save_rig
-from calib.rig import Rig as RigConfig
-from calib.rig import rig_to_dict as config_to_dict
+from calib.camera import field_of_view_deg, rotation
+from calib.rig import SIM_SCHEME, CameraConfig, LidarConfig, Rig
 
 CAMERA_NAMES = ("cam_front", "cam_left", "cam_back", "cam_right")
 
@@ -70,73 +68,51 @@ class SensorSpec:
     jpeg_quality: int = 85
 
 
-@dataclass(frozen=True)
-class CameraSpec:
-    """One camera: rig-file fields plus the simulator's response, sensor and frame phase."""
+@dataclass(frozen=True, eq=False)
+class CameraTruth:
+    """What only the simulator knows of one rig camera: its colour response, sensor and frame phase.
 
-    name: str
-    width: int
-    height: int
-    fps: float
-    K: np.ndarray  # (3, 3)
-    D: np.ndarray  # (5,) k1, k2, p1, p2, k3
-    T_cam_lidar: np.ndarray  # (4, 4)
-    colour_gains: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    colour_offsets: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    `camera` is the true rig's camera itself (exact intrinsics and mounting), not a copy of its fields."""
+
+    camera: CameraConfig
     response: ColourResponse = field(default_factory=ColourResponse)
     sensor: SensorSpec = field(default_factory=SensorSpec)
     phase_s: float = 0.0  # first frame time after the recording start (free-running cameras)
-    model: str = "pinhole"
 
     @property
-    def topic(self) -> str:
-        return f"/{self.name}/image_raw/compressed"
-
-    @property
-    def T_lidar_cam(self) -> np.ndarray:
-        return np.linalg.inv(self.T_cam_lidar)
+    def name(self) -> str:
+        return self.camera.name
 
     def fov_deg(self) -> tuple[float, float]:
-        """Horizontal and vertical field of view through the distortion, edge to edge at the centre lines."""
-        from .lens import undistort
-
-        k = self.K
-        pts = np.array([[-0.5, k[1, 2]], [self.width - 0.5, k[1, 2]], [k[0, 2], -0.5], [k[0, 2], self.height - 0.5]])
-        und = undistort(pts, k, self.D)
-        h = np.degrees(np.arctan(-und[0, 0]) + np.arctan(und[1, 0]))
-        v = np.degrees(np.arctan(-und[2, 1]) + np.arctan(und[3, 1]))
-        return float(h), float(v)
+        c = self.camera
+        return field_of_view_deg(c.K, c.D, c.width, c.height, c.model)
 
 
 @dataclass(frozen=True)
-class LidarSpec:
-    model: str = "Puck Hi-Res"
-    rpm: float = 600.0
-    return_mode: str = "strongest"
-    data_port: int = 2368
-    position_port: int = 8308
+class LidarTruth:
+    """What only the simulator knows of the LiDAR."""
+
     range_noise_m: float = 0.02
     max_range_m: float = 100.0
 
 
 @dataclass(frozen=True)
-class Rig:
-    lidar: LidarSpec
-    cameras: tuple[CameraSpec, ...]
-    fusion: dict[str, float] = field(default_factory=lambda: dict(FUSION_DEFAULTS))
+class SimRig:
+    """The true rig (`calib.rig.Rig`, what every stage reads) and the simulator's own truth about it."""
 
-    def camera(self, name: str) -> CameraSpec:
+    rig: Rig
+    cameras: tuple[CameraTruth, ...]  # one per rig camera, in the rig's order
+    lidar: LidarTruth = field(default_factory=LidarTruth)
+
+    def camera(self, name: str) -> CameraTruth:
         for cam in self.cameras:
             if cam.name == name:
                 return cam
         raise KeyError(f"no camera {name!r} in the rig; cameras: {', '.join(c.name for c in self.cameras)}")
 
-
-def rotation(axis_angle: np.ndarray) -> np.ndarray:
-    """Rodrigues: axis * angle (rad) → 3×3 rotation."""
-    import cv2
-
-    return cv2.Rodrigues(np.asarray(axis_angle, np.float64).reshape(3, 1))[0]
+    def with_cameras(self, names: tuple[str, ...] | list[str]) -> SimRig:
+        """The same rig with only the named cameras, in that order."""
+        return SimRig(self.rig.with_cameras(names), tuple(self.camera(n) for n in names), self.lidar)
 
 
 def mount(yaw_deg: float, radius_m: float, height_m: float, pitch_deg: float = 0.0) -> np.ndarray:
@@ -192,10 +168,10 @@ def design_mounts() -> dict[str, np.ndarray]:
     return {name: mount(yaw, MOUNT_RADIUS_M, MOUNT_HEIGHT_M) for name, yaw, *_ in _CAMERAS}
 
 
-def default_rig(seed: int = 0, lidar: str = "Puck Hi-Res", dual: bool = False) -> Rig:
+def default_rig(seed: int = 0, lidar: str = "Puck Hi-Res", dual: bool = False) -> SimRig:
     """The true rig for `seed`: mounts deviate from the drawing by ~0.25° and ~2.5 mm (seeded)."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x816]))
-    cams = []
+    truths = []
     designs = design_mounts()
     for name, _yaw, hfov, d, dc, aspect, response, sensor in _CAMERAS:
         dist = np.asarray(d, np.float64)
@@ -205,85 +181,33 @@ def default_rig(seed: int = 0, lidar: str = "Puck Hi-Res", dual: bool = False) -
         wobble[:3, 3] = np.clip(rng.normal(0, 0.0025, 3), -0.006, 0.006)
         t_cam_lidar = wobble @ designs[name]
         gains, offsets = response.correction()
-        cams.append(CameraSpec(name=name, width=WIDTH, height=HEIGHT, fps=FPS, K=k, D=dist,
-                               T_cam_lidar=t_cam_lidar, colour_gains=tuple(gains), colour_offsets=tuple(offsets),
-                               response=response, sensor=sensor, phase_s=float(rng.uniform(0, 1 / FPS))))
-    return Rig(LidarSpec(model=lidar, return_mode="dual" if dual else "strongest"), tuple(cams))
+        camera = CameraConfig(name=name, source=f"{SIM_SCHEME}{name}", width=WIDTH, height=HEIGHT, fps=FPS, K=k,
+                              D=dist, T_cam_lidar=t_cam_lidar, colour_gains=np.asarray(gains),
+                              colour_offsets=np.asarray(offsets))
+        truths.append(CameraTruth(camera, response, sensor, phase_s=float(rng.uniform(0, 1 / FPS))))
+    rig = Rig(LidarConfig(model=lidar, return_mode="dual" if dual else "strongest"),
+              tuple(t.camera for t in truths))
+    return SimRig(rig, tuple(truths))
 
 
-def nominal_rig(truth: Rig, seed: int = 0) -> Rig:
+def nominal_rig(truth: SimRig, seed: int = 0) -> Rig:
     """What the user has before calibration: drawing mounts, factory intrinsics (f ±0.4 %, principal point
     ±4 px, distortion ±5 %) and identity colour correction."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x90A]))
     designs = design_mounts()
     cams = []
-    for cam in truth.cameras:
+    for cam in truth.rig.cameras:
         k = cam.K.copy()
         k[0, 0] *= 1 + rng.uniform(-0.004, 0.004)
         k[1, 1] = k[0, 0]
         k[:2, 2] += rng.uniform(-4, 4, 2)
         d = cam.D * (1 + rng.uniform(-0.05, 0.05, 5))
         cams.append(replace(cam, K=k, D=d, T_cam_lidar=designs.get(cam.name, cam.T_cam_lidar),
-                            colour_gains=(1.0, 1.0, 1.0), colour_offsets=(0.0, 0.0, 0.0)))
-    return replace(truth, cameras=tuple(cams))
+                            colour_gains=np.ones(3), colour_offsets=np.zeros(3)))
+    return replace(truth.rig, cameras=tuple(cams))
 
 
-# ------------------------------------------------------------------------------------------- rig file
-# The rig file is calib.rig's (one format, one loader and writer for everything that reads rig.yaml); the
-# simulator converts its rig to and from calib.rig.Rig and keeps only its own truth (colour response, sensor,
-# frame phase, LiDAR noise) to itself.
-
-
-def to_config(rig: Rig) -> RigConfig:
-    """The rig-file view of a simulated rig (cameras read as `sim:<name>` sources)."""
-    lid = rig.lidar
-    cameras = [CameraConfig(name=c.name, source=f"sim:{c.name}", width=c.width, height=c.height, fps=float(c.fps),
-                            topic=c.topic, model=c.model, K=np.asarray(c.K, np.float64),
-                            D=np.asarray(c.D, np.float64), T_cam_lidar=np.asarray(c.T_cam_lidar, np.float64),
-                            colour_gains=np.asarray(c.colour_gains, np.float64),
-                            colour_offsets=np.asarray(c.colour_offsets, np.float64))
-               for c in rig.cameras]
-    return RigConfig(LidarConfig(model=lid.model, rpm=float(lid.rpm), return_mode=lid.return_mode,
-                                 data_port=lid.data_port, position_port=lid.position_port),
-                     cameras, {k: float(v) for k, v in rig.fusion.items()})
-
-
-def from_config(config: RigConfig, truth: Rig | None = None) -> Rig:
-    """A simulated rig from a rig file's contents. Each camera's simulator-only truth (response, sensor,
-    phase) comes from the camera of the same name in `truth` when given, else takes its defaults."""
-    known = {c.name: c for c in truth.cameras} if truth is not None else {}
-    cams = []
-    for c in config.cameras:
-        if c.K is None or c.D is None or c.T_cam_lidar is None:
-            raise ValueError(f"camera {c.name}: the simulator needs K, D and T_cam_lidar in the rig file")
-        base = known.get(c.name)
-        extras = {"response": base.response, "sensor": base.sensor, "phase_s": base.phase_s} if base else {}
-        cams.append(CameraSpec(name=c.name, width=c.width, height=c.height, fps=float(c.fps), K=c.K.copy(),
-                               D=c.D.copy(), T_cam_lidar=c.T_cam_lidar.copy(),
-                               colour_gains=tuple(float(v) for v in c.colour_gains),
-                               colour_offsets=tuple(float(v) for v in c.colour_offsets), model=c.model, **extras))
-    lid = config.lidar
-    noise = {"range_noise_m": truth.lidar.range_noise_m, "max_range_m": truth.lidar.max_range_m} if truth else {}
-    return Rig(LidarSpec(model=lid.model, rpm=float(lid.rpm), return_mode=lid.return_mode, data_port=lid.data_port,
-                         position_port=lid.position_port, **noise), tuple(cams), dict(config.fusion))
-
-
-def rig_dict(rig: Rig) -> dict[str, Any]:
-    """The rig-file mapping of a simulated rig (calib.rig's format)."""
-    return config_to_dict(to_config(rig))
-
-
-def write_rig(rig: Rig, path: str | Path) -> Path:
-    """Write a simulated rig as rig.yaml, through calib.rig."""
-    return save_rig(to_config(rig), path)
-
-
-def read_rig(path: str | Path, truth: Rig | None = None) -> Rig:
-    """Read and validate rig.yaml through calib.rig, as a simulated rig (see `from_config`)."""
-    return from_config(load_rig(path), truth)
-
-
-def sim_camera_dict(cam: CameraSpec) -> dict[str, Any]:
+def sim_camera_dict(cam: CameraTruth) -> dict[str, Any]:
     """The simulator-only truth of a camera: response, sensor and frame phase."""
     s = cam.sensor
     return {"name": cam.name, "phase_s": cam.phase_s, "fov_deg": list(cam.fov_deg()),

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import open3d as o3d
 
+from calib.camera import srgb_encode
+
 from . import textures
 
 HALF_WIDTH = 1.2
@@ -295,7 +297,7 @@ class Scene:
         (identity response, exposed so albedo 1 reads 1) sees it at 480 lx; the truth fused colours are
         scored against."""
         surface, prim = self.closest(np.asarray(points, np.float64).reshape(-1, 3))
-        return textures.srgb_encode(self.albedo(surface, prim)).astype(np.float64)
+        return srgb_encode(self.albedo(surface, prim)).astype(np.float64)
 
     def to_legacy_mesh(self) -> o3d.geometry.TriangleMesh:
         """The geometry as an Open3D legacy mesh, with normals, for viewing or export."""

@@ -157,15 +157,3 @@ def cardboard(noise: NoiseTables, u: np.ndarray, v: np.ndarray, base: np.ndarray
 
 
 PATTERNS = {"wall": wall, "floor": floor, "ceiling": ceiling, "painted": painted, "cardboard": cardboard}
-
-
-def srgb_encode(linear: np.ndarray) -> np.ndarray:
-    """Linear 0..1 → sRGB-encoded 0..1 (what an ideal camera outputs)."""
-    x = np.clip(linear, 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-
-
-def srgb_decode(encoded: np.ndarray) -> np.ndarray:
-    """sRGB-encoded 0..1 → linear 0..1."""
-    x = np.clip(encoded, 0.0, 1.0)
-    return np.where(x <= 0.04045, x / 12.92, np.power((x + 0.055) / 1.055, 2.4))

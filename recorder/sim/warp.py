@@ -29,7 +29,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from . import lens
+from calib.camera import undistort
+
 from .scene import Scene
 
 CELL_PX = 8
@@ -89,7 +90,7 @@ class WarpRenderer:
         gy = np.arange(0, height + CELL_PX, CELL_PX, dtype=np.float64)
         self.grid_shape = (len(gy), len(gx))
         u, v = np.meshgrid(gx, gy)
-        xy = lens.undistort(np.stack([u.ravel(), v.ravel()], 1), k, d)
+        xy = undistort(np.stack([u.ravel(), v.ravel()], 1), k, d)
         g = np.concatenate([xy, np.ones((len(xy), 1))], 1)
         self.grid_rays = (g / np.linalg.norm(g, axis=1, keepdims=True)).astype(np.float32)
         px, py = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
@@ -121,7 +122,7 @@ class WarpRenderer:
         it is the lens's own radial distortion, so a key samples as densely as the camera; beyond the image
         corners it goes on linearly in angle (a pinhole canvas would sample the margins far too densely)."""
         corners = np.array([[0, 0], [width - 1, 0], [0, height - 1], [width - 1, height - 1]], np.float64)
-        edge = np.arctan(np.hypot(*lens.undistort(corners, k, d).T).max()) + np.deg2rad(2.0)
+        edge = np.arctan(np.hypot(*undistort(corners, k, d).T).max()) + np.deg2rad(2.0)
         theta = np.linspace(0.0, np.deg2rad(89.0), 4000)
         r = np.tan(np.minimum(theta, edge))
         dd = np.zeros(5)

@@ -3,6 +3,8 @@
 One module family used by the recorder, the simulator, the importers and the replay.
 """
 
+from calib.lidar_models import MODELS, SensorModel, UnknownModelError, get_model, model_from_product_id
+
 from .calibration import CalibrationError, load_calibration
 from .decode import (
     LAST,
@@ -13,8 +15,7 @@ from .decode import (
     decode_packets,
     sensor_time_s,
 )
-from .encode import encode_points, encode_ranges, pack_dual_returns, to_distance_units
-from .models import MODELS, SensorModel, UnknownModelError, get_model, model_from_product_id
+from .encode import encode_points, encode_ranges, pack_dual_returns, synthetic_puck, to_distance_units
 from .packet import (
     PACKET_DTYPE,
     PACKET_SIZE,
@@ -67,6 +68,7 @@ __all__ = [
     "pack_dual_returns",
     "sensor_time_s",
     "stack_payloads",
+    "synthetic_puck",
     "to_distance_units",
     "view_packets",
 ]

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .models import SensorModel
+from calib.lidar_models import SensorModel
 
 
 class CalibrationError(ValueError):

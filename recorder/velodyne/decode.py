@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .models import SensorModel
+from calib.lidar_models import SensorModel
+
 from .packet import (
     AZIMUTH_UNITS,
     PACKET_SIZE,

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from calib.lidar_models import BLOCKS_PER_PACKET, CHANNELS_PER_BLOCK, SensorModel, get_model
+
 from .decode import LAST, STRONGEST, DecodedPoints, beam_geometry
-from .models import BLOCKS_PER_PACKET, CHANNELS_PER_BLOCK, SensorModel
 from .packet import RETURN_DUAL, RETURN_STRONGEST, build_packets
 
 MAX_DISTANCE_UNITS = 0xFFFF
@@ -103,4 +104,22 @@ def encode_points(
     )
 
 
-__all__ = ["encode_ranges", "encode_points", "pack_dual_returns", "to_distance_units", "STRONGEST"]
+
+
+def synthetic_puck(seconds: float = 2.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Puck Hi-Res packets of a 10 Hz spin in a room (ranges 1–30 m), for runs without real data."""
+    model = get_model("Puck Hi-Res")
+    rng = np.random.default_rng(seed)
+    n = int(seconds * 754)
+    offsets = model.firing_offsets_s(False)
+    t_us = np.arange(n) * 1327.104
+    block_t = t_us[:, None] + offsets[:, 0][None, :] * 1e6
+    azimuth = np.rint(block_t * 1e-6 * 36000 * 10).astype(np.int64) % 36000
+    distance = rng.uniform(1, 30, (n, 12, 32))
+    distance[rng.random(distance.shape) < 0.03] = 0
+    reflectivity = rng.integers(0, 255, distance.shape)
+    raw = encode_ranges(model, azimuth, distance, reflectivity, t_us.astype(np.int64))
+    return raw, 1.7e9 + t_us * 1e-6 + 0.0013
+
+
+__all__ = ["encode_ranges", "encode_points", "pack_dual_returns", "synthetic_puck", "to_distance_units", "STRONGEST"]

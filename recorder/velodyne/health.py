@@ -10,7 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from .models import MODEL_BY_PRODUCT_ID
+from calib.lidar_models import MODEL_BY_PRODUCT_ID
+
 from .packet import RETURN_MODE_NAMES, PacketFields
 
 HOUR_US = 3_600_000_000
@@ -78,4 +79,20 @@ def velodyne_stats(
         {"after_s": float(stamps[i] - stamps[0]), "length_s": float(host_dt[i])}
         for i in big[np.argsort(host_dt[big])[::-1][:5]]
     ]
+    return out
+
+
+def stream_stats(stamps: np.ndarray) -> dict[str, Any]:
+    """Count, rate and dropped frames of a camera-like stream from its stamps (s)."""
+    stamps = np.sort(np.asarray(stamps, dtype=np.float64))
+    out: dict[str, Any] = {"messages": len(stamps)}
+    if len(stamps) < 2:
+        return out
+    dt = np.diff(stamps)
+    nominal = float(np.median(dt))
+    span = float(stamps[-1] - stamps[0])
+    lost, gaps = count_lost(dt, nominal)
+    out.update(time_span_s=span, rate_hz=(len(stamps) - 1) / span if span > 0 else None,
+               interval_ms=nominal * 1e3, gaps=gaps, estimated_dropped=lost,
+               largest_gap_s=float(dt.max()))
     return out

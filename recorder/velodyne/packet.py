@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .models import BLOCKS_PER_PACKET, CHANNELS_PER_BLOCK
+from calib.lidar_models import BLOCKS_PER_PACKET, CHANNELS_PER_BLOCK
 
 PACKET_SIZE = 1206
 POSITION_PACKET_SIZE = 512

@@ -9,9 +9,11 @@ passes that angle. A gap longer than `max_duration` (lost packets, a pause) also
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
 
 import numpy as np
+
+from calib.lidar_models import SensorModel
+from calib.types import Scan
 
 from .decode import (
     CHUNK_PACKETS,
@@ -21,37 +23,16 @@ from .decode import (
     decode_packets,
     sensor_time_s,
 )
-from .models import SensorModel
 from .packet import AZIMUTH_UNITS, PACKET_SIZE, PacketFields, PacketProblems, last_block_azimuth
 
 MAX_SCAN_DURATION = 0.3  # s: a rotation at the slowest rate (5 Hz) takes 0.2 s
 
 
-@dataclass
-class Scan:
-    """One full rotation in the LiDAR frame (x forward, y left, z up, metres)."""
-
-    index: int
-    stamp: float  # time of the scan's last packet (s, host or sensor clock as decoded), the ROS convention
-    xyz: np.ndarray  # (N, 3) float32
-    intensity: np.ndarray  # (N,) uint8
-    ring: np.ndarray  # (N,) uint16, 0 = lowest beam
-    laser: np.ndarray  # (N,) uint8
-    azimuth: np.ndarray  # (N,) uint16, 0.01°
-    time: np.ndarray  # (N,) float64 absolute seconds per point
-    return_type: np.ndarray  # (N,) uint8 bits: 1 strongest, 2 last, 4 second strongest
-    packet_count: int
-
-    def __len__(self) -> int:
-        return len(self.time)
-
-    @classmethod
-    def from_points(cls, index: int, stamp: float, points: DecodedPoints, packet_count: int) -> Scan:
-        return cls(
-            index=index, stamp=stamp, xyz=points.xyz, intensity=points.intensity, ring=points.ring,
-            laser=points.laser, azimuth=points.azimuth, time=points.time, return_type=points.return_type,
-            packet_count=packet_count,
-        )
+def scan_from_points(index: int, stamp: float, points: DecodedPoints, packet_count: int) -> Scan:
+    """The Scan of one rotation's decoded points."""
+    return Scan(index=index, stamp=stamp, xyz=points.xyz, intensity=points.intensity, ring=points.ring,
+                laser=points.laser, azimuth=points.azimuth, time=points.time, return_type=points.return_type,
+                packet_count=packet_count)
 
 
 class ScanCutter:
@@ -196,7 +177,7 @@ class ScanAssembler:
                 stamp = float(stamps[end - 1])
                 if self.time_source == "sensor":
                     stamp = float(sensor_time_s(PacketFields(raw[end - 1:end]).timestamp, stamps[end - 1:end])[0])
-                scans.append(Scan.from_points(self._next_index, stamp, points.select(slice(a, b)), length))
+                scans.append(scan_from_points(self._next_index, stamp, points.select(slice(a, b)), length))
                 self._next_index += 1
         return scans
 

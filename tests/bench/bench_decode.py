@@ -6,12 +6,10 @@ Run: `.venv/bin/python tests/bench/bench_decode.py` (the same as `litmap bench d
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
-from replay.bench import bench_decode, format_rows
+from replay.bench import SHARED_DATA, bench_decode, format_rows
 
 if __name__ == "__main__":
-    shared = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
-    rows = bench_decode(shared.resolve() if shared.exists() else None)
+    rows = bench_decode(SHARED_DATA if SHARED_DATA.exists() else None)
     print(format_rows("== decode ==", rows))
     sys.exit(1 if any(r.ok is False for r in rows) else 0)

@@ -18,11 +18,11 @@ import numpy as np
 import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recorder"))
-from record_harness import RecorderProcess, free_udp_ports, read_packets, recorded_files, write_rig  # noqa: E402
+from record_harness import RecorderProcess, free_udp_ports, read_packets, recorded_files, rig_file  # noqa: E402
 
 from calib.rig import CameraConfig  # noqa: E402
-from recorder.record.cameras import SimPattern  # noqa: E402
-from replay.bench import synthetic_puck  # noqa: E402
+from recorder.record.cameras import PatternCamera  # noqa: E402
+from recorder.velodyne import synthetic_puck  # noqa: E402
 
 
 def _send(port: int, raw: np.ndarray, rate: float) -> tuple[int, float]:
@@ -44,7 +44,7 @@ def _send(port: int, raw: np.ndarray, rate: float) -> tuple[int, float]:
 
 def _encode_cost(width: int, height: int, frames: int = 60) -> float:
     """CPU seconds per simulated frame: what a real MJPEG camera would not cost the recorder."""
-    sim = SimPattern(CameraConfig("bench", "sim:bench", width, height, 1000.0), {})
+    sim = PatternCamera(CameraConfig("bench", "testpattern:bench", width, height, 1000.0), {})
     t = time.process_time()
     for _ in range(frames):
         sim.read()
@@ -60,12 +60,12 @@ def main() -> None:
     n = int(args.seconds * args.rate)
     raw, _ = synthetic_puck(n / 754.0 + 0.01)
     raw = raw[:n]
-    cams = [{"name": f"cam{i}", "source": f"sim:cam{i}", "width": 1280, "height": 720, "fps": 30}
+    cams = [{"name": f"cam{i}", "source": f"testpattern:cam{i}", "width": 1280, "height": 720, "fps": 30}
             for i in range(args.cameras)]
     with tempfile.TemporaryDirectory(prefix="litmap-bench-") as tmp:
         tmp = Path(tmp)
         port, pos_port = free_udp_ports(2)
-        rig = write_rig(tmp / "rig.yaml", port, pos_port, cams)
+        rig = rig_file(tmp / "rig.yaml", port, pos_port, cams)
         rec = RecorderProcess(rig, tmp / "out", "--status-every", "10")
         rec.wait_ready()
         time.sleep(1.0)  # cameras up
@@ -82,8 +82,8 @@ def main() -> None:
         sim_cpu = per_frame * 30 * args.cameras
         lost = sent - len(packets)
         identical = packets.tobytes() == raw[:sent].tobytes()
-        print(f"sent {sent} packets in {took:.1f} s ({sent / took:.0f}/s), {args.cameras} x 1280x720 sim cameras "
-              f"at 30 fps")
+        print(f"sent {sent} packets in {took:.1f} s ({sent / took:.0f}/s), {args.cameras} x 1280x720 "
+              f"test-pattern cameras at 30 fps")
         print(f"packets lost: {lost} (recorded {len(packets)}, byte-identical in order: {identical})")
         print(f"recorder CPU: {100 * cpu:.0f}% of one core (of which simulated cameras' JPEG encoding "
               f"~{100 * sim_cpu:.0f}%: {1e3 * per_frame:.1f} ms/frame), {psutil.cpu_count()} cores")

@@ -15,11 +15,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
+from litmap_cli import ROOT
 
+from calib.rig import rig_from_dict, save_rig
 from recorder.recording import RecordingReader
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def free_udp_ports(n: int) -> list[int]:
@@ -34,18 +33,13 @@ def free_udp_ports(n: int) -> list[int]:
     return ports
 
 
-def write_rig(path: Path, data_port: int, position_port: int, cameras: list[dict] | None = None,
-              model: str = "Puck Hi-Res") -> Path:
+def rig_file(path: Path, data_port: int, position_port: int, cameras: list[dict] | None = None,
+             model: str = "Puck Hi-Res") -> Path:
+    """A rig file for the loopback tests, validated and written by calib.rig like any other."""
     rig = {"lidar": {"model": model, "data_port": data_port, "position_port": position_port,
                      "bind_address": "127.0.0.1"},
            "cameras": cameras or []}
-    path.write_text(yaml.safe_dump(rig))
-    return path
-
-
-def litmap(*args: object, timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "replay.cli", *map(str, args)], capture_output=True, text=True,
-                          cwd=ROOT, timeout=timeout)
+    return save_rig(rig_from_dict(rig, str(path)), path)
 
 
 class RecorderProcess:

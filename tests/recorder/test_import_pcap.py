@@ -47,7 +47,7 @@ def _check(out: Path, data: list[tuple[int, bytes]], pos: list[tuple[int, bytes]
 
 def _check_rotations(out: Path) -> None:
     with RecordingReader(out) as r:
-        for packets, stamps, log_time in r.velodyne_scans():
+        for packets, stamps, log_time in r.velodyne_messages():
             az = packets[:, 2].astype(np.int64) | (packets[:, 3].astype(np.int64) << 8)
             assert np.all(np.diff(az) >= 0)  # one rotation per message: azimuth never wraps inside
             assert stamps[-1] - stamps[0] <= 500_000_000 and log_time == stamps[-1]

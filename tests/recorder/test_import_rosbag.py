@@ -171,7 +171,7 @@ def _write_bag(
 
 def _check(out: Path, expect: dict) -> None:
     with RecordingReader(out) as r:
-        scans = list(r.velodyne_scans())
+        scans = list(r.velodyne_messages())
         assert len(scans) == len(expect["scans"])
         for (p, st), (gp, gs, lt) in zip(expect["scans"], scans, strict=True):
             assert np.array_equal(gp, p) and np.array_equal(gs, st) and lt == int(st[-1]) + 1000

@@ -10,21 +10,20 @@ import time
 
 import cv2
 import numpy as np
+from litmap_cli import ROOT, litmap
 from record_harness import (
-    ROOT,
     PacedSender,
     RecorderProcess,
     free_udp_ports,
-    litmap,
     read_packets,
     recorded_files,
+    rig_file,
     topic_counts,
-    write_rig,
 )
 
 from recorder.recording import RecordingReader
-from replay.bench import synthetic_puck
-from replay.info import stream_stats
+from recorder.velodyne import synthetic_puck
+from recorder.velodyne.health import stream_stats
 
 CAM = {"width": 320, "height": 240, "fps": 30}
 
@@ -32,8 +31,9 @@ CAM = {"width": 320, "height": 240, "fps": 30}
 def test_kill9_then_recover_loses_at_most_about_a_second(tmp_path):
     raw, _ = synthetic_puck(6.0)
     port, pos_port = free_udp_ports(2)
-    rig = write_rig(tmp_path / "rig.yaml", port, pos_port,
-                    [dict(CAM, name="front", source="sim:front"), dict(CAM, name="rear", source="sim:rear")])
+    rig = rig_file(tmp_path / "rig.yaml", port, pos_port,
+                   [dict(CAM, name="front", source="testpattern:front"),
+                    dict(CAM, name="rear", source="testpattern:rear")])
     rec = RecorderProcess(rig, tmp_path / "out")
     rec.wait_ready()
     sender = PacedSender(port)
@@ -76,10 +76,10 @@ def test_camera_that_dies_leaves_other_streams_complete(tmp_path):
     raw, _ = synthetic_puck(3.0)
     port, pos_port = free_udp_ports(2)
     video = _video(tmp_path / "clip.avi", 12)
-    cams = [dict(CAM, name="front", source="sim:front"),
-            dict(CAM, name="left", source="sim:left?fail_after=20"),
+    cams = [dict(CAM, name="front", source="testpattern:front"),
+            dict(CAM, name="left", source="testpattern:left?fail_after=20"),
             {"name": "file", "source": str(video), "width": 160, "height": 120, "fps": 10}]
-    rig = write_rig(tmp_path / "rig.yaml", port, pos_port, cams)
+    rig = rig_file(tmp_path / "rig.yaml", port, pos_port, cams)
     rec = RecorderProcess(rig, tmp_path / "out")
     rec.wait_ready()
     sender = PacedSender(port)
@@ -96,9 +96,9 @@ def test_camera_that_dies_leaves_other_streams_complete(tmp_path):
         diag = b"\n".join(bytes(m.data) for m in r.messages(["/diagnostics"]))
     stats = stream_stats(front)
     assert stats["time_span_s"] >= 3.0 and stats["estimated_dropped"] == 0, stats
-    assert b"sim camera left failed after 20 frames" in diag
+    assert b"test pattern left failed after 20 frames" in diag
     assert b"clip.avi ended after 12 frames" in diag
-    assert "litmap: warning: sim camera left failed after 20 frames" in rec.stderr
+    assert "litmap: warning: test pattern left failed after 20 frames" in rec.stderr
     assert "camera left:" in rec.stdout
 
 
@@ -113,9 +113,20 @@ def _one_error_line(result: subprocess.CompletedProcess, *needles: str) -> None:
 def test_bad_rig_file(tmp_path):
     rig = tmp_path / "rig.yaml"
     rig.write_text("lidar: {data_port: 99999}\n")
-    _one_error_line(litmap("record", "--rig", rig, "--out", tmp_path / "out"), "lidar.data_port")
+    _one_error_line(litmap("record", "--rig", rig, "--out", tmp_path / "out", ok=False), "lidar.data_port")
     rig.write_text("cameras: [{name: a, width: 640, height: 480}]\n")
-    _one_error_line(litmap("record", "--rig", rig, "--out", tmp_path / "out"), "cameras[0].fps")
+    _one_error_line(litmap("record", "--rig", rig, "--out", tmp_path / "out", ok=False), "cameras[0].fps")
+    for text, needles in [
+        ("fusion: {dark_treshold: 0.5}\n", ("fusion.dark_treshold: unknown field", "'dark_threshold'")),
+        ("lidar: {sensor_ip: banana}\n", ("lidar.sensor_ip: expected an IP address",)),
+        ("cameras: [{name: a, source: 'sim:a', width: 64, height: 48, fps: 30}]\n",
+         ("cameras[0].source: sim:a is a camera of the simulated rig", "testpattern:a")),
+        ("cameras: [{name: a, width: 64, height: 48, fps: 30}]\n", ("cameras[0].source: missing",)),
+        ("cameras: [{name: a, source: 'testpattern:a?fail_after=x', width: 64, height: 48, fps: 30}]\n",
+         ("cameras[0].source: test pattern options must be numbers",)),
+    ]:
+        rig.write_text(text)
+        _one_error_line(litmap("record", "--rig", rig, "--out", tmp_path / "out", ok=False), str(rig), *needles)
     assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())
 
 
@@ -124,8 +135,8 @@ def test_port_in_use(tmp_path):
     busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     busy.bind(("127.0.0.1", port))
     try:
-        rig = write_rig(tmp_path / "rig.yaml", port, pos_port)
-        _one_error_line(litmap("record", "--rig", rig, "--out", tmp_path / "out"), f"port {port}", "in use")
+        rig = rig_file(tmp_path / "rig.yaml", port, pos_port)
+        _one_error_line(litmap("record", "--rig", rig, "--out", tmp_path / "out", ok=False), f"port {port}", "in use")
     finally:
         busy.close()
     assert not recorded_files(tmp_path / "out")
@@ -133,15 +144,15 @@ def test_port_in_use(tmp_path):
 
 def test_unwritable_output_folder(tmp_path):
     port, pos_port = free_udp_ports(2)
-    rig = write_rig(tmp_path / "rig.yaml", port, pos_port)
+    rig = rig_file(tmp_path / "rig.yaml", port, pos_port)
     (tmp_path / "file").write_text("not a folder")
-    _one_error_line(litmap("record", "--rig", rig, "--out", tmp_path / "file" / "out"), "not writable")
+    _one_error_line(litmap("record", "--rig", rig, "--out", tmp_path / "file" / "out", ok=False), "not writable")
 
 
 def test_low_disk_stops_cleanly_with_a_finalised_file(tmp_path):
     port, pos_port = free_udp_ports(2)
-    rig = write_rig(tmp_path / "rig.yaml", port, pos_port, [dict(CAM, name="front", source="sim:front")])
-    result = litmap("record", "--rig", rig, "--out", tmp_path / "out", "--min-free", 1e12, "--duration", 10)
+    rig = rig_file(tmp_path / "rig.yaml", port, pos_port, [dict(CAM, name="front", source="testpattern:front")])
+    result = litmap("record", "--rig", rig, "--out", tmp_path / "out", "--min-free", 1e12, "--duration", 10, ok=False)
     assert result.returncode != 0
     assert "disk nearly full" in result.stderr
     files = recorded_files(tmp_path / "out")
@@ -176,14 +187,14 @@ def test_litmap_record_help_imports_no_processing_stack():
 
 def test_replay_udp_rejects_bad_rate(tmp_path, shared_data):
     pcap = shared_data / "velodyne/vlp-16-test-90deg-1-50-frames.pcap"
-    result = litmap("replay-udp", pcap, "--rate", "fast")
+    result = litmap("replay-udp", pcap, "--rate", "fast", ok=False)
     assert result.returncode != 0 and "--rate" in result.stderr
 
 
 def test_foreign_packets_are_counted_and_ignored(tmp_path):
     raw, _ = synthetic_puck(0.5)
     port, pos_port = free_udp_ports(2)
-    rig = write_rig(tmp_path / "rig.yaml", port, pos_port)
+    rig = rig_file(tmp_path / "rig.yaml", port, pos_port)
     rec = RecorderProcess(rig, tmp_path / "out", "--sensor-ip", "192.0.2.7", "--duration", 3)
     rec.wait_ready()
     PacedSender(port).send(raw, 2000.0)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from record_harness import RecorderProcess, free_udp_ports, litmap, read_packets, recorded_files, write_rig
+from litmap_cli import litmap
+from record_harness import RecorderProcess, free_udp_ports, read_packets, recorded_files, rig_file
 
 from recorder.imports.pcap import iter_udp
 from recorder.recording import RecordingReader
@@ -27,7 +28,7 @@ def test_pcap_replayed_and_recorded_without_loss(shared_data, tmp_path, rate):
     pcap = shared_data / PCAP
     data, positions = _capture(pcap)
     port, pos_port = free_udp_ports(2)
-    rig = write_rig(tmp_path / "rig.yaml", port, pos_port, model="VLP-16")
+    rig = rig_file(tmp_path / "rig.yaml", port, pos_port, model="VLP-16")
     rec = RecorderProcess(rig, tmp_path / "out")
     rec.wait_ready()
     sent = litmap("replay-udp", pcap, "--port", port, "--position-port", pos_port, "--rate", rate)

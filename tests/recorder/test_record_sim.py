@@ -1,4 +1,4 @@
-"""Simulated LiDAR over UDP plus `sim:` cameras: every stream present at its rate, split files seamless."""
+"""Simulated LiDAR over UDP plus `testpattern:` cameras: every stream present at its rate, split files seamless."""
 
 from __future__ import annotations
 
@@ -9,28 +9,28 @@ from record_harness import (
     free_udp_ports,
     read_packets,
     recorded_files,
+    rig_file,
     topic_counts,
-    write_rig,
 )
 
 from recorder.recording import RecordingReader
-from replay.bench import synthetic_puck
-from replay.info import stream_stats
+from recorder.velodyne import synthetic_puck
+from recorder.velodyne.health import stream_stats
 
 K = [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]]
 
 
 def _cameras():
     return [
-        {"name": "front", "source": "sim:front", "width": 320, "height": 240, "fps": 30, "K": K, "D": [0] * 5},
-        {"name": "left", "source": "sim:left", "width": 320, "height": 240, "fps": 15},
+        {"name": "front", "source": "testpattern:front", "width": 320, "height": 240, "fps": 30, "K": K, "D": [0] * 5},
+        {"name": "left", "source": "testpattern:left", "width": 320, "height": 240, "fps": 15},
     ]
 
 
 def test_lidar_and_two_cameras_at_their_rates(tmp_path):
     raw, _ = synthetic_puck(3.0)
     port, pos_port = free_udp_ports(2)
-    rig = write_rig(tmp_path / "rig.yaml", port, pos_port, _cameras())
+    rig = rig_file(tmp_path / "rig.yaml", port, pos_port, _cameras())
     rec = RecorderProcess(rig, tmp_path / "out")
     rec.wait_ready()
     sender = PacedSender(port, pos_port)
@@ -39,15 +39,14 @@ def test_lidar_and_two_cameras_at_their_rates(tmp_path):
     assert rec.stop() == 0, rec.stderr
     files = recorded_files(tmp_path / "out")
     packets, stamps = read_packets(files)
-    assert packets.tobytes() == raw[: sender.sent].tobytes()
-    rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9)
-    assert abs(rate - 754) < 754 * 0.05
+    assert packets.tobytes() == raw[: sender.sent].tobytes()  # all of them, in order (rate: bench_recorder.py)
+    assert np.all(np.diff(stamps) >= 0)
     with RecordingReader(files[0]) as r:
         front = np.array([i.stamp_ns for i in r.images("front")]) * 1e-9
         left = np.array([i.stamp_ns for i in r.images("left")]) * 1e-9
         infos = list(r.camera_infos("front"))
         diag = [m.log_time_ns for m in r.messages(["/diagnostics"])]
-        scans = [len(s) for _p, s, _t in r.velodyne_scans()]
+        scans = [len(s) for _p, s, _t in r.velodyne_messages()]
         positions = list(r.position_packets())
     for stamps_s, fps in ((front, 30), (left, 15)):
         stats = stream_stats(stamps_s)
@@ -63,7 +62,7 @@ def test_lidar_and_two_cameras_at_their_rates(tmp_path):
 def test_split_by_duration_is_seamless(tmp_path):
     raw, _ = synthetic_puck(3.5)
     port, pos_port = free_udp_ports(2)
-    rig = write_rig(tmp_path / "rig.yaml", port, pos_port, _cameras()[:1])
+    rig = rig_file(tmp_path / "rig.yaml", port, pos_port, _cameras()[:1])
     (tmp_path / "out").mkdir()
     (tmp_path / "out" / "rec_0000.mcap").write_bytes(b"an earlier session")  # must not be overwritten
     rec = RecorderProcess(rig, tmp_path / "out", "--split-duration", "1")

@@ -20,11 +20,11 @@ from recorder.recording import (
     RecordingError,
     RecordingReader,
     RecordingWriter,
-    _chunk_records,
     decode_velodyne_scan,
     encode_velodyne_scan,
     recover_recording,
 )
+from recorder.recording.reader import _chunk_records
 
 T0 = 1_700_000_000_123_456_789
 
@@ -84,7 +84,7 @@ def test_round_trip(tmp_path: Path) -> None:
 
     with RecordingReader(path) as r:
         assert not r.truncated and r.problem is None
-        got = list(r.velodyne_scans())
+        got = list(r.velodyne_messages())
         assert len(got) == len(scans)
         for (p, s), (gp, gs, lt) in zip(scans, got, strict=True):
             assert gp.dtype == np.uint8 and np.array_equal(gp, p)
@@ -167,7 +167,7 @@ def test_truncated_recording_keeps_complete_messages(tmp_path: Path) -> None:
         part.write_bytes(blob[:cut])
         complete = sum(n for (end, _), n in zip(chunk_ends, per_chunk, strict=True) if end <= cut)
         with RecordingReader(part) as r:
-            got = list(r.velodyne_scans())
+            got = list(r.velodyne_messages())
             assert r.truncated and r.problem and str(part) in r.problem and "\n" not in r.problem
         assert len(got) >= complete
         for (p, s), (gp, gs, _lt) in zip(scans, got, strict=False):
@@ -181,7 +181,7 @@ def test_truncated_recording_keeps_complete_messages(tmp_path: Path) -> None:
             res = recover_recording(part, out)
             assert res.messages == len(got) and res.truncated
             with RecordingReader(out) as r:
-                assert not r.truncated and len(list(r.velodyne_scans())) == len(got)
+                assert not r.truncated and len(list(r.velodyne_messages())) == len(got)
 
 
 def test_not_mcap(tmp_path: Path) -> None:
@@ -192,25 +192,16 @@ def test_not_mcap(tmp_path: Path) -> None:
     assert str(bad) in str(ei.value) and "\n" not in str(ei.value)
 
 
-def test_throughput(tmp_path: Path) -> None:
-    """Write and read at least 10x the fastest Velodyne rate (3000 packets/s), on realistic payloads."""
-    import time
-
+def test_many_messages_round_trip_in_order(tmp_path: Path) -> None:
+    """200 VelodyneScan messages of 150 packets come back complete and in order (speed: `litmap bench recording`)."""
     rng = np.random.default_rng(4)
-    # low-entropy payloads like real returns (zstd sees structure), 20 rotations of 150 packets
-    base = rng.integers(0, 64, (150, 1206), dtype=np.uint8)
-    n_scans = 200
-    stamps = T0 + np.arange(150 * n_scans, dtype=np.int64) * 1_326_000
-    path = tmp_path / "perf.mcap"
-    t = time.perf_counter()
+    packets = rng.integers(0, 64, (150 * 200, 1206), dtype=np.uint8)  # low-entropy payloads like real returns
+    stamps = T0 + np.arange(len(packets), dtype=np.int64) * 1_326_000
+    path = tmp_path / "many.mcap"
     with RecordingWriter(path) as w:
-        for i in range(n_scans):
-            w.write_velodyne_scan(base, stamps[i * 150 : (i + 1) * 150])
-    write_rate = 150 * n_scans / (time.perf_counter() - t)
-    t = time.perf_counter()
+        for i in range(200):
+            w.write_velodyne_scan(packets[i * 150 : (i + 1) * 150], stamps[i * 150 : (i + 1) * 150])
     with RecordingReader(path) as r:
-        n = sum(len(s) for _, s, _ in r.velodyne_scans())
-    read_rate = n / (time.perf_counter() - t)
-    print(f"velodyne write {write_rate:,.0f} packets/s, read {read_rate:,.0f} packets/s")
-    assert n == 150 * n_scans
-    assert write_rate > 30_000 and read_rate > 30_000
+        got_packets, got_stamps = r.velodyne_packets()
+    assert got_packets.tobytes() == packets.tobytes()
+    np.testing.assert_array_equal(got_stamps, stamps)

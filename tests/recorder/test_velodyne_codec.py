@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from recorder.imports.pcap import read_capture
 from recorder.velodyne import (
     LAST,
     MODELS,
@@ -28,7 +29,6 @@ from recorder.velodyne import (
     view_packets,
 )
 from recorder.velodyne.decode import DEFAULT_MAX_RANGE, DEFAULT_MIN_RANGE
-from replay.source import open_lidar
 
 MODES = [RETURN_STRONGEST, RETURN_LAST, RETURN_DUAL]
 
@@ -96,7 +96,7 @@ def test_dual_returns_follow_the_manual() -> None:
 
 
 def test_corrupt_packets_are_counted_and_skipped(shared_data: Path) -> None:
-    raw, stamps = next(open_lidar(shared_data / "velodyne" / "vlp-16-test-90deg-1-50-frames.pcap").batches())
+    raw, stamps, _ = read_capture(shared_data / "velodyne" / "vlp-16-test-90deg-1-50-frames.pcap")
     model = get_model("VLP-16")
     clean, _ = decode_packets(raw, model, stamps)
     bad = raw.copy()
@@ -124,7 +124,7 @@ def test_corrupt_packets_are_counted_and_skipped(shared_data: Path) -> None:
 @settings(max_examples=15, deadline=None)
 @given(st.integers(1, 400), st.sampled_from([None, 0.0, 123.45]))
 def test_streaming_gives_the_same_scans_as_one_batch(batch: int, cut_angle: float | None) -> None:
-    from replay.bench import synthetic_puck
+    from recorder.velodyne import synthetic_puck
 
     raw, stamps = synthetic_puck(0.6)
     model = get_model("Puck Hi-Res")
@@ -145,7 +145,7 @@ def test_streaming_gives_the_same_scans_as_one_batch(batch: int, cut_angle: floa
 
 
 def test_cut_angle_puts_whole_rotations_between_cuts() -> None:
-    from replay.bench import synthetic_puck
+    from recorder.velodyne import synthetic_puck
 
     raw, stamps = synthetic_puck(1.0)
     scans = list(assemble_scans(raw, stamps, get_model("Puck Hi-Res"), cut_angle=90.0))
@@ -157,7 +157,7 @@ def test_cut_angle_puts_whole_rotations_between_cuts() -> None:
 
 
 def test_gap_ends_a_scan() -> None:
-    from replay.bench import synthetic_puck
+    from recorder.velodyne import synthetic_puck
 
     raw, stamps = synthetic_puck(0.5)
     stamps = stamps.copy()
@@ -168,18 +168,17 @@ def test_gap_ends_a_scan() -> None:
 
 
 def test_position_packets_real(shared_data: Path) -> None:
-    monterey = open_lidar(shared_data / "velodyne" / "monterey-first-100-packets.pcap")
-    data = [np.frombuffer(d, np.uint8) for d, _ in monterey.position_packets()]
+    *_, monterey = read_capture(shared_data / "velodyne" / "monterey-first-100-packets.pcap")
+    data = [np.frombuffer(d, np.uint8) for d, _ in monterey]
     fixes = decode_position_packets(np.stack(data))
     assert len(fixes) == 299
     fix = fixes[0]
     assert fix.valid and fix.nmea.startswith("$GPRMC,220632,A")
     assert fix.latitude == pytest.approx(37 + 7.8324 / 60) and fix.longitude == pytest.approx(-(121 + 39.2864 / 60))
-    vlp = open_lidar(shared_data / "velodyne" / "vlp-16-test-90deg-1-50-frames.pcap")
-    fixes = decode_position_packets(np.stack([np.frombuffer(d, np.uint8) for d, _ in vlp.position_packets()]))
+    raw, _, vlp = read_capture(shared_data / "velodyne" / "vlp-16-test-90deg-1-50-frames.pcap")
+    fixes = decode_position_packets(np.stack([np.frombuffer(d, np.uint8) for d, _ in vlp]))
     assert len(fixes) == 367 and not any(f.valid for f in fixes) and {f.pps for f in fixes} == {"absent"}
     # the position packets carry the same clock as the data packets
-    raw, _ = next(vlp.batches())
     assert abs(int(fixes[0].timestamp_us) - int(raw[0, 1200:1204].view("<u4")[0])) < 1_000_000
 
 

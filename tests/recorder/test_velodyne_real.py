@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import velodyne_decoder as vd  # the dev extra's independent oracle
 
+from recorder.imports.pcap import read_capture
 from recorder.velodyne import assemble_scans, decode_packets, get_model, load_calibration, view_packets
-from replay.source import open_lidar
 
 CASES = {
     "vlp16": ("vlp-16-test-90deg-1-50-frames.pcap", "VLP-16", 0x22, "vlp-16.test", 16),
@@ -19,8 +19,8 @@ CASES = {
 
 
 def _packets(shared_data: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
-    raw, stamps = zip(*open_lidar(shared_data / "velodyne" / name).batches())
-    return np.concatenate(raw), np.concatenate(stamps)
+    raw, stamps, _ = read_capture(shared_data / "velodyne" / name)
+    return raw, stamps
 
 
 def _oracle(raw: np.ndarray, stamps: np.ndarray, model: str, patch: int | None) -> list[np.ndarray]:

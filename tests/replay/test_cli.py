@@ -3,28 +3,18 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import dpkt
 import numpy as np
 import pytest
+from litmap_cli import litmap
 
 from recorder.velodyne import assemble_scans, get_model
 from replay.export import read_ply
 from replay.source import open_lidar
 
 VLP16 = "vlp-16-test-90deg-1-50-frames.pcap"
-
-
-def litmap(*args: str, ok: bool = True) -> subprocess.CompletedProcess:
-    result = subprocess.run([sys.executable, "-m", "replay.cli", *map(str, args)], capture_output=True, text=True,
-                            timeout=300)
-    assert "Traceback" not in result.stderr, result.stderr
-    if ok:
-        assert result.returncode == 0, result.stderr
-    return result
 
 
 def _rewrite_pcap(src: Path, dst: Path, keep) -> int:

@@ -32,8 +32,8 @@ def test_scene_points_project_where_the_render_shows_them():
     pose = make_trajectory("eval").poses(0.0)
     lidar_T_world = np.linalg.inv(pose)
     checked = 0
-    for spec in rig.cameras:
-        cam = CameraSim(spec, scene)
+    for cam_truth in rig.cameras:
+        spec, cam = cam_truth.camera, CameraSim(cam_truth, scene)
         ids = cam.render(pose).object_id
         for obj in scene.objects:
             p_lidar = lidar_T_world[:3, :3] @ np.asarray(obj.centre) + lidar_T_world[:3, 3]
@@ -97,8 +97,8 @@ def test_four_colour_responses_differ():
     linear = np.tile(ramp, (48, 20, 1))  # 48 × 1280
     linear = np.pad(linear, ((0, 720 - 48), (0, 0), (0, 0)), mode="edge")
     outputs = []
-    for spec in rig.cameras:
-        cam = CameraSim(spec, scene)
+    for cam_truth in rig.cameras:
+        cam = CameraSim(cam_truth, scene)
         exposure = cam.auto_exposure(np.full_like(linear, 0.3), 480.0)
         mean, _ = cam.sensor_model(linear, exposure)
         img = cam.expose(mean, np.zeros_like(mean), np.random.default_rng(0))
@@ -108,7 +108,7 @@ def test_four_colour_responses_differ():
         for j in range(i + 1, 4):
             assert np.max(np.abs(outputs[i] - outputs[j])) > 8  # grey levels, somewhere on the ramp
     # the true colour corrections in the rig differ per camera, and none is identity
-    gains = np.array([c.colour_gains for c in rig.cameras])
+    gains = np.array([c.colour_gains for c in rig.rig.cameras])
     assert np.all(np.max(np.abs(gains - 1), axis=1) > 0.05)
 
 
@@ -142,8 +142,8 @@ def test_moving_frames_blur_along_the_motion():
     scene, rig = build_scene(0), default_rig(0)
     traj = make_trajectory("walk")
     t = 5.0
-    spec = rig.camera("cam_left")
-    cam = CameraSim(spec, scene)
+    cam_truth = rig.camera("cam_left")
+    spec, cam = cam_truth.camera, CameraSim(cam_truth, scene)
     pose = traj.poses(t)
     still = cam.render(pose, ids=False)
     light = cam.auto_exposure(still.linear, 480.0)
@@ -185,8 +185,7 @@ def test_recorded_walk_blurs_as_the_rig_speeds_up(walk):
         assert blur[0] < 0.5 and blur[-1] > 1.5, (name, blur)
         assert np.all(np.diff(blur) > -0.2), name  # speeding up: no frame much sharper than the one before
     frames = _frames(walk.mcap, "cam_left", 30)
-    spec = rig.camera("cam_left")
-    cam = CameraSim(spec, scene)
+    cam = CameraSim(rig.camera("cam_left"), scene)
     t, exposure_s, gain = (arrays[f"cam_left/{k}"][len(frames) - 1] for k in ("capture_t", "exposure_s", "gain"))
     still = cam.render(traj.poses(t), ids=False)
     exposure = cam.auto_exposure(still.linear, truth["lux"])
@@ -205,8 +204,8 @@ def test_warping_renderer_matches_exact_render():
         g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
         return cv2.GaussianBlur(g, (0, 0), sigma) if sigma else g
 
-    for spec in rig.cameras:
-        cam = CameraSim(spec, scene)
+    for cam_truth in rig.cameras:
+        spec, cam = cam_truth.camera, CameraSim(cam_truth, scene)
         cam.render_moving(traj.poses(5.0))
         warped = cam.render_moving(traj.poses(5.3)).linear
         exact = cam.render(traj.poses(5.3), ids=False).linear

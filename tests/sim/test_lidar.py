@@ -13,7 +13,7 @@ from recorder.velodyne import beam_geometry, decode_packets, get_model
 
 def _scans(path):
     with RecordingReader(path) as r:
-        return [(p.copy(), s.copy()) for p, s, _ in r.velodyne_scans()]
+        return [(p.copy(), s.copy()) for p, s, _ in r.velodyne_messages()]
 
 
 def _vd_points(packets: np.ndarray, stamps_ns: np.ndarray, model) -> np.ndarray:

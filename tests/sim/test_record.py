@@ -35,7 +35,7 @@ def test_recording_layout_is_readable(light):
             assert topics[f"/{cam}/camera_info"].message_count >= 1
         meta = r.metadata()["litmap"]
         assert meta["scenario"] == "eval"
-        assert yaml.safe_load(meta["rig.yaml"])["lidar"]["model"] == "Puck Hi-Res"
+        assert yaml.safe_load(meta["rig"])["lidar"]["model"] == "Puck Hi-Res"
         logs = [m.log_time_ns for m in r.messages()]
         assert logs == sorted(logs)
 
@@ -44,8 +44,7 @@ def test_truth_and_nominal_rig(light):
     truth = yaml.safe_load(light.truth_yaml.read_text())
     nominal = yaml.safe_load(light.rig_yaml.read_text())
     assert nominal["fusion"] == {"sync_window_s": 0.016, "blur_threshold": 150.0, "dark_threshold": 0.12}
-    assert [c["topic"] for c in nominal["cameras"]] == [f"/{c}/image_raw/compressed" for c in
-                                                        ("cam_front", "cam_left", "cam_back", "cam_right")]
+    assert [c["name"] for c in nominal["cameras"]] == ["cam_front", "cam_left", "cam_back", "cam_right"]
     for t, n in zip(truth["rig"]["cameras"], nominal["cameras"]):
         assert n["source"] == f"sim:{n['name']}"
         assert n["colour"] == {"gains": [1.0, 1.0, 1.0], "offsets": [0.0, 0.0, 0.0]}
@@ -61,39 +60,53 @@ def test_truth_and_nominal_rig(light):
 
 
 def test_true_colour_matches_ideal_render():
+    """`true_colour` (nearest surface, found by a closest-point query) gives the sRGB of the albedo a ray cast
+    finds at the same point, and the albedo is the material's own texture there: three independent routes."""
+    from calib.camera import srgb_encode
+    from recorder.sim import textures
+    from recorder.sim.scene import MATERIALS
+
     scene = build_scene(0)
     rng = np.random.default_rng(0)
-    d = rng.normal(size=(2000, 3))
+    d = rng.normal(size=(4000, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     o = np.array([0.1, 0.2, 1.2])
     hits = scene.cast(o.astype(np.float32), d.astype(np.float32))
-    p = o + hits.t[:, None] * d
-    colour = scene.true_colour(p + rng.normal(0, 0.002, p.shape))  # a point near the surface
-    assert colour.shape == (2000, 3) and colour.min() >= 0 and colour.max() <= 1
+    ok = np.isfinite(hits.t)
+    p = (o + hits.t[:, None] * d)[ok]
+    prim = hits.prim[ok]
+    off_surface = p - 0.003 * hits.normal[ok] * np.sign(np.einsum("ij,ij->i", hits.normal[ok], d[ok]))[:, None]
+    colour = scene.true_colour(off_surface)  # 3 mm in front of the surface: the closest point is the hit point
+    expected = srgb_encode(scene.albedo(p, prim))
+    close = np.abs(colour - expected).max(1) < 2e-3
+    assert close.mean() > 0.99, close.mean()  # the rest lie within 3 mm of an edge
+    # the albedo on a wall triangle is the wall texture evaluated at the point's (u, v) on that wall
+    walls = np.flatnonzero(np.abs(hits.normal[ok][:, 0]) > 0.99)
+    mat = scene.tri_material[prim[walls]]
+    wall = walls[mat == mat[0]]
+    material = MATERIALS[int(mat[0])]
+    off = scene.tri_offset[prim[wall]]
+    u, v = p[wall, 1] + off[:, 0], p[wall, 2] + off[:, 1]
+    direct = textures.PATTERNS[material.pattern](scene.noise, u.astype(np.float32), v.astype(np.float32),
+                                                 np.asarray(material.albedo, np.float32))
+    np.testing.assert_allclose(colour[wall], srgb_encode(np.clip(direct, 0, 1)), atol=0.02)
+    assert len(wall) > 100
     ids = scene.object_id(hits.prim)
     assert set(np.unique(ids)) >= {0}
     assert len(scene.objects) >= 6 and len({o.kind for o in scene.objects}) >= 5
 
 
-def test_rig_files_go_through_calib_rig(light, tmp_path):
-    """The simulator writes and reads rig.yaml with calib.rig: the nominal rig beside a recording loads, and a
-    true rig survives the round trip (its simulator-only truth taken back from the truth rig)."""
-    from calib.rig import load_rig
-    from calib.rig import rig_to_dict as config_to_dict
-    from recorder.sim import default_rig, read_rig, to_config, write_rig
+def test_rig_files_go_through_calib_rig(light):
+    """The nominal rig beside a recording and in its metadata is calib.rig's, loads, and refers to the
+    simulator's cameras; the truth keeps only what the simulator knows on top of the rig."""
+    from calib.rig import load_rig, parse_rig, rig_to_dict
+    from recorder.sim import default_rig
 
     nominal = load_rig(light.rig_yaml)
     assert [c.source for c in nominal.cameras] == [f"sim:{c.name}" for c in nominal.cameras]
     with RecordingReader(light.mcap) as r:
-        assert yaml.safe_load(r.metadata()["litmap"]["rig.yaml"]) == config_to_dict(nominal)
+        assert rig_to_dict(parse_rig(r.metadata()["litmap"]["rig"])) == rig_to_dict(nominal)
     truth = default_rig(3)
-    back = read_rig(write_rig(truth, tmp_path / "rig.yaml"), truth)
-    assert back.lidar == truth.lidar and back.fusion == truth.fusion
-    for a, b in zip(truth.cameras, back.cameras):
-        np.testing.assert_allclose(b.K, a.K, atol=1e-9)
-        np.testing.assert_allclose(b.D, a.D, atol=1e-12)
-        np.testing.assert_allclose(b.T_cam_lidar, a.T_cam_lidar, atol=1e-12)
-        np.testing.assert_allclose(b.colour_gains, a.colour_gains, atol=1e-12)
-        assert (b.name, b.width, b.height, b.fps, b.response, b.sensor, b.phase_s) == \
-            (a.name, a.width, a.height, a.fps, a.response, a.sensor, a.phase_s)
-    assert config_to_dict(to_config(back)) == config_to_dict(to_config(truth))
+    for cam, cam_truth in zip(truth.rig.cameras, truth.cameras):
+        assert cam_truth.camera is cam  # refers to the rig's camera, not a copy of it
+    assert truth.with_cameras(("cam_back",)).camera("cam_back").camera is truth.rig.camera("cam_back")

@@ -3,21 +3,16 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from litmap_cli import litmap
 
-ROOT = Path(__file__).resolve().parents[2]
 PUCK_PACKETS_PER_S = 1.0 / (12 * 2 * 55.296e-6)  # 753.5
 
 
 def _info(path: Path) -> dict:
-    res = subprocess.run([sys.executable, "-m", "replay.cli", "info", str(path), "--json"], capture_output=True,
-                         text=True, cwd=ROOT, timeout=300)
-    assert res.returncode == 0, res.stderr[-2000:]
-    return json.loads(res.stdout)
+    return json.loads(litmap("info", path, "--json").stdout)
 
 
 def _check(info: dict, cameras: tuple[str, ...], model: str, packets_per_s: float, mode: str) -> None:

@@ -1,0 +1,52 @@
+"""The plain data that crosses stages: a LiDAR rotation and a camera frame.
+
+This module imports nothing of the project (only numpy), so the codec, the simulator, calibration, fusion
+and mapping can all hand these around without pulling in each other's code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Scan:
+    """One full rotation in the LiDAR frame (x forward, y left, z up, metres)."""
+
+    index: int
+    stamp: float  # time of the scan's last packet (s, host or sensor clock as decoded), the ROS convention
+    xyz: np.ndarray  # (N, 3) float32
+    intensity: np.ndarray  # (N,) uint8
+    ring: np.ndarray  # (N,) uint16, 0 = lowest beam
+    laser: np.ndarray  # (N,) uint8
+    azimuth: np.ndarray  # (N,) uint16, 0.01°
+    time: np.ndarray  # (N,) float64 absolute seconds per point
+    return_type: np.ndarray  # (N,) uint8 bits: 1 strongest, 2 last, 4 second strongest
+    packet_count: int
+
+    def __len__(self) -> int:
+        return len(self.time)
+
+
+@dataclass
+class CameraFrame:
+    """One camera image at its capture time.
+
+    `image` is (H, W, 3) uint8 in OpenCV's BGR order, as JPEGs decode; greyscale cameras give (H, W).
+    Exposure and gain are what the camera reported with the frame (None when it reports nothing): fusion
+    uses them to give one surface one brightness whichever camera sees it.
+    """
+
+    camera: str
+    stamp: float  # capture time, seconds on the host clock
+    image: np.ndarray
+    exposure_s: float | None = None
+    gain: float | None = None
+    sharpness: float | None = None  # blur score the sync stage computed, None until it has
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) in pixels."""
+        return int(self.image.shape[1]), int(self.image.shape[0])
