@@ -52,7 +52,7 @@ class LidarSource:
         """Every rotation, decoded; corrupt packets end up as one line in `problems`."""
         assembler = ScanAssembler(model, cut_angle, time_source=time_source)
         for raw, stamps in self.batches():
-            yield from assembler.add(raw, stamps)
+            yield from assembler.scans(raw, stamps)  # one scan at a time: its memory is reused once let go
         yield from assembler.finish()
         message = assembler.problems.message(str(self.path))
         if message:

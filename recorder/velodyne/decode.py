@@ -1,4 +1,5 @@
-"""Data packets → points, vectorised over many packets.
+"""Data packets → points: a numba kernel (kernels.py, the default) and its numpy reference (here),
+vectorised over many packets, which it must match byte for byte.
 
 Conventions (those of the ROS velodyne driver, which velodyne-decoder and most tools share):
 - frame: x forward, y left, z up, metres; the sensor's azimuth grows clockwise seen from above;
@@ -14,7 +15,11 @@ Conventions (those of the ROS velodyne driver, which velodyne-decoder and most t
 
 from __future__ import annotations
 
+import importlib.util
+import math
+import warnings
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
@@ -36,6 +41,13 @@ SECOND_STRONGEST = 4
 
 DEFAULT_MIN_RANGE = 0.1
 DEFAULT_MAX_RANGE = 200.0
+
+# Two implementations of one decoder: "numba" (kernels.py, the default when numba can be imported) and
+# "numpy" (this module, the reference the numba path must match byte for byte). Set DEFAULT_BACKEND or
+# pass backend= to choose.
+BACKENDS = ("numba", "numpy")
+DEFAULT_BACKEND = "numba" if importlib.util.find_spec("numba") is not None else "numpy"
+TIME_SOURCES = ("host", "sensor")
 
 
 @dataclass
@@ -124,19 +136,60 @@ def decode_packets(
     time_source: str = "host",
     min_range: float = DEFAULT_MIN_RANGE,
     max_range: float = DEFAULT_MAX_RANGE,
+    backend: str | None = None,
 ) -> tuple[DecodedPoints, PacketProblems]:
     """Decode (N, 1206) uint8 packets with `model`; corrupt packets are skipped and reported.
 
-    Large batches are decoded in cache-sized chunks (one thread: numpy's many short operations hold
-    the GIL, and measured here two decode threads were slower than one).
-
     stamps_s are host receive times (s). Point time = packet time + firing delay, where packet time is
     the host stamp (`time_source="host"`, what the ROS driver does) or the sensor's own clock
-    (`"sensor"`, µs past the hour placed in the host's hour).
+    (`"sensor"`, µs past the hour placed in the host's hour). `backend` is "numba" or "numpy"
+    (default: DEFAULT_BACKEND); both give identical arrays.
     """
     raw = np.asarray(raw)
     if raw.ndim != 2 or raw.shape[1] != PACKET_SIZE:
         raise ValueError(f"packets must be (N, {PACKET_SIZE}) uint8, got shape {raw.shape}")
+    check_time_source(time_source)
+    if stamps_s is not None and len(stamps_s) != len(raw):
+        raise ValueError(f"{len(stamps_s)} stamps for {len(raw)} packets")
+    if resolve_backend(backend) == "numba":
+        decoder = KernelDecoder(model, time_source, min_range, max_range)
+        return decoder.points(raw, stamps_s)
+    return _decode_numpy(raw, model, stamps_s, time_source, min_range, max_range)
+
+
+def check_time_source(time_source: str) -> None:
+    if time_source not in TIME_SOURCES:
+        raise ValueError(f"time_source must be 'host' or 'sensor', not {time_source!r}")
+
+
+def resolve_backend(backend: str | None) -> str:
+    """The backend to run: `backend`, else DEFAULT_BACKEND. A default numba that cannot be imported
+    (say, a numba too old for the installed numpy) falls back to numpy with one warning."""
+    global DEFAULT_BACKEND
+    name = DEFAULT_BACKEND if backend is None else backend
+    if name not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, not {name!r}")
+    if name == "numba" and numba_error() is not None:
+        if backend is not None:
+            raise ValueError(f"backend 'numba' is unavailable ({numba_error()}); use backend='numpy'")
+        warnings.warn(f"numba is unavailable ({numba_error()}); decoding with numpy", RuntimeWarning, stacklevel=2)
+        DEFAULT_BACKEND = name = "numpy"
+    return name
+
+
+def range_window(model: SensorModel, min_range: float, max_range: float) -> tuple[int, int]:
+    """Kept raw distances lo..hi (packet units); a raw 0 (no return) is never kept."""
+    lo = max(1, math.ceil(min_range / model.distance_resolution_m - 1e-6))
+    hi = math.floor(max_range / model.distance_resolution_m + 1e-6)
+    return lo, hi
+
+
+def _decode_numpy(
+    raw: np.ndarray, model: SensorModel, stamps_s: np.ndarray | None, time_source: str,
+    min_range: float, max_range: float,
+) -> tuple[DecodedPoints, PacketProblems]:
+    """The numpy reference: large batches go in cache-sized chunks (numpy's many short operations hold
+    the GIL, and measured here two decode threads were slower than one)."""
     fields = PacketFields(raw)
     ok, problems = check_packets(fields)
     index = np.flatnonzero(ok)
@@ -148,14 +201,11 @@ def decode_packets(
         stamps_s = np.asarray(stamps_s, dtype=np.float64)[index]
     if time_source == "sensor" or stamps_s is None:
         packet_time = sensor_time_s(PacketFields(packets).timestamp, stamps_s)
-    elif time_source == "host":
-        packet_time = stamps_s
     else:
-        raise ValueError(f"time_source must be 'host' or 'sensor', not {time_source!r}")
+        packet_time = stamps_s
 
     tables = _tables(model)
-    lo = max(1, int(np.ceil(min_range / model.distance_resolution_m - 1e-6)))
-    hi = int(np.floor(max_range / model.distance_resolution_m + 1e-6))
+    lo, hi = range_window(model, min_range, max_range)
     step = CHUNK_PACKETS
     if len(packets) <= step:
         return _decode_chunk(packets, packet_time, index, tables, lo, hi), problems
@@ -284,6 +334,7 @@ class _ModelTables:
     cos_rc: np.ndarray | None
     sin_rc: np.ndarray | None
     horiz_offset: np.ndarray | None
+    kernel_args: tuple | None = None  # the same tables packed for kernels.decode, built on first use
 
 
 _TABLE_CACHE: dict[int, _ModelTables] = {}
@@ -313,6 +364,102 @@ def _tables(model: SensorModel) -> _ModelTables:
         _TABLE_CACHE.clear()
     _TABLE_CACHE[id(model)] = tables
     return tables
+
+
+def _kernel_tables(tables: _ModelTables) -> tuple:
+    """The tables as kernels.decode takes them: (slot32, slot64, ring, laser, cos, nsin, scalars,
+    has_rc, has_ho); rows of slot32 are the kernels.ROW_* constants."""
+    if tables.kernel_args is None:
+        zeros = np.zeros(384, np.float32)
+        slot32 = np.stack([
+            tables.single_delay, tables.pair_delay, tables.cos_omega, tables.sin_omega, tables.vert_offset,
+            zeros if tables.cos_rc is None else tables.cos_rc, zeros if tables.sin_rc is None else tables.sin_rc,
+            zeros if tables.horiz_offset is None else tables.horiz_offset,
+        ]).astype(np.float32)
+        slot64 = np.ascontiguousarray(np.stack([tables.single, tables.pair]), dtype=np.float64)
+        scalars = np.array([tables.model.distance_resolution_m, *tables.durations], dtype=np.float32)
+        tables.kernel_args = (
+            slot32, slot64, np.ascontiguousarray(tables.ring, np.uint16), np.ascontiguousarray(tables.laser),
+            _COS, _NSIN, scalars, tables.cos_rc is not None, tables.horiz_offset is not None,
+        )
+    return tables.kernel_args
+
+
+_KERNELS: ModuleType | None = None
+_NUMBA_ERROR: str | None = None
+
+
+def load_kernels() -> ModuleType:
+    """kernels.py, imported on first use: importing numba costs a few tenths of a second."""
+    global _KERNELS
+    if _KERNELS is None:
+        from . import kernels
+
+        _KERNELS = kernels
+    return _KERNELS
+
+
+def numba_error() -> str | None:
+    """Why the numba kernels cannot be imported, or None when they can (tried once)."""
+    global _NUMBA_ERROR
+    if _KERNELS is None and _NUMBA_ERROR is None:
+        try:
+            load_kernels()
+        except ImportError as err:
+            _NUMBA_ERROR = str(err) or type(err).__name__
+    return _NUMBA_ERROR
+
+
+class KernelDecoder:
+    """The numba decoder bound to one model, time source and range window, so that a call per scan
+    costs little more than the kernel itself."""
+
+    def __init__(self, model: SensorModel, time_source: str = "host", min_range: float = DEFAULT_MIN_RANGE,
+                 max_range: float = DEFAULT_MAX_RANGE):
+        check_time_source(time_source)
+        self.kernels = load_kernels()
+        self.sensor_time = time_source == "sensor"
+        lo, hi = range_window(model, min_range, max_range)
+        self._args = (lo, hi, *_kernel_tables(_tables(model)))
+
+    def _inputs(self, raw: np.ndarray, stamps_s: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, int]:
+        """C-contiguous uint8 packets and float64 stamps (the kernels' one compiled signature), time mode."""
+        raw = np.ascontiguousarray(raw, dtype=np.uint8)
+        if stamps_s is None:
+            return raw, _NO_STAMPS, self.kernels.TIME_SENSOR_ONLY
+        mode = self.kernels.TIME_SENSOR if self.sensor_time else self.kernels.TIME_HOST
+        return raw, np.ascontiguousarray(stamps_s, dtype=np.float64), mode
+
+    def points(self, raw: np.ndarray, stamps_s: np.ndarray | None) -> tuple[DecodedPoints, PacketProblems]:
+        """What decode_packets returns, in exactly sized arrays."""
+        raw, stamps, mode = self._inputs(raw, stamps_s)
+        (xyz, intensity, ring, laser, azimuth, time, return_type, distance, packet, channel, status, bad,
+         _) = self.kernels.decode(raw, stamps, mode, *self._args)
+        points = DecodedPoints(
+            xyz=xyz.T, intensity=intensity, ring=ring, laser=laser, azimuth=azimuth, distance=distance,
+            time=time, return_type=return_type, packet=packet, channel=channel,
+        )
+        return points, self.problems(status, bad)
+
+    def into(
+        self, raw: np.ndarray, stamps_s: np.ndarray, out: tuple[np.ndarray, ...],
+    ) -> tuple[int, PacketProblems, float]:
+        """Decode a scan's packets into `out` = (xyz (3, C), intensity, ring, laser, azimuth, time,
+        return_type), C ≥ 384 × packets; returns (points written, problems, time of the last packet)."""
+        raw, stamps, mode = self._inputs(raw, stamps_s)
+        m, status, bad, last_time = self.kernels.decode_into(raw, stamps, mode, *self._args, *out)
+        return m, self.problems(status, bad), last_time
+
+    def problems(self, status: np.ndarray, bad: int) -> PacketProblems:
+        """The kernel's per-packet status as check_packets reports it."""
+        problems = PacketProblems()
+        if bad:
+            problems.bad_flag.extend(np.flatnonzero(status == self.kernels.BAD_FLAG).tolist())
+            problems.bad_azimuth.extend(np.flatnonzero(status == self.kernels.BAD_AZIMUTH).tolist())
+        return problems
+
+
+_NO_STAMPS = np.zeros(0, np.float64)
 
 
 def beam_geometry(model: SensorModel, azimuth_cdeg: np.ndarray, laser: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
