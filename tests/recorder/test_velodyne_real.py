@@ -40,13 +40,14 @@ def _oracle(raw: np.ndarray, stamps: np.ndarray, model: str, patch: int | None) 
     return scans
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
 @pytest.mark.parametrize("case", CASES)
-def test_every_point_matches_velodyne_decoder(shared_data: Path, case: str) -> None:
+def test_every_point_matches_velodyne_decoder(shared_data: Path, case: str, backend: str) -> None:
     name, model_name, patch, _, _ = CASES[case]
     raw, stamps = _packets(shared_data, name)
     expected = _oracle(raw, stamps, model_name, patch)
     # litmap decodes the unpatched bytes: the model is set explicitly, the product byte is not trusted
-    scans = list(assemble_scans(raw, stamps, get_model(model_name), time_source="sensor"))
+    scans = list(assemble_scans(raw, stamps, get_model(model_name), time_source="sensor", backend=backend))
     assert len(scans) == len(expected) > 10
     for scan, ref in zip(scans, expected):
         assert len(scan) == len(ref), f"rotation {scan.index}"
