@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from recorder.velodyne import assemble_scans, encode_ranges, get_model
+from recorder.velodyne.decode import numba_error, resolve_backend
 
 DECODE_TARGET_RATIO = 3.0
 
@@ -80,13 +81,16 @@ def decode_inputs(shared_data: Path | None) -> list[tuple[str, str, np.ndarray, 
 
 
 def bench_decode(shared_data: Path | None, repeats: int = 5) -> list[BenchRow]:
-    """Our scan assembly vs velodyne-decoder's StreamDecoder on the same packets, same process."""
+    """Our scan assembly (numba and numpy backends) vs velodyne-decoder's StreamDecoder on the same
+    packets in the same process, then the numba kernels' start-up cost."""
     import velodyne_decoder as vd
 
     vd_models = {"VLP-16": vd.Model.VLP16, "HDL-32E": vd.Model.HDL32E, "Puck Hi-Res": vd.Model.PuckHiRes}
     rows = []
     for label, model_name, raw, stamps in decode_inputs(shared_data):
         rows += _decode_rows(label, model_name, raw, stamps, vd_models[model_name], repeats)
+    if numba_error() is None:
+        rows += jit_rows()
     return rows
 
 
@@ -97,8 +101,8 @@ def _decode_rows(label: str, model_name: str, raw: np.ndarray, stamps: np.ndarra
     payloads = [bytes(p) for p in raw]
     stamp_list = stamps.tolist()
 
-    def ours() -> int:
-        return sum(len(s) for s in assemble_scans(raw, stamps, model))
+    def ours(backend: str) -> Callable[[], int]:
+        return lambda: sum(len(s) for s in assemble_scans(raw, stamps, model, backend=backend))
 
     def anchor() -> int:
         decoder = vd.StreamDecoder(vd.Config(model=vd_model))
@@ -110,20 +114,75 @@ def _decode_rows(label: str, model_name: str, raw: np.ndarray, stamps: np.ndarra
         result = decoder.finish()
         return n + (len(result[1]) if result is not None else 0)
 
-    # interleave the two so both see the same machine load
-    rate_vd = rate_ours = 0.0
-    for _ in range(repeats):
-        r, points_vd = best_rate(anchor, len(raw), 1)
-        rate_vd = max(rate_vd, r)
-        r, points_ours = best_rate(ours, len(raw), 1)
-        rate_ours = max(rate_ours, r)
-    same = points_vd == points_ours
-    ratio = rate_ours / rate_vd
+    runs = {"velodyne-decoder": anchor, "numpy": ours("numpy")}
+    if numba_error() is None:
+        runs["numba"] = ours("numba")
+        runs["numba"]()  # the first call loads (or compiles) the kernels: not part of the throughput
+    rates = dict.fromkeys(runs, 0.0)
+    points = {}
+    for _ in range(repeats):  # interleaved, so that all see the same machine load
+        for name, fn in runs.items():
+            rate, points[name] = best_rate(fn, len(raw), 1)
+            rates[name] = max(rates[name], rate)
+    rows = [BenchRow(f"{label}: {_RUN_TITLES[name]}", rates[name], "packets/s") for name in runs]
+    for name in ("numba", "numpy"):
+        if name in rates:
+            ratio = rates[name] / rates["velodyne-decoder"]
+            ok = ratio >= DECODE_TARGET_RATIO if name == resolve_backend(None) else None
+            rows.append(BenchRow(f"{label}: {name} / velodyne-decoder", ratio, "x", f">= {DECODE_TARGET_RATIO:g}x", ok))
+    same = len(set(points.values())) == 1
+    rows.append(BenchRow(f"{label}: same point count ({', '.join(runs)})", float(same), "bool", "1", same))
+    return rows
+
+
+_RUN_TITLES = {"velodyne-decoder": "velodyne-decoder StreamDecoder", "numpy": "litmap scans, numpy",
+               "numba": "litmap scans, numba"}
+
+# Run in a fresh interpreter: import the kernels, then time the first decode and scan assembly (which
+# load the compiled kernels from numba's cache, or compile and cache them when the cache is empty).
+_JIT_PROBE = """
+import json, sys, time
+import numpy as np
+from recorder.velodyne import assemble_scans, decode_packets, encode_ranges, get_model
+from recorder.velodyne.decode import load_kernels
+t0 = time.perf_counter()
+load_kernels()
+t1 = time.perf_counter()
+model = get_model("VLP-16")
+raw = encode_ranges(model, np.zeros((200, 12)), np.full((200, 12, 32), 5.0), np.ones((200, 12, 32)), np.zeros(200))
+stamps = np.arange(200) * 1e-3
+decode_packets(raw, model, stamps, backend="numba")
+list(assemble_scans(raw, stamps, model, backend="numba"))
+t2 = time.perf_counter()
+print(json.dumps({"import": t1 - t0, "first_call": t2 - t1}))
+"""
+
+
+def jit_probe(cache_dir: Path) -> dict[str, float]:
+    """Start-up of the numba kernels in a new process whose numba cache is `cache_dir`."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache_dir),
+               PYTHONPATH=os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]))
+    out = subprocess.run([sys.executable, "-c", _JIT_PROBE], env=env, check=True, capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def jit_rows() -> list[BenchRow]:
+    """The numba kernels' first-call cost, cold (empty cache: compiled) and cached (loaded)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="litmap-numba-cache-") as tmp:
+        cold = jit_probe(Path(tmp))
+        cached = jit_probe(Path(tmp))
     return [
-        BenchRow(f"{label}: velodyne-decoder StreamDecoder", rate_vd, "packets/s"),
-        BenchRow(f"{label}: litmap scans", rate_ours, "packets/s"),
-        BenchRow(f"{label}: ratio", ratio, "x", f">= {DECODE_TARGET_RATIO:g}x", ratio >= DECODE_TARGET_RATIO),
-        BenchRow(f"{label}: same point count", float(same), "bool", "1", same),
+        BenchRow("numba: import numba + kernels module", cached["import"] * 1000, "ms"),
+        BenchRow("numba: first call, cold (empty cache, compiles)", cold["first_call"] * 1000, "ms"),
+        BenchRow("numba: first call, cached", cached["first_call"] * 1000, "ms"),
     ]
 
 
