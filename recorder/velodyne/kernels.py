@@ -13,26 +13,26 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .decode import LAST as _LAST
+from .decode import SECOND_STRONGEST as _SECOND
+from .decode import STRONGEST as _STRONGEST
+from .packet import AZIMUTH_UNITS as _UNITS
+from .packet import BLOCK_FLAG as _FLAG
+from .packet import RETURN_DUAL as _DUAL
+from .packet import RETURN_LAST as _LAST_MODE
+
 # numpy's semantics for float errors (x / 0 is inf, not ZeroDivisionError), and the GIL released so
 # that other threads (capture, the replay stages) run while a scan decodes
 _KERNEL = dict(cache=True, nogil=True, error_model="numpy")
 
-# packet layout (see packet.py): 12 blocks of 100 bytes: flag, azimuth, 32 × (distance u16, reflectivity u8)
+# packet layout (packet.PACKET_DTYPE): 12 blocks of 100 bytes: flag, azimuth, 32 × (distance u16,
+# reflectivity u8); then the timestamp and the return mode
 _BLOCK = 100
 _SLOT = 3
 _TIMESTAMP = 1200
 _RETURN_MODE = 1204
-_FLAG = 0xEEFF
-_UNITS = 36000
-_DUAL = 0x39
-_LAST_MODE = 0x38
 
-# return_type bits (decode.py)
-_STRONGEST = 1
-_LAST = 2
-_SECOND = 4
-
-# rows of the per-slot float32 table (decode._ModelTables.kernel_tables)
+# rows of the per-slot float32 table (decode._kernel_tables)
 ROW_SINGLE_DELAY, ROW_PAIR_DELAY, ROW_COS_OMEGA, ROW_SIN_OMEGA, ROW_VERT, ROW_COS_RC, ROW_SIN_RC, ROW_HORIZ = range(8)
 
 # packet status
