@@ -5,6 +5,7 @@ writer, `reader` the reader that also reads files cut by a crash, `salvage` the 
 """
 
 from .reader import (
+    CameraExposureMsg,
     CameraInfoMsg,
     CompressedImageMsg,
     RawMessage,
@@ -14,6 +15,8 @@ from .reader import (
 )
 from .salvage import SalvageResult, recover_recording, salvage_messages
 from .schemas import (
+    CAMERA_EXPOSURE,
+    CAMERA_EXPOSURE_DEF,
     CAMERA_INFO,
     CAMERA_INFO_DEF,
     COMPRESSED_IMAGE,
@@ -37,6 +40,7 @@ from .schemas import (
     VELODYNE_SCAN_DEF,
     VELODYNE_TOPIC,
     RecordingError,
+    camera_exposure_topic,
     camera_image_topic,
     camera_info_topic,
     camera_of_topic,
@@ -49,7 +53,8 @@ from .schemas import (
 from .writer import DiagnosticStatus, RecordingWriter
 
 __all__ = [
-    "CAMERA_INFO", "CAMERA_INFO_DEF", "COMPRESSED_IMAGE", "COMPRESSED_IMAGE_DEF", "DIAGNOSTICS_TOPIC",
+    "CAMERA_EXPOSURE", "CAMERA_EXPOSURE_DEF", "CAMERA_INFO", "CAMERA_INFO_DEF", "CameraExposureMsg",
+    "camera_exposure_topic", "COMPRESSED_IMAGE", "COMPRESSED_IMAGE_DEF", "DIAGNOSTICS_TOPIC",
     "DIAGNOSTIC_ARRAY", "DIAGNOSTIC_ARRAY_DEF", "IMAGE_TOPIC_SUFFIX", "MAGIC", "POSITION_PACKET_DEF",
     "VELODYNE_SCAN_DEF",
     "META_LIDAR_MODEL", "META_RECORDER_VERSION", "META_RIG", "META_SOURCE", "METADATA_NAME", "MSGDEFS",

@@ -25,10 +25,12 @@ from recorder.velodyne.packet import PACKET_SIZE
 
 from .schemas import (
     CAMERA_INFO_TOPIC_SUFFIX,
+    EXPOSURE_TOPIC_SUFFIX,
         MAGIC,
     POSITION_TOPIC,
     VELODYNE_TOPIC,
     RecordingError,
+    camera_exposure_topic,
     camera_image_topic,
     camera_info_topic,
     camera_of_topic,
@@ -56,6 +58,14 @@ class CompressedImageMsg:
     log_time_ns: int
     format: str
     data: bytes
+
+
+@dataclass
+class CameraExposureMsg:
+    camera: str
+    stamp_ns: int  # the frame's capture stamp
+    exposure_s: float
+    gain: float
 
 
 @dataclass
@@ -395,6 +405,14 @@ class RecordingReader:
                 m.format,
                 bytes(m.data),
             )
+
+    def exposures(self, camera: str | None = None) -> Iterator[CameraExposureMsg]:
+        """Exposure time and gain per frame, for cameras that reported them (none for the others)."""
+        cams = [camera] if camera else self.cameras()
+        for msg, m in self._decoded([camera_exposure_topic(c) for c in cams]):
+            st = m.header.stamp
+            yield CameraExposureMsg(camera_of_topic(msg.topic, EXPOSURE_TOPIC_SUFFIX) or "",
+                                    st.sec * 1_000_000_000 + st.nanosec, float(m.exposure_s), float(m.gain))
 
     def camera_infos(self, camera: str | None = None) -> Iterator[CameraInfoMsg]:
         cams = [camera] if camera else self.cameras()

@@ -28,6 +28,7 @@ META_LIDAR_MODEL = "lidar_model"
 META_SOURCE = "source"  # what made the file: litmap record, litmap sim, an import
 IMAGE_TOPIC_SUFFIX = "/image_raw/compressed"
 CAMERA_INFO_TOPIC_SUFFIX = "/camera_info"
+EXPOSURE_TOPIC_SUFFIX = "/exposure"  # per frame, when the camera reports its exposure time and gain
 
 _SEP = "=" * 80 + "\n"
 _TIME = "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
@@ -59,6 +60,13 @@ CAMERA_INFO_DEF = _msgdef(
     "MSG: sensor_msgs/RegionOfInterest\nuint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\n"
     "bool do_rectify\n",
 )
+CAMERA_EXPOSURE = "litmap_msgs/msg/CameraExposure"
+CAMERA_EXPOSURE_DEF = _msgdef(
+    "# header.stamp = the frame's capture stamp (its CompressedImage's header stamp)\n"
+    "std_msgs/Header header\nfloat64 exposure_s\nfloat64 gain\n",
+    _HEADER,
+    _TIME,
+)
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 DIAGNOSTIC_ARRAY_DEF = _msgdef(
     "std_msgs/Header header\nDiagnosticStatus[] status\n",
@@ -73,6 +81,7 @@ MSGDEFS: dict[str, str] = {
     POSITION_PACKET: POSITION_PACKET_DEF,
     COMPRESSED_IMAGE: COMPRESSED_IMAGE_DEF,
     CAMERA_INFO: CAMERA_INFO_DEF,
+    CAMERA_EXPOSURE: CAMERA_EXPOSURE_DEF,
     DIAGNOSTIC_ARRAY: DIAGNOSTIC_ARRAY_DEF,
 }
 
@@ -98,6 +107,10 @@ def camera_image_topic(camera: str) -> str:
 
 def camera_info_topic(camera: str) -> str:
     return f"/{camera}{CAMERA_INFO_TOPIC_SUFFIX}"
+
+
+def camera_exposure_topic(camera: str) -> str:
+    return f"/{camera}{EXPOSURE_TOPIC_SUFFIX}"
 
 
 def camera_of_topic(topic: str, suffix: str = IMAGE_TOPIC_SUFFIX) -> str | None:

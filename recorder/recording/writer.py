@@ -14,6 +14,7 @@ from mcap.writer import Writer as McapWriter
 from mcap_ros2._dynamic import serialize_dynamic
 
 from .schemas import (
+    CAMERA_EXPOSURE,
     CAMERA_INFO,
     COMPRESSED_IMAGE,
     DIAGNOSTIC_ARRAY,
@@ -26,6 +27,7 @@ from .schemas import (
     VELODYNE_SCAN,
     VELODYNE_TOPIC,
     RecordingError,
+    camera_exposure_topic,
     camera_image_topic,
     camera_info_topic,
     encode_position_packet,
@@ -161,6 +163,13 @@ class RecordingWriter:
             stamp_ns if log_time_ns is None else log_time_ns,
             stamp_ns,
         )
+
+    def write_camera_exposure(self, camera: str, stamp_ns: int, exposure_s: float, gain: float, *,
+                              log_time_ns: int | None = None) -> None:
+        """The exposure time (s) and analogue gain of the frame captured at `stamp_ns`."""
+        msg = {"header": ros_header(stamp_ns, camera), "exposure_s": float(exposure_s), "gain": float(gain)}
+        self.write_raw(camera_exposure_topic(camera), CAMERA_EXPOSURE, self._encode(CAMERA_EXPOSURE, msg),
+                       stamp_ns if log_time_ns is None else log_time_ns, stamp_ns)
 
     def write_camera_info(
         self,

@@ -46,12 +46,29 @@ def sim() -> None:
 @click.option("--lidar", type=click.Choice(["puck-hires", "vlp16"]), default="puck-hires", show_default=True)
 @click.option("--dual", is_flag=True, help="dual-return packets")
 @click.option("--workers", type=int, default=2, show_default=True, help="camera threads")
+@click.option("--clock-offset", type=float, default=0.0, show_default=True,
+              help="seconds the LiDAR's own clock reads ahead of the host's")
+@click.option("--clock-drift", type=float, default=0.0, show_default=True,
+              help="ppm the LiDAR's clock runs fast against the host's")
+@click.option("--receive-jitter", type=float, default=25e-6, show_default=True,
+              help="mean queueing delay of host receive stamps, seconds (exponential)")
 def record(out: Path, scenario: str, lux: float, duration: float | None, seed: int, lidar: str, dual: bool,
-           workers: int) -> None:
+           workers: int, clock_offset: float, clock_drift: float, receive_jitter: float) -> None:
     """Write a simulated recording, its ground truth and a nominal rig file."""
+    import math
+
     from tqdm import tqdm
 
-    from .record import simulate
+    from .record import LidarClock, simulate
+
+    for name, value in (("--clock-offset", clock_offset), ("--clock-drift", clock_drift),
+                        ("--receive-jitter", receive_jitter)):
+        if not math.isfinite(value):
+            raise click.BadParameter(f"must be a finite number, got {value}", param_hint=name)
+    if receive_jitter < 0 or abs(clock_drift) > 1000 or abs(clock_offset) > 3600:
+        raise click.BadParameter("jitter must be ≥ 0, |drift| ≤ 1000 ppm, |offset| ≤ 3600 s",
+                                 param_hint="--clock-offset/--clock-drift/--receive-jitter")
+    clock = LidarClock(clock_offset, clock_drift, receive_jitter)
 
     if lux <= 0:
         raise click.BadParameter("must be positive", param_hint="--lux")
@@ -62,7 +79,7 @@ def record(out: Path, scenario: str, lux: float, duration: float | None, seed: i
             bar.refresh()
 
         res = simulate(out, scenario, lux=lux, duration=duration, seed=seed, lidar=lidar, dual=dual,
-                       progress=progress, workers=workers)
+                       progress=progress, workers=workers, clock=clock)
     frames = sum(res.frames.values())
     bright = ", ".join(f"{k} {v:.3f}" for k, v in res.mean_brightness.items())
     click.echo(f"{res.mcap}: {res.rotations} rotations ({res.packets} packets), {frames} frames "

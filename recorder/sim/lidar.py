@@ -129,14 +129,14 @@ class LidarSim:
         refl = self._shade(t_safe, hits.prim, hits.normal, d, points)
         refl = np.clip(np.rint(refl + rng.normal(0, 1.0, refl.shape)), 0, 255).astype(np.uint8)
         refl[~ok] = 0
-        ts_us = (self.epoch_us + np.rint(t_pkt * 1e6).astype(np.int64))
+        ts_us = (self.epoch_us + np.rint(self.truth.sensor_time(t_pkt) * 1e6).astype(np.int64))
         if self.dual:
             distance, reflectivity, count = self._dual(poses, m, az, laser, dist, refl, ok, rng)
             packets = encode_ranges(m, block_az, distance, reflectivity, ts_us, return_mode=RETURN_DUAL)
         else:
             count = ok.reshape(n, -1).sum(1).astype(np.int32)
             packets = encode_ranges(m, block_az, dist, refl, ts_us, return_mode=RETURN_STRONGEST)
-        recv = t_pkt + self.offsets[-1, -1] + RECEIVE_LATENCY_S + rng.exponential(25e-6, n)
+        recv = t_pkt + self.offsets[-1, -1] + RECEIVE_LATENCY_S + rng.exponential(self.truth.receive_jitter_s, n)
         stamps_ns = self.epoch_us * 1000 + np.rint(recv * 1e9).astype(np.int64)
         stamps_ns = np.maximum.accumulate(stamps_ns)
         rotation = np.floor(self.phase_cdeg(block_t[:, -1]) / 36000.0).astype(np.int64)

@@ -14,7 +14,7 @@ import heapq
 import multiprocessing as mp
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -209,14 +209,26 @@ class _ProcessCameras:
             conn.close()
 
 
-def lidar_setup(scenario: str, duration: float | None, seed: int, lidar: str, dual: bool
-                ) -> tuple[Trajectory, Scene, SimRig, LidarSim]:
+def lidar_setup(scenario: str, duration: float | None, seed: int, lidar: str, dual: bool,
+                clock: LidarClock | None = None) -> tuple[Trajectory, Scene, SimRig, LidarSim]:
     """The trajectory, scene, true rig and simulated LiDAR of a recording (shared by `simulate` and live mode,
     so both produce the same packets for the same arguments)."""
     traj = make_trajectory(scenario, duration)
     scene = build_scene(seed)
     truth = default_rig(seed, lidar=get_model(lidar).name, dual=dual)
+    if clock is not None:
+        truth = replace(truth, lidar=replace(truth.lidar, clock_offset_s=clock.offset_s,
+                                             clock_drift_ppm=clock.drift_ppm, receive_jitter_s=clock.jitter_s))
     return traj, scene, truth, LidarSim(scene, truth.rig.lidar, truth.lidar, seed, EPOCH_US)
+
+
+@dataclass(frozen=True)
+class LidarClock:
+    """The sensor clock against the host's (see `LidarTruth`): offset s, drift ppm, receive jitter s."""
+
+    offset_s: float = 0.0
+    drift_ppm: float = 0.0
+    jitter_s: float = 25e-6
 
 
 def window_bounds(traj: Trajectory) -> list[tuple[float, float]]:
@@ -240,11 +252,11 @@ def lidar_windows(lidar_sim: LidarSim, traj: Trajectory) -> Iterator[tuple[int, 
 def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, duration: float | None = None,
              seed: int = 0, lidar: str = "puck-hires", dual: bool = False,
              progress: Callable[[float, float], None] | None = None, workers: int = 2,
-             cameras: tuple[str, ...] | None = None) -> SimResult:
+             cameras: tuple[str, ...] | None = None, clock: LidarClock | None = None) -> SimResult:
     """Write a simulated recording to `out_mcap` and its truth and nominal rig beside it."""
     start_clock = time.perf_counter()
     out_mcap = Path(out_mcap)
-    traj, scene, truth, lidar_sim = lidar_setup(scenario, duration, seed, lidar, dual)
+    traj, scene, truth, lidar_sim = lidar_setup(scenario, duration, seed, lidar, dual, clock)
     if cameras is not None:
         truth = truth.with_cameras(cameras)
     nominal = nominal_rig(truth, seed)
@@ -321,6 +333,8 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
                         name = s.truth.name
                         push(log, lambda w, name=name, jpeg=jpeg, stamp=stamp, log=log:
                              w.write_compressed_image(name, jpeg, stamp, log_time_ns=log))
+                        push(log, lambda w, name=name, stamp=stamp, log=log, e=row[2], g=row[3]:
+                             w.write_camera_exposure(name, stamp, e, g, log_time_ns=log))
                 horizon = epoch_ns + int(round((w0 - 0.2) * 1e9))
                 while heap and heap[0][0] < horizon:
                     heapq.heappop(heap)[2](writer)
@@ -358,7 +372,9 @@ def _write_truth(yaml_path: Path, npz_path: Path, scene: Scene, truth: SimRig, t
         "true_colour": "recorder.sim.scene.build_scene(scene.seed).true_colour(points_world): sRGB 0..1",
         "lidar": {"model": truth.rig.lidar.model, "rpm": truth.rig.lidar.rpm,
                   "return_mode": truth.rig.lidar.return_mode, "range_noise_m": truth.lidar.range_noise_m,
-                  "max_range_m": truth.lidar.max_range_m},
+                  "max_range_m": truth.lidar.max_range_m, "clock_offset_s": truth.lidar.clock_offset_s,
+                  "clock_drift_ppm": truth.lidar.clock_drift_ppm, "receive_jitter_s": truth.lidar.receive_jitter_s,
+                  "clock": "sensor clock = t * (1 + drift_ppm 1e-6) + offset_s; host stamps = t (+ latency)"},
         "rig": rig_to_dict(truth.rig),
         "cameras": [sim_camera_dict(s.truth) for s in tracks],
     }

@@ -90,10 +90,23 @@ class CameraTruth:
 
 @dataclass(frozen=True)
 class LidarTruth:
-    """What only the simulator knows of the LiDAR."""
+    """What only the simulator knows of the LiDAR, its clock included.
+
+    The sensor's own clock (the µs stamp in every packet) reads `clock_offset_s` ahead of the host's at the
+    recording start and runs `clock_drift_ppm` fast; host receive stamps lag the packet by the network and
+    a queueing delay (exponential, mean `receive_jitter_s`). Cameras are stamped on the host clock."""
 
     range_noise_m: float = 0.02
     max_range_m: float = 100.0
+    clock_offset_s: float = 0.0
+    clock_drift_ppm: float = 0.0
+    receive_jitter_s: float = 25e-6
+
+    def sensor_time(self, t: np.ndarray) -> np.ndarray:
+        """The sensor clock's reading (s since the epoch's start) at true time t."""
+        if not self.clock_offset_s and not self.clock_drift_ppm:
+            return t
+        return t * (1.0 + self.clock_drift_ppm * 1e-6) + self.clock_offset_s
 
 
 @dataclass(frozen=True)
