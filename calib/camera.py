@@ -183,8 +183,9 @@ def rotation(axis_angle: np.ndarray) -> np.ndarray:
     return cv2.Rodrigues(np.asarray(axis_angle, np.float64).reshape(3, 1))[0]
 
 
-def is_rotation(r: np.ndarray, tol: float = 1e-6) -> bool:
-    """Orthonormal with determinant +1 (a reflection is not a rotation)."""
+def is_rotation(r: np.ndarray, tol: float = 1e-5) -> bool:
+    """Orthonormal with determinant +1 (a reflection is not a rotation), to the precision rig files and
+    published calibrations print (six significant digits)."""
     r = np.asarray(r, np.float64)
     return bool(np.abs(r @ r.T - np.eye(3)).max() <= tol and abs(np.linalg.det(r) - 1.0) <= tol)
 

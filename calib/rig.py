@@ -70,6 +70,7 @@ class CameraConfig:
     colour_gains: np.ndarray = field(default_factory=lambda: np.ones(3))  # reference = gain × measured + offset
     colour_offsets: np.ndarray = field(default_factory=lambda: np.zeros(3))
     colour_matrix: np.ndarray | None = None  # optional 3×3 applied before the offsets (replaces the gains)
+    colour_exposure_s: float | None = None  # exposure time × gain of the frames the correction was fitted on
 
     @property
     def T_lidar_cam(self) -> np.ndarray:
@@ -254,7 +255,7 @@ def _camera(source: str, where: str, value: Any) -> CameraConfig:
                                         "or last row not 0 0 0 1)")
         if np.linalg.norm(T[:3, 3]) > 100:
             raise f.fail("T_cam_lidar", f"camera {np.linalg.norm(T[:3, 3]):.0f} m from the LiDAR: not a rig")
-    c = _Fields(source, f"{where}.colour", f.d.get("colour", {}) or {}, ("gains", "offsets", "matrix"))
+    c = _Fields(source, f"{where}.colour", f.d.get("colour", {}) or {}, ("gains", "offsets", "matrix", "exposure_s"))
     gains = c.array("gains", (3,), [1, 1, 1])
     if gains is not None and np.any(gains <= 0):
         raise c.fail("gains", f"must be positive, got {gains.tolist()}")
@@ -262,7 +263,8 @@ def _camera(source: str, where: str, value: Any) -> CameraConfig:
         name=name, source=f.text("source") if f.has("source") else None, width=width, height=height,
         fps=f.number("fps", lo=0.1, hi=1000.0), model=model, K=K, D=D, T_cam_lidar=T,
         colour_gains=gains, colour_offsets=c.array("offsets", (3,), [0, 0, 0]),
-        colour_matrix=c.array("matrix", (3, 3)))
+        colour_matrix=c.array("matrix", (3, 3)),
+        colour_exposure_s=c.number("exposure_s", lo=0.0, hi=100.0, lo_open=True) if c.has("exposure_s") else None)
 
 
 def _fusion(source: str, value: Any) -> FusionSettings:
@@ -341,7 +343,8 @@ def rig_to_dict(rig: Rig) -> dict[str, Any]:
                 "fps": float(c.fps), "model": c.model, "K": _plain(c.K), "D": _plain(c.D),
                 "T_cam_lidar": _plain(c.T_cam_lidar),
                 "colour": {k2: v2 for k2, v2 in {"gains": _plain(c.colour_gains), "offsets": _plain(c.colour_offsets),
-                                                 "matrix": _plain(c.colour_matrix)}.items() if v2 is not None},
+                                                 "matrix": _plain(c.colour_matrix),
+                                                 "exposure_s": c.colour_exposure_s}.items() if v2 is not None},
             }.items() if v is not None}
             for c in rig.cameras
         ],

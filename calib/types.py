@@ -50,3 +50,22 @@ class CameraFrame:
     def size(self) -> tuple[int, int]:
         """(width, height) in pixels."""
         return int(self.image.shape[1]), int(self.image.shape[0])
+
+
+@dataclass
+class ColouredScan:
+    """A scan with a colour per point: what fusion hands to mapping and the replay.
+
+    `camera[i]` is the index (into `cameras`) of the camera that coloured point i, -1 for none; `occluded[i]`
+    marks a point inside some camera's view but hidden behind a nearer surface from every camera that has it
+    in view (so it is left uncoloured rather than given the foreground's colour)."""
+
+    scan: Scan
+    rgb: np.ndarray  # (N, 3) uint8, sRGB; (0, 0, 0) where not coloured
+    coloured: np.ndarray  # (N,) bool
+    camera: np.ndarray  # (N,) int8
+    occluded: np.ndarray  # (N,) bool
+    cameras: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return len(self.coloured)

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from recorder.recording import RecordingReader
 from recorder.velodyne import assemble_scans, get_model, synthetic_puck
 from recorder.velodyne.decode import numba_error, resolve_backend
 
@@ -250,5 +251,74 @@ def bench_live(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
                      f"<= {2.5 * 0.05 * nominal:.0f}", bool(per_50ms.max() <= 2.5 * 0.05 * nominal))]
 
 
+FUSION_TARGET_HZ = 200.0  # one ~30k-point rotation, four 1280×720 cameras, one core
+FUSION_BIG_TARGET_HZ = 30.0  # a 300k-point frame
+
+
+def _fusion_inputs(tmp: Path):
+    """A simulated LIGHT rotation (~29k points) with its four frames, and a 300k-point frame made of ten
+    rotations (the rings of each kept apart)."""
+    from calib.types import Scan
+    from recorder.sim import default_rig, simulate
+    from replay.streams import RecordingStreams
+
+    path = tmp / "fusion.mcap"
+    simulate(path, "eval", lux=480.0, duration=1.2, seed=3)
+    rig = default_rig(3).rig
+    streams = RecordingStreams(path, rig=rig)
+    rotations = [r for r in streams.rotations() if len(r.frames) == 4]
+    scans = [r.scan for r in rotations[:10]]
+    big = Scan(0, scans[-1].stamp, np.concatenate([s.xyz for s in scans]),
+               np.concatenate([s.intensity for s in scans]),
+               np.concatenate([s.ring.astype(np.uint16) + 16 * k for k, s in enumerate(scans)]).astype(np.uint16),
+               np.concatenate([s.laser for s in scans]), np.concatenate([s.azimuth for s in scans]),
+               np.concatenate([s.time for s in scans]), np.concatenate([s.return_type for s in scans]), 0)
+    jpegs = {}
+    with RecordingReader(path) as reader:
+        for im in reader.images():
+            jpegs.setdefault(im.camera, im.data)
+    return rig, rotations[0], big, jpegs, streams.model
+
+
+def bench_fusion(shared_data: Path | None, repeats: int = 5) -> list[BenchRow]:
+    """Colouring rate on one core: ours with and without the occlusion test, and plain Algorithm 1
+    (undistort each image, project, 3×3 mean) in the same run; JPEG decoding apart."""
+    import tempfile
+
+    import cv2
+
+    from fusion.algorithm1 import algorithm1, undistort_frame
+    from fusion.colourise import colourise, options_for_scan
+
+    cv2.setNumThreads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        rig, rotation, big, jpegs, model = _fusion_inputs(Path(tmp))
+    frames, scan = rotation.frames, rotation.scan
+    options = options_for_scan(scan)
+    no_occlusion = replace(options, occlusion=False)
+    colourise(scan, rig.cameras, frames, options=options)  # compile / load the kernels first
+    runs = {
+        "ours": lambda s: colourise(s, rig.cameras, frames, options=options),
+        "ours, no occlusion test": lambda s: colourise(s, rig.cameras, frames, options=no_occlusion),
+        "Algorithm 1 (undistort + project + 3×3)": lambda s: algorithm1(s, rig.cameras, frames),
+    }
+    undistorted = {n: undistort_frame(rig.camera(n), f.image) for n, f in frames.items()}
+    runs["Algorithm 1, images undistorted beforehand"] = lambda s: algorithm1(s, rig.cameras, frames, undistorted)
+    rows = []
+    for label, points, target in ((f"{len(scan):,}-point rotation", scan, FUSION_TARGET_HZ),
+                                  (f"{len(big):,}-point frame", big, FUSION_BIG_TARGET_HZ)):
+        rates = {name: best_rate(lambda fn=fn, p=points: fn(p), 1, repeats, 0.3)[0] for name, fn in runs.items()}
+        for name, rate in rates.items():
+            ok = rate >= target if name == "ours" else None
+            rows.append(BenchRow(f"{label}, 4 × 1280×720: {name}", rate, "Hz", f">= {target:g}" if ok is not None
+                                 else "", ok))
+        rows.append(BenchRow(f"{label}: ours / Algorithm 1", rates["ours"] / rates[
+            "Algorithm 1 (undistort + project + 3×3)"], "x"))
+    decode = best_rate(lambda: [cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR) for j in jpegs.values()],
+                       1, repeats, 0.3)[0]
+    rows.append(BenchRow("JPEG decoding of the four frames (not in the rates above)", decode, "Hz"))
+    return rows
+
+
 BENCHES: dict[str, Callable[..., list[BenchRow]]] = {"decode": bench_decode, "recording": bench_recording,
-                                                     "live": bench_live}
+                                                     "live": bench_live, "fusion": bench_fusion}

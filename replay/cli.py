@@ -180,8 +180,49 @@ def review(recording: Path, out: Path, model: str | None, every: int) -> None:
     click.echo(f"{out}: {report.scans} scans ({report.points} points, {report.model}), {images} camera frames")
 
 
+def _image_option(values: tuple[str, ...]) -> dict[str, Path]:
+    images = {}
+    for value in values:
+        name, sep, path = value.partition("=")
+        if not sep or not name or not path:
+            raise click.BadParameter(f"expected CAMERA=IMAGE, got {value!r}", param_hint="--image")
+        if name in images:
+            raise click.BadParameter(f"camera {name} given twice", param_hint="--image")
+        if not Path(path).is_file():
+            raise click.BadParameter(f"{path}: no such file", param_hint="--image")
+        images[name] = Path(path)
+    return images
+
+
 @main.command()
-@click.argument("which", type=click.Choice(["decode", "recording", "live", "all"]), default="all")
+@click.argument("scan", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--image", "images", multiple=True, required=True, metavar="CAMERA=IMAGE",
+              help="A photo and the rig camera that took it; repeat for more cameras.")
+@click.option("--rig", "rig_path", required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="Rig file with each camera's K, D and T_cam_lidar.")
+@click.option("-o", "--out", "out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Coloured scan to write (.ply or .npz); overlay PNGs go beside it.")
+def colourise(scan: Path, images: tuple[str, ...], rig_path: Path, out: Path) -> None:
+    """Colour one scan (PCD, PLY, npz or KITTI .bin) with photos through the fusion stage, and draw the
+    points over each photo (OUT.CAMERA.png) to check the calibration."""
+    from calib.rig import load_rig
+    from replay.colourise import colourise_files
+
+    rig = load_rig(rig_path)
+    report = colourise_files(scan, _image_option(images), rig, out)
+    s = report.stats
+    click.echo(f"{out}: {s.coloured} of {s.points} points coloured ({100 * s.share('coloured'):.1f} %), "
+               f"{s.occluded} occluded, {s.blind} outside every image")
+    for name, count in s.per_camera.items():
+        in_view = report.in_view.get(name, 0)
+        share = 100 * count / in_view if in_view else 0.0
+        click.echo(f"  {name}: {count} points coloured of {in_view} in its image ({share:.1f} %)")
+    for png in report.overlays:
+        click.echo(f"  overlay: {png}")
+
+
+@main.command()
+@click.argument("which", type=click.Choice(["decode", "recording", "live", "fusion", "all"]), default="all")
 @click.option("--shared-data", type=click.Path(path_type=Path), default=None,
               help="Folder with the real recordings (default: ../shared/data next to the checkout).")
 @click.option("--repeats", default=5, show_default=True, help="Runs per measurement; the best is kept.")

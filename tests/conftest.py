@@ -71,3 +71,20 @@ def calib_moving(sim_dir: Path):
 @pytest.fixture(scope="session")
 def vlp16(sim_dir: Path):
     return _simulate(sim_dir / "vlp16.mcap", "eval", duration=0.5, seed=5, lidar="vlp16", cameras=())
+
+
+@pytest.fixture(scope="session")
+def dark_walk(sim_dir: Path):
+    """0.5 lx, the walk's first 1.5 s, two cameras: sharp frames at the start, long-exposure blur by the end."""
+    return _simulate(sim_dir / "dark_walk.mcap", "walk", lux=0.5, duration=1.5, seed=1,
+                     cameras=("cam_front", "cam_left"))
+
+
+@pytest.fixture(scope="session")
+def clock_lidar(sim_dir: Path):
+    """4 s of LiDAR whose own clock runs 0.37 s ahead and 40 ppm fast, receive stamps queueing 1 ms on
+    average."""
+    from recorder.sim.record import LidarClock
+
+    return _simulate(sim_dir / "clock.mcap", "eval", duration=4.0, seed=4, cameras=(),
+                     clock=LidarClock(0.37, 40.0, 1e-3))

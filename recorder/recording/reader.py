@@ -384,7 +384,8 @@ class RecordingReader:
         )
         return sorted(name for t in topics if (name := camera_of_topic(t)) is not None)
 
-    def _decoded(self, topics: list[str]) -> Iterator[tuple[RawMessage, Any]]:
+    def decoded(self, topics: list[str]) -> Iterator[tuple[RawMessage, Any]]:
+        """Messages of `topics` in log-time order with their decoded ROS message."""
         decoders: dict[str, Any] = {}
         for msg in self.messages(topics):
             dec = decoders.get(msg.schema_name)
@@ -396,7 +397,7 @@ class RecordingReader:
 
     def images(self, camera: str | None = None) -> Iterator[CompressedImageMsg]:
         cams = [camera] if camera else self.cameras()
-        for msg, m in self._decoded([camera_image_topic(c) for c in cams]):
+        for msg, m in self.decoded([camera_image_topic(c) for c in cams]):
             st = m.header.stamp
             yield CompressedImageMsg(
                 camera_of_topic(msg.topic) or "",
@@ -409,14 +410,14 @@ class RecordingReader:
     def exposures(self, camera: str | None = None) -> Iterator[CameraExposureMsg]:
         """Exposure time and gain per frame, for cameras that reported them (none for the others)."""
         cams = [camera] if camera else self.cameras()
-        for msg, m in self._decoded([camera_exposure_topic(c) for c in cams]):
+        for msg, m in self.decoded([camera_exposure_topic(c) for c in cams]):
             st = m.header.stamp
             yield CameraExposureMsg(camera_of_topic(msg.topic, EXPOSURE_TOPIC_SUFFIX) or "",
                                     st.sec * 1_000_000_000 + st.nanosec, float(m.exposure_s), float(m.gain))
 
     def camera_infos(self, camera: str | None = None) -> Iterator[CameraInfoMsg]:
         cams = [camera] if camera else self.cameras()
-        for msg, m in self._decoded([camera_info_topic(c) for c in cams]):
+        for msg, m in self.decoded([camera_info_topic(c) for c in cams]):
             st = m.header.stamp
             yield CameraInfoMsg(
                 camera_of_topic(msg.topic, CAMERA_INFO_TOPIC_SUFFIX) or "",

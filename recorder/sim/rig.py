@@ -128,6 +128,15 @@ class SimRig:
         return SimRig(self.rig.with_cameras(names), tuple(self.camera(n) for n in names), self.lidar)
 
 
+REFERENCE_LUX = 480.0
+
+
+def reference_exposure(sensor: SensorSpec) -> float:
+    """The exposure × gain at which the true colour correction gives the albedo itself: where albedo 1 fills
+    the sensor at the LIGHT level. Normalising a frame to it makes colours the albedo × lux / 480."""
+    return 1.0 / (REFERENCE_LUX * sensor.sensitivity)
+
+
 def mount(yaw_deg: float, radius_m: float, height_m: float, pitch_deg: float = 0.0) -> np.ndarray:
     """T_cam_lidar of a camera looking out along `yaw_deg` (LiDAR frame, CCW from x), `radius_m` out from
     the LiDAR axis and `height_m` above its centre, pitched down by `pitch_deg`."""
@@ -196,7 +205,8 @@ def default_rig(seed: int = 0, lidar: str = "Puck Hi-Res", dual: bool = False) -
         gains, offsets = response.correction()
         camera = CameraConfig(name=name, source=f"{SIM_SCHEME}{name}", width=WIDTH, height=HEIGHT, fps=FPS, K=k,
                               D=dist, T_cam_lidar=t_cam_lidar, colour_gains=np.asarray(gains),
-                              colour_offsets=np.asarray(offsets))
+                              colour_offsets=np.asarray(offsets),
+                              colour_exposure_s=reference_exposure(sensor))
         truths.append(CameraTruth(camera, response, sensor, phase_s=float(rng.uniform(0, 1 / FPS))))
     rig = Rig(LidarConfig(model=lidar, return_mode="dual" if dual else "strongest"),
               tuple(t.camera for t in truths))
@@ -216,7 +226,7 @@ def nominal_rig(truth: SimRig, seed: int = 0) -> Rig:
         k[:2, 2] += rng.uniform(-4, 4, 2)
         d = cam.D * (1 + rng.uniform(-0.05, 0.05, 5))
         cams.append(replace(cam, K=k, D=d, T_cam_lidar=designs.get(cam.name, cam.T_cam_lidar),
-                            colour_gains=np.ones(3), colour_offsets=np.zeros(3)))
+                            colour_gains=np.ones(3), colour_offsets=np.zeros(3), colour_exposure_s=None))
     return replace(truth.rig, cameras=tuple(cams))
 
 

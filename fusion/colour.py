@@ -1,0 +1,71 @@
+"""Colour correction and exposure normalisation of camera frames (DESIGN.md §6).
+
+Each camera's colour calibration (`reference = gain × measured + offset` per channel, or a 3×3 matrix and
+offset) maps its sRGB-encoded values onto the chart's reference. Auto-exposure then makes the same wall
+brighter in one frame or camera than in another, so the corrected colour is turned into linear light and
+scaled by `reference exposure / (exposure time × gain)` of the frame, then encoded again: one surface gets
+one colour whichever camera sees it, at whatever exposure. Applied only at the sampled points, as lookup
+tables (`DECODE_LUT`, `ENCODE_LUT`), never over whole images.
+
+Cameras that report no exposure are balanced from the points two cameras both see (`overlap_gains`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from calib.camera import srgb_decode, srgb_encode
+from calib.rig import CameraConfig
+from calib.types import CameraFrame
+
+LUT_SIZE = 4096
+DECODE_LUT = srgb_decode(np.linspace(0.0, 1.0, LUT_SIZE)).astype(np.float64)
+ENCODE_LUT = np.rint(srgb_encode(np.linspace(0.0, 1.0, LUT_SIZE) ** 2) * 255).astype(np.float64)  # by √linear
+_IDENTITY = np.hstack([np.eye(3), np.zeros((3, 1))])
+
+
+@dataclass(frozen=True)
+class FrameColour:
+    """How one frame's pixel values become reference colours: `affine` (3×4, matrix | offset, in 0..1
+    sRGB-encoded units, from the rig's colour calibration), then linear light × `exposure_scale`."""
+
+    affine: np.ndarray = field(default_factory=lambda: np.hstack([np.eye(3), np.zeros((3, 1))]))
+    exposure_scale: float = 1.0
+
+    @property
+    def plain(self) -> bool:
+        """True when the correction changes nothing (the pixel values are the colours)."""
+        return self.exposure_scale == 1.0 and bool(np.array_equal(self.affine, _IDENTITY))
+
+    @staticmethod
+    def for_camera(camera: CameraConfig, exposure_scale: float = 1.0) -> FrameColour:
+        m = camera.colour_matrix if camera.colour_matrix is not None else np.diag(camera.colour_gains)
+        return FrameColour(np.hstack([m, np.asarray(camera.colour_offsets).reshape(3, 1)]), float(exposure_scale))
+
+
+def exposure_product(frame: CameraFrame) -> float | None:
+    """Exposure time × gain of a frame (s), None when the camera reported neither."""
+    if frame.exposure_s is None or frame.exposure_s <= 0:
+        return None
+    return float(frame.exposure_s) * float(frame.gain if frame.gain and frame.gain > 0 else 1.0)
+
+
+def reference_exposure(frames: Mapping[str, CameraFrame]) -> float | None:
+    """The exposure every frame is normalised to: the median exposure × gain of these frames (take it once,
+    from a recording's first rotation, so that later changes of auto-exposure are normalised too)."""
+    products = [p for f in frames.values() if (p := exposure_product(f)) is not None]
+    return float(np.median(products)) if products else None
+
+
+def frame_colour(camera: CameraConfig, frame: CameraFrame, reference: float | None,
+                 fallback_gain: float = 1.0) -> FrameColour:
+    """The correction of one frame: the camera's calibration, then its exposure normalised to the exposure
+    its calibration was made at (`colour.exposure_s` in the rig), else to the recording's `reference`; or
+    `fallback_gain` (e.g. from `overlap_gains`) when the frame carries no exposure."""
+    product = exposure_product(frame)
+    target = camera.colour_exposure_s if camera.colour_exposure_s is not None else reference
+    scale = target / product if target is not None and product is not None else fallback_gain
+    return FrameColour.for_camera(camera, scale)

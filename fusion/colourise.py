@@ -1,0 +1,388 @@
+"""Colouring a LiDAR rotation with the rig's cameras: the paper's Algorithm 1 with better choices.
+
+Per camera, points are projected through that camera's own lens model (no image is undistorted), kept
+when in front, inside the radius where the distortion polynomial is valid (beyond it a point far outside
+the view folds back into the image) and inside the image. A depth buffer of the projected points marks
+points hidden behind a nearer surface (the cameras sit off the LiDAR's axis, so they see around objects
+differently), which are left uncoloured rather than painted with the foreground. A point several cameras
+see takes its colour from the best view (nearest the image centre, sharpest frame). The colour is the
+mean of the 3×3 pixels around the projection, colour-corrected and exposure-normalised (`FrameColour`).
+
+A moving rig is handled with an optional pose function: each point is projected from where the LiDAR was
+when it fired into where the camera was at the frame's time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from calib.camera import max_valid_radius
+from calib.lidar_models import SensorModel
+from calib.rig import CameraConfig
+from calib.types import CameraFrame, ColouredScan, Scan
+
+from . import kernels
+from .colour import DECODE_LUT, ENCODE_LUT, LUT_SIZE, FrameColour
+from .surface import depth_edges_numpy, range_steps, ring_order, ring_steps, snap_to_surface, vertical_steps
+
+PoseFn = Callable[[np.ndarray], np.ndarray]  # times (M,) s → world_T_lidar (M, 4, 4)
+EDGE_WIDEN_RANGE_M = 3.0
+
+
+@dataclass(frozen=True)
+class ColouriseOptions:
+    """How visibility and motion are handled (the rig's fusion settings hold the sync ones)."""
+
+    beam_spacing_deg: tuple[float, float] = (0.2, 1.33)  # horizontal, vertical: a point stands for this patch
+    cell_px: float = 2.0  # depth-buffer cell
+    edge_footprint: float = 2.0  # along its ring, a silhouette point's footprint spans this many firing steps
+    occlusion: bool = True
+    abs_tolerance_m: float = 0.10  # a point is hidden when this much (plus rel × range) behind the nearest
+    rel_tolerance: float = 0.03
+    motion_segments: int = 16  # with a pose function: piecewise-constant motion over the rotation
+    snap_to_surface: bool = True  # sample the surface nearest each point (`surface.py`), not the noisy point
+    snap_half_window: int = 6
+    chroma_taps: tuple[int, ...] = ()  # e.g. (-5, 0, 5): chroma from that grid, luma from the 3×3 box
+
+    @staticmethod
+    def for_model(model: SensorModel, rpm: float = 600.0, **kw) -> ColouriseOptions:
+        """Beam spacing of a Velodyne model: firing cycle × spin rate, and the median gap between rings."""
+        horizontal = model.firing_cycle_us * 1e-6 * 360.0 * rpm / 60.0
+        vertical = float(np.median(np.diff(np.sort(model.vert_angles_deg))))
+        return ColouriseOptions(beam_spacing_deg=(horizontal, vertical), **kw)
+
+
+@dataclass
+class ColourStats:
+    """Where every point of a rotation ended up; the four shares add up to one."""
+
+    points: int
+    coloured: int
+    blind: int  # in no camera's view
+    occluded: int  # in view, but hidden behind a nearer surface from every camera that has it in view
+    no_frame: int  # visible only to cameras without a usable frame for this rotation
+    per_camera: dict[str, int]
+
+    def share(self, what: str) -> float:
+        return getattr(self, what) / self.points if self.points else 0.0
+
+
+def options_for_scan(scan: Scan, model: SensorModel | None = None, **kw) -> ColouriseOptions:
+    """Beam spacing measured from a scan: the median azimuth step along a ring (the spin rate as it was,
+    whatever the rig file says) and the median gap between the rings' elevations (the model's table when
+    given)."""
+    order, _ = ring_order(scan.ring)
+    ring, az = scan.ring[order], scan.azimuth[order].astype(np.int64)
+    steps = np.diff(az)[ring[1:] == ring[:-1]] * 0.01
+    steps = steps[(steps > 0) & (steps < 5)]
+    horizontal = float(np.median(steps)) if len(steps) else 0.2
+    if model is not None:
+        vertical = float(np.median(np.diff(np.sort(model.vert_angles_deg))))
+    else:
+        xyz = scan.xyz.astype(np.float64)
+        elev = np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))
+        centres = np.sort([np.median(elev[scan.ring == r]) for r in np.unique(scan.ring)])
+        vertical = float(np.median(np.diff(centres))) if len(centres) > 1 else 2.0
+    return ColouriseOptions(beam_spacing_deg=(horizontal, vertical), **kw)
+
+
+@dataclass
+class CameraView:
+    """Where a scan's points land in one camera: pixel, range, in view, visible (not hidden behind a
+    nearer surface)."""
+
+    u: np.ndarray
+    v: np.ndarray
+    rng: np.ndarray
+    in_view: np.ndarray
+    visible: np.ndarray
+
+
+def _intrinsics(camera: CameraConfig) -> tuple[np.ndarray, np.ndarray, bool, float]:
+    """The kernel's view of a lens (cached: finding the valid radius scans the distortion polynomial)."""
+    key = (camera.K.tobytes(), None if camera.D is None else np.asarray(camera.D, np.float64).tobytes(), camera.model)
+    hit = _LENSES.get(key)
+    if hit is None:
+        hit = _LENSES[key] = _lens(camera)
+    return hit
+
+
+_LENSES: dict[tuple, tuple[np.ndarray, np.ndarray, bool, float]] = {}
+
+
+def _lens(camera: CameraConfig) -> tuple[np.ndarray, np.ndarray, bool, float]:
+    k = camera.K
+    intr = np.array([k[0, 0], k[0, 1], k[0, 2], k[1, 1], k[1, 2]], np.float64)
+    d = np.zeros(8)
+    coeffs = np.asarray(camera.D if camera.D is not None else np.zeros(5), np.float64).ravel()
+    fisheye = camera.model == "fisheye"
+    if fisheye:
+        d[[0, 1, 4, 5]] = coeffs[:4]  # k1..k4 in the slots the kernel reads (k1, k2, k3, k4)
+    else:
+        d[: len(coeffs)] = coeffs[:8]
+    return intr, d, fisheye, max_valid_radius(coeffs, camera.model)
+
+
+def camera_transforms(camera: CameraConfig, scan: Scan, frame_time: float | None, poses: PoseFn | None,
+                      segments: int) -> tuple[np.ndarray, np.ndarray]:
+    """(S, 3, 4) LiDAR→camera transforms and each point's segment: one transform for a still rig, else the
+    camera at `frame_time` seeing each segment of the rotation from where the LiDAR was then."""
+    t_cam_lidar = np.asarray(camera.T_cam_lidar, np.float64)
+    n = len(scan)
+    if poses is None or frame_time is None or n == 0:
+        return t_cam_lidar[None, :3, :].copy(), np.zeros(n, np.int32)
+    t0, t1 = float(scan.time.min()), float(scan.time.max())
+    span = max(t1 - t0, 1e-9)
+    centres = t0 + (np.arange(segments) + 0.5) * span / segments
+    world = poses(np.append(centres, frame_time))
+    lidar_at_frame_inv = np.linalg.inv(world[-1])
+    transforms = t_cam_lidar @ lidar_at_frame_inv @ world[:-1]
+    seg = np.clip(((scan.time - t0) * (segments / span)).astype(np.int32), 0, segments - 1)
+    return np.ascontiguousarray(transforms[:, :3, :]), seg
+
+
+def _view(scan: Scan, xyz: np.ndarray, slack: np.ndarray, widen: np.ndarray, camera: CameraConfig,
+          transforms: np.ndarray, seg: np.ndarray, opts: ColouriseOptions, backend: str) -> CameraView:
+    n = len(scan)
+    intr, d, fisheye, r_max = _intrinsics(camera)
+    f = 0.5 * (camera.K[0, 0] + camera.K[1, 1])
+    half_w = 0.5 * math.radians(opts.beam_spacing_deg[0]) * f  # half a beam spacing each way
+    half_h = 0.5 * math.radians(opts.beam_spacing_deg[1]) * f
+    gh, gw = int(math.ceil(camera.height / opts.cell_px)), int(math.ceil(camera.width / opts.cell_px))
+    if backend == "numba":
+        u, v, rng, scale = (np.empty(n, np.float32) for _ in range(4))
+        ok = np.empty(n, np.bool_)
+        kernels.project(xyz, seg, transforms, intr, d, fisheye, r_max, camera.width, camera.height, u, v, rng, scale,
+                        ok)
+        vis = ok
+        if opts.occlusion:
+            buf = np.full((gh, gw), np.inf, np.float32)
+            kernels.splat_min_range(u, v, rng, scale, widen, ok, opts.cell_px, half_w, half_h, buf)
+            vis = np.empty(n, np.bool_)
+            kernels.visible(u, v, rng, slack, ok, opts.cell_px, buf, opts.abs_tolerance_m, opts.rel_tolerance, vis)
+    else:
+        u, v, rng, scale, ok = project_numpy(xyz, seg, transforms, intr, d, fisheye, r_max, camera.width,
+                                             camera.height)
+        vis = ok
+        if opts.occlusion:
+            buf = splat_min_range_numpy(u, v, rng, scale, widen, ok, opts.cell_px, half_w, half_h, (gh, gw))
+            vis = visible_numpy(u, v, rng, slack, ok, opts.cell_px, buf, opts.abs_tolerance_m, opts.rel_tolerance)
+    return CameraView(u, v, rng, ok, vis)
+
+
+def depth_slack(scan: Scan, xyz: np.ndarray, rings: tuple[np.ndarray, np.ndarray], backend: str,
+                edge_footprint: float) -> tuple[np.ndarray, np.ndarray]:
+    """(slack, widen) of every point. Slack: how much nearer than the point its own surface may come within
+    a footprint (m): two firing steps along its ring (a footprint and a depth-buffer cell), or one ring
+    step, whichever is larger; a wall seen edge-on or a floor seen at a grazing angle then never hides
+    itself, while a separate nearer object (whose edge only one neighbour touches, see `range_steps`) still
+    does. Widen: the footprint along the ring, `edge_footprint` at the depth edges of near objects (where a
+    camera's offset from the LiDAR moves a silhouette by many pixels), else 1."""
+    if backend == "numba":
+        along, edge = ring_steps(xyz, scan.ring, rings)
+    else:
+        along, edge = range_steps(xyz, scan.ring, backend, rings), depth_edges_numpy(xyz, scan.ring)
+    across = vertical_steps(xyz, scan.ring, scan.azimuth, backend, rings)
+    near = np.einsum("ij,ij->i", xyz, xyz) < np.float32(EDGE_WIDEN_RANGE_M ** 2)
+    widen = np.where(edge & near, np.float32(edge_footprint), np.float32(1.0)).astype(np.float32)
+    return np.maximum(2.0 * along, across), widen
+
+
+def camera_view(scan: Scan, camera: CameraConfig, options: ColouriseOptions = ColouriseOptions(),
+                frame_time: float | None = None, poses: PoseFn | None = None, backend: str = "numba") -> CameraView:
+    """One camera's view of a scan, as `colourise` computes it (for overlays and checks)."""
+    n = len(scan)
+    rings = ring_order(scan.ring) if n else (np.zeros(0, np.int64), np.zeros(1, np.int64))
+    xyz = np.ascontiguousarray(scan.xyz, np.float32)
+    if options.snap_to_surface and n:
+        xyz = snap_to_surface(xyz, scan.ring, options.snap_half_window, backend=backend, order=rings)
+    slack, widen = (depth_slack(scan, xyz, rings, backend, options.edge_footprint) if n
+                    else (np.zeros(0, np.float32), np.ones(0, np.float32)))
+    transforms, seg = camera_transforms(camera, scan, frame_time, poses, options.motion_segments)
+    return _view(scan, xyz, slack, widen, camera, transforms, seg, options, backend)
+
+
+def sharpness_weight(frame: CameraFrame, threshold: float) -> float:
+    """A sharper frame wins an overlap: score / (score + threshold), 0.5 at the blur threshold."""
+    if frame.sharpness is None or threshold <= 0:
+        return 1.0
+    return float(frame.sharpness / (frame.sharpness + threshold))
+
+
+def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, CameraFrame], *,
+              colour: Mapping[str, FrameColour] | None = None, poses: PoseFn | None = None,
+              options: ColouriseOptions = ColouriseOptions(), blur_threshold: float = 150.0,
+              backend: str = "numba") -> tuple[ColouredScan, ColourStats]:
+    """Colour `scan` with the cameras' `frames` (by camera name; a camera without one leaves its points
+    uncoloured and counted). Cameras without intrinsics or mounting are skipped."""
+    n = len(scan)
+    cams = [c for c in cameras if c.calibrated]
+    names = tuple(c.name for c in cams)
+    best_score = np.full(n, -1.0, np.float32)
+    best_camera = np.full(n, -1, np.int8)
+    in_view = np.zeros(n, bool)
+    any_visible = np.zeros(n, bool)
+    views: list[CameraView] = []
+    xyz = np.ascontiguousarray(scan.xyz, np.float32)
+    rings = ring_order(scan.ring) if n else (np.zeros(0, np.int64), np.zeros(1, np.int64))
+    if options.snap_to_surface and n:
+        xyz = snap_to_surface(xyz, scan.ring, options.snap_half_window, backend=backend, order=rings)
+    taps = np.asarray(options.chroma_taps, np.int64)
+    slack, widen = (depth_slack(scan, xyz, rings, backend, options.edge_footprint) if options.occlusion and n
+                    else (np.zeros(n, np.float32), np.ones(n, np.float32)))
+    for i, cam in enumerate(cams):
+        frame = frames.get(cam.name)
+        transforms, seg = camera_transforms(cam, scan, None if frame is None else frame.stamp, poses,
+                                            options.motion_segments)
+        view = _view(scan, xyz, slack, widen, cam, transforms, seg, options, backend)
+        views.append(view)
+        in_view |= view.in_view
+        any_visible |= view.visible
+        weight = -1.0 if frame is None else sharpness_weight(frame, blur_threshold)
+        args = (view.u, view.visible, view.v, float(cam.K[0, 2]), float(cam.K[1, 2]), 0.5 * cam.width,
+                0.5 * cam.height, weight, i, best_score, best_camera)
+        (kernels.compete if backend == "numba" else compete_numpy)(*args)
+    coloured = best_camera >= 0
+    rgb = np.zeros((n, 3), np.uint8)
+    per_camera: dict[str, int] = {}
+    by_ring = rings[0]  # sampled ring by ring: neighbouring points read neighbouring pixels
+    for i, cam in enumerate(cams):
+        idx = by_ring[best_camera[by_ring] == i]
+        per_camera[cam.name] = len(idx)
+        if len(idx):
+            fc = (colour or {}).get(cam.name) or FrameColour.for_camera(cam)
+            rgb[idx] = _sample(frames[cam.name].image, views[i].u, views[i].v, idx, taps, fc, backend)
+    occluded = in_view & ~any_visible
+    stats = ColourStats(n, int(coloured.sum()), int((~in_view).sum()), int(occluded.sum()),
+                        int((any_visible & ~coloured).sum()), per_camera)
+    return ColouredScan(scan, rgb, coloured, best_camera, occluded, names), stats
+
+
+def _sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, idx: np.ndarray, taps: np.ndarray,
+            fc: FrameColour, backend: str) -> np.ndarray:
+    if image.ndim == 2:
+        image = image[:, :, None].repeat(3, axis=2)  # greyscale cameras give grey colours
+    affine = np.ascontiguousarray(fc.affine, np.float64)
+    if backend == "numba":
+        out = np.empty((len(idx), 3), np.uint8)
+        kernels.sample(np.ascontiguousarray(image), u, v, idx, taps, affine, float(fc.exposure_scale), DECODE_LUT,
+                       ENCODE_LUT, fc.plain, out)
+        return out
+    return sample_numpy(image, u, v, idx, taps, affine, fc.exposure_scale, fc.plain)
+
+
+# ------------------------------------------------------------------------------ numpy references
+
+
+def project_numpy(xyz, seg, transforms, intr, d, fisheye, r_max, width, height):
+    """The reference of `kernels.project` (same maths, vectorised)."""
+    t = transforms[seg]
+    px, py, pz = (xyz[:, k].astype(np.float64) for k in range(3))
+    x, y, z = (t[:, r, 0] * px + t[:, r, 1] * py + t[:, r, 2] * pz + t[:, r, 3] for r in range(3))
+    front = z > kernels.Z_MIN
+    zs = np.where(front, z, 1.0)
+    a, b = x / zs, y / zs
+    r2 = a * a + b * b
+    if fisheye:
+        r = np.sqrt(r2)
+        th = np.arctan(r)
+        t2 = th * th
+        s = np.where(r > 1e-12, th * (1 + t2 * (d[0] + t2 * (d[1] + t2 * (d[4] + t2 * d[5])))) / np.maximum(r, 1e-12),
+                     1.0)
+        mag = (1 + t2 * (3 * d[0] + t2 * (5 * d[1] + t2 * (7 * d[4] + t2 * 9 * d[5])))) / (1 + r2)
+        xd, yd = a * s, b * s
+    else:
+        radial = 1 + d[0] * r2 + d[1] * r2 * r2 + d[4] * r2 * r2 * r2
+        mag = 1 + 3 * d[0] * r2 + 5 * d[1] * r2 * r2 + 7 * d[4] * r2 * r2 * r2
+        if d[5] or d[6] or d[7]:
+            den = 1 + d[5] * r2 + d[6] * r2 * r2 + d[7] * r2 * r2 * r2
+            radial = radial / den
+            mag = mag / den
+        xd = a * radial + 2 * d[2] * a * b + d[3] * (r2 + 2 * a * a)
+        yd = b * radial + d[2] * (r2 + 2 * b * b) + 2 * d[3] * a * b
+    u = intr[0] * xd + intr[1] * yd + intr[2]
+    v = intr[3] * yd + intr[4]
+    ok = front & (r2 <= r_max * r_max) & (u >= -0.5) & (v >= -0.5) & (u < width - 0.5) & (v < height - 0.5)
+    rng = np.sqrt(x * x + y * y + z * z)
+    return (np.where(ok, u, 0).astype(np.float32), np.where(ok, v, 0).astype(np.float32),
+            np.where(ok, rng, 0).astype(np.float32), np.where(ok, np.clip(mag, 0.05, 1.0), 1.0).astype(np.float32), ok)
+
+
+def splat_min_range_numpy(u, v, rng, scale, widen, ok, cell, half_w, half_h, shape):
+    """The reference of `kernels.splat_min_range`: one np.minimum.at per footprint offset."""
+    gh, gw = shape
+    buf = np.full(shape, np.inf, np.float32)
+    idx = np.flatnonzero(ok)
+    uu, vv, rr = u[idx], v[idx], rng[idx]
+    hw = (np.float64(half_w) * scale[idx] * widen[idx]).astype(np.float64)
+    hh = (np.float64(half_h) * scale[idx]).astype(np.float64)
+    x0 = np.maximum(np.floor((uu - hw) / cell).astype(int), 0)
+    x1 = np.minimum(np.floor((uu + hw) / cell).astype(int), gw - 1)
+    y0 = np.maximum(np.floor((vv - hh) / cell).astype(int), 0)
+    y1 = np.minimum(np.floor((vv + hh) / cell).astype(int), gh - 1)
+    for dy in range(int((y1 - y0).max(initial=0)) + 1):
+        for dx in range(int((x1 - x0).max(initial=0)) + 1):
+            sel = (y0 + dy <= y1) & (x0 + dx <= x1)
+            np.minimum.at(buf, (y0[sel] + dy, x0[sel] + dx), rr[sel])
+    return buf
+
+
+def compete_numpy(u, vis, v, cx, cy, half_w, half_h, weight, camera, best_score, best_camera):
+    """The reference of `kernels.compete` (updates the two arrays in place)."""
+    if weight < 0:
+        return
+    du = (u.astype(np.float64) - cx) / half_w
+    dv = (v.astype(np.float64) - cy) / half_h
+    score = (np.maximum(1.0 - 0.5 * (du * du + dv * dv), 0.01) * weight).astype(np.float32)
+    better = vis & (score > best_score)
+    best_score[better] = score[better]
+    best_camera[better] = camera
+
+
+def visible_numpy(u, v, rng, slack, ok, cell, buf, abs_tol, rel_tol):
+    """The reference of `kernels.visible`."""
+    gy = np.floor(v.astype(np.float64) / cell).astype(int)
+    gx = np.floor(u.astype(np.float64) / cell).astype(int)
+    near = buf[np.clip(gy, 0, buf.shape[0] - 1), np.clip(gx, 0, buf.shape[1] - 1)].astype(np.float64)
+    return ok & (rng <= near + abs_tol + rel_tol * rng.astype(np.float64) + slack)
+
+
+def sample_numpy(image, u, v, idx, taps, affine, exposure, plain):
+    """The reference of `kernels.sample`."""
+    h, w = image.shape[:2]
+    uu, vv = u[idx].astype(np.float64), v[idx].astype(np.float64)
+    fu, fv = np.floor(uu), np.floor(vv)
+    ax, ay = uu - fu, vv - fv
+    iu, iv = fu.astype(int), fv.astype(int)
+    wx = [1.0 - ax, np.ones_like(ax), np.ones_like(ax), ax]
+    wy = [1.0 - ay, np.ones_like(ay), np.ones_like(ay), ay]
+    total = np.zeros((len(idx), 3))
+    for dy in range(4):
+        y = np.clip(iv - 1 + dy, 0, h - 1)
+        for dx in range(4):
+            x = np.clip(iu - 1 + dx, 0, w - 1)
+            total += (wy[dy] * wx[dx])[:, None] * image[y, x, ::-1]
+    mean = total / 9.0
+    if len(taps):
+        ru = np.floor(uu + 0.5).astype(int)
+        rv = np.floor(vv + 0.5).astype(int)
+        wide = np.zeros((len(idx), 3))
+        for ty in taps:
+            for tx in taps:
+                wide += image[np.clip(rv + ty, 0, h - 1), np.clip(ru + tx, 0, w - 1), ::-1]
+        wide /= len(taps) ** 2
+        dl = (0.299 * mean[:, 0] + 0.587 * mean[:, 1] + 0.114 * mean[:, 2]) - (
+            0.299 * wide[:, 0] + 0.587 * wide[:, 1] + 0.114 * wide[:, 2])
+        mean = np.clip(wide + dl[:, None], 0.0, 255.0)
+    if plain:
+        return np.floor(mean + 0.5).astype(np.uint8)
+    c0, c1, c2 = (mean[:, k] / 255.0 for k in range(3))
+    e = np.clip(np.stack([affine[ch, 0] * c0 + affine[ch, 1] * c1 + affine[ch, 2] * c2 + affine[ch, 3]
+                          for ch in range(3)], 1), 0.0, 1.0)
+    n = LUT_SIZE - 1
+    lin = np.clip(DECODE_LUT[(e * n + 0.5).astype(int)] * exposure, 0.0, 1.0)
+    return ENCODE_LUT[(np.sqrt(lin) * n + 0.5).astype(int)].astype(np.uint8)

@@ -1,0 +1,201 @@
+"""Numba kernels of the colouring stage; each has a numpy reference in `colourise.py` that tests compare.
+
+A loop is the natural form here: a depth buffer is a scatter-min, a 3×3 mean at scattered pixels is a
+small gather per point, and doing projection, culling and range in one pass over the points avoids a
+dozen temporary arrays per camera (the target is four cameras and 30,000 points in 5 ms on one core).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_KERNEL = dict(cache=True, nogil=True, error_model="numpy")
+Z_MIN = 0.05  # m: nearer than this in front of a camera is not projected
+
+
+@njit(**_KERNEL)
+def project(xyz, seg, transforms, intr, dist, fisheye, r_max, width, height, u_out, v_out, range_out, scale_out,
+            ok_out):
+    """LiDAR points → pixel (u, v) and range from the camera, for points in front, inside the lens's valid
+    radius and inside the image; `transforms[seg[i]]` (3×4) maps point i into the camera frame. `scale_out`
+    is the lens's radial magnification there (d r_distorted / d r): a barrel lens packs the beams closer
+    towards the image corners, and a point's footprint in the depth buffer must shrink with them."""
+    fx, skew, cx, fy, cy = intr[0], intr[1], intr[2], intr[3], intr[4]
+    k1, k2, p1, p2, k3, k4, k5, k6 = dist[0], dist[1], dist[2], dist[3], dist[4], dist[5], dist[6], dist[7]
+    rational = k4 != 0.0 or k5 != 0.0 or k6 != 0.0
+    r_max2 = r_max * r_max
+    for i in range(xyz.shape[0]):
+        t = transforms[seg[i]]
+        px, py, pz = np.float64(xyz[i, 0]), np.float64(xyz[i, 1]), np.float64(xyz[i, 2])
+        x = t[0, 0] * px + t[0, 1] * py + t[0, 2] * pz + t[0, 3]
+        y = t[1, 0] * px + t[1, 1] * py + t[1, 2] * pz + t[1, 3]
+        z = t[2, 0] * px + t[2, 1] * py + t[2, 2] * pz + t[2, 3]
+        ok_out[i] = False
+        u_out[i] = 0.0
+        v_out[i] = 0.0
+        range_out[i] = 0.0
+        scale_out[i] = 1.0
+        if z <= Z_MIN:
+            continue
+        a = x / z
+        b = y / z
+        r2 = a * a + b * b
+        if r2 > r_max2:
+            continue
+        if fisheye:
+            r = math.sqrt(r2)
+            th = math.atan(r)
+            t2 = th * th
+            if r > 1e-12:
+                s = th * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / r
+            else:
+                s = 1.0
+            # d θ_d / d r = d θ_d / d θ · d θ / d r
+            mag = (1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))) / (1.0 + r2)
+            xd = a * s
+            yd = b * s
+        else:
+            radial = 1.0 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+            mag = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2 + 7.0 * k3 * r2 * r2 * r2
+            if rational:
+                den = 1.0 + k4 * r2 + k5 * r2 * r2 + k6 * r2 * r2 * r2
+                radial = radial / den
+                mag = mag / den  # the denominator's own slope is left out: it only ever softens the lens
+            xd = a * radial + 2.0 * p1 * a * b + p2 * (r2 + 2.0 * a * a)
+            yd = b * radial + p1 * (r2 + 2.0 * b * b) + 2.0 * p2 * a * b
+        u = fx * xd + skew * yd + cx
+        v = fy * yd + cy
+        if u < -0.5 or v < -0.5 or u >= width - 0.5 or v >= height - 0.5:
+            continue
+        u_out[i] = u
+        v_out[i] = v
+        range_out[i] = math.sqrt(x * x + y * y + z * z)
+        scale_out[i] = min(max(mag, 0.05), 1.0)
+        ok_out[i] = True
+
+
+@njit(**_KERNEL)
+def splat_min_range(u, v, rng, scale, widen, ok, cell, half_w, half_h, buf):
+    """Scatter-min of each point's range over the depth-buffer cells its footprint covers: the point stands
+    for the surface around it, half a beam spacing each way (times the lens's magnification there), and
+    `widen` times that along its ring (wider at an object's silhouette, whose true edge lies up to a step
+    beyond the last return on it)."""
+    gh, gw = buf.shape
+    for i in range(u.shape[0]):
+        if not ok[i]:
+            continue
+        hw = half_w * scale[i] * widen[i]
+        hh = half_h * scale[i]
+        x0 = max(int(math.floor((u[i] - hw) / cell)), 0)
+        x1 = min(int(math.floor((u[i] + hw) / cell)), gw - 1)
+        y0 = max(int(math.floor((v[i] - hh) / cell)), 0)
+        y1 = min(int(math.floor((v[i] + hh) / cell)), gh - 1)
+        r = rng[i]
+        for gy in range(y0, y1 + 1):
+            for gx in range(x0, x1 + 1):
+                if r < buf[gy, gx]:
+                    buf[gy, gx] = r
+
+
+@njit(**_KERNEL)
+def visible(u, v, rng, slack, ok, cell, buf, abs_tol, rel_tol, vis_out):
+    """In view and not behind a nearer surface: range within a tolerance of the nearest range in the point's
+    own depth-buffer cell; the tolerance grows with range and with `slack`, how much the surface's own depth
+    changes across a footprint there (a wall seen edge-on must not hide itself)."""
+    for i in range(u.shape[0]):
+        vis_out[i] = False
+        if ok[i]:
+            near = buf[int(math.floor(v[i] / cell)), int(math.floor(u[i] / cell))]
+            vis_out[i] = rng[i] <= near + abs_tol + rel_tol * rng[i] + slack[i]
+
+
+@njit(**_KERNEL)
+def compete(u, vis, v, cx, cy, half_w, half_h, weight, camera, best_score, best_camera):
+    """Keep, per point, the camera with the best view so far: 1 at the principal point falling towards the
+    image corners (never below 0.01), times the frame's weight; cameras without a frame (weight < 0) never
+    win."""
+    if weight < 0:
+        return
+    for i in range(u.shape[0]):
+        if vis[i]:
+            du = (u[i] - cx) / half_w
+            dv = (v[i] - cy) / half_h
+            score = max(1.0 - 0.5 * (du * du + dv * dv), 0.01) * weight
+            if score > best_score[i]:
+                best_score[i] = score
+                best_camera[i] = camera
+
+
+@njit(**_KERNEL)
+def sample(image, u, v, idx, taps, affine, exposure, decode_lut, encode_lut, plain, rgb_out):
+    """Colour of points `idx`: the mean of the 3×3 pixel box centred on the exact (sub-pixel) projection, so
+    a 4×4 neighbourhood with weights (1 − f, 1, 1, f) per axis (edges clamped), BGR → RGB. With `taps`
+    (pixel offsets, e.g. −5, 0, 5), the chroma comes from the mean over that wider grid and only the luma
+    (BT.601) from the box. Unless `plain`, the colour is then corrected in sRGB-encoded space by `affine`
+    (3×4: matrix | offset, 0..1 units), turned to linear light, scaled by `exposure`, and encoded again
+    (`encode_lut` is indexed by √linear)."""
+    h, w = image.shape[0], image.shape[1]
+    n_lut = decode_lut.shape[0] - 1
+    n_taps = taps.shape[0]
+    wy = np.empty(4)
+    wx = np.empty(4)
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        fu = math.floor(u[i])
+        fv = math.floor(v[i])
+        ax = u[i] - fu
+        ay = v[i] - fv
+        iu = int(fu)
+        iv = int(fv)
+        wx[0], wx[1], wx[2], wx[3] = 1.0 - ax, 1.0, 1.0, ax
+        wy[0], wy[1], wy[2], wy[3] = 1.0 - ay, 1.0, 1.0, ay
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for dy in range(4):
+            y = min(max(iv - 1 + dy, 0), h - 1)
+            for dx in range(4):
+                x = min(max(iu - 1 + dx, 0), w - 1)
+                wt = wy[dy] * wx[dx]
+                s0 += wt * image[y, x, 2]  # R
+                s1 += wt * image[y, x, 1]  # G
+                s2 += wt * image[y, x, 0]  # B
+        m0 = s0 / 9.0
+        m1 = s1 / 9.0
+        m2 = s2 / 9.0
+        if n_taps > 0:
+            ru = int(math.floor(u[i] + 0.5))
+            rv = int(math.floor(v[i] + 0.5))
+            w0 = 0.0
+            w1 = 0.0
+            w2 = 0.0
+            for ty in range(n_taps):
+                y = min(max(rv + taps[ty], 0), h - 1)
+                for tx in range(n_taps):
+                    x = min(max(ru + taps[tx], 0), w - 1)
+                    w0 += image[y, x, 2]
+                    w1 += image[y, x, 1]
+                    w2 += image[y, x, 0]
+            nt = n_taps * n_taps
+            w0 /= nt
+            w1 /= nt
+            w2 /= nt
+            dl = (0.299 * m0 + 0.587 * m1 + 0.114 * m2) - (0.299 * w0 + 0.587 * w1 + 0.114 * w2)
+            m0 = min(max(w0 + dl, 0.0), 255.0)
+            m1 = min(max(w1 + dl, 0.0), 255.0)
+            m2 = min(max(w2 + dl, 0.0), 255.0)
+        if plain:
+            rgb_out[j, 0] = np.uint8(math.floor(m0 + 0.5))
+            rgb_out[j, 1] = np.uint8(math.floor(m1 + 0.5))
+            rgb_out[j, 2] = np.uint8(math.floor(m2 + 0.5))
+            continue
+        c0, c1, c2 = m0 / 255.0, m1 / 255.0, m2 / 255.0
+        for ch in range(3):
+            e = affine[ch, 0] * c0 + affine[ch, 1] * c1 + affine[ch, 2] * c2 + affine[ch, 3]
+            e = min(max(e, 0.0), 1.0)
+            lin = decode_lut[int(e * n_lut + 0.5)] * exposure
+            lin = min(max(lin, 0.0), 1.0)
+            rgb_out[j, ch] = np.uint8(encode_lut[int(math.sqrt(lin) * n_lut + 0.5)])

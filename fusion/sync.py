@@ -1,0 +1,101 @@
+"""Synchronisation (DESIGN.md §5): which camera frame, if any, colours each LiDAR rotation.
+
+Blur score. The paper's rule, variance of the Laplacian below 150, rejects every 0.5 lx frame: at high gain
+the Laplacian measures sensor noise, not edges, and a dark frame has little contrast to begin with. The
+score here is computed on the half-resolution decode (`IMREAD_REDUCED_GRAYSCALE_2`: a quarter of the
+pixels, and JPEG's DCT scaling does the averaging), lightly smoothed (σ = 1 px) so that pixel noise does not
+count as detail, and divided by the variance of the frame's low-pass image, so that a dark frame of a scene
+scores what a bright frame of it does. `BLUR_SCALE` puts sharp frames of the simulated corridors at 240–270
+in LIGHT and 480–560 in DARK (what noise leaves after the smoothing still counts a little), above the paper's
+150. Because the absolute level still depends on the scene, a frame is also blurred when it scores below
+`RELATIVE_BLUR` of the best frame its camera delivered in the last `HISTORY_S` seconds: motion blur comes
+and goes, the scene changes slowly.
+
+Per rotation and camera: the sharp frame nearest the moment the LiDAR swept across that camera's view,
+if within the sync window (16 ms by default).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from calib.rig import CameraConfig
+from calib.types import Scan
+
+BLUR_SCALE = 4000.0
+RELATIVE_BLUR = 0.8
+HISTORY_S = 2.0
+
+
+def _grey_half(image_or_jpeg: bytes | np.ndarray) -> np.ndarray:
+    if isinstance(image_or_jpeg, (bytes, bytearray, memoryview)):
+        grey = cv2.imdecode(np.frombuffer(image_or_jpeg, np.uint8), cv2.IMREAD_REDUCED_GRAYSCALE_2)
+        if grey is None:
+            raise ValueError("not a decodable image")
+        return grey.astype(np.float32)
+    img = np.asarray(image_or_jpeg)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    return cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_AREA).astype(np.float32)
+
+
+def blur_score(image_or_jpeg: bytes | np.ndarray) -> float:
+    """Sharpness of a frame (JPEG bytes or a BGR/grey image), independent of its brightness; higher = sharper."""
+    half = _grey_half(image_or_jpeg)
+    smooth = cv2.GaussianBlur(half, (0, 0), 1.0)
+    detail = float(cv2.Laplacian(smooth, cv2.CV_32F).var())
+    contrast = float(cv2.GaussianBlur(smooth, (0, 0), 2.0).var())
+    return BLUR_SCALE * detail / max(contrast, 1e-6)
+
+
+class BlurFilter:
+    """Sharp or blurred, frame by frame for one camera: below the threshold, or well below the camera's
+    recent best (see the module docstring)."""
+
+    def __init__(self, threshold: float, relative: float = RELATIVE_BLUR, history_s: float = HISTORY_S) -> None:
+        self.threshold, self.relative, self.history_s = threshold, relative, history_s
+        self._recent: deque[tuple[float, float]] = deque()
+
+    def sharp(self, stamp: float, score: float) -> bool:
+        while self._recent and self._recent[0][0] < stamp - self.history_s:
+            self._recent.popleft()
+        best = max((s for _, s in self._recent), default=score)
+        self._recent.append((stamp, score))
+        return score >= self.threshold and score >= self.relative * max(best, score)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A frame that could colour a rotation: its camera, capture time and blur verdict."""
+
+    camera: str
+    stamp: float
+    sharp: bool
+    key: object = None  # whatever the caller needs to fetch the frame (an index, the JPEG)
+
+
+def sweep_time(scan: Scan, camera: CameraConfig, half_width_deg: float = 5.0) -> float:
+    """When the LiDAR's beams swept across the camera's optical axis during this rotation (s): the median
+    time of the points within a few degrees of the axis's azimuth, else the rotation's middle."""
+    if len(scan) == 0:
+        return scan.stamp
+    fwd = np.asarray(camera.T_lidar_cam)[:3, 2]
+    axis_cdeg = math.degrees(math.atan2(-fwd[1], fwd[0])) % 360.0 * 100.0  # the sensor's clockwise azimuth
+    diff = (scan.azimuth.astype(np.float64) - axis_cdeg + 18000.0) % 36000.0 - 18000.0
+    near = np.abs(diff) <= half_width_deg * 100.0
+    return float(np.median(scan.time[near])) if near.any() else float(0.5 * (scan.time[0] + scan.time[-1]))
+
+
+def nearest_sharp(candidates: list[Candidate], t: float, window_s: float) -> Candidate | None:
+    """The sharp candidate nearest `t` within ±window_s; a blurred one never, even if nearer."""
+    best, best_dt = None, window_s
+    for c in candidates:
+        dt = abs(c.stamp - t)
+        if c.sharp and dt <= best_dt:
+            best, best_dt = c, dt
+    return best

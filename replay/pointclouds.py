@@ -1,0 +1,117 @@
+"""One LiDAR scan from a file, for users with a scan and photos but no recording (`litmap colourise`).
+
+PCD (ascii, binary, binary_compressed, through Open3D), PLY (litmap's own export or any PLY Open3D reads),
+litmap's npz export, and KITTI `.bin` (float32 x, y, z, intensity). A file without a ring field gets its
+rings from the points' elevation angles (a spinning LiDAR fires each laser at one fixed elevation). Points
+are ordered ring by ring in firing order (the file's own order when it sweeps round, as a decoded rotation
+does; else by azimuth), the order the colouring stage's neighbourhoods assume.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from calib.types import Scan
+
+SCAN_SUFFIXES = (".pcd", ".ply", ".npz", ".bin")
+
+
+class ScanFileError(ValueError):
+    """A scan file that cannot be read; the message names the file."""
+
+
+def _azimuth_cdeg(xyz: np.ndarray) -> np.ndarray:
+    """The sensor's azimuth (clockwise seen from above, 0.01°) of each point."""
+    az = np.degrees(np.arctan2(-xyz[:, 1].astype(np.float64), xyz[:, 0])) % 360.0
+    return np.minimum(np.rint(az * 100), 35999).astype(np.uint16)
+
+
+def estimate_rings(xyz: np.ndarray, bin_deg: float = 0.05) -> np.ndarray:
+    """Ring index (0 = lowest beam) from elevation angles: beams show as peaks of the elevation histogram;
+    each point joins the nearest peak."""
+    elev = np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1]))).astype(np.float64)
+    if len(elev) == 0:
+        return np.zeros(0, np.uint16)
+    lo, hi = float(elev.min()), float(elev.max())
+    edges = np.arange(lo, hi + 2 * bin_deg, bin_deg)
+    hist, _ = np.histogram(elev, edges)
+    smooth = np.convolve(hist, np.ones(3) / 3, mode="same")
+    peaks = np.flatnonzero((smooth[1:-1] > smooth[:-2]) & (smooth[1:-1] >= smooth[2:])
+                           & (smooth[1:-1] >= max(3.0, 0.02 * smooth.max()))) + 1
+    if len(peaks) == 0:
+        return np.zeros(len(elev), np.uint16)
+    centres = 0.5 * (edges[peaks] + edges[peaks + 1])
+    return np.abs(elev[:, None] - centres[None, :]).argmin(1).astype(np.uint16)
+
+
+def _in_firing_order(azimuth: np.ndarray, ring: np.ndarray) -> bool:
+    """True when, ring by ring, the points sweep round once (as a decoded rotation does: at most one wrap
+    through 0° per ring, a few backward steps from dual returns aside)."""
+    same = ring[1:] == ring[:-1]
+    step = np.diff(azimuth.astype(np.int64))[same]
+    backwards = ((step < 0) & (step > -18000)).sum()
+    return backwards <= max(4, 0.002 * len(azimuth))
+
+
+def _scan(xyz: np.ndarray, intensity: np.ndarray | None, ring: np.ndarray | None, time: np.ndarray | None,
+          stamp: float = 0.0) -> Scan:
+    xyz = np.asarray(xyz, np.float32).reshape(-1, 3)
+    keep = np.isfinite(xyz).all(1) & (np.abs(xyz).sum(1) > 0)  # drop NaN and (0, 0, 0) placeholders
+    xyz = xyz[keep]
+    n = len(xyz)
+    ring = estimate_rings(xyz) if ring is None else np.asarray(ring).reshape(-1)[keep].astype(np.uint16)
+    if intensity is None:
+        intensity = np.zeros(n, np.uint8)
+    else:
+        i = np.asarray(intensity, np.float64).reshape(-1)[keep]
+        intensity = np.clip(np.rint(i * (255.0 if i.max(initial=0) <= 1.0 else 1.0)), 0, 255).astype(np.uint8)
+    time = np.zeros(n) if time is None else np.asarray(time, np.float64).reshape(-1)[keep]
+    azimuth = _azimuth_cdeg(xyz)
+    order = np.argsort(ring, kind="stable")
+    if not _in_firing_order(azimuth[order], ring[order]):
+        order = np.lexsort((azimuth, ring))
+    return Scan(index=0, stamp=stamp, xyz=xyz[order], intensity=intensity[order], ring=ring[order],
+                laser=ring[order].astype(np.uint8), azimuth=azimuth[order], time=time[order],
+                return_type=np.ones(n, np.uint8), packet_count=0)
+
+
+def read_scan(path: str | Path) -> Scan:
+    """The scan in `path` (see the module docstring for the formats)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if not path.is_file():
+        raise ScanFileError(f"{path}: no such file")
+    if suffix not in SCAN_SUFFIXES:
+        raise ScanFileError(f"{path}: unknown scan format {suffix!r}; use {', '.join(SCAN_SUFFIXES)}")
+    try:
+        if suffix == ".bin":
+            data = np.fromfile(path, np.float32)
+            if data.size % 4:
+                raise ScanFileError(f"{path}: a KITTI .bin holds float32 x, y, z, intensity; "
+                                    f"{data.size} floats is not a multiple of 4")
+            data = data.reshape(-1, 4)
+            return _scan(data[:, :3], data[:, 3], None, None)
+        if suffix == ".npz":
+            with np.load(path) as z:
+                if "xyz" not in z:
+                    raise ScanFileError(f"{path}: no 'xyz' array (litmap export npz expected)")
+                return _scan(z["xyz"], z.get("intensity"), z.get("ring"), z.get("time"),
+                             float(z["stamp"]) if "stamp" in z else 0.0)
+        return _open3d_scan(path)
+    except ScanFileError:
+        raise
+    except (OSError, ValueError, KeyError) as err:
+        raise ScanFileError(f"{path}: cannot read scan: {err}") from None
+
+
+def _open3d_scan(path: Path) -> Scan:
+    import open3d as o3d
+
+    cloud = o3d.t.io.read_point_cloud(str(path))
+    if "positions" not in cloud.point or len(cloud.point["positions"]) == 0:
+        raise ScanFileError(f"{path}: no points in the file")
+    fields = {k: cloud.point[k].numpy() for k in cloud.point}
+    return _scan(fields["positions"], fields.get("intensity"), fields.get("ring"),
+                 fields.get("timestamp", fields.get("time")))

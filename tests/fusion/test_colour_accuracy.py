@@ -1,0 +1,77 @@
+"""Colour accuracy against the simulator's truth, beside the paper's Algorithm 1 on the same points.
+
+Both methods' colours have each camera's true response and the frame's exposure undone before scoring
+(`recorder.sim.scoring`), so what is compared is where a colour came from: the right pixel of the right
+camera, and not an occluder's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from calib.coverage import blind_radius
+from fusion.algorithm1 import algorithm1
+from fusion.colour import FrameColour
+from fusion.colourise import ColouriseOptions, colourise
+from recorder.sim import default_rig
+from recorder.sim.scoring import ColourScorer, ciede2000
+from replay.streams import RecordingStreams
+
+
+def colour_errors(recording, options_change=None) -> dict[str, np.ndarray | float]:
+    """Per-point CIEDE2000 of ours and of Algorithm 1 on points both coloured, and our coverage beyond the
+    blind radius, over every full rotation of a recording made with the true rig."""
+    scorer = ColourScorer(recording)
+    rig = default_rig(scorer.doc["seed"]).rig
+    streams = RecordingStreams(recording, rig=rig)
+    options = ColouriseOptions.for_model(streams.model)
+    if options_change:
+        options = replace(options, **options_change)
+    plain = {c.name: FrameColour() for c in rig.cameras}
+    names = tuple(c.name for c in rig.cameras)
+    radius = blind_radius(rig)
+    ours, anchor, far_coloured, far_total = [], [], 0, 0
+    for rotation in streams.rotations():
+        if len(rotation.frames) < len(rig.cameras):
+            continue  # the last, partial rotation after the cameras stopped
+        scan = rotation.scan
+        coloured, _ = colourise(scan, rig.cameras, rotation.frames, colour=plain, options=options)
+        rgb1, col1, cam1 = algorithm1(scan, rig.cameras, rotation.frames)
+        truth = scorer.truth(scan)
+        stamps = {n: f.stamp for n, f in rotation.frames.items()}
+        both = coloured.coloured & col1
+        ours.append(ciede2000(scorer.albedo_colour(coloured.rgb, coloured.camera, coloured.cameras, stamps)[both],
+                              truth[both]))
+        anchor.append(ciede2000(scorer.albedo_colour(rgb1, cam1, names, stamps)[both], truth[both]))
+        far = np.hypot(scan.xyz[:, 0], scan.xyz[:, 1]) > radius
+        far_coloured += int(coloured.coloured[far].sum())
+        far_total += int(far.sum())
+    return {"ours": np.concatenate(ours), "anchor": np.concatenate(anchor), "coverage": far_coloured / far_total}
+
+
+@pytest.fixture(scope="module")
+def light_errors(light):
+    return colour_errors(light.mcap)
+
+
+def test_light_colours_beat_algorithm1_and_cover_the_scan(light_errors):
+    ours, anchor = light_errors["ours"], light_errors["anchor"]
+    print(f"LIGHT median ΔE00 ours {np.median(ours):.2f} (p90 {np.percentile(ours, 90):.2f}), Algorithm 1 "
+          f"{np.median(anchor):.2f} (p90 {np.percentile(anchor, 90):.2f}); coverage {light_errors['coverage']:.5f}")
+    assert len(ours) > 100_000
+    assert 4.0 < np.median(anchor) < 7.5  # the anchor is what the issue measured (5.7): the scoring holds
+    assert np.median(ours) <= 0.93 * np.median(anchor)
+    assert np.percentile(ours, 90) <= np.percentile(anchor, 90)
+    assert light_errors["coverage"] >= 0.999
+
+
+def test_wide_chroma_option(light):
+    """Chroma from a wider grid removes the demosaic's false colours (an option: on real photos it changes
+    colours more than the plain 3×3 mean, see `litmap colourise`)."""
+    errors = colour_errors(light.mcap, {"chroma_taps": (-5, 0, 5)})
+    print(f"LIGHT wide chroma: median ΔE00 ours {np.median(errors['ours']):.2f}, Algorithm 1 "
+          f"{np.median(errors['anchor']):.2f}")
+    assert np.median(errors["ours"]) <= 0.80 * np.median(errors["anchor"])

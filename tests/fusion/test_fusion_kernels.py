@@ -1,0 +1,162 @@
+"""Every numba kernel of the colouring stage against its numpy reference, on a real simulated rotation and
+on random cameras (pinhole with 4, 5 or 8 coefficients, fisheye), so a change to either side is caught."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from calib.camera import project as camera_project
+from calib.rig import CameraConfig
+from calib.types import CameraFrame
+from fusion import kernels
+from fusion.colourise import (
+    ColouriseOptions,
+    _intrinsics,
+    camera_view,
+    colourise,
+    compete_numpy,
+    project_numpy,
+    sample_numpy,
+    splat_min_range_numpy,
+    visible_numpy,
+)
+from fusion.surface import range_steps, ring_order, snap_numpy, snap_to_surface
+from recorder.sim import default_rig
+from replay.source import open_lidar
+
+
+@pytest.fixture(scope="module")
+def scan(light):
+    source = open_lidar(light.mcap)
+    model, _ = source.resolve_model(None)
+    return next(s for s in source.scans(model) if s.index == 2)
+
+
+def _camera(rng: np.random.Generator, model: str, n_d: int) -> CameraConfig:
+    f = rng.uniform(400, 900)
+    k = np.array([[f, rng.uniform(-1, 1), rng.uniform(600, 680)], [0, f * rng.uniform(0.98, 1.02),
+                                                                   rng.uniform(330, 390)], [0, 0, 1]])
+    d = rng.normal(0, 0.05, n_d)
+    t = np.eye(4)
+    yaw = rng.uniform(-np.pi, np.pi)
+    fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    right = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
+    t[:3, :3] = np.stack([right, np.cross(fwd, right), fwd])
+    t[:3, 3] = rng.normal(0, 0.05, 3)
+    return CameraConfig("c", "testpattern:c", 1280, 720, 30.0, model, k, d, t)
+
+
+@pytest.mark.parametrize(("model", "n_d"), [("pinhole", 4), ("pinhole", 5), ("pinhole", 8), ("fisheye", 4)])
+def test_projection_kernel_matches_numpy_and_opencv_model(scan, model, n_d):
+    rng = np.random.default_rng(n_d + (model == "fisheye"))
+    cam = _camera(rng, model, n_d)
+    xyz = np.ascontiguousarray(scan.xyz)
+    seg = np.zeros(len(xyz), np.int32)
+    transforms = np.ascontiguousarray(cam.T_cam_lidar[None, :3, :])
+    intr, d, fisheye, r_max = _intrinsics(cam)
+    out = [np.empty(len(xyz), np.float32) for _ in range(4)] + [np.empty(len(xyz), np.bool_)]
+    kernels.project(xyz, seg, transforms, intr, d, fisheye, r_max, cam.width, cam.height, *out)
+    ref = project_numpy(xyz, seg, transforms, intr, d, fisheye, r_max, cam.width, cam.height)
+    assert out[4].sum() > 1000
+    np.testing.assert_array_equal(out[4], ref[4])
+    for got, want in zip(out[:4], ref[:4]):
+        np.testing.assert_allclose(got, want, rtol=0, atol=2e-4)
+    # and the pixels are calib.camera's projection (the model the simulator renders with)
+    pc = xyz.astype(np.float64) @ cam.T_cam_lidar[:3, :3].T + cam.T_cam_lidar[:3, 3]
+    uv = camera_project(pc[out[4]], cam.K, cam.D, model)
+    np.testing.assert_allclose(np.column_stack([out[0][out[4]], out[1][out[4]]]), uv, atol=2e-3)
+
+
+def test_depth_buffer_visibility_and_competition_kernels(scan):
+    cam = default_rig(3).rig.cameras[1]
+    opts = ColouriseOptions()
+    view = camera_view(scan, cam, opts)
+    assert view.in_view.sum() > 5000 and view.visible.sum() < view.in_view.sum() + 1
+    shape = (360, 640)
+    buf = np.full(shape, np.inf, np.float32)
+    scale = np.random.default_rng(2).uniform(0.7, 1.0, len(scan)).astype(np.float32)
+    widen = np.where(np.arange(len(scan)) % 7 == 0, 2.0, 1.0).astype(np.float32)
+    kernels.splat_min_range(view.u, view.v, view.rng, scale, widen, view.in_view, 2.0, 1.2, 5.0, buf)
+    np.testing.assert_array_equal(buf, splat_min_range_numpy(view.u, view.v, view.rng, scale, widen, view.in_view,
+                                                             2.0, 1.2, 5.0, shape))
+    slack = 2 * range_steps(scan.xyz, scan.ring)
+    from fusion.surface import depth_edges_numpy, ring_steps
+
+    steps, edges = ring_steps(scan.xyz, scan.ring)
+    np.testing.assert_array_equal(edges, depth_edges_numpy(scan.xyz, scan.ring))
+    assert 0.001 < edges.mean() < 0.2
+    vis = np.empty(len(scan), np.bool_)
+    kernels.visible(view.u, view.v, view.rng, slack, view.in_view, 2.0, buf, 0.1, 0.03, vis)
+    np.testing.assert_array_equal(vis, visible_numpy(view.u, view.v, view.rng, slack, view.in_view, 2.0, buf,
+                                                     0.1, 0.03))
+    a_s, a_c = np.full(len(scan), -1.0, np.float32), np.full(len(scan), -1, np.int8)
+    b_s, b_c = a_s.copy(), a_c.copy()
+    for k, (cx, weight) in enumerate(((340.0, 0.8), (940.0, 0.8), (640.0, -1.0))):
+        args = (view.u, vis, view.v, cx, 360.0, 640.0, 360.0, weight, k)
+        kernels.compete(*args, a_s, a_c)
+        compete_numpy(*args, b_s, b_c)
+    np.testing.assert_array_equal(a_c, b_c)
+    np.testing.assert_allclose(a_s, b_s, atol=1e-6)
+    assert set(np.unique(a_c)) == {-1, 0, 1}  # the camera without a frame never wins
+
+
+@pytest.mark.parametrize("taps", [(), (-5, 0, 5)])
+@pytest.mark.parametrize("plain", [True, False])
+def test_sampling_kernel(taps, plain):
+    rng = np.random.default_rng(7)
+    image = rng.integers(0, 256, (90, 120, 3), dtype=np.uint8)
+    u = rng.uniform(-0.49, 119.49, 3000).astype(np.float32)
+    v = rng.uniform(-0.49, 89.49, 3000).astype(np.float32)
+    idx = np.sort(rng.choice(3000, 2000, replace=False)).astype(np.int64)
+    affine = np.hstack([np.array([[1.05, 0.02, -0.01], [0.0, 0.95, 0.03], [0.01, 0.0, 1.1]]),
+                        [[0.01], [-0.02], [0.0]]])
+    from fusion.colour import DECODE_LUT, ENCODE_LUT
+
+    out = np.empty((len(idx), 3), np.uint8)
+    t = np.asarray(taps, np.int64)
+    kernels.sample(image, u, v, idx, t, affine, 1.7, DECODE_LUT, ENCODE_LUT, plain, out)
+    ref = sample_numpy(image, u, v, idx, t, affine, 1.7, plain)
+    assert (np.abs(out.astype(int) - ref.astype(int)) > 1).sum() == 0  # float order may move a rounding
+    assert (out != ref).any(1).mean() < 0.002
+    if plain and not taps:  # the 3×3 box at an integer position is the plain mean of the 9 pixels
+        iu, iv = int(u[idx[5]]), int(v[idx[5]])
+        u2, v2 = np.array([iu], np.float32), np.array([iv], np.float32)
+        one = np.empty((1, 3), np.uint8)
+        kernels.sample(image, u2, v2, np.zeros(1, np.int64), t, affine, 1.0, DECODE_LUT, ENCODE_LUT, True, one)
+        ys, xs = slice(max(iv - 1, 0), iv + 2), slice(max(iu - 1, 0), iu + 2)
+        if 1 <= iu < 119 and 1 <= iv < 89:
+            np.testing.assert_array_equal(one[0], np.floor(image[ys, xs, ::-1].reshape(-1, 3).mean(0) + 0.5))
+
+
+def test_surface_kernels(scan):
+    order = ring_order(scan.ring)
+    a = snap_to_surface(scan.xyz, scan.ring, order=order)
+    b = snap_numpy(scan.xyz, scan.ring)
+    np.testing.assert_allclose(a, b, atol=1e-5)
+    moved = np.linalg.norm(a - scan.xyz, axis=1)
+    assert 0.8 < (moved > 0).mean() and np.median(moved[moved > 0]) < 0.03  # noise-sized moves, nearly all
+    np.testing.assert_allclose(range_steps(scan.xyz, scan.ring), range_steps(scan.xyz, scan.ring, "numpy"),
+                               atol=1e-5)
+    from fusion.surface import vertical_steps
+
+    np.testing.assert_allclose(vertical_steps(scan.xyz, scan.ring, scan.azimuth),
+                               vertical_steps(scan.xyz, scan.ring, scan.azimuth, "numpy"), atol=1e-5)
+
+
+def test_whole_stage_numba_equals_numpy(scan, light):
+    from recorder.recording import RecordingReader
+
+    rig = default_rig(3).rig
+    import cv2
+
+    frames = {}
+    with RecordingReader(light.mcap) as r:
+        for im in r.images():
+            frames.setdefault(im.camera, CameraFrame(im.camera, im.stamp_ns * 1e-9, cv2.imdecode(
+                np.frombuffer(im.data, np.uint8), cv2.IMREAD_COLOR)))
+    a, sa = colourise(scan, rig.cameras, frames)
+    b, sb = colourise(scan, rig.cameras, frames, backend="numpy")
+    assert sa == sb
+    np.testing.assert_array_equal(a.camera, b.camera)
+    assert (np.abs(a.rgb.astype(int) - b.rgb.astype(int)) > 1).sum() == 0

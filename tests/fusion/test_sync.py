@@ -1,0 +1,122 @@
+"""Sync (DESIGN.md §5): the blur score holds in the dark, blurred and far-off frames are never used, a
+missing camera costs only its own points, and the LiDAR's clock is mapped onto the host's."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from fusion.sync import BlurFilter, Candidate, blur_score, nearest_sharp
+from recorder.recording import RecordingReader
+from recorder.sim import default_rig, load_truth
+from replay.pipeline import Pipeline
+from replay.streams import RecordingStreams
+
+
+def _scores(recording, camera):
+    _, arrays = load_truth(recording)
+    with RecordingReader(recording) as r:
+        frames = list(r.images(camera))
+    return ([blur_score(f.data) for f in frames], arrays[f"{camera}/blur_px"][: len(frames)],
+            [f.stamp_ns * 1e-9 for f in frames], frames)
+
+
+def test_sharp_dark_frames_pass_where_the_papers_rule_rejects_them(dark, light):
+    for rec in (dark, light):
+        for camera in ("cam_front", "cam_left", "cam_back", "cam_right"):
+            scores, blur, stamps, frames = _scores(rec.mcap, camera)
+            assert np.all(blur < 0.5)
+            assert min(scores) >= 150, (rec.mcap.name, camera, min(scores))
+            if rec is dark:  # the paper's variance of the Laplacian at full resolution: all below 150
+                grey = cv2.imdecode(np.frombuffer(frames[0].data, np.uint8), cv2.IMREAD_GRAYSCALE)
+                assert cv2.Laplacian(grey, cv2.CV_64F).var() < 150
+
+
+def test_blurred_dark_frames_are_rejected(dark_walk):
+    for camera in ("cam_front", "cam_left"):
+        scores, blur, stamps, _ = _scores(dark_walk.mcap, camera)
+        blur_filter = BlurFilter(150.0)
+        verdict = np.array([blur_filter.sharp(t, s) for t, s in zip(stamps, scores)])
+        print(camera, "blur px", np.round(blur[::6], 1), "score", np.round(scores[::6]), "sharp", verdict[::6])
+        assert verdict[blur < 1.0].all()
+        assert not verdict[blur > 12.0].any()
+        assert blur.max() > 12.0
+
+
+def test_nearest_sharp_frame_within_the_window():
+    frames = [Candidate("c", 10.000, True), Candidate("c", 10.010, False), Candidate("c", 10.020, True)]
+    assert nearest_sharp(frames, 10.006, 0.016).stamp == 10.000  # the nearer one is blurred: skipped
+    assert nearest_sharp(frames[1:], 10.0, 0.016) is None  # 20 ms away: not used, even though sharp
+    assert nearest_sharp(frames[2:], 10.005, 0.016).stamp == 10.020
+
+
+def test_rotations_take_frames_within_16_ms(light):
+    rig = default_rig(3).rig
+    streams = RecordingStreams(light.mcap, rig=rig)
+    rotations = list(streams.rotations())
+    from fusion.sync import sweep_time
+
+    offsets = []
+    for rot in rotations:
+        for name, frame in rot.frames.items():
+            offsets.append(abs(frame.stamp - sweep_time(rot.scan, rig.camera(name))))
+    assert max(offsets) <= rig.fusion.sync_window_s
+    assert len(offsets) >= 4 * (len(rotations) - 1)
+    # a window narrower than some of those offsets: those cameras go without, and say why
+    window = float(np.median(offsets))
+    narrow = replace(rig, fusion=replace(rig.fusion, sync_window_s=window))
+    rotations = list(RecordingStreams(light.mcap, rig=narrow).rotations())
+    reasons = [why for rot in rotations for why in rot.missing.values()]
+    used = [abs(f.stamp - sweep_time(rot.scan, rig.camera(n))) for rot in rotations for n, f in rot.frames.items()]
+    assert f"no frame within {window * 1e3:.0f} ms" in reasons and used and max(used) <= window
+
+
+def test_a_missing_camera_leaves_its_points_uncoloured(light):
+    rig = default_rig(3).rig
+    cams = list(rig.cameras)
+    cams[0] = replace(cams[0], name="cam_unplugged")  # the rig has it, the recording does not
+    pipeline = Pipeline.open(light.mcap, rig=replace(rig, cameras=tuple(cams)))
+    results = [c for c in pipeline.run() if len(c.rotation.frames) == 3]
+    assert results
+    for c in results:
+        assert c.rotation.missing["cam_unplugged"] == "no image topic in the recording"
+        assert c.stats.per_camera["cam_unplugged"] == 0
+        assert 0.15 < c.stats.share("no_frame") < 0.3  # about a quarter of the view, counted
+        assert c.stats.share("coloured") > 0.7
+
+
+def test_the_lidar_clock_is_recovered(clock_lidar):
+    truth, _ = load_truth(clock_lidar.mcap)
+    streams = RecordingStreams(clock_lidar.mcap, rig=default_rig(4).rig.with_cameras([]))
+    clock = streams.clock
+    print(f"sensor clock offset {clock.offset_s * 1e3:.3f} ms (true {truth['lidar']['clock_offset_s'] * 1e3:.1f} ms "
+          f"less 0.06 ms latency), drift {clock.drift_ppm:.2f} ppm (true {truth['lidar']['clock_drift_ppm']:.1f})")
+    assert abs(clock.offset_s - truth["lidar"]["clock_offset_s"]) < 0.5e-3
+    assert abs(clock.drift_ppm - truth["lidar"]["clock_drift_ppm"]) < 5.0
+    # point times on the host clock: a firing's host time is its true time, within the fit's error
+    epoch = truth["epoch_ns"] * 1e-9
+    scan = next(iter(streams.scans()))
+    receive = np.array([scan.stamp])  # the last packet's time, mapped
+    assert abs(receive[0] - epoch - (scan.time.max() - epoch)) < 2e-3
+    from recorder.sim.lidar import RECEIVE_LATENCY_S
+
+    # a packet's first firing at true time t is stamped on the sensor clock at t(1+d)+offset; mapped back, t
+    sensor_t = scan.time.min()
+    assert sensor_t - epoch > -1e-3 and sensor_t - epoch < 0.1 + RECEIVE_LATENCY_S
+
+
+@pytest.mark.parametrize("jitter", [2e-3])
+def test_clock_fit_shrugs_off_late_packets(jitter):
+    from fusion.clock import fit_clock
+
+    rng = np.random.default_rng(0)
+    t = np.arange(0, 10, 1 / 754)
+    sensor = 1000.0 + t * (1 + 25e-6) + 0.2
+    host = 1000.0 + t + 5e-5 + rng.exponential(jitter, len(t))
+    late = rng.random(len(t)) < 0.01
+    host[late] += rng.uniform(0.01, 0.2, late.sum())  # the receive thread descheduled now and then
+    clock = fit_clock(sensor, host)
+    assert abs(clock.offset_s - (0.2 - 5e-5)) < 0.2e-3 and abs(clock.drift_ppm - 25.0) < 2.0

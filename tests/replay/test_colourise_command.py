@@ -1,0 +1,140 @@
+"""`litmap colourise`: real scans and photos through the fusion code, and the same colours as a recording."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+from litmap_cli import litmap
+
+from calib.rig import load_rig, rig_from_dict
+from replay.colourise import colourise_files
+from replay.pointclouds import read_scan
+
+PJLAB = {"ours_2": "calib.jpg", "ours_3": "calib.png"}
+
+
+def _pjlab_rig(shared_data, name: str, tmp_path):
+    folder = shared_data / "lidar_camera_pjlab" / name
+    fields = dict(line.split(":", 1) for line in (folder / "calib.txt").read_text().strip().splitlines())
+    k = np.array(fields["K"].split(), float).reshape(3, 3)
+    d = np.array(fields["D"].split(), float)
+    t = np.vstack([np.array(fields["T"].split(), float).reshape(3, 4), [0, 0, 0, 1]])
+    image = cv2.imread(str(folder / PJLAB[name]))
+    rig = {"lidar": {"model": "HDL-32E"}, "cameras": [
+        {"name": "front", "width": image.shape[1], "height": image.shape[0], "fps": 10, "K": k.tolist(),
+         "D": d.tolist(), "T_cam_lidar": t.tolist()}]}
+    path = tmp_path / f"{name}.rig.yaml"
+    path.write_text(yaml.safe_dump(rig))
+    return folder, path, image
+
+
+def _plain_reference(scan, cam, image):
+    """OpenCV's own projection through K, D, T and the 3×3 mean at the projected (sub-pixel) position."""
+    t = cam.T_cam_lidar
+    pc = scan.xyz.astype(np.float64) @ t[:3, :3].T + t[:3, 3]
+    front = pc[:, 2] > 0.05
+    uv = np.full((len(pc), 2), -1e6, np.float32)
+    uv[front] = cv2.projectPoints(pc[front], np.zeros(3), np.zeros(3), cam.K, cam.D)[0].reshape(-1, 2)
+    inside = front & (uv[:, 0] >= -0.5) & (uv[:, 0] < cam.width - 0.5) & (uv[:, 1] >= -0.5) & \
+        (uv[:, 1] < cam.height - 0.5)
+    mean = cv2.blur(image.astype(np.float32), (3, 3), borderType=cv2.BORDER_REPLICATE)
+    n = len(uv)
+    pad = np.full((-n % 1024, 2), -1e6, np.float32)
+    grid = np.vstack([uv, pad]).reshape(-1, 1024, 2)  # remap wants maps under 32767 wide
+    rgb = cv2.remap(mean, grid[..., 0], grid[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return inside, np.floor(rgb.reshape(-1, 3)[:n, ::-1] + 0.5)
+
+
+@pytest.mark.parametrize("name", sorted(PJLAB))
+def test_real_frames_agree_with_a_plain_opencv_reference(shared_data, tmp_path, name):
+    folder, rig_path, image = _pjlab_rig(shared_data, name, tmp_path)
+    header = (folder / "calib.pcd").read_bytes()[:400].decode(errors="replace")
+    points = int(next(line.split()[1] for line in header.splitlines() if line.startswith("POINTS")))
+    scan = read_scan(folder / "calib.pcd")
+    assert "binary_compressed" in header and len(scan) == points  # every point of the compressed PCD
+    out = tmp_path / f"{name}.ply"
+    if name == "ours_2":  # once as a user runs it
+        result = litmap("colourise", folder / "calib.pcd", "--image", f"front={folder / PJLAB[name]}", "--rig",
+                        rig_path, "-o", out)
+        assert "points coloured" in result.stdout
+        report = None
+    else:
+        report = colourise_files(folder / "calib.pcd", {"front": folder / PJLAB[name]}, load_rig(rig_path), out)
+    assert out.exists() and (tmp_path / f"{name}.front.png").exists()
+    import open3d as o3d
+
+    cloud = o3d.t.io.read_point_cloud(str(out))
+    assert len(cloud.point["positions"]) == points
+    coloured = report.scan if report else None
+    if coloured is None:  # read the result back from the PLY the command wrote
+        data = out.read_bytes()
+        body = data[data.index(b"end_header\n") + len(b"end_header\n"):]
+        rec = np.frombuffer(body, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"),
+                                         ("blue", "u1"), ("camera", "i1"), ("coloured", "u1"), ("occluded", "u1"),
+                                         ("intensity", "u1")])
+        rgb = np.column_stack([rec["red"], rec["green"], rec["blue"]])
+        is_coloured, occluded = rec["coloured"].astype(bool), rec["occluded"].astype(bool)
+    else:
+        rgb, is_coloured, occluded = coloured.rgb, coloured.coloured, coloured.occluded
+    cam = load_rig(rig_path).camera("front")
+    inside, reference = _plain_reference(scan, cam, image)
+    share = (is_coloured & inside).sum() / inside.sum()
+    agree = np.abs(rgb[is_coloured & inside].astype(int) - reference[is_coloured & inside]).max(1) <= 3
+    print(f"{name}: {inside.sum()} points in the photo, {100 * share:.1f} % coloured, {100 * agree.mean():.1f} % "
+          f"within 3 levels of the plain reference, {(inside & occluded).sum()} occluded")
+    assert share >= 0.90
+    assert agree.mean() >= 0.95
+    # the points in view left uncoloured were occluded (a handful on the image border or beyond the lens's
+    # valid radius aside)
+    assert (inside & ~is_coloured & ~occluded).sum() <= 0.005 * inside.sum()
+
+
+def test_same_colours_as_the_recording_path(shared_data, tmp_path):
+    """The shared VLP-16 capture with a synthetic camera: the recording path and `litmap colourise` on the
+    exported first rotation give every point the same colour."""
+    from calib.camera import rotation
+    from fusion.sync import sweep_time
+    from recorder.recording import RecordingReader, RecordingWriter
+    from replay.pipeline import Pipeline
+    from replay.streams import RecordingStreams
+
+    mcap = tmp_path / "vlp16.mcap"
+    litmap("import", shared_data / "velodyne" / "vlp-16-test-90deg-1-50-frames.pcap", "-o", mcap, "--model", "VLP-16")
+    t_lidar_cam = np.eye(4)
+    t_lidar_cam[:3, :3] = rotation([0, 0, 0.3]) @ np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])
+    t_lidar_cam[:3, 3] = [0.05, 0.0, 0.08]
+    rig = rig_from_dict({"lidar": {"model": "VLP-16"}, "cameras": [
+        {"name": "cam", "source": "testpattern:cam", "width": 640, "height": 480, "fps": 30,
+         "K": [[420, 0, 320], [0, 420, 240], [0, 0, 1]], "D": [-0.05, 0.01, 0, 0, 0],
+         "T_cam_lidar": np.linalg.inv(t_lidar_cam).tolist()}]})
+    rng = np.random.default_rng(3)
+    image = cv2.resize(rng.integers(0, 256, (60, 80, 3), dtype=np.uint8), (640, 480), interpolation=cv2.INTER_NEAREST)
+    first = next(iter(RecordingStreams(mcap, rig=rig).scans()))
+    stamp_ns = int(round(sweep_time(first, rig.camera("cam")) * 1e9))
+    with_cam = tmp_path / "with_cam.mcap"
+    ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    with RecordingReader(mcap) as r, RecordingWriter(with_cam, metadata=r.metadata()["litmap"]) as w:
+        for msg in r.messages():
+            w.write_raw(msg.topic, msg.schema_name, bytes(msg.data), msg.log_time_ns, msg.publish_time_ns)
+        w.write_compressed_image("cam", jpeg.tobytes(), stamp_ns)
+    coloured = next(iter(Pipeline.open(with_cam, rig=rig).run()))
+    assert "cam" in coloured.rotation.frames and coloured.stats.coloured > 1000
+    # the CLI path: the same rotation exported, the same photo, the same rig
+    litmap("export", with_cam, "-o", tmp_path / "frames", "--model", "VLP-16")
+    (tmp_path / "cam.png").write_bytes(cv2.imencode(".png", cv2.imdecode(jpeg, cv2.IMREAD_COLOR))[1].tobytes())
+    rig_path = tmp_path / "rig.yaml"
+    from calib.rig import save_rig
+
+    save_rig(rig, rig_path)
+    litmap("colourise", tmp_path / "frames" / "frame_00000.npz", "--image", f"cam={tmp_path / 'cam.png'}",
+           "--rig", rig_path, "-o", tmp_path / "cli.npz")
+    with np.load(tmp_path / "cli.npz") as z:
+        cli_xyz, cli_rgb, cli_col = z["xyz"], z["rgb"], z["coloured"]
+    rec_scan = coloured.scan.scan
+    key = lambda xyz: np.lexsort((xyz[:, 2], xyz[:, 1], xyz[:, 0]))  # noqa: E731 - match points by position
+    a, b = key(rec_scan.xyz), key(cli_xyz)
+    np.testing.assert_array_equal(rec_scan.xyz[a], cli_xyz[b])
+    np.testing.assert_array_equal(coloured.scan.coloured[a], cli_col[b])
+    np.testing.assert_array_equal(coloured.scan.rgb[a], cli_rgb[b])
