@@ -457,6 +457,7 @@ class KernelDecoder:
         if bad:
             problems.bad_flag.extend(np.flatnonzero(status == self.kernels.BAD_FLAG).tolist())
             problems.bad_azimuth.extend(np.flatnonzero(status == self.kernels.BAD_AZIMUTH).tolist())
+            problems.bad_header.extend(np.flatnonzero(status == self.kernels.BAD_HEADER).tolist())
         return problems
 
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from calib.lidar_models import MODEL_BY_PRODUCT_ID
 
-from .packet import RETURN_MODE_NAMES, PacketFields
+from .packet import RETURN_DUAL, RETURN_MODE_NAMES, PacketFields
 
 HOUR_US = 3_600_000_000
 
@@ -33,10 +33,106 @@ def count_lost(steps: np.ndarray, nominal: float) -> tuple[int, int]:
     return int((k[gaps] - 1).sum()), int(gaps.sum())
 
 
+LOSS_WINDOW = 256  # steps of a stream that fix its nominal packet interval
+
+
+def nominal_step(steps: np.ndarray) -> float:
+    """The step between consecutive packets when none is lost: the mean of the steps within 25 % of the
+    10th percentile. Lost packets only lengthen steps, so this holds while up to 90 % of them are gaps
+    (a median fails at 50 %), and the mean keeps it precise over long gaps (1327 and 1328 µs alternate)."""
+    steps = steps[steps > 0]
+    if len(steps) == 0:
+        return 0.0
+    base = float(np.percentile(steps, 10))
+    near = steps[np.abs(steps - base) <= 0.25 * base]
+    return float(near.mean()) if len(near) else base
+
+
+class LossCounter:
+    """Packets missing from a stream of valid data packets, by the one rule of the recorder and `litmap info`.
+
+    A step of the sensor's µs clock k nominal intervals long means k − 1 lost packets (azimuth steps give
+    a second estimate, used when the clock does not advance). The nominal interval of each return mode
+    (single, dual) is fixed from its first LOSS_WINDOW steps, so the figure depends neither on how the
+    stream is batched (the recorder feeds 0.1 s slices, `info` the whole file) nor on a later flood.
+    Feed only valid packets (`packet.check_packets`): garbage has no clock to follow.
+    """
+
+    def __init__(self) -> None:
+        self._prev: tuple[int, int, bool] | None = None  # last packet: µs, first azimuth, dual
+        self._pending: dict[bool, list[np.ndarray]] = {False: [], True: []}  # (2, n) steps before the nominal
+        self.nominal: dict[bool, tuple[float, float]] = {}  # dual -> (µs, 0.01°)
+        self.lost_by_timestamp = self.gaps_by_timestamp = 0
+        self.lost_by_azimuth = self.gaps_by_azimuth = 0
+        self.turns = 0.0  # azimuth covered, in turns, gaps included (for the rotation rate)
+        self.sensor_span_us = 0
+
+    @property
+    def lost(self) -> int:
+        """The estimate: from the sensor clock where it advances, else from azimuth."""
+        clock = any(dt > 0 for dt, _ in self.nominal.values())
+        return self.lost_by_timestamp if clock or not self.nominal else self.lost_by_azimuth
+
+    def add(self, sensor_us: np.ndarray, first_azimuth: np.ndarray, modes: np.ndarray) -> int:
+        """Feed the next packets (in stream order); returns the lost packets counted so far."""
+        us = np.asarray(sensor_us, np.int64)
+        az = np.asarray(first_azimuth, np.int64)
+        dual = np.asarray(modes) == RETURN_DUAL
+        if len(us) == 0:
+            return self.lost
+        if self._prev is not None:
+            us = np.concatenate([[self._prev[0]], us])
+            az = np.concatenate([[self._prev[1]], az])
+            dual = np.concatenate([[self._prev[2]], dual])
+        self._prev = (int(us[-1]), int(az[-1]), bool(dual[-1]))
+        dt = np.diff(us)
+        dt[dt < -HOUR_US // 2] += HOUR_US  # the sensor clock restarts at the top of each hour
+        daz = (np.diff(az) + 36000) % 36000
+        same = dual[1:] == dual[:-1]  # a step across a return-mode switch has no nominal
+        for mode in (False, True):
+            sel = same & (dual[1:] == mode)
+            if sel.any():
+                self._steps(mode, np.stack([dt[sel], daz[sel]]))
+        return self.lost
+
+    def finish(self) -> int:
+        """Count the steps still waiting for a nominal (streams shorter than LOSS_WINDOW steps)."""
+        for mode, parts in self._pending.items():
+            if parts:
+                self._fix(mode, np.concatenate(parts, axis=1))
+        return self.lost
+
+    def _steps(self, mode: bool, steps: np.ndarray) -> None:
+        if mode in self.nominal:
+            self._count(mode, steps)
+            return
+        self._pending[mode].append(steps)
+        if sum(p.shape[1] for p in self._pending[mode]) >= LOSS_WINDOW:
+            self._fix(mode, np.concatenate(self._pending[mode], axis=1))
+
+    def _fix(self, mode: bool, steps: np.ndarray) -> None:
+        self._pending[mode] = []
+        window = steps[:, :LOSS_WINDOW].astype(np.float64)
+        self.nominal[mode] = (nominal_step(window[0]), nominal_step(window[1]))
+        self._count(mode, steps)
+
+    def _count(self, mode: bool, steps: np.ndarray) -> None:
+        nominal_dt, nominal_daz = self.nominal[mode]
+        dt, daz = steps[0].astype(np.float64), steps[1].astype(np.float64)
+        lost_t, gaps_t = count_lost(dt, nominal_dt)
+        lost_a, gaps_a = count_lost(daz, nominal_daz)
+        self.lost_by_timestamp += lost_t
+        self.gaps_by_timestamp += gaps_t
+        self.lost_by_azimuth += lost_a
+        self.gaps_by_azimuth += gaps_a
+        self.turns += float(daz[daz <= 1.5 * nominal_daz].sum() + nominal_daz * lost_a) / 36000.0
+        self.sensor_span_us += int(steps[0].sum())
+
+
 def velodyne_stats(
     first_azimuth: np.ndarray, sensor_us: np.ndarray, stamps: np.ndarray, modes: np.ndarray, products: np.ndarray,
 ) -> dict[str, Any]:
-    """Rates, rotation, return mode and packet-loss estimates from per-packet fields."""
+    """Rates, rotation, return mode and packet-loss estimates from per-packet fields of valid packets."""
     n = len(stamps)
     out: dict[str, Any] = {"packets": n}
     if n == 0:
@@ -53,26 +149,20 @@ def velodyne_stats(
     out["product_byte_model"] = MODEL_BY_PRODUCT_ID[prod].name if prod in MODEL_BY_PRODUCT_ID else "unknown"
     if n < 2:
         return out
-    us = sensor_us.astype(np.int64)
-    dt_us = np.diff(us)
-    dt_us[dt_us < -HOUR_US // 2] += HOUR_US  # the sensor clock restarts at the top of each hour
-    daz = (np.diff(first_azimuth.astype(np.int64)) + 36000) % 36000
-    nominal_dt = float(np.median(dt_us))
-    nominal_daz = float(np.median(daz))
-    lost_t, gaps_t = count_lost(dt_us.astype(np.float64), nominal_dt)
-    lost_a, gaps_a = count_lost(daz.astype(np.float64), nominal_daz)
-    lost = max(lost_t, lost_a)
+    loss = LossCounter()
+    loss.add(sensor_us, first_azimuth, modes)
+    loss.finish()
+    nominal_dt, _ = loss.nominal.get(mode == RETURN_DUAL, next(iter(loss.nominal.values()), (0.0, 0.0)))
     out["packet_interval_us"] = nominal_dt
-    out["lost_packets_by_timestamp"] = lost_t
-    out["lost_packets_by_azimuth"] = lost_a
-    out["estimated_lost_packets"] = lost
-    out["estimated_loss_percent"] = 100.0 * lost / (n + lost)
-    out["sensor_time_gaps"] = gaps_t
-    sensor_span = float(dt_us.sum()) * 1e-6
-    if sensor_span > 0 and nominal_dt > 0:
-        turns = float(daz[daz <= 1.5 * nominal_daz].sum() + nominal_daz * lost_a) / 36000.0
-        out["rotation_hz"] = turns / sensor_span
-        out["rpm"] = 60.0 * turns / sensor_span
+    out["lost_packets_by_timestamp"] = loss.lost_by_timestamp
+    out["lost_packets_by_azimuth"] = loss.lost_by_azimuth
+    out["estimated_lost_packets"] = loss.lost
+    out["estimated_loss_percent"] = 100.0 * loss.lost / (n + loss.lost)
+    out["sensor_time_gaps"] = loss.gaps_by_timestamp
+    if loss.sensor_span_us > 0 and nominal_dt > 0:
+        sensor_span = loss.sensor_span_us * 1e-6
+        out["rotation_hz"] = loss.turns / sensor_span
+        out["rpm"] = 60.0 * loss.turns / sensor_span
     host_dt = np.diff(stamps)
     big = np.flatnonzero(host_dt > max(10 * nominal_dt * 1e-6, 0.05))
     out["receive_gaps"] = [

@@ -20,6 +20,8 @@ from .packet import AZIMUTH_UNITS as _UNITS
 from .packet import BLOCK_FLAG as _FLAG
 from .packet import RETURN_DUAL as _DUAL
 from .packet import RETURN_LAST as _LAST_MODE
+from .packet import VALID_PRODUCT_IDS as _PRODUCTS
+from .packet import VALID_RETURN_MODES as _MODES
 
 # numpy's semantics for float errors (x / 0 is inf, not ZeroDivisionError), and the GIL released so
 # that other threads (capture, the replay stages) run while a scan decodes
@@ -31,12 +33,16 @@ _BLOCK = 100
 _SLOT = 3
 _TIMESTAMP = 1200
 _RETURN_MODE = 1204
+_PRODUCT = 1205
+# 256-entry tables of the header bytes `packet.check_packets` accepts (frozen into the compiled code)
+_MODE_OK = np.isin(np.arange(256), np.array(_MODES)).astype(np.uint8)
+_PRODUCT_OK = np.isin(np.arange(256), np.array(_PRODUCTS)).astype(np.uint8)
 
 # rows of the per-slot float32 table (decode._kernel_tables)
 ROW_SINGLE_DELAY, ROW_PAIR_DELAY, ROW_COS_OMEGA, ROW_SIN_OMEGA, ROW_VERT, ROW_COS_RC, ROW_SIN_RC, ROW_HORIZ = range(8)
 
 # packet status
-OK, BAD_FLAG, BAD_AZIMUTH = 0, 1, 2
+OK, BAD_FLAG, BAD_AZIMUTH, BAD_HEADER = 0, 1, 2, 3
 
 # time modes: host stamp, sensor clock placed in the host's hour, sensor clock alone (no host stamps)
 TIME_HOST, TIME_SENSOR, TIME_SENSOR_ONLY = 0, 1, 2
@@ -50,13 +56,16 @@ def _u16(raw, p, offset):
 
 @njit(cache=True)
 def _status(raw, p):
-    """The corrupt-packet rule of `check_packets`: a bad flag first, else an azimuth above 360°."""
+    """The validity rule of `check_packets`: a bad flag first, else an azimuth above 360°, else a
+    return-mode or product byte no supported sensor sends."""
     for b in range(12):
         if _u16(raw, p, b * _BLOCK) != _FLAG:
             return BAD_FLAG
     for b in range(12):
         if _u16(raw, p, b * _BLOCK + 2) > _UNITS:
             return BAD_AZIMUTH
+    if not _MODE_OK[raw[p, _RETURN_MODE]] or not _PRODUCT_OK[raw[p, _PRODUCT]]:
+        return BAD_HEADER
     return OK
 
 
@@ -268,16 +277,11 @@ def _cut_push(azimuth, stamp, cut, max_duration, state, first_stamp):
 @njit(**_KERNEL)
 def cut_packets(raw, stamps, cut, max_duration, state, first_stamp):
     """Indices where a new scan starts in a batch of raw packets (`ScanCutter.cuts` on their last-block
-    azimuths; a packet with any azimuth above 360° is skipped). State carries over between batches."""
+    azimuths; an invalid packet (`_status`) is skipped). State carries over between batches."""
     out = np.empty(raw.shape[0], np.int64)
     n = 0
     for i in range(raw.shape[0]):
-        ok = True
-        for b in range(12):
-            if _u16(raw, i, b * _BLOCK + 2) > _UNITS:
-                ok = False
-                break
-        if not ok:
+        if _status(raw, i) != OK:
             continue
         decision = _cut_push(_u16(raw, i, 11 * _BLOCK + 2), stamps[i], cut, max_duration, state, first_stamp)
         if decision:

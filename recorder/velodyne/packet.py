@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from calib.lidar_models import BLOCKS_PER_PACKET, CHANNELS_PER_BLOCK
+from calib.lidar_models import BLOCKS_PER_PACKET, CHANNELS_PER_BLOCK, MODEL_BY_PRODUCT_ID
 
 PACKET_SIZE = 1206
 POSITION_PACKET_SIZE = 512
@@ -22,6 +22,9 @@ RETURN_STRONGEST = 0x37
 RETURN_LAST = 0x38
 RETURN_DUAL = 0x39
 RETURN_MODE_NAMES = {RETURN_STRONGEST: "strongest", RETURN_LAST: "last", RETURN_DUAL: "dual"}
+# header bytes a sensor litmap decodes can send: early firmware leaves the return mode 0x00 (strongest)
+VALID_RETURN_MODES = (0x00, RETURN_STRONGEST, RETURN_LAST, RETURN_DUAL)
+VALID_PRODUCT_IDS = tuple(sorted(MODEL_BY_PRODUCT_ID))
 
 CHANNEL_DTYPE = np.dtype([("distance", "<u2"), ("reflectivity", "u1")])
 BLOCK_DTYPE = np.dtype(
@@ -45,13 +48,14 @@ class PacketProblems:
     short_or_long: list[int] = field(default_factory=list)
     bad_flag: list[int] = field(default_factory=list)
     bad_azimuth: list[int] = field(default_factory=list)
+    bad_header: list[int] = field(default_factory=list)  # a return-mode or product byte no sensor sends
 
     @property
     def count(self) -> int:
-        return len(self.short_or_long) + len(self.bad_flag) + len(self.bad_azimuth)
+        return len(self.short_or_long) + len(self.bad_flag) + len(self.bad_azimuth) + len(self.bad_header)
 
     def extend(self, other: PacketProblems, offset: int = 0) -> None:
-        for name in ("short_or_long", "bad_flag", "bad_azimuth"):
+        for name in ("short_or_long", "bad_flag", "bad_azimuth", "bad_header"):
             getattr(self, name).extend(i + offset for i in getattr(other, name))
 
     def message(self, where: str = "input") -> str:
@@ -63,6 +67,7 @@ class PacketProblems:
             ("wrong size", self.short_or_long),
             ("bad block flag", self.bad_flag),
             ("impossible azimuth", self.bad_azimuth),
+            ("unknown return-mode or product byte", self.bad_header),
         ):
             if idx:
                 first = ", ".join(str(i) for i in idx[:5]) + (", ..." if len(idx) > 5 else "")
@@ -115,17 +120,31 @@ class PacketFields:
         return self.raw[:, 1200:1204].copy().view("<u4")[:, 0]
 
 
-def check_packets(fields: PacketFields) -> tuple[np.ndarray, PacketProblems]:
-    """Mask of structurally valid packets (every block flag right, every azimuth ≤ 360°).
+_RETURN_MODE_OK = np.isin(np.arange(256), VALID_RETURN_MODES)
+_PRODUCT_OK = np.isin(np.arange(256), VALID_PRODUCT_IDS)
 
-    Real sensors do report exactly 36000 (= 0°) now and then; anything above is corruption.
+
+def check_packets(fields: PacketFields) -> tuple[np.ndarray, PacketProblems]:
+    """Mask of valid packets: every block flag 0xEEFF, every azimuth ≤ 360°, and a return-mode and
+    product byte a supported sensor sends. Each invalid packet is reported under its first failure.
+
+    Real sensors do report exactly 36000 (= 0°) now and then; anything above is corruption. Garbage of
+    the right size passes all three by chance with odds below 2⁻¹⁹², so only valid packets count.
+    The numba kernel (`kernels._status`) applies the same rule in the same order.
     """
     problems = PacketProblems()
     flag_ok = (fields.flags == BLOCK_FLAG).all(axis=1)
     azimuth_ok = (fields.azimuth <= AZIMUTH_UNITS).all(axis=1)
+    header_ok = _RETURN_MODE_OK[fields.return_mode] & _PRODUCT_OK[fields.product_id]
     problems.bad_flag.extend(np.flatnonzero(~flag_ok).tolist())
     problems.bad_azimuth.extend(np.flatnonzero(flag_ok & ~azimuth_ok).tolist())
-    return flag_ok & azimuth_ok, problems
+    problems.bad_header.extend(np.flatnonzero(flag_ok & azimuth_ok & ~header_ok).tolist())
+    return flag_ok & azimuth_ok & header_ok, problems
+
+
+def valid_packets(raw: np.ndarray) -> np.ndarray:
+    """Boolean mask of the valid packets of a (N, 1206) uint8 array (`check_packets`' rule)."""
+    return check_packets(PacketFields(raw))[0]
 
 
 def last_block_azimuth(fields: PacketFields) -> np.ndarray:

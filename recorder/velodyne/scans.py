@@ -27,7 +27,7 @@ from .decode import (
     resolve_backend,
     sensor_time_s,
 )
-from .packet import AZIMUTH_UNITS, PACKET_SIZE, PacketFields, PacketProblems, last_block_azimuth
+from .packet import AZIMUTH_UNITS, PACKET_SIZE, PacketFields, PacketProblems, check_packets, last_block_azimuth
 
 MAX_SCAN_DURATION = 0.3  # s: a rotation at the slowest rate (5 Hz) takes 0.2 s
 
@@ -80,12 +80,12 @@ class ScanCutter:
         return out
 
     def cut_batch(self, raw: np.ndarray, stamps: np.ndarray) -> list[int]:
-        """`cuts` for (N, 1206) packets: a packet with any azimuth above 360° is corrupt and skipped."""
+        """`cuts` for (N, 1206) packets: an invalid packet (`check_packets`) is skipped."""
         if self.backend == "numba":
             return self._cut_kernel(raw, stamps)
         fields = PacketFields(raw)
-        ok_az = fields.azimuth.max(axis=1) <= AZIMUTH_UNITS
-        azimuth = np.where(ok_az, last_block_azimuth(fields), -1)
+        ok, _ = check_packets(fields)
+        azimuth = np.where(ok, last_block_azimuth(fields), -1)
         return self.cuts(azimuth.tolist(), stamps.tolist())
 
     def _cut_kernel(self, raw: np.ndarray, stamps: np.ndarray) -> list[int]:
