@@ -14,6 +14,8 @@ import click
 
 USER_ERRORS = (
     "recorder.recording.RecordingError",
+    "recorder.recording.output.OutputError",
+    "calib.rig.RigError",
     "recorder.imports.ImportFormatError",
     "recorder.velodyne.calibration.CalibrationError",
     "calib.lidar_models.UnknownModelError",
@@ -63,6 +65,26 @@ class LitmapGroup(click.Group):
         with formatter.section("Commands"):
             formatter.write_dl(rows)
 
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):  # noqa: ANN001, ANN201
+        """Click's main, with usage errors in the one-line `litmap: error: …` form of every other error."""
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except click.exceptions.Abort:
+            click.echo("litmap: aborted", err=True)
+            sys.exit(1)
+        except click.ClickException as err:
+            names, ctx = [], err.ctx if isinstance(err, click.UsageError) else None
+            while ctx is not None and ctx.parent is not None:  # the subcommand, without the program name
+                names.append(ctx.info_name or "")
+                ctx = ctx.parent
+            where = " ".join(reversed(names))
+            message = " ".join(err.format_message().split())
+            click.echo(f"litmap: error: {where + ': ' if where else ''}{message}", err=True)
+            sys.exit(err.exit_code)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
     def invoke(self, ctx: click.Context):
         try:
             return super().invoke(ctx)
@@ -92,6 +114,14 @@ def main() -> None:
 
 
 MODEL_HELP = "LiDAR model (VLP-16, Puck Hi-Res, VLP-32C, HDL-32E); overrides the packets' product byte."
+FORCE_HELP = "Replace an existing output (never one of the inputs)."
+SALVAGE_HELP = ("Read chunks that fail their CRC message by message instead of skipping them "
+                "(their content is suspect; a warning says which).")
+
+
+def _warn(problems: list[str]) -> None:
+    for problem in dict.fromkeys(problems):
+        click.echo(f"litmap: warning: {problem}", err=True)
 
 
 @main.command("import")
@@ -100,40 +130,49 @@ MODEL_HELP = "LiDAR model (VLP-16, Puck Hi-Res, VLP-32C, HDL-32E); overrides the
 @click.option("--model", default=None, help=MODEL_HELP)
 @click.option("--data-port", default=2368, show_default=True, help="UDP port of Velodyne data packets (pcap).")
 @click.option("--position-port", default=8308, show_default=True, help="UDP port of position packets (pcap).")
-def import_cmd(source: Path, out: Path, model: str | None, data_port: int, position_port: int) -> None:
+@click.option("--force", is_flag=True, help=FORCE_HELP)
+def import_cmd(source: Path, out: Path, model: str | None, data_port: int, position_port: int, force: bool) -> None:
     """Convert a pcap/pcapng capture or a ROS 1/ROS 2 bag into a litmap MCAP recording."""
     from recorder.imports import detect_format, import_recording
+    from recorder.recording.output import check_output, replacing
     from recorder.velodyne import get_model
 
+    check_output(out, [source], force=force)
     if model:
         model = get_model(model).name
     fmt = detect_format(source)
     kw = {"model": model}
     if fmt in ("pcap", "pcapng"):
         kw.update(data_port=data_port, position_port=position_port)
-    with _progress(None, f"import {source.name}", "B") as bar:
+    with _progress(None, f"import {source.name}", "B") as bar, replacing(out) as partial:
         def progress(done: int, total: int) -> None:
             bar.total = total
             bar.update(done - bar.n)
 
-        report = import_recording(source, out, progress=progress, **kw)
-    for problem in report.problems:
-        click.echo(f"litmap: warning: {problem}", err=True)
+        report = import_recording(source, partial, progress=progress, **kw)
+    _warn(report.problems)
+    ignored = [k for k in report.ignored if k.startswith("topic ")]
+    if ignored:
+        click.echo(f"litmap: note: not imported: {', '.join(ignored)}", err=True)
     parts = [f"{report.data_packets} data packets in {report.scans} scans",
              f"{report.position_packets} position packets", f"{report.images} images"]
-    click.echo(f"{out}: {', '.join(parts)}" + (" (input was truncated)" if report.truncated else ""))
+    if report.ignored.get("invalid_packet"):
+        parts.append(f"{report.ignored['invalid_packet']} invalid packets kept apart")
+    state = [w for w, flag in (("truncated", report.truncated), ("damaged", report.damaged)) if flag]
+    click.echo(f"{out}: {', '.join(parts)}" + (f" (input was {' and '.join(state)})" if state else ""))
 
 
 @main.command()
 @click.argument("recording", type=click.Path(exists=True, path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON.")
 @click.option("--model", default=None, help=MODEL_HELP)
-def info(recording: Path, as_json: bool, model: str | None) -> None:
+@click.option("--salvage-suspect", is_flag=True, help=SALVAGE_HELP)
+def info(recording: Path, as_json: bool, model: str | None, salvage_suspect: bool) -> None:
     """Topics, counts, time span, rates, gaps, packet loss, rotation rate, return mode and model of a
-    recording (MCAP) or capture (pcap/pcapng)."""
+    recording (MCAP) or capture (pcap/pcapng); every chunk's CRC is checked."""
     from replay.info import format_info, recording_info
 
-    result = recording_info(recording, model)
+    result = recording_info(recording, model, salvage_suspect=salvage_suspect)
     click.echo(json.dumps(result, indent=2, default=str) if as_json else format_info(result))
 
 
@@ -148,16 +187,20 @@ def info(recording: Path, as_json: bool, model: str | None) -> None:
               help="Azimuth (degrees) where rotations are cut; default: where the first packet started.")
 @click.option("--time-source", type=click.Choice(["host", "sensor"]), default="host", show_default=True,
               help="Point times from receive stamps or from the sensor's own clock.")
+@click.option("--force", is_flag=True, help="Replace the frames of an earlier export in the folder.")
+@click.option("--salvage-suspect", is_flag=True, help=SALVAGE_HELP)
 def export(recording: Path, out: Path, fmt: str, model: str | None, calibration: Path | None,
-           cut_angle: float | None, time_source: str) -> None:
+           cut_angle: float | None, time_source: str, force: bool, salvage_suspect: bool) -> None:
     """Write one file per rotation (x forward, y left, z up, metres), like VeloView's frame export."""
+    from recorder.recording.output import check_output_folder
     from replay.export import export_scans
 
+    old = check_output_folder(out, [recording], f"frame_*.{fmt}", force=force)
     with _progress(None, "export", "scan") as bar:
         report = export_scans(recording, out, fmt=fmt, model=model, calibration=calibration,
-                              cut_angle=cut_angle, time_source=time_source, progress=bar.update)
-    for problem in report.problems:
-        click.echo(f"litmap: warning: {problem}", err=True)
+                              cut_angle=cut_angle, time_source=time_source, progress=bar.update,
+                              salvage_suspect=salvage_suspect, replace=old)
+    _warn(report.problems)
     click.echo(f"{out}: {len(report.files)} {fmt} frames, {report.points} points "
                f"(model {report.model}, from {report.model_source})")
 
@@ -166,16 +209,21 @@ def export(recording: Path, out: Path, fmt: str, model: str | None, calibration:
 @click.argument("recording", type=click.Path(exists=True, path_type=Path))
 @click.option("-o", "--out", "out", required=True, type=click.Path(path_type=Path), help="The .rrd file to write.")
 @click.option("--model", default=None, help=MODEL_HELP)
-@click.option("--every", default=1, show_default=True, help="Log every n-th scan only (smaller files).")
-def review(recording: Path, out: Path, model: str | None, every: int) -> None:
+@click.option("--every", type=click.IntRange(1), default=1, show_default=True,
+              help="Log every n-th scan only (smaller files).")
+@click.option("--force", is_flag=True, help=FORCE_HELP)
+@click.option("--salvage-suspect", is_flag=True, help=SALVAGE_HELP)
+def review(recording: Path, out: Path, model: str | None, every: int, force: bool, salvage_suspect: bool) -> None:
     """Write a raw recording or capture to a Rerun .rrd: scans coloured by intensity, camera frames,
     on one timeline; open it with `rerun FILE.rrd` or the web viewer."""
+    from recorder.recording.output import check_output, replacing
     from replay.review import write_review
 
-    with _progress(None, "review", "scan") as bar:
-        report = write_review(recording, out, model=model, every=max(1, every), progress=bar.update)
-    for problem in report.problems:
-        click.echo(f"litmap: warning: {problem}", err=True)
+    check_output(out, [recording], force=force)
+    with _progress(None, "review", "scan") as bar, replacing(out) as partial:
+        report = write_review(recording, partial, model=model, every=every, progress=bar.update,
+                              salvage_suspect=salvage_suspect)
+    _warn(report.problems)
     images = ", ".join(f"{n} {cam}" for cam, n in report.images.items()) or "no"
     click.echo(f"{out}: {report.scans} scans ({report.points} points, {report.model}), {images} camera frames")
 

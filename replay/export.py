@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from recorder.recording.output import OutputError, is_input
 from recorder.velodyne import Scan, load_calibration
 
-from .source import open_lidar
+from .source import SourceError, open_lidar
 
 FORMATS = ("npz", "ply", "csv")
 
@@ -75,17 +76,22 @@ def read_ply(path: Path) -> np.ndarray:
 def export_scans(
     recording: str | Path, out_dir: str | Path, *, fmt: str = "npz", model: str | None = None,
     calibration: str | Path | None = None, cut_angle: float | None = None, time_source: str = "host",
-    progress: Callable[[int], None] | None = None,
+    progress: Callable[[int], None] | None = None, salvage_suspect: bool = False, replace: Sequence[Path] = (),
 ) -> ExportReport:
-    """Decode every rotation of `recording` and write it to `out_dir/frame_00000.<fmt>` …"""
+    """Decode every rotation of `recording` and write it to `out_dir/frame_00000.<fmt>` …; `replace`
+    lists an earlier export's files, removed once the input has been opened and its model resolved."""
     if fmt not in WRITERS:
         raise ValueError(f"unknown export format {fmt!r}; choose one of {', '.join(FORMATS)}")
-    source = open_lidar(recording)
+    out = Path(out_dir)
+    if is_input(out, [Path(recording)]) is not None:
+        raise OutputError(f"{out}: is the input {recording}; refusing to write over it")
+    source = open_lidar(recording, salvage_suspect=salvage_suspect)
     sensor, origin = source.resolve_model(model)
     if calibration:
         sensor = load_calibration(calibration, sensor)
-    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    for old in replace:
+        old.unlink(missing_ok=True)
     report = ExportReport(model=sensor.name, model_source=origin)
     write = WRITERS[fmt]
     for scan in source.scans(sensor, cut_angle, time_source):
@@ -96,4 +102,8 @@ def export_scans(
         if progress:
             progress(1)
     report.problems.extend(source.problems)
+    if not report.files:  # an empty folder and exit 0 would read as "exported"
+        found = f"; found {source.found}" if source.found else ""
+        why = f" ({source.problems[0]})" if source.problems else ""
+        raise SourceError(f"{recording}: no valid Velodyne data packets to export{found}{why}")
     return report

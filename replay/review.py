@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from recorder.recording import RecordingReader
+from recorder.recording.output import OutputError, is_input
 
-from .source import open_lidar
+from .source import SourceError, open_lidar
 
 
 @dataclass
@@ -35,12 +36,14 @@ def intensity_colours(intensity: np.ndarray, full_scale: int = 100) -> np.ndarra
 
 def write_review(
     recording: str | Path, out: str | Path, *, model: str | None = None, every: int = 1,
-    progress: Callable[[int], None] | None = None,
+    progress: Callable[[int], None] | None = None, salvage_suspect: bool = False,
 ) -> ReviewReport:
     """Log every `every`-th scan and every camera frame of `recording` into the Rerun file `out`."""
     import rerun as rr
 
-    source = open_lidar(recording)
+    if is_input(Path(out), [Path(recording)]) is not None:
+        raise OutputError(f"{out}: is the input {recording}; refusing to write over it")
+    source = open_lidar(recording, salvage_suspect=salvage_suspect)
     sensor, _ = source.resolve_model(model)
     report = ReviewReport(model=sensor.name)
     stream = rr.RecordingStream("litmap", recording_id=Path(recording).stem)
@@ -57,13 +60,19 @@ def write_review(
         if progress:
             progress(1)
     if source.kind == "mcap":
-        with RecordingReader(source.path) as reader:
+        with RecordingReader(source.path, salvage_suspect=salvage_suspect) as reader:
             for image in reader.images():
                 stream.set_time("time", timestamp=image.stamp_ns * 1e-9)
                 media = "image/png" if "png" in image.format else "image/jpeg"
                 stream.log(f"cameras/{image.camera}", rr.EncodedImage(contents=bytes(image.data), media_type=media))
                 report.images[image.camera] = report.images.get(image.camera, 0) + 1
+            source.problems.extend(p for p in reader.problems if p not in source.problems)
     stream.flush()
     stream.disconnect()
     report.problems.extend(source.problems)
+    if not report.scans and not report.images:
+        found = f"; found {source.found}" if source.found else ""
+        why = f" ({source.problems[0]})" if source.problems else ""
+        raise SourceError(f"{recording}: nothing to review: no valid Velodyne data packets and no camera "
+                          f"frames{found}{why}")
     return report

@@ -22,6 +22,7 @@ from recorder.velodyne import (
     get_model,
     model_from_product_id,
 )
+from recorder.velodyne.packet import valid_packets
 
 BATCH_PACKETS = 8192
 
@@ -38,8 +39,14 @@ class LidarSource:
     kind: str  # "mcap" or "capture"
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     problems: list[str] = field(default_factory=list)
+    found: str = ""  # what a capture held besides Velodyne data (for "no data" errors)
     data_port: int = 2368
     position_port: int = 8308
+    salvage_suspect: bool = False  # read chunks that fail their CRC message by message (mcap)
+
+    def _problem(self, line: str) -> None:
+        if line and line not in self.problems:
+            self.problems.append(line)
 
     def batches(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         """(packets (N, 1206) uint8, receive stamps (N,) float64 s), in time order."""
@@ -54,13 +61,11 @@ class LidarSource:
         for raw, stamps in self.batches():
             yield from assembler.scans(raw, stamps)  # one scan at a time: its memory is reused once let go
         yield from assembler.finish()
-        message = assembler.problems.message(str(self.path))
-        if message:
-            self.problems.append(message)
+        self._problem(assembler.problems.message(str(self.path)))
 
     def position_packets(self) -> Iterator[tuple[bytes, float]]:
         if self.kind == "mcap":
-            with RecordingReader(self.path) as reader:
+            with RecordingReader(self.path, salvage_suspect=self.salvage_suspect) as reader:
                 for data, stamp_ns in reader.position_packets():
                     yield data, stamp_ns * 1e-9
         else:
@@ -74,7 +79,7 @@ class LidarSource:
         return velodyne_packets(self.path, report, data_port=self.data_port, position_port=self.position_port)
 
     def _mcap_batches(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-        with RecordingReader(self.path) as reader:
+        with RecordingReader(self.path, salvage_suspect=self.salvage_suspect) as reader:
             raw, stamps, count = [], [], 0
             for packets, stamps_ns, _log in reader.velodyne_messages():
                 raw.append(packets)
@@ -85,8 +90,8 @@ class LidarSource:
                     raw, stamps, count = [], [], 0
             if raw:
                 yield np.concatenate(raw), np.concatenate(stamps) * 1e-9
-            if reader.problem:
-                self.problems.append(reader.problem)
+            for line in reader.problems:
+                self._problem(line)
 
     def _capture_batches(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         report = ImportReport(str(self.path), "")
@@ -102,11 +107,12 @@ class LidarSource:
                 payloads, stamps = [], []
         if payloads:
             yield _stack(payloads), np.array(stamps, dtype=np.float64) * 1e-9
-        self.problems.extend(report.problems)
+        for line in report.problems:
+            self._problem(line)
         if report.ignored.get("wrong_size"):
-            self.problems.append(
-                f"{self.path}: skipped {report.ignored['wrong_size']} packet(s) of the wrong size on the "
-                "Velodyne ports")
+            self._problem(f"{self.path}: skipped {report.ignored['wrong_size']} packet(s) of the wrong size on the "
+                          "Velodyne ports")
+        self.found = report.found()
 
     def resolve_model(self, name: str | None) -> tuple[SensorModel, str]:
         """The model to decode with and where that choice came from (flag, recording, product byte)."""
@@ -115,9 +121,10 @@ class LidarSource:
         meta_model = self.metadata.get(METADATA_NAME, {}).get(META_LIDAR_MODEL)
         if meta_model:
             return get_model(meta_model), "recording metadata"
-        raw, _ = next(iter(self.batches()), (None, None))
-        if raw is None or len(raw) == 0:
-            raise SourceError(f"{self.path}: no Velodyne data packets found")
+        raw = self._first_valid()
+        if raw is None:
+            found = f"; found {self.found}" if self.kind == "capture" and self.found else ""
+            raise SourceError(f"{self.path}: no valid Velodyne data packets found{found}")
         fields = PacketFields(raw)
         product = int(fields.product_id[0])
         model = model_from_product_id(product)
@@ -131,11 +138,21 @@ class LidarSource:
         return model, f"product byte 0x{product:02X}"
 
 
+    def _first_valid(self) -> np.ndarray | None:
+        """The first batch's valid packets (the product byte and packet rate of garbage mean nothing)."""
+        for raw, _stamps in self.batches():
+            ok = valid_packets(raw)
+            if ok.any():
+                return raw[ok]
+        return None
+
+
 def _stack(payloads: list[bytes]) -> np.ndarray:
     return np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(-1, PACKET_SIZE)
 
 
-def open_lidar(path: str | Path, *, data_port: int = 2368, position_port: int = 8308) -> LidarSource:
+def open_lidar(path: str | Path, *, data_port: int = 2368, position_port: int = 8308,
+               salvage_suspect: bool = False) -> LidarSource:
     """Open a recording or capture for reading Velodyne packets."""
     path = Path(path)
     if not path.exists():
@@ -144,11 +161,14 @@ def open_lidar(path: str | Path, *, data_port: int = 2368, position_port: int = 
         with open(path, "rb") as f:
             head = f.read(8)
         if head == MCAP_MAGIC:
-            with RecordingReader(path) as reader:
+            with RecordingReader(path, salvage_suspect=salvage_suspect) as reader:
                 meta = reader.metadata()
-                if VELODYNE_TOPIC not in {t for t in reader.summary().topics}:
-                    raise SourceError(f"{path}: recording has no {VELODYNE_TOPIC} topic")
-            return LidarSource(path, "mcap", meta, data_port=data_port, position_port=position_port)
+                summary = reader.summary()
+                if VELODYNE_TOPIC not in summary.topics:
+                    why = f" ({summary.problems[0]})" if summary.problems else ""
+                    raise SourceError(f"{path}: recording has no readable {VELODYNE_TOPIC} messages{why}")
+            return LidarSource(path, "mcap", meta, data_port=data_port, position_port=position_port,
+                               salvage_suspect=salvage_suspect)
     try:
         fmt = detect_format(path)
     except ImportFormatError as err:

@@ -4,8 +4,10 @@
 writer, `reader` the reader that also reads files cut by a crash, `salvage` the rewrite of such a file.
 """
 
+from .output import OutputError
 from .reader import (
     CameraInfoMsg,
+    ChunkDamage,
     CompressedImageMsg,
     RawMessage,
     RecordingReader,
@@ -22,6 +24,7 @@ from .schemas import (
     DIAGNOSTIC_ARRAY_DEF,
     DIAGNOSTICS_TOPIC,
     IMAGE_TOPIC_SUFFIX,
+    INVALID_TOPIC,
     MAGIC,
     META_LIDAR_MODEL,
     META_RECORDER_VERSION,
@@ -50,12 +53,13 @@ from .writer import DiagnosticStatus, RecordingWriter
 
 __all__ = [
     "CAMERA_INFO", "CAMERA_INFO_DEF", "COMPRESSED_IMAGE", "COMPRESSED_IMAGE_DEF", "DIAGNOSTICS_TOPIC",
-    "DIAGNOSTIC_ARRAY", "DIAGNOSTIC_ARRAY_DEF", "IMAGE_TOPIC_SUFFIX", "MAGIC", "POSITION_PACKET_DEF",
+    "DIAGNOSTIC_ARRAY", "DIAGNOSTIC_ARRAY_DEF", "IMAGE_TOPIC_SUFFIX", "INVALID_TOPIC", "MAGIC", "POSITION_PACKET_DEF",
     "VELODYNE_SCAN_DEF",
     "META_LIDAR_MODEL", "META_RECORDER_VERSION", "META_RIG", "META_SOURCE", "METADATA_NAME", "MSGDEFS",
     "POSITION_PACKET", "POSITION_TOPIC", "RECORDER_VERSION", "VELODYNE_SCAN", "VELODYNE_TOPIC", "CameraInfoMsg",
-    "CompressedImageMsg", "DiagnosticStatus", "RawMessage", "RecordingError", "RecordingReader",
+    "ChunkDamage", "CompressedImageMsg", "DiagnosticStatus", "RawMessage", "RecordingError", "RecordingReader",
     "RecordingSummary", "RecordingWriter", "SalvageResult", "TopicSummary", "camera_image_topic",
     "camera_info_topic", "camera_of_topic", "decode_position_packet", "decode_velodyne_scan",
-    "encode_position_packet", "encode_velodyne_scan", "recover_recording", "ros_header", "salvage_messages",
+    "encode_position_packet", "encode_velodyne_scan", "recover_recording", "OutputError", "ros_header",
+    "salvage_messages",
 ]

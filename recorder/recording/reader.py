@@ -1,34 +1,37 @@
-"""Reading a litmap recording, finalised or cut short.
+"""Reading a litmap recording, finalised, cut short or damaged.
 
-The reader does not trust the summary section: it scans records from the start, so a recording cut by a
-crash or ``kill -9`` still yields every complete message (including the readable part of a cut chunk).
+The reader does not trust the summary section: it scans records from the start (`index.RecordIndex`), so
+a recording cut by a crash or ``kill -9`` still yields every complete message (including the readable part
+of a cut chunk). Every chunk's CRC is checked where the file has one: a chunk that fails it, or that does
+not decompress, is reported (topics, time range, byte offset) and skipped, or with `salvage_suspect`
+read message by message with a warning that its content is suspect.
 """
 
 from __future__ import annotations
 
 import heapq
-import io
 import os
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zstandard
-from mcap.data_stream import ReadDataStream
-from mcap.records import Channel, Metadata, Schema
+from mcap.exceptions import McapError
+from mcap.records import Channel, Schema
 from mcap_ros2._dynamic import generate_dynamic
 
 from recorder.velodyne.packet import PACKET_SIZE
 
+from .index import RECORD_ERRORS, RecordIndex, Unit, chunk_header, parse_record
 from .schemas import (
     CAMERA_INFO_TOPIC_SUFFIX,
-        MAGIC,
     POSITION_TOPIC,
     VELODYNE_TOPIC,
-    RecordingError,
     camera_image_topic,
     camera_info_topic,
     camera_of_topic,
@@ -88,153 +91,42 @@ class RecordingSummary:
     metadata: dict[str, dict[str, str]]
     truncated: bool
     problem: str | None
+    damaged: bool = False
+    problems: list[str] = field(default_factory=list)
 
 
 @dataclass
-class _Unit:
-    """A chunk (or a loose message record) in file order, decoded only when iterated."""
+class ChunkDamage:
+    """A chunk that failed its CRC or did not decompress: where, what it held, what became of it."""
 
-    offset: int  # offset of the record's opcode byte
-    length: int  # record body length as declared
+    offset: int
     start_ns: int
-    is_chunk: bool
-    complete: bool
-    channel_ids: set[int] = field(default_factory=set)
+    end_ns: int
+    topics: list[str]
+    reason: str
+    salvaged: int = -1  # messages read from it anyway (salvage_suspect), -1 when skipped
+
+    def message(self, path: Path) -> str:
+        topics = ", ".join(self.topics) if self.topics else "topics unknown"
+        fate = (f"salvaged {self.salvaged} message(s) from it, their content is suspect" if self.salvaged >= 0
+                else "skipped (litmap recover --salvage-suspect reads it message by message)")
+        return (f"{path}: chunk at byte {self.offset} ({topics}; log time {_when(self.start_ns)} to "
+                f"{_when(self.end_ns)}) {self.reason}: {fate}")
 
 
-def _stream(body: bytes | memoryview) -> ReadDataStream:
-    return ReadDataStream(io.BytesIO(bytes(body)))
+def _when(ns: int) -> str:
+    try:
+        return datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).isoformat(timespec="milliseconds")
+    except (OverflowError, OSError, ValueError):
+        return f"{ns} ns"
 
 
-class _Index:
-    """First pass over the file: record headers only, chunk bodies are skipped with seeks."""
+class _ChunkError(Exception):
+    """A chunk cannot be used as it is; carries the partial data a salvage may still read."""
 
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.schemas: dict[int, Schema] = {}
-        self.channels: dict[int, Channel] = {}
-        self.metadata: dict[str, dict[str, str]] = {}
-        self.units: list[_Unit] = []
-        self.index_counts: dict[
-            int, list[int]
-        ] = {}  # channel id -> [count, first, last] from message indexes
-        self.finalised = False
-        self.problem: str | None = None
-        try:
-            self._file = open(path, "rb")  # noqa: SIM115 - closed in close()
-        except OSError as err:
-            raise RecordingError(f"{path}: cannot open recording: {err.strerror}") from None
-        self.size = os.fstat(self._file.fileno()).st_size
-        if self._file.read(8) != MAGIC:
-            self._file.close()
-            raise RecordingError(f"{path}: not an MCAP recording (bad magic bytes)")
-        self._scan()
-
-    def _scan(self) -> None:
-        f, pos, in_data = self._file, 8, True
-        while True:
-            f.seek(pos)
-            head = f.read(9)
-            if len(head) == 0:
-                self.problem = f"{self.path}: recording ends at byte {pos} without a footer (not finalised)"
-                return
-            if len(head) < 9:
-                self.problem = f"{self.path}: recording cut inside a record header at byte {pos}"
-                return
-            opcode, length = struct.unpack("<BQ", head)
-            end = pos + 9 + length
-            if end > self.size:
-                self.problem = (
-                    f"{self.path}: recording cut at byte {self.size} inside a record "
-                    f"(opcode 0x{opcode:02x}) starting at byte {pos}"
-                )
-                if opcode == 0x06 and in_data:
-                    first = f.read(8)
-                    if len(first) == 8:
-                        self.units.append(_Unit(pos, length, struct.unpack("<Q", first)[0], True, False))
-                return
-            if opcode == 0x06:  # chunk
-                (start,) = struct.unpack("<Q", f.read(8))
-                if in_data:
-                    self.units.append(_Unit(pos, length, start, True, True))
-            elif opcode == 0x07:  # message index: belongs to the chunk just before it
-                cid, rlen = struct.unpack("<HI", f.read(6))
-                times = np.frombuffer(f.read(rlen), dtype="<u8")[0::2]
-                if self.units and self.units[-1].is_chunk and in_data:
-                    self.units[-1].channel_ids.add(cid)
-                if times.size:
-                    c = self.index_counts.setdefault(cid, [0, int(times.min()), int(times.max())])
-                    c[0] += times.size
-                    c[1], c[2] = min(c[1], int(times.min())), max(c[2], int(times.max()))
-            elif opcode == 0x05:  # loose message outside a chunk
-                _cid, _seq, log_time = struct.unpack("<HIQ", f.read(14))
-                if in_data:
-                    self.units.append(_Unit(pos, length, log_time, False, True, {_cid}))
-            elif opcode in (0x03, 0x04, 0x0C):
-                body = f.read(length)
-                if opcode == 0x03:
-                    s = Schema.read(_stream(body))
-                    self.schemas[s.id] = s
-                elif opcode == 0x04:
-                    c = Channel.read(_stream(body))
-                    self.channels[c.id] = c
-                else:
-                    m = Metadata.read(_stream(body))
-                    self.metadata.setdefault(m.name, {}).update(m.metadata)
-            elif opcode == 0x0F:  # data end: what follows is the summary section
-                in_data = False
-            elif opcode == 0x02:  # footer, then the closing magic
-                f.seek(end)
-                if f.read(8) == MAGIC:
-                    self.finalised = True
-                else:
-                    self.problem = f"{self.path}: recording cut after its footer (closing magic missing)"
-                return
-            elif opcode not in (0x01, 0x08, 0x09, 0x0A, 0x0B, 0x0D, 0x0E):
-                self.problem = (
-                    f"{self.path}: unknown record opcode 0x{opcode:02x} at byte {pos}; stopped there"
-                )
-                return
-            pos = end
-
-    def read_unit(self, unit: _Unit) -> bytes | memoryview:
-        """Uncompressed records of a chunk (possibly partial), or the body of a loose message."""
-        self._file.seek(unit.offset + 9)
-        body = memoryview(self._file.read(unit.length))
-        if not unit.is_chunk:
-            return body
-        try:
-            _s, _e, usize, _crc, clen = struct.unpack_from("<QQQII", body, 0)
-            compression = bytes(body[32 : 32 + clen]).decode()
-            (dlen,) = struct.unpack_from("<Q", body, 32 + clen)
-        except struct.error:
-            return b""
-        data = body[40 + clen : 40 + clen + dlen]
-        if compression == "":
-            return data
-        if compression == "zstd":
-            if unit.complete:
-                return zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
-            try:  # a cut chunk: keep whatever decompresses
-                return zstandard.ZstdDecompressor().decompressobj().decompress(bytes(data))
-            except zstandard.ZstdError:
-                return b""
-        if compression == "lz4":
-            import lz4.frame
-
-            if unit.complete:
-                return lz4.frame.decompress(bytes(data))
-            try:
-                dec = lz4.frame.LZ4FrameDecompressor()
-                return dec.decompress(bytes(data))
-            except RuntimeError:
-                return b""
-        raise RecordingError(
-            f"{self.path}: chunk at byte {unit.offset} uses unsupported compression {compression!r}"
-        )
-
-    def close(self) -> None:
-        self._file.close()
+    def __init__(self, reason: str, partial: bytes | memoryview = b"") -> None:
+        super().__init__(reason)
+        self.reason, self.partial = reason, partial
 
 
 def _chunk_records(buf: bytes | memoryview) -> Iterator[tuple[int, memoryview]]:
@@ -248,14 +140,78 @@ def _chunk_records(buf: bytes | memoryview) -> Iterator[tuple[int, memoryview]]:
         pos += 9 + length
 
 
-class RecordingReader:
-    """Reads a litmap recording, finalised or cut short; ``truncated``/``problem`` say what was missing."""
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+
+def _decompress(unit: Unit, compression: str, data: memoryview, usize: int) -> bytes | memoryview:
+    """A chunk's records: whole for a complete chunk, else whatever decompresses (a cut chunk)."""
+    if compression == "":
+        return data
+    if compression == "zstd":
+        if unit.complete:
+            try:
+                return zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
+            except zstandard.ZstdError as err:
+                raise _ChunkError(f"does not decompress (zstd: {err})", _zstd_prefix(data)) from None
+        return _zstd_prefix(data)
+    if compression == "lz4":
+        import lz4.frame
+
+        try:
+            return lz4.frame.decompress(bytes(data)) if unit.complete else \
+                lz4.frame.LZ4FrameDecompressor().decompress(bytes(data))
+        except RuntimeError as err:
+            if unit.complete:
+                raise _ChunkError(f"does not decompress (lz4: {err})") from None
+            return b""
+    raise _ChunkError(f"uses unsupported compression {compression!r}")
+
+
+def _zstd_prefix(data: memoryview, step: int = 1 << 14) -> bytes:
+    """The bytes a damaged or cut zstd frame yields before it breaks, fed in pieces so the blocks before
+    the damage survive (records end where they end)."""
+    dec = zstandard.ZstdDecompressor().decompressobj()
+    out = []
+    try:
+        for i in range(0, len(data), step):
+            out.append(dec.decompress(bytes(data[i:i + step])))
+    except zstandard.ZstdError:
+        pass
+    return b"".join(out)
+
+
+class RecordingReader:
+    """Reads a litmap recording, finalised, cut short or damaged.
+
+    ``truncated``: not finalised (cut by a crash); ``damaged``: a chunk failed its CRC, did not decompress
+    or was skipped as unreadable; ``problems``: one line for each, naming the file (``problem`` is the
+    first). ``salvage_suspect`` reads damaged chunks message by message instead of skipping them.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, salvage_suspect: bool = False) -> None:
         self.path = Path(path)
-        self._index = _Index(self.path)
+        self._index = RecordIndex(self.path)
+        self.salvage_suspect = salvage_suspect
         self.truncated = not self._index.finalised
-        self.problem = self._index.problem
+        self.problems: list[str] = []
+        self.chunk_damage: dict[int, ChunkDamage] = {}
+        self.suspect_messages = 0
+        self.undecodable = 0  # messages whose payload is not what their schema says (skipped)
+        idx = self._index
+        for line in [idx.truncated_problem, *idx.damage, idx.index_note]:
+            if line:
+                self._problem(line)
+
+    @property
+    def problem(self) -> str | None:
+        return self.problems[0] if self.problems else None
+
+    @property
+    def damaged(self) -> bool:
+        return bool(self._index.damage or self.chunk_damage or self.undecodable)
+
+    def _problem(self, line: str) -> None:
+        if line not in self.problems:
+            self.problems.append(line)
 
     def close(self) -> None:
         self._index.close()
@@ -265,6 +221,84 @@ class RecordingReader:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    # ------------------------------------------------------------------------------------ messages
+    def _skippable(self, unit: Unit, wanted: set[str] | None) -> bool:
+        """A chunk holding none of the wanted topics, by its message indexes, when they can be trusted."""
+        idx = self._index
+        if wanted is None or not idx.index_trusted or not unit.channel_ids:
+            return False
+        return all(idx.channels[c].topic not in wanted for c in unit.channel_ids)
+
+    def _unit_records(self, unit: Unit) -> Iterator[tuple[int, memoryview]]:
+        """The records of one unit; a damaged chunk is reported once and skipped or salvaged."""
+        idx = self._index
+        if not unit.is_chunk:
+            idx.file.seek(unit.offset + 9)
+            yield 0x05, memoryview(idx.file.read(unit.length))
+            return
+        try:
+            data = self._chunk_data(unit)
+        except _ChunkError as err:
+            damage = self.chunk_damage.get(unit.offset)
+            if damage is None:
+                topics = sorted({idx.channels[c].topic for c in unit.channel_ids if c in idx.channels})
+                damage = ChunkDamage(unit.offset, unit.start_ns, unit.end_ns, topics, err.reason)
+                self.chunk_damage[unit.offset] = damage
+            if not self.salvage_suspect:
+                self._learn_definitions(err.partial)
+                self._problem(damage.message(self.path))
+                return
+            count = 0
+            for opcode, body in _chunk_records(err.partial):
+                count += opcode == 0x05
+                yield opcode, body
+            if damage.salvaged < 0:
+                damage.salvaged = count
+                self.suspect_messages += count
+            self._problem(damage.message(self.path))
+            return
+        yield from _chunk_records(data)
+
+    def _chunk_data(self, unit: Unit) -> bytes | memoryview:
+        idx = self._index
+        idx.file.seek(unit.offset + 9)
+        body = memoryview(idx.file.read(unit.length))
+        header = chunk_header(body, unit.length) if unit.complete else None
+        if unit.complete and header is None:
+            raise _ChunkError("has a damaged header")
+        if header is None:  # a chunk cut by the end of the file: its header is all that is sure
+            try:
+                _s, _e, usize, crc, clen = struct.unpack_from("<QQQII", body, 0)
+                compression = bytes(body[32:32 + clen]).decode()
+                start = 40 + clen
+            except (struct.error, UnicodeDecodeError):
+                return b""
+        else:
+            _s, _e, usize, crc, compression, start = header
+        data = _decompress(unit, compression, body[start:], usize)
+        if unit.complete and crc and zlib.crc32(data) != crc:
+            raise _ChunkError("failed its CRC check (its bytes were altered)", data)
+        return data
+
+    def _learn_definitions(self, partial: bytes | memoryview) -> None:
+        """Schemas and channels of a skipped chunk (definitions, not data), so a cut file whose
+        damaged chunk introduced a topic still reads that topic's later, intact chunks."""
+        for opcode, body in _chunk_records(partial):
+            self._definition(opcode, body)
+
+    def _definition(self, opcode: int, body: memoryview) -> None:
+        idx = self._index
+        try:
+            if opcode == 0x03:
+                s = parse_record(Schema, body)
+                idx.schemas.setdefault(s.id, s)
+            elif opcode == 0x04:
+                c = parse_record(Channel, body)
+                idx.channels.setdefault(c.id, c)
+        except RECORD_ERRORS:
+            self.undecodable += 1
+            self._problem(f"{self.path}: an unreadable schema or channel record was skipped")
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
         """Every complete message (of ``topics``), in log-time order across chunks."""
@@ -281,39 +315,30 @@ class RecordingReader:
         for i, unit in enumerate(units):
             while heap and heap[0][0] < suffix_min[i]:
                 yield heapq.heappop(heap)[2]
-            if (
-                wanted is not None
-                and unit.channel_ids
-                and all(c in idx.channels and idx.channels[c].topic not in wanted for c in unit.channel_ids)
-            ):
+            if self._skippable(unit, wanted):
                 continue
-            try:
-                data = idx.read_unit(unit)
-            except (zstandard.ZstdError, RuntimeError, ValueError) as err:
-                self.problem = self.problem or f"{self.path}: chunk at byte {unit.offset} unreadable: {err}"
-                continue
-            records = _chunk_records(data) if unit.is_chunk else iter([(0x05, memoryview(data))])
-            for opcode, body in records:
-                if opcode == 0x05:
-                    cid, seq, log_t, pub_t = struct.unpack_from("<HIQQ", body, 0)
-                    ch = idx.channels.get(cid)
-                    if ch is None or (wanted is not None and ch.topic not in wanted):
-                        continue
-                    schema = idx.schemas.get(ch.schema_id)
-                    msg = RawMessage(ch.topic, schema.name if schema else "", log_t, pub_t, seq, body[22:])
-                    heapq.heappush(heap, (log_t, counter, msg))
-                    counter += 1
-                elif opcode == 0x03:
-                    s = Schema.read(_stream(body))
-                    idx.schemas.setdefault(s.id, s)
-                elif opcode == 0x04:
-                    c = Channel.read(_stream(body))
-                    idx.channels.setdefault(c.id, c)
+            for opcode, body in self._unit_records(unit):
+                if opcode != 0x05:
+                    self._definition(opcode, body)
+                    continue
+                if len(body) < 22:
+                    self.undecodable += 1
+                    continue
+                cid, seq, log_t, pub_t = struct.unpack_from("<HIQQ", body, 0)
+                ch = idx.channels.get(cid)
+                if ch is None or (wanted is not None and ch.topic not in wanted):
+                    continue
+                schema = idx.schemas.get(ch.schema_id)
+                msg = RawMessage(ch.topic, schema.name if schema else "", log_t, pub_t, seq, body[22:])
+                heapq.heappush(heap, (log_t, counter, msg))
+                counter += 1
         while heap:
             yield heapq.heappop(heap)[2]
 
-    def summary(self) -> RecordingSummary:
-        """Per-topic counts and times: from message indexes when finalised, else by reading every message."""
+    # ------------------------------------------------------------------------------------ summaries
+    def summary(self, *, from_index: bool = True) -> RecordingSummary:
+        """Per-topic counts and times: from the message indexes when they can be trusted (and
+        `from_index`), else by reading every message (which also checks every chunk's CRC)."""
         idx = self._index
         topics: dict[str, TopicSummary] = {}
 
@@ -326,12 +351,8 @@ class RecordingReader:
                 t.first_log_time_ns = min(t.first_log_time_ns, first)
                 t.last_log_time_ns = max(t.last_log_time_ns, last)
 
-        if (
-            idx.finalised
-            and all(c in idx.channels for c in idx.index_counts)
-            and all(u.channel_ids for u in idx.units)
-        ):
-            for cid, (count, first, last) in idx.index_counts.items():
+        if from_index and idx.index_trusted:
+            for cid, (count, first, last) in idx.index_summary().items():
                 ch = idx.channels[cid]
                 schema = idx.schemas.get(ch.schema_id)
                 add(ch.topic, schema.name if schema else "", count, first, last)
@@ -340,18 +361,36 @@ class RecordingReader:
                 add(msg.topic, msg.schema_name, 1, msg.log_time_ns, msg.log_time_ns)
         start = min((t.first_log_time_ns for t in topics.values()), default=None)
         end = max((t.last_log_time_ns for t in topics.values()), default=None)
-        return RecordingSummary(topics, start, end, self.metadata(), self.truncated, self.problem)
+        return RecordingSummary(topics, start, end, self.metadata(), self.truncated, self.problem, self.damaged,
+                                list(self.problems))
 
     def metadata(self) -> dict[str, dict[str, str]]:
         return {k: dict(v) for k, v in self._index.metadata.items()}
 
-    def velodyne_messages(self) -> Iterator[tuple[np.ndarray, np.ndarray, int]]:
+    def schema_text(self, name: str) -> str:
+        """The message definition a schema of this name carries in the file ('' when unknown)."""
+        for s in self._index.schemas.values():
+            if s.name == name:
+                return s.data.decode(errors="replace")
+        return ""
+
+    # ------------------------------------------------------------------------------------ decoded
+    def _bad_message(self, msg: RawMessage, err: Exception) -> None:
+        self.undecodable += 1
+        self._problem(f"{self.path}: a {msg.topic} message at log time {_when(msg.log_time_ns)} is not a valid "
+                      f"{msg.schema_name or 'message'} ({err}); such messages skipped")
+
+    def velodyne_messages(self, topic: str = VELODYNE_TOPIC) -> Iterator[tuple[np.ndarray, np.ndarray, int]]:
         """(packets (N,1206) uint8, receive stamps (N,) int64 ns, log time ns) per VelodyneScan message.
 
         A message holds a slice of the packet stream, not necessarily a rotation (the recorder writes about
         0.1 s per message); rotations are cut from the packets (`recorder.velodyne.ScanAssembler`)."""
-        for msg in self.messages([VELODYNE_TOPIC]):
-            packets, stamps, _stamp, _frame = decode_velodyne_scan(msg.data)
+        for msg in self.messages([topic]):
+            try:
+                packets, stamps, _stamp, _frame = decode_velodyne_scan(msg.data)
+            except (ValueError, struct.error) as err:
+                self._bad_message(msg, err)
+                continue
             yield packets, stamps, msg.log_time_ns
 
     def velodyne_packets(self) -> tuple[np.ndarray, np.ndarray]:
@@ -363,26 +402,29 @@ class RecordingReader:
 
     def position_packets(self) -> Iterator[tuple[bytes, int]]:
         for msg in self.messages([POSITION_TOPIC]):
-            yield decode_position_packet(msg.data)
+            try:
+                yield decode_position_packet(msg.data)
+            except (ValueError, struct.error) as err:
+                self._bad_message(msg, err)
 
     def cameras(self) -> list[str]:
-        """Camera names that have an image topic (scans the file if it was not finalised)."""
-        topics = (
-            {c.topic for c in self._index.channels.values()}
-            if not self.truncated
-            else set(self.summary().topics)
-        )
+        """Camera names that have an image topic (scans the file unless its indexes are trusted)."""
+        topics = ({c.topic for c in self._index.channels.values()} if self._index.index_trusted
+                  else set(self.summary().topics))
         return sorted(name for t in topics if (name := camera_of_topic(t)) is not None)
 
     def _decoded(self, topics: list[str]) -> Iterator[tuple[RawMessage, Any]]:
         decoders: dict[str, Any] = {}
         for msg in self.messages(topics):
-            dec = decoders.get(msg.schema_name)
-            if dec is None:
-                schema = next(s for s in self._index.schemas.values() if s.name == msg.schema_name)
-                dec = generate_dynamic(schema.name, schema.data.decode())[schema.name]
-                decoders[msg.schema_name] = dec
-            yield msg, dec(bytes(msg.data))
+            try:
+                dec = decoders.get(msg.schema_name)
+                if dec is None:
+                    text = self.schema_text(msg.schema_name)
+                    dec = generate_dynamic(msg.schema_name, text)[msg.schema_name]
+                    decoders[msg.schema_name] = dec
+                yield msg, dec(bytes(msg.data))
+            except DECODE_ERRORS as err:
+                self._bad_message(msg, err)
 
     def images(self, camera: str | None = None) -> Iterator[CompressedImageMsg]:
         cams = [camera] if camera else self.cameras()
@@ -411,3 +453,7 @@ class RecordingReader:
                 np.array(m.r).reshape(3, 3),
                 np.array(m.p).reshape(3, 4),
             )
+
+
+# what mcap_ros2's generated decoders raise on bytes that are not the message they claim to be
+DECODE_ERRORS = (McapError, ValueError, struct.error, IndexError, KeyError, TypeError, EOFError, RuntimeError)

@@ -18,6 +18,7 @@ RECORDER_VERSION = "0.1.0"
 MAGIC = b"\x89MCAP0\r\n"
 
 VELODYNE_TOPIC = "/velodyne_packets"
+INVALID_TOPIC = "/velodyne_packets_invalid"  # right-sized packets that fail packet.check_packets, kept apart
 POSITION_TOPIC = "/velodyne_position"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 METADATA_NAME = "litmap"  # the metadata record every recording carries

@@ -125,16 +125,16 @@ class RecordingWriter:
         *,
         log_time_ns: int | None = None,
         frame_id: str = "velodyne",
+        topic: str = VELODYNE_TOPIC,
     ) -> None:
-        """One VelodyneScan; header stamp and default log time = last packet's receive stamp."""
+        """One VelodyneScan; header stamp and default log time = last packet's receive stamp. `topic` is
+        INVALID_TOPIC for packets kept apart because they failed validation."""
         stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
         if stamps_ns.size == 0:
             raise RecordingError(f"{self.path}: refusing to write an empty VelodyneScan")
         last = int(stamps_ns[-1])
         data = encode_velodyne_scan(packets, stamps_ns, last, frame_id)
-        self.write_raw(
-            VELODYNE_TOPIC, VELODYNE_SCAN, data, last if log_time_ns is None else log_time_ns, last
-        )
+        self.write_raw(topic, VELODYNE_SCAN, data, last if log_time_ns is None else log_time_ns, last)
 
     def write_position_packet(self, data: bytes, stamp_ns: int) -> None:
         self.write_raw(POSITION_TOPIC, POSITION_PACKET, encode_position_packet(data, stamp_ns), stamp_ns)

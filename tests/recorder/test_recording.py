@@ -24,7 +24,6 @@ from recorder.recording import (
     encode_velodyne_scan,
     recover_recording,
 )
-from recorder.recording.reader import _chunk_records
 
 T0 = 1_700_000_000_123_456_789
 
@@ -151,7 +150,7 @@ def test_truncated_recording_keeps_complete_messages(tmp_path: Path) -> None:
     with RecordingReader(full) as r:
         chunk_ends = [(u.offset + 9 + u.length, u) for u in r._index.units]
         per_chunk = [
-            sum(1 for op, _ in _chunk_records(r._index.read_unit(u)) if op == 0x05) for u in r._index.units
+            sum(1 for op, _ in r._unit_records(u) if op == 0x05) for u in r._index.units
         ]
     assert sum(per_chunk) == 300 and len(per_chunk) > 20
     for cut in (
