@@ -18,6 +18,10 @@ class ImportFormatError(Exception):
     """The input is not a format litmap can import; the message is one line naming the file."""
 
 
+class NothingImportedError(ImportFormatError):
+    """The input is readable but holds nothing litmap imports; the message says what it holds instead."""
+
+
 @dataclass
 class ImportReport:
     """What an import wrote and what it skipped; ``problems`` are one-line, file-naming warnings."""
@@ -30,11 +34,51 @@ class ImportReport:
     images: int = 0
     camera_infos: int = 0
     ignored: dict[str, int] = field(default_factory=dict)
-    truncated: bool = False
+    truncated: bool = False  # the input ends inside a record: everything before the cut was kept
+    damaged: bool = False  # bytes inside the input were unreadable and skipped (see `corrupt`, `problems`)
+    corrupt: list[tuple[int, int]] = field(default_factory=list)  # skipped byte ranges [start, end)
     problems: list[str] = field(default_factory=list)
+    ports: dict[int, int] = field(default_factory=dict)  # UDP packets per other destination port (a few)
 
     def ignore(self, reason: str, n: int = 1) -> None:
         self.ignored[reason] = self.ignored.get(reason, 0) + n
+
+    def corrupt_range(self, start: int, end: int) -> None:
+        """Bytes [start, end) of the input skipped as unreadable (adjacent ranges merge)."""
+        self.damaged = True
+        if self.corrupt and self.corrupt[-1][1] == start:
+            self.corrupt[-1] = (self.corrupt[-1][0], end)
+        else:
+            self.corrupt.append((start, end))
+
+    def corruption_message(self) -> str:
+        """One line: how many bytes were skipped where, or '' when none were."""
+        if not self.corrupt:
+            return ""
+        skipped = sum(b - a for a, b in self.corrupt)
+        where = ", ".join(f"{a}–{b}" for a, b in self.corrupt[:5]) + (", …" if len(self.corrupt) > 5 else "")
+        return (f"{self.source}: damaged: skipped {skipped} unreadable byte(s) in {len(self.corrupt)} range(s) "
+                f"(bytes {where}); read on from the next intact record")
+
+    def found(self) -> str:
+        """What the input held instead of importable data, for 'nothing imported' errors."""
+        labels = {"not_ipv4": "frames that are not IPv4", "not_udp": "IP packets that are not UDP",
+                  "ip_fragment": "IP fragments", "short_udp": "truncated UDP packets",
+                  "wrong_size": "packets of the wrong size on the Velodyne ports",
+                  "unknown_interface": "packets of an undeclared interface"}
+        parts = []
+        for reason, n in sorted(self.ignored.items(), key=lambda kv: -kv[1]):
+            if reason == "other_port":
+                ports = ", ".join(str(p) for p in sorted(self.ports, key=lambda p: -self.ports[p])[:3])
+                parts.append(f"{n} UDP packets on other ports ({ports}; see --data-port/--position-port)")
+            elif reason.startswith("link_type_"):
+                parts.append(f"{n} frames of link type {reason[10:]}, which litmap cannot read "
+                             "(it reads Ethernet, Linux cooked, raw IP and BSD loopback)")
+            else:
+                parts.append(f"{n} {labels.get(reason, reason)}")
+        if self.corrupt:
+            parts.append(f"{sum(b - a for a, b in self.corrupt)} unreadable bytes")
+        return "; ".join(parts) or "no packets at all"
 
     def as_metadata(self) -> dict[str, str]:
         meta = {
@@ -44,7 +88,10 @@ class ImportReport:
             "images": self.images,
             "camera_infos": self.camera_infos,
             "truncated": str(self.truncated).lower(),
+            "damaged": str(self.damaged).lower(),
         }
+        if self.corrupt:
+            meta["corrupt_bytes"] = " ".join(f"{a}-{b}" for a, b in self.corrupt)
         meta.update({f"ignored_{k}": v for k, v in self.ignored.items()})
         if self.problems:
             meta["problems"] = "\n".join(self.problems)
@@ -77,7 +124,11 @@ def detect_format(path: str | os.PathLike[str]) -> str:
 
 
 def import_recording(path: str | os.PathLike[str], out: str | os.PathLike[str], **kw: Any) -> ImportReport:
-    """Import any supported capture into the MCAP recording ``out``."""
+    """Import any supported capture into the MCAP recording ``out`` (never over the input itself)."""
+    from ..recording.output import OutputError, is_input
+
+    if is_input(Path(out), [Path(path)]) is not None:
+        raise OutputError(f"{out}: is the input {path}; refusing to write over it")
     fmt = detect_format(path)
     if fmt in ("pcap", "pcapng"):
         from .pcap import import_capture

@@ -1,7 +1,8 @@
 """Import Velodyne traffic from pcap / pcapng captures (VeloView, tcpdump, Wireshark) into a recording.
 
-Both capture formats are parsed here with ``struct`` rather than dpkt so a file cut mid-record keeps every
-packet before the cut and the warning can name the exact byte offset.
+Both capture formats are framed by `capture` with ``struct`` rather than dpkt, so a file cut mid-record
+keeps every packet before the cut, damage inside the file is skipped to the next intact record, and the
+warnings name exact byte offsets.
 """
 
 from __future__ import annotations
@@ -15,17 +16,18 @@ from pathlib import Path
 
 import numpy as np
 
-from ..recording import META_LIDAR_MODEL, META_SOURCE, METADATA_NAME, RecordingWriter
-from ..velodyne.packet import PACKET_SIZE, POSITION_PACKET_SIZE
-from . import PCAP_MAGICS, PCAPNG_MAGIC, ImportFormatError, ImportReport
+from ..recording import INVALID_TOPIC, META_LIDAR_MODEL, META_SOURCE, METADATA_NAME, RecordingWriter
+from ..velodyne.packet import PACKET_SIZE, POSITION_PACKET_SIZE, valid_packets
+from . import PCAP_MAGICS, PCAPNG_MAGIC, ImportReport, NothingImportedError
+from .capture import CaptureError, Frame, PcapFraming, PcapngFraming, Truncated, steady_times
+
+__all__ = ["CaptureError", "UdpPacket", "import_capture", "iter_udp", "read_capture", "velodyne_packets"]
 
 MAX_SCAN_NS = 500_000_000
 _LINK_ETHERNET, _LINK_NULL, _LINK_RAW, _LINK_SLL, _LINK_SLL2 = 1, 0, 101, 113, 276
 _RAW_LINKS = {_LINK_RAW, 12, 14, 228}  # LINKTYPE_RAW and the BSD / IPv4-only raw variants
-
-
-class CaptureError(ImportFormatError):
-    """The file is not a readable pcap/pcapng capture."""
+LINK_TYPES = {_LINK_ETHERNET, _LINK_NULL, _LINK_SLL, _LINK_SLL2, *_RAW_LINKS}  # what `_ipv4_of` reads
+MAX_PORTS = 8  # other destination ports remembered for the "nothing imported" message
 
 
 @dataclass
@@ -36,85 +38,7 @@ class UdpPacket:
     payload: bytes
 
 
-@dataclass
-class _Frame:
-    stamp_ns: int
-    linktype: int
-    data: memoryview
-    end: int  # byte offset just past the record, for progress
-
-
-class _Truncated(Exception):
-    def __init__(self, offset: int) -> None:
-        self.offset = offset
-
-
-def _pcap_frames(mm: memoryview, path: Path) -> Iterator[_Frame]:
-    magic = bytes(mm[:4])
-    endian = "<" if magic in (b"\xd4\xc3\xb2\xa1", b"\x4d\x3c\xb2\xa1") else ">"
-    scale = 1 if magic in (b"\x4d\x3c\xb2\xa1", b"\xa1\xb2\x3c\x4d") else 1000
-    if len(mm) < 24:
-        raise _Truncated(len(mm))
-    linktype = struct.unpack_from(endian + "I", mm, 20)[0] & 0x0FFFFFFF
-    rec = struct.Struct(endian + "IIII")
-    pos, n = 24, len(mm)
-    while pos < n:
-        if pos + 16 > n:
-            raise _Truncated(pos)
-        sec, frac, incl, _orig = rec.unpack_from(mm, pos)
-        if pos + 16 + incl > n:
-            raise _Truncated(pos)
-        yield _Frame(
-            sec * 1_000_000_000 + frac * scale, linktype, mm[pos + 16 : pos + 16 + incl], pos + 16 + incl
-        )
-        pos += 16 + incl
-
-
-def _pcapng_frames(mm: memoryview, path: Path) -> Iterator[_Frame]:
-    pos, n, endian = 0, len(mm), "<"
-    ifaces: list[tuple[int, int, int]] = []  # (linktype, units per second, ...) per interface
-    while pos < n:
-        if pos + 12 > n:
-            raise _Truncated(pos)
-        if bytes(mm[pos : pos + 4]) == PCAPNG_MAGIC:
-            bom = bytes(mm[pos + 8 : pos + 12])
-            endian = "<" if bom == b"\x4d\x3c\x2b\x1a" else ">"
-            if bom not in (b"\x4d\x3c\x2b\x1a", b"\x1a\x2b\x3c\x4d"):
-                raise CaptureError(f"{path}: pcapng section header at byte {pos} has a bad byte-order magic")
-            ifaces = []
-        btype, blen = struct.unpack_from(endian + "II", mm, pos)
-        if blen < 12 or blen % 4:
-            raise CaptureError(f"{path}: corrupt pcapng block at byte {pos} (length {blen})")
-        if pos + blen > n:
-            raise _Truncated(pos)
-        body = mm[pos + 8 : pos + blen - 4]
-        if btype == 1:  # interface description
-            linktype = struct.unpack_from(endian + "H", body, 0)[0]
-            units = 1_000_000
-            opt = 8
-            while opt + 4 <= len(body):
-                code, olen = struct.unpack_from(endian + "HH", body, opt)
-                if code == 0:
-                    break
-                if code == 9 and olen >= 1:
-                    r = body[opt + 4]
-                    units = 2 ** (r & 0x7F) if r & 0x80 else 10**r
-                opt += 4 + olen + (-olen % 4)
-            ifaces.append((linktype, units, 0))
-        elif btype in (6, 2):  # enhanced packet / obsolete packet block
-            if btype == 6:
-                iface, hi, lo, caplen = struct.unpack_from(endian + "IIII", body, 0)
-            else:
-                iface, _drops, hi, lo, caplen = struct.unpack_from(endian + "HHIII", body, 0)
-            if iface >= len(ifaces):
-                raise CaptureError(f"{path}: packet block at byte {pos} names unknown interface {iface}")
-            linktype, units, _ = ifaces[iface]
-            ticks = (hi << 32) | lo
-            yield _Frame(ticks * 1_000_000_000 // units, linktype, body[20 : 20 + caplen], pos + blen)
-        pos += blen
-
-
-def _ipv4_of(frame: _Frame) -> memoryview | None:
+def _ipv4_of(frame: Frame) -> memoryview | None:
     """The IPv4 datagram inside a link-layer frame, or None for anything else."""
     d, lt = frame.data, frame.linktype
     if lt == _LINK_ETHERNET:
@@ -140,41 +64,46 @@ def iter_udp(
     report: ImportReport | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> Iterator[UdpPacket]:
-    """Every IPv4/UDP packet of a capture; non-UDP traffic is counted in ``report.ignored``."""
+    """Every IPv4/UDP packet of a capture; other traffic, damage and a cut are recorded in ``report``."""
     path = Path(path)
+    report = report if report is not None else ImportReport(str(path), "")
     try:
         f = open(path, "rb")  # noqa: SIM115 - closed below
     except OSError as err:
         raise CaptureError(f"{path}: cannot open capture: {err.strerror}") from None
     with f:
         size = os.fstat(f.fileno()).st_size
-        if size < 4:
-            raise CaptureError(f"{path}: not a pcap/pcapng capture (file has {size} bytes)")
-        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-            view = memoryview(mm)
+        magic = f.read(4)
+        if size < 4 or (magic not in PCAP_MAGICS and magic != PCAPNG_MAGIC):
+            raise CaptureError(f"{path}: not a pcap/pcapng capture (first bytes {magic.hex() or 'none'})")
+        mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        view = memoryview(mm)
+        frames: Iterator[Frame] | None = None
+        try:
+            framing = PcapFraming(view, path, report) if magic in PCAP_MAGICS else PcapngFraming(view, path, report)
+            frames = framing.frames()
+            yield from _udp_of(steady_times(frames, report), report, progress, size)
+        except Truncated as cut:
+            report.truncated = True
+            report.problems.append(
+                f"{path}: capture cut inside a record at byte {cut.offset} of {size}; kept every packet before it")
+        finally:
+            if frames is not None:
+                frames.close()
+            del frames
+            message = report.corruption_message()
+            if message and message not in report.problems:
+                report.problems.append(message)
             try:
-                magic = bytes(view[:4])
-                if magic in PCAP_MAGICS:
-                    frames = _pcap_frames(view, path)
-                elif magic == PCAPNG_MAGIC:
-                    frames = _pcapng_frames(view, path)
-                else:
-                    raise CaptureError(f"{path}: not a pcap/pcapng capture (first bytes {magic.hex()})")
-                yield from _udp_of(frames, report, progress, size)
-            except _Truncated as cut:
-                if report is not None:
-                    report.truncated = True
-                    report.problems.append(
-                        f"{path}: capture cut inside a record at byte {cut.offset} "
-                        f"of {size}; kept every packet before it"
-                    )
-            finally:
-                del view
+                view.release()
+                mm.close()
+            except BufferError:  # a view still referenced (say, by a traceback): the map closes when it goes
+                pass
 
 
 def _udp_of(
-    frames: Iterator[_Frame],
-    report: ImportReport | None,
+    frames: Iterator[Frame],
+    report: ImportReport,
     progress: Callable[[int, int], None] | None,
     size: int,
 ) -> Iterator[UdpPacket]:
@@ -183,26 +112,25 @@ def _udp_of(
         count += 1
         if progress is not None and count % 4096 == 0:
             progress(fr.end, size)
+        if fr.linktype not in LINK_TYPES:
+            report.ignore(f"link_type_{fr.linktype}")
+            continue
         ip = _ipv4_of(fr)
         if ip is None or len(ip) < 20:
-            if report is not None:
-                report.ignore("not_ipv4")
+            report.ignore("not_ipv4")
             continue
         ihl = (ip[0] & 0x0F) * 4
         total = struct.unpack_from(">H", ip, 2)[0]
         flags_frag = struct.unpack_from(">H", ip, 6)[0]
         if ip[9] != 17:
-            if report is not None:
-                report.ignore("not_udp")
+            report.ignore("not_udp")
             continue
         if flags_frag & 0x3FFF:
-            if report is not None:
-                report.ignore("ip_fragment")
+            report.ignore("ip_fragment")
             continue
         udp = ip[ihl : min(total, len(ip))]
-        if len(udp) < 8:
-            if report is not None:
-                report.ignore("short_udp")
+        if ihl < 20 or len(udp) < 8:
+            report.ignore("short_udp")
             continue
         _sport, dport, ulen = struct.unpack_from(">HHH", udp, 0)
         src = ".".join(str(b) for b in ip[12:16])
@@ -225,6 +153,8 @@ def velodyne_packets(
             report.ignore("wrong_size")
         else:
             report.ignore("other_port")
+            if pkt.dst_port in report.ports or len(report.ports) < MAX_PORTS:
+                report.ports[pkt.dst_port] = report.ports.get(pkt.dst_port, 0) + 1
 
 
 def read_capture(path: str | os.PathLike[str], *, data_port: int = 2368, position_port: int = 8308
@@ -263,33 +193,75 @@ def import_capture(
         if f.read(4) not in PCAP_MAGICS | {PCAPNG_MAGIC}:
             raise CaptureError(f"{path}: not a pcap/pcapng capture")
     with RecordingWriter(out_mcap, metadata=meta, chunk_size=chunk_size) as writer:
-        packets: list[bytes] = []
-        stamps: list[int] = []
-        last_az = -1
-
-        def flush() -> None:
-            if packets:
-                arr = np.frombuffer(b"".join(packets), np.uint8).reshape(-1, PACKET_SIZE)
-                writer.write_velodyne_scan(arr, np.array(stamps, np.int64))
-                report.scans += 1
-                packets.clear()
-                stamps.clear()
-
-        for kind, payload, stamp_ns in velodyne_packets(
-                path, report, data_port=data_port, position_port=position_port, progress=progress):
-            if kind == "data":
-                az = payload[2] | (payload[3] << 8)
-                if packets and (az < last_az or stamp_ns - stamps[0] > MAX_SCAN_NS):
-                    flush()
-                last_az = az
-                packets.append(payload)
-                stamps.append(stamp_ns)
-                report.data_packets += 1
-            else:
-                writer.write_position_packet(payload, stamp_ns)
-                report.position_packets += 1
-        flush()
-        writer.add_metadata(METADATA_NAME + "_import", report.as_metadata())
+        _write_capture(writer, path, report, data_port, position_port, progress)
     if progress is not None:
         progress(1, 1)
+    if report.data_packets == 0 and report.position_packets == 0:
+        Path(out_mcap).unlink(missing_ok=True)
+        raise NothingImportedError(f"{path}: no Velodyne packets on UDP ports {data_port}/{position_port} "
+                                   f"to import; found {report.found()}")
     return report
+
+
+def _write_capture(writer: RecordingWriter, path: Path, report: ImportReport, data_port: int, position_port: int,
+                   progress: Callable[[int, int], None] | None) -> None:
+    """One VelodyneScan per rotation of valid packets, invalid ones apart on INVALID_TOPIC (as the recorder
+    keeps them), every position packet, then the import's own metadata record (truncated, damaged and the
+    skipped byte ranges: what a later `info` shows)."""
+    scan = _RotationWriter(writer, report)
+    batch: list[tuple[bytes, int]] = []
+    for kind, payload, stamp_ns in velodyne_packets(
+            path, report, data_port=data_port, position_port=position_port, progress=progress):
+        if kind == "data":
+            batch.append((bytes(payload), stamp_ns))
+            if len(batch) >= VALIDATE_BATCH:
+                scan.add(batch)
+                batch = []
+        else:
+            writer.write_position_packet(payload, stamp_ns)
+            report.position_packets += 1
+    scan.add(batch)
+    scan.flush()
+    writer.add_metadata(METADATA_NAME + "_import", report.as_metadata())
+
+
+VALIDATE_BATCH = 4096  # data packets validated together (numpy) before they are cut into rotations
+
+
+class _RotationWriter:
+    """Cuts valid packets into one VelodyneScan per rotation (azimuth wrap or MAX_SCAN_NS)."""
+
+    def __init__(self, writer: RecordingWriter, report: ImportReport) -> None:
+        self.writer, self.report = writer, report
+        self.packets: list[bytes] = []
+        self.stamps: list[int] = []
+        self.last_az = -1
+
+    def add(self, batch: list[tuple[bytes, int]]) -> None:
+        if not batch:
+            return
+        raw = np.frombuffer(b"".join(p for p, _ in batch), np.uint8).reshape(-1, PACKET_SIZE)
+        ok = valid_packets(raw)
+        if not ok.all():
+            bad = np.flatnonzero(~ok)
+            self.writer.write_velodyne_scan(raw[bad], np.array([batch[i][1] for i in bad], np.int64),
+                                            topic=INVALID_TOPIC)
+            self.report.ignore("invalid_packet", len(bad))
+        azimuth = (raw[:, 2].astype(np.int64) | (raw[:, 3].astype(np.int64) << 8)).tolist()
+        for i in np.flatnonzero(ok).tolist():
+            payload, stamp_ns = batch[i]
+            az = azimuth[i]
+            if self.packets and (az < self.last_az or stamp_ns - self.stamps[0] > MAX_SCAN_NS):
+                self.flush()
+            self.last_az = az
+            self.packets.append(payload)
+            self.stamps.append(stamp_ns)
+            self.report.data_packets += 1
+
+    def flush(self) -> None:
+        if self.packets:
+            arr = np.frombuffer(b"".join(self.packets), np.uint8).reshape(-1, PACKET_SIZE)
+            self.writer.write_velodyne_scan(arr, np.array(self.stamps, np.int64))
+            self.report.scans += 1
+            self.packets.clear()
+            self.stamps.clear()

@@ -13,9 +13,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import apsw
 import cv2
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag1 import ReaderError as Rosbag1ReaderError
+from rosbags.rosbag2 import ReaderError as Rosbag2ReaderError
+from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
@@ -32,7 +36,12 @@ from ..recording import (
 )
 from ..recording.schemas import CAMERA_INFO_TOPIC_SUFFIX
 from ..velodyne.packet import PACKET_SIZE
-from . import ImportFormatError, ImportReport, detect_format
+from . import ImportFormatError, ImportReport, NothingImportedError, detect_format
+
+try:  # the zstd rosbags decompresses bag files with (Python 3.14's own, or the backport)
+    from compression.zstd import ZstdError
+except ImportError:  # pragma: no cover - Python < 3.14
+    from backports.zstd import ZstdError
 
 PACKET = "velodyne_msgs/msg/VelodynePacket"
 IMAGE = "sensor_msgs/msg/Image"
@@ -64,6 +73,19 @@ _SUFFIXES = (  # how other tools name image topics, most specific first
 
 class BagError(ImportFormatError):
     """The bag cannot be opened or read."""
+
+
+# what the bag libraries raise on a damaged bag: its storage (sqlite pages, zstd frames, mcap records) or
+# its index; caught around opening and reading so what was read before the damage is kept
+BAG_READ_ERRORS = (AnyReaderError, Rosbag1ReaderError, Rosbag2ReaderError, apsw.Error, ZstdError, OSError,
+                   ValueError, KeyError, IndexError, struct.error, EOFError)
+# what decoding one message of the wrong (or an unknown) type raises; that message is skipped and counted
+MESSAGE_ERRORS = (SerdeError, ValueError, KeyError, IndexError, TypeError, AttributeError, struct.error)
+WANTED = (VELODYNE_SCAN, "sensor_msgs/msg/Image", COMPRESSED_IMAGE, CAMERA_INFO)
+
+
+def _first_line(err: BaseException) -> str:
+    return str(err).splitlines()[0] if str(err).strip() else type(err).__name__
 
 
 def camera_name(topic: str) -> str:
@@ -167,10 +189,8 @@ def import_bag(
     try:
         reader = AnyReader(paths, default_typestore=default)
         reader.open()
-    except (AnyReaderError, OSError, ValueError, KeyError) as err:
-        raise BagError(
-            f"{path}: cannot open bag: {str(err).splitlines()[0] if str(err) else type(err).__name__}"
-        ) from None
+    except BAG_READ_ERRORS as err:
+        raise BagError(f"{path}: cannot open bag: {_first_line(err)}") from None
     meta = {META_SOURCE: path.name, "importer": "litmap.recorder.imports.rosbag"}
     if model:
         meta[META_LIDAR_MODEL] = model
@@ -193,16 +213,29 @@ def import_bag(
         with RecordingWriter(out_mcap, metadata=meta, chunk_size=chunk_size) as writer:
             try:
                 _convert(reader, conns, writer, report, ros1, progress, total)
-            except (AnyReaderError, OSError, ValueError, struct.error) as err:
-                report.truncated = True
+            except BAG_READ_ERRORS as err:
+                report.truncated = report.damaged = True
                 report.problems.append(
-                    f"{path}: bag unreadable after {report.scans + report.images} "
-                    f"messages: {str(err).splitlines()[0] if str(err) else type(err).__name__}"
-                )
+                    f"{path}: bag unreadable after {report.scans + report.images + report.camera_infos} "
+                    f"messages ({_first_line(err)}); kept every message read before the damage")
             writer.add_metadata(METADATA_NAME + "_import", report.as_metadata())
     finally:
-        reader.close()
+        try:
+            reader.close()
+        except BAG_READ_ERRORS:  # closing a damaged bag can fail too; what was read is written already
+            pass
+    if report.scans + report.images + report.camera_infos == 0:
+        Path(out_mcap).unlink(missing_ok=True)
+        raise NothingImportedError(f"{path}: nothing to import: found {_found(report)}")
     return report
+
+
+def _found(report: ImportReport) -> str:
+    """What a bag held instead of importable messages (topics and types, undecodable messages, damage)."""
+    parts = [f"{k} ({n} messages)" if k.startswith("topic ") else f"{n} {k}" for k, n in report.ignored.items()]
+    parts += [p.split(": ", 1)[-1] for p in report.problems]
+    wanted = ", ".join(WANTED)
+    return ("; ".join(parts) or "no messages") + f"; litmap imports {wanted}"
 
 
 def _convert(
@@ -214,78 +247,104 @@ def _convert(
     progress: Callable[[int, int], None] | None,
     total: int,
 ) -> None:
-    bad_encodings: set[str] = set()
-    for done, (conn, t_ns, raw) in enumerate(reader.messages(connections=conns), 1):
-        if progress is not None and done % 256 == 0:
-            progress(done, total)
-        if conn.msgtype == VELODYNE_SCAN:
+    undecodable: dict[str, int] = {}
+    read: dict[tuple[str, str], int] = {}
+    try:
+        for done, (conn, t_ns, raw) in enumerate(reader.messages(connections=conns), 1):
+            if progress is not None and done % 256 == 0:
+                progress(done, total)
+            read[conn.topic, conn.msgtype] = read.get((conn.topic, conn.msgtype), 0) + 1
             try:
-                packets, stamps = _scan_ros1(raw) if ros1 else decode_velodyne_scan(raw)[:2]
-            except (ValueError, struct.error):
-                packets, stamps = _scan_generic(reader.deserialize(raw, conn.msgtype))
-            if len(stamps) == 0:
-                report.ignore("empty_velodyne_scan")
-                continue
-            writer.write_velodyne_scan(packets, stamps, log_time_ns=t_ns)
-            report.scans += 1
-            report.data_packets += len(stamps)
-            continue
-        msg: Any = reader.deserialize(raw, conn.msgtype)
-        cam = camera_name(conn.topic)
-        if conn.msgtype == COMPRESSED_IMAGE:
-            writer.write_compressed_image(
-                cam,
-                np.asarray(msg.data, np.uint8).tobytes(),
-                _stamp_ns(msg.header),
-                log_time_ns=t_ns,
-                format=msg.format or "jpeg",
-                frame_id=msg.header.frame_id or None,
-            )
-            report.images += 1
-        elif conn.msgtype == IMAGE:
-            try:
-                img = image_to_bgr(msg)
-            except ValueError as err:
-                report.ignore(f"image_encoding_{msg.encoding}")
-                if msg.encoding not in bad_encodings:
-                    bad_encodings.add(msg.encoding)
-                    report.problems.append(f"{reader.paths[0]}: {conn.topic}: {err}; those images skipped")
-                continue
-            ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-            if not ok:
-                report.ignore("jpeg_encode_failed")
-                continue
-            writer.write_compressed_image(
-                cam,
-                jpg.tobytes(),
-                _stamp_ns(msg.header),
-                log_time_ns=t_ns,
-                format="jpeg",
-                frame_id=msg.header.frame_id or None,
-            )
-            report.images += 1
-        else:
-            k = getattr(msg, "k", None)
-            k = msg.K if k is None else k
-            d = getattr(msg, "d", None)
-            d = msg.D if d is None else d
-            r = getattr(msg, "r", None)
-            r = msg.R if r is None else r
-            p = getattr(msg, "p", None)
-            p = msg.P if p is None else p
-            writer.write_camera_info(
-                cam,
-                msg.width,
-                msg.height,
-                k,
-                np.asarray(d, float).tolist(),
-                msg.distortion_model,
-                _stamp_ns(msg.header),
-                frame_id=msg.header.frame_id or None,
-                R=r,
-                P=p,
-                log_time_ns=t_ns,
-            )
-            report.camera_infos += 1
+                _convert_one(reader, conn, t_ns, raw, writer, report, ros1)
+            except MESSAGE_ERRORS as err:
+                key = f"{conn.topic} ({conn.msgtype})"
+                if key not in undecodable:
+                    report.problems.append(f"{reader.paths[0]}: {conn.topic}: a message is not a valid "
+                                           f"{conn.msgtype} ({_first_line(err)}); such messages skipped")
+                undecodable[key] = undecodable.get(key, 0) + 1
+    finally:
+        for key, n in undecodable.items():
+            report.ignore(f"undecodable {key}", n)
+    for conn in conns:  # the index promised messages that the storage did not give (another type, damage)
+        got = read.get((conn.topic, conn.msgtype), 0)
+        if got < conn.msgcount and not report.truncated:
+            report.problems.append(
+                f"{reader.paths[0]}: {conn.topic}: the bag lists {conn.msgcount} {conn.msgtype} message(s) but "
+                f"{got} could be read (its metadata and storage disagree on the type, or the bag is damaged)")
+            report.ignore(f"missing {conn.topic} ({conn.msgtype})", conn.msgcount - got)
     if progress is not None:
         progress(total, total)
+
+
+def _convert_one(reader: AnyReader, conn: Any, t_ns: int, raw: bytes, writer: RecordingWriter,
+                 report: ImportReport, ros1: bool) -> None:
+    """Write one bag message; raises one of MESSAGE_ERRORS when it is not what its type says."""
+    if conn.msgtype == VELODYNE_SCAN:
+        try:
+            packets, stamps = _scan_ros1(raw) if ros1 else decode_velodyne_scan(raw)[:2]
+        except (ValueError, struct.error):
+            packets, stamps = _scan_generic(reader.deserialize(raw, conn.msgtype))
+        if len(stamps) == 0:
+            report.ignore("empty_velodyne_scan")
+            return
+        writer.write_velodyne_scan(packets, stamps, log_time_ns=t_ns)
+        report.scans += 1
+        report.data_packets += len(stamps)
+        return
+    msg: Any = reader.deserialize(raw, conn.msgtype)
+    cam = camera_name(conn.topic)
+    if conn.msgtype == COMPRESSED_IMAGE:
+        writer.write_compressed_image(
+            cam,
+            np.asarray(msg.data, np.uint8).tobytes(),
+            _stamp_ns(msg.header),
+            log_time_ns=t_ns,
+            format=msg.format or "jpeg",
+            frame_id=msg.header.frame_id or None,
+        )
+        report.images += 1
+    elif conn.msgtype == IMAGE:
+        try:
+            img = image_to_bgr(msg)
+        except ValueError as err:
+            key = f"image_encoding_{msg.encoding}"
+            if key not in report.ignored:
+                report.problems.append(f"{reader.paths[0]}: {conn.topic}: {err}; those images skipped")
+            report.ignore(key)
+            return
+        ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        if not ok:
+            report.ignore("jpeg_encode_failed")
+            return
+        writer.write_compressed_image(
+            cam,
+            jpg.tobytes(),
+            _stamp_ns(msg.header),
+            log_time_ns=t_ns,
+            format="jpeg",
+            frame_id=msg.header.frame_id or None,
+        )
+        report.images += 1
+    else:
+        k = getattr(msg, "k", None)
+        k = msg.K if k is None else k
+        d = getattr(msg, "d", None)
+        d = msg.D if d is None else d
+        r = getattr(msg, "r", None)
+        r = msg.R if r is None else r
+        p = getattr(msg, "p", None)
+        p = msg.P if p is None else p
+        writer.write_camera_info(
+            cam,
+            msg.width,
+            msg.height,
+            k,
+            np.asarray(d, float).tolist(),
+            msg.distortion_model,
+            _stamp_ns(msg.header),
+            frame_id=msg.header.frame_id or None,
+            R=r,
+            P=p,
+            log_time_ns=t_ns,
+        )
+        report.camera_infos += 1
