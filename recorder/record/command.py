@@ -6,6 +6,8 @@ stays instant and never touches the processing stack.
 
 from __future__ import annotations
 
+import ipaddress
+import math
 import sys
 from datetime import datetime, timezone
 from pathlib import Path
@@ -13,21 +15,65 @@ from pathlib import Path
 import click
 
 
+class Number(click.ParamType):
+    """A finite number in a range: `nan`, `inf` and `1e400` are refused in one line naming the option
+    (click's FLOAT accepts them, and a NaN --min-free silently disabled the low-disk stop)."""
+
+    name = "number"
+
+    def __init__(self, low: float, *, low_open: bool = False, unit: str = "") -> None:
+        self.low, self.low_open, self.unit = low, low_open, unit
+
+    def convert(self, value, param, ctx):  # noqa: ANN001, ANN201 - click's signature
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            number = float(value)
+        else:
+            try:
+                number = float(str(value).strip())
+            except ValueError:
+                self.fail(f"expected a number{self.unit}, got {value!r}", param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"expected a finite number{self.unit}, got {value!r}", param, ctx)
+        if number < self.low or (self.low_open and number == self.low):
+            bound = f"greater than {self.low:g}" if self.low_open else f"at least {self.low:g}"
+            self.fail(f"must be {bound}{self.unit}, got {value!r}", param, ctx)
+        return number
+
+
+class Address(click.ParamType):
+    """An IPv4 address (what the UDP sockets and the sensor filter take)."""
+
+    name = "address"
+
+    def convert(self, value, param, ctx):  # noqa: ANN001, ANN201 - click's signature
+        try:
+            return str(ipaddress.IPv4Address(str(value).strip()))
+        except ValueError:
+            self.fail(f"expected an IPv4 address such as 192.168.1.201, got {value!r}", param, ctx)
+
+
+SECONDS = Number(0, low_open=True, unit=" of seconds")
+PORT = click.IntRange(1, 65535)
+
+
 @click.command("record")
 @click.option("--rig", "rig_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Rig file (rig.yaml): LiDAR ports and cameras.")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Folder for rec_0000.mcap, rec_0001.mcap, ... (numbering continues after existing files).")
-@click.option("--duration", type=float, default=None, help="Stop after this many seconds (default: until Ctrl-C).")
-@click.option("--split-size", type=float, default=None, help="Start a new file after this many MB.")
-@click.option("--split-duration", type=float, default=None, help="Start a new file after this many seconds.")
-@click.option("--bind", default=None, help="Local address to receive on (default: the rig's lidar.bind_address).")
-@click.option("--data-port", type=int, default=None, help="Velodyne data port (default: rig, usually 2368).")
-@click.option("--position-port", type=int, default=None, help="Position packet port (default: rig, usually 8308).")
-@click.option("--sensor-ip", default=None, help="Accept packets only from this address (others are counted).")
-@click.option("--min-free", type=float, default=500.0, show_default=True,
+@click.option("--duration", type=SECONDS, default=None, help="Stop after this many seconds (default: until Ctrl-C).")
+@click.option("--split-size", type=Number(0, low_open=True, unit=" of MB"), default=None,
+              help="Start a new file after this many MB.")
+@click.option("--split-duration", type=SECONDS, default=None, help="Start a new file after this many seconds.")
+@click.option("--bind", type=Address(), default=None,
+              help="Local address to receive on (default: the rig's lidar.bind_address).")
+@click.option("--data-port", type=PORT, default=None, help="Velodyne data port (default: rig, usually 2368).")
+@click.option("--position-port", type=PORT, default=None, help="Position packet port (default: rig, usually 8308).")
+@click.option("--sensor-ip", type=Address(), default=None,
+              help="Accept packets only from this address (others are counted and reported).")
+@click.option("--min-free", type=Number(0, unit=" of MB"), default=500.0, show_default=True,
               help="Stop cleanly when the output disk has less than this many MB free.")
-@click.option("--status-every", type=float, default=None,
+@click.option("--status-every", type=SECONDS, default=None,
               help="Seconds between status lines (default: 1 on a terminal, 5 otherwise).")
 def record(rig_path: Path, out_dir: Path, duration: float | None, split_size: float | None,
            split_duration: float | None, bind: str | None, data_port: int | None, position_port: int | None,
@@ -40,16 +86,11 @@ def record(rig_path: Path, out_dir: Path, duration: float | None, split_size: fl
     from calib.rig import load_rig
     from recorder.record.cameras import check_sources
     from recorder.record.session import Recorder, RecordOptions
-    from recorder.record.udp import RecorderError
 
-    for name, value in (("--duration", duration), ("--split-size", split_size),
-                        ("--split-duration", split_duration)):
-        if value is not None and value <= 0:
-            raise click.BadParameter(f"must be positive, got {value:g}", param_hint=name)
     rig = load_rig(rig_path)
     check_sources(rig, str(rig_path))
     opts = RecordOptions(out_dir, duration, split_size, split_duration, bind, data_port, position_port, sensor_ip,
-                         min_free, status_every)
+                         min_free, status_every, keep_signal_handlers=True)
     tty = sys.stderr.isatty()
 
     def console(line: str) -> None:
@@ -66,10 +107,18 @@ def record(rig_path: Path, out_dir: Path, duration: float | None, split_size: fl
     click.echo(f"{result.packets} data packets, {result.position_packets} position packets, {images} frames; "
                f"lost: {result.kernel_drops} in the kernel, {result.lost_by_gaps} by sequence gaps"
                f" ({result.stop_reason or 'stopped'})")
+    stored = f" ({result.invalid_stored} kept on /velodyne_packets_invalid)" if result.invalid else ""
+    click.echo(f"ignored: {result.foreign} from other addresses, {result.wrong_size} of the wrong size, "
+               f"{result.invalid} invalid{stored}")
+    if result.foreign:
+        click.echo(f"litmap: warning: {result.foreign_message}", err=True)
+    if result.invalid:
+        click.echo(f"litmap: warning: {result.invalid} packet(s) no Velodyne sends were not counted as data"
+                   f"{stored}", err=True)
     for cam, events in result.camera_failures.items():
         click.echo(f"camera {cam}: {len(events)} problem(s), last: {events[-1]}")
-    if result.problems:
-        raise RecorderError(result.problems[0])
+    if result.problems:  # already printed, once, when it happened (`litmap: error: …`)
+        sys.exit(2)
 
 
 def _ns(t: int | None) -> str:
@@ -82,18 +131,33 @@ def _ns(t: int | None) -> str:
 @click.argument("broken", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("-o", "--out", "out", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Finalised recording to write.")
-def recover(broken: Path, out: Path) -> None:
-    """Salvage every complete message of a recording cut by a crash or power loss into a finalised file."""
+@click.option("--force", is_flag=True, help="Replace an existing output (never the input).")
+@click.option("--salvage-suspect", is_flag=True,
+              help="Copy the messages of chunks that fail their CRC too (their content is suspect; the new "
+                   "file's litmap_recover metadata says so).")
+def recover(broken: Path, out: Path, force: bool, salvage_suspect: bool) -> None:
+    """Salvage every readable message of a recording cut by a crash or power loss, or damaged, into a
+    finalised file; damaged chunks are reported and, unless --salvage-suspect, left out."""
     from recorder.recording import RecordingReader, recover_recording
+    from recorder.recording.output import check_output, replacing
 
-    result = recover_recording(broken, out)
+    check_output(out, [broken], force=force)
+    with replacing(out) as partial:
+        result = recover_recording(broken, partial, salvage_suspect=salvage_suspect)
     with RecordingReader(out) as reader:
         summary = reader.summary()
     size = broken.stat().st_size
+    for problem in result.problems:
+        click.echo(f"litmap: warning: {problem}", err=True)
     if result.truncated:
         click.echo(f"{broken}: cut short: {result.problem}")
-    else:
-        click.echo(f"{broken}: was finalised; nothing was lost")
+    if result.damaged:
+        skipped = sum(1 for d in result.chunk_damage if d.salvaged < 0)
+        click.echo(f"{broken}: damaged: {len(result.chunk_damage)} chunk(s) failed their CRC or did not decompress "
+                   f"({skipped} left out, {result.suspect_messages} suspect message(s) salvaged); "
+                   f"{len(result.problems)} problem(s) reported above")
+    if not result.truncated and not result.damaged:
+        click.echo(f"{broken}: was finalised and every chunk passed its CRC; nothing was lost")
     click.echo(f"{out}: {result.messages} messages recovered, {_ns(summary.start_ns)} to {_ns(summary.end_ns)}"
                + (f" ({(summary.end_ns - summary.start_ns) / 1e9:.3f} s)" if summary.start_ns is not None else ""))
     width = max((len(t) for t in summary.topics), default=0)

@@ -27,7 +27,7 @@ from recorder.recording import (
 from recorder.velodyne.packet import PACKET_SIZE, POSITION_PACKET_SIZE
 
 from .cameras import CameraThread
-from .status import Monitor, StopSignal
+from .status import Monitor, StopSignal, foreign_message
 from .udp import RecorderError, UdpReceiver, open_udp_socket
 from .writer import DIAGNOSTICS, IMAGE, LIDAR, POSITION, STOP, Writer
 
@@ -46,6 +46,7 @@ class RecordOptions:
     sensor_ip: str | None = None
     min_free_mb: float = 500.0
     status_every_s: float | None = None  # None: every second on a terminal, every 5 s otherwise
+    keep_signal_handlers: bool = False  # the command's own process: later SIGINTs must not abort the exit
 
 
 @dataclass
@@ -56,6 +57,11 @@ class RecordResult:
     images: dict[str, int]
     kernel_drops: int
     lost_by_gaps: int
+    invalid: int = 0  # right-sized packets that fail validation (kept apart up to a rate, else counted)
+    invalid_stored: int = 0
+    wrong_size: int = 0
+    foreign: int = 0
+    foreign_message: str = ""  # "1902 packets from 127.0.0.1 ignored: not the sensor IP …", when foreign
     camera_failures: dict[str, list[str]] = field(default_factory=dict)
     stop_reason: str = ""
     problems: list[str] = field(default_factory=list)
@@ -84,7 +90,7 @@ class Recorder:
                  console: Callable[[str], None] | None = None) -> None:
         self.rig, self.rig_text, self.opts = rig, rig_text, opts
         self.console = console or (lambda s: print(s, file=sys.stderr, flush=True))
-        self.stop = StopSignal()
+        self.stop = StopSignal(restore=not opts.keep_signal_handlers)
         self.q: queue.SimpleQueue = queue.SimpleQueue()
         self.problems: list[str] = []
 
@@ -147,7 +153,8 @@ class Recorder:
             pos_sock.close()
             raise
         self.monitor = Monitor(o.out_dir, self.data_rx.counters, self.pos_rx.counters,
-                               {t.cfg.name: t.counters for t in self.cameras}, self.writer.counters, o.min_free_mb)
+                               {t.cfg.name: t.counters for t in self.cameras}, self.writer.counters, o.min_free_mb,
+                               sensor_ip)
         self.monitor.tick()
         with self.stop:
             for t in (self.data_rx, self.pos_rx, self.writer, *self.cameras):
@@ -165,6 +172,8 @@ class Recorder:
         start = last_line = time.monotonic()
         while not self.stop.event.wait(max(0.0, 1.0 - (time.monotonic() - start) % 1.0)):
             self.monitor.tick()
+            for alert in self.monitor.alerts():
+                self.console(f"litmap: warning: {alert}")
             now = time.monotonic()
             if now - last_line >= every - 1e-3:
                 last_line = now
@@ -187,10 +196,12 @@ class Recorder:
         self.writer.join()
 
     def _result(self) -> RecordResult:
-        w = self.writer.counters
+        w, m = self.writer.counters, self.monitor
         fails = {t.cfg.name: list(t.counters.events) for t in self.cameras if t.counters.events}
         return RecordResult(
             files=list(w.files), packets=w.packets, position_packets=w.position_packets, images=dict(w.images),
             kernel_drops=self.data_rx.counters.kernel_drops + self.pos_rx.counters.kernel_drops,
-            lost_by_gaps=w.lost_by_gaps, camera_failures=fails, stop_reason=self.stop.reason,
-            problems=list(self.problems))
+            lost_by_gaps=w.lost_by_gaps, invalid=w.invalid, invalid_stored=w.invalid_stored,
+            wrong_size=m.wrong_size, foreign=m.foreign,
+            foreign_message=foreign_message(m.lidar, m.position, m.sensor_ip) if m.foreign else "",
+            camera_failures=fails, stop_reason=self.stop.reason, problems=list(self.problems))

@@ -44,12 +44,15 @@ class Monitor:
         cameras: dict[str, CameraCounters],
         writer: WriterCounters,
         min_free_mb: float,
+        sensor_ip: str | None = None,
     ) -> None:
         self.out_dir, self.lidar, self.position, self.cameras, self.writer = out_dir, lidar, position, cameras, writer
         self.min_free_mb = min_free_mb
+        self.sensor_ip = sensor_ip
         self.snapshot = Snapshot()
         self._prev: tuple[float, int, int, dict[str, int]] | None = None
         self._diag: list[DiagnosticStatus] = []
+        self._alerted: set[str] = set()
 
     def tick(self) -> Snapshot:
         now = time.monotonic()
@@ -58,10 +61,10 @@ class Monitor:
         if self._prev is not None:
             t0, p0, q0, f0 = self._prev
             dt = max(now - t0, 1e-6)
-            s.packets_per_s = (self.lidar.received - p0) / dt
+            s.packets_per_s = (self.writer.packets - p0) / dt
             s.position_per_s = (self.position.received - q0) / dt
             s.fps = {n: (frames[n] - f0.get(n, 0)) / dt for n in frames}
-        self._prev = (now, self.lidar.received, self.position.received, frames)
+        self._prev = (now, self.writer.packets, self.position.received, frames)
         s.mb_written = self.writer.bytes_written / 1e6
         try:
             s.disk_free_mb = shutil.disk_usage(self.out_dir).free / 1e6
@@ -76,7 +79,17 @@ class Monitor:
         return self.lidar.kernel_drops + self.position.kernel_drops + self.writer.lost_by_gaps
 
     def disk_low(self) -> bool:
+        """Below --min-free (a free space that cannot be read, NaN, is not low: the writer reports a
+        disk that is really gone)."""
         return self.snapshot.disk_free_mb < self.min_free_mb
+
+    @property
+    def foreign(self) -> int:
+        return self.lidar.foreign + self.position.foreign
+
+    @property
+    def wrong_size(self) -> int:
+        return self.lidar.wrong_size + self.position.wrong_size
 
     def line(self) -> str:
         s = self.snapshot
@@ -84,7 +97,24 @@ class Monitor:
                         for n, fps in s.fps.items())
         return (f"lidar {s.packets_per_s:6.0f} pkt/s  pos {s.position_per_s:3.0f}/s  fps [{cams}]  "
                 f"drops {self.drops} (kernel {self.lidar.kernel_drops}, gaps {self.writer.lost_by_gaps})  "
+                f"ignored {self.foreign} foreign, {self.wrong_size} wrong size, {self.writer.invalid} invalid  "
                 f"{s.mb_written:8.1f} MB  free {s.disk_free_mb / 1e3:6.1f} GB")
+
+    def alerts(self) -> list[str]:
+        """Warnings the operator must see once, the moment they first apply (then the counts go on the
+        status line): packets refused for their address, size or content."""
+        out = []
+        if self.foreign and "foreign" not in self._alerted:
+            self._alerted.add("foreign")
+            out.append(foreign_message(self.lidar, self.position, self.sensor_ip))
+        if self.wrong_size and "size" not in self._alerted:
+            self._alerted.add("size")
+            out.append(f"packets of the wrong size on the Velodyne ports ignored ({self.wrong_size} so far)")
+        if self.writer.invalid and "invalid" not in self._alerted:
+            self._alerted.add("invalid")
+            out.append(f"{self.writer.invalid} packet(s) no Velodyne sends (bad block flag, azimuth or header byte) "
+                       "kept apart on /velodyne_packets_invalid, not counted as data")
+        return out
 
     def diagnostics(self) -> list[DiagnosticStatus]:
         return list(self._diag)
@@ -96,6 +126,8 @@ class Monitor:
             "litmap recorder: lidar", WARN if lost or lid.errors else OK,
             f"{lost} packets lost" if lost else ("no packets" if not lid.received else "ok"), "velodyne",
             {"packets_per_s": f"{s.packets_per_s:.1f}", "packets": str(lid.received),
+             "valid_packets": str(w.packets), "invalid_packets": str(w.invalid),
+             "invalid_stored": str(w.invalid_stored),
              "kernel_drops": str(lid.kernel_drops), "lost_by_gaps": str(w.lost_by_gaps),
              "foreign_packets": str(lid.foreign), "wrong_size": str(lid.wrong_size),
              "socket_errors": str(lid.errors), "last_error": lid.last_error, "rcvbuf": str(lid.rcvbuf)})]
@@ -103,7 +135,8 @@ class Monitor:
         out.append(DiagnosticStatus(
             "litmap recorder: position", WARN if pos.kernel_drops or pos.errors else OK, "ok", "velodyne",
             {"packets_per_s": f"{s.position_per_s:.1f}", "packets": str(pos.received),
-             "kernel_drops": str(pos.kernel_drops), "foreign_packets": str(pos.foreign)}))
+             "kernel_drops": str(pos.kernel_drops), "foreign_packets": str(pos.foreign),
+             "wrong_size": str(pos.wrong_size)}))
         for name, c in self.cameras.items():
             level = OK if c.state == "recording" else (WARN if c.state in ("starting", "ended") else ERROR)
             out.append(DiagnosticStatus(
@@ -119,12 +152,32 @@ class Monitor:
         return out
 
 
-class StopSignal:
-    """SIGINT / SIGTERM set an event instead of raising, so the main loop finalises the file itself."""
+def foreign_message(lidar: UdpCounters, position: UdpCounters, sensor_ip: str | None) -> str:
+    """`1902 packets from 127.0.0.1 ignored: not the sensor IP 192.0.2.7`, for every address seen."""
+    sources: dict[str, int] = {}
+    for c in (lidar, position):
+        for addr, n in c.foreign_sources.items():
+            sources[addr] = sources.get(addr, 0) + n
+    total = lidar.foreign + position.foreign
+    named = ", ".join(f"{n} from {addr}" for addr, n in sorted(sources.items(), key=lambda kv: -kv[1]))
+    if sum(sources.values()) < total:
+        named += f", {total - sum(sources.values())} from other addresses"
+    head = f"{total} packets from {next(iter(sources))}" if len(sources) == 1 and sum(sources.values()) == total \
+        else f"{total} packets ({named})"
+    return f"{head} ignored: not the sensor IP {sensor_ip} (lidar.sensor_ip / --sensor-ip)"
 
-    def __init__(self) -> None:
+
+class StopSignal:
+    """SIGINT / SIGTERM set an event instead of raising, so the main loop finalises the file itself.
+
+    With `restore=False` (the `litmap record` process) the handlers stay after the session: an operator
+    pressing Ctrl-C three times must not turn a clean exit 0 into death by SIGINT while the summary prints.
+    """
+
+    def __init__(self, restore: bool = True) -> None:
         self.event = threading.Event()
         self.reason = ""
+        self.restore = restore
         self._old: dict[int, object] = {}
 
     def set(self, reason: str) -> None:
@@ -139,5 +192,6 @@ class StopSignal:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
+        if self.restore:
+            for sig, old in self._old.items():
+                signal.signal(sig, old)

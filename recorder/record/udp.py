@@ -15,7 +15,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 # Linux values; Python's socket module does not export them on every version.
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
@@ -24,6 +24,7 @@ _SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 _LINUX = sys.platform.startswith("linux")
 _CMSG_SPACE = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4) if _LINUX else 0
 DEFAULT_RCVBUF = 64 << 20
+MAX_FOREIGN_SOURCES = 8  # addresses remembered per socket, so a spoofing flood cannot grow memory
 
 
 class RecorderError(OSError):
@@ -41,6 +42,7 @@ class UdpCounters:
     received: int = 0
     bytes: int = 0
     foreign: int = 0  # from an address other than the sensor's: counted and ignored
+    foreign_sources: dict[str, int] = field(default_factory=dict)  # who sent them (the first few addresses)
     wrong_size: int = 0
     kernel_drops: int = 0  # receive-queue overflows reported by the kernel (SO_RXQ_OVFL)
     errors: int = 0
@@ -134,6 +136,9 @@ class UdpReceiver(threading.Thread):
                 stamp = time.time_ns()
             if sensor is not None and addr[0] != sensor:
                 c.foreign += 1
+                sources = c.foreign_sources
+                if addr[0] in sources or len(sources) < MAX_FOREIGN_SOURCES:
+                    sources[addr[0]] = sources.get(addr[0], 0) + 1
                 continue
             if len(data) != size:
                 c.wrong_size += 1

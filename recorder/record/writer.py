@@ -17,14 +17,15 @@ from pathlib import Path
 import numpy as np
 
 from calib.rig import CameraConfig
-from recorder.recording import RecordingWriter
-from recorder.velodyne.health import header_fields, velodyne_stats
-from recorder.velodyne.packet import PACKET_SIZE
+from recorder.recording import INVALID_TOPIC, RecordingWriter
+from recorder.velodyne.health import LossCounter, header_fields
+from recorder.velodyne.packet import PACKET_SIZE, valid_packets
 
 LIDAR, POSITION, IMAGE, DIAGNOSTICS, STOP = range(5)
 SCAN_SLICE_NS = 100_000_000  # one VelodyneScan per ~0.1 s of packets
 CHUNK_MAX_S = 0.5
 FSYNC_EVERY_S = 1.0
+INVALID_KEEP_PER_S = 2000  # invalid packets stored per second at most; a flood beyond is only counted
 
 
 @dataclass
@@ -33,10 +34,12 @@ class WriterCounters:
     bytes_done: int = 0  # bytes of files already closed
     bytes_current: int = 0
     scans: int = 0
-    packets: int = 0
+    packets: int = 0  # valid data packets, on /velodyne_packets
+    invalid: int = 0  # right-sized packets no Velodyne sends (packet.check_packets)
+    invalid_stored: int = 0  # of those, kept on INVALID_TOPIC (the rest of a flood is only counted)
     position_packets: int = 0
     images: dict[str, int] = field(default_factory=dict)
-    lost_by_gaps: int = 0  # packets missing from azimuth / sensor-time continuity
+    lost_by_gaps: int = 0  # valid packets missing from sensor-clock continuity (health.LossCounter)
     errors: int = 0
     last_error: str = ""
 
@@ -50,24 +53,6 @@ def next_index(out_dir: Path, prefix: str) -> int:
     taken = [int(p.stem[len(prefix) + 1:]) for p in out_dir.glob(f"{prefix}_*.mcap")
              if p.stem[len(prefix) + 1:].isdigit()]
     return max(taken, default=-1) + 1
-
-
-class GapCounter:
-    """Packets missing from the data stream, estimated per slice with the same continuity rule as
-    `litmap info` (recorder.velodyne.health)."""
-
-    def __init__(self) -> None:
-        self._prev: np.ndarray | None = None
-
-    def add(self, packets: np.ndarray, stamps: np.ndarray) -> int:
-        raw = packets if self._prev is None else np.concatenate([self._prev[None], packets])
-        self._prev = packets[-1].copy()
-        if len(raw) < 3:
-            return 0
-        az, us, modes, products = header_fields(raw)
-        st = np.zeros(len(raw), np.float64)  # host stamps are not used for the loss estimate
-        stats = velodyne_stats(az, us, st, modes, products)
-        return int(stats.get("estimated_lost_packets", 0))
 
 
 class Writer(threading.Thread):
@@ -94,7 +79,8 @@ class Writer(threading.Thread):
         self.split_size, self.split_duration_s, self.chunk_size, self.frame_id = (
             split_size, split_duration_s, chunk_size, frame_id)
         self.counters = WriterCounters()
-        self.gaps = GapCounter()
+        self.loss = LossCounter()
+        self._invalid_window = (0, 0)  # (second, packets stored in it)
         self.index = next_index(out_dir, prefix)
         self.image_bytes_pending = 0
         self.pending_lock = threading.Lock()
@@ -136,19 +122,40 @@ class Writer(threading.Thread):
 
     # ---------------------------------------------------------------- messages
     def _flush_batch(self) -> None:
+        """Write the slice: valid packets to /velodyne_packets, invalid ones apart (INVALID_TOPIC)."""
         if not self._batch:
             return
         packets = np.frombuffer(b"".join(self._batch), np.uint8).reshape(-1, PACKET_SIZE)
         stamps = np.array(self._batch_stamps, np.int64)
         self._batch, self._batch_stamps = [], []
+        ok = valid_packets(packets)
+        if not ok.all():
+            self._store_invalid(packets[~ok], stamps[~ok])
+            packets, stamps = packets[ok], stamps[ok]
+        self._dirty = True
+        if len(stamps) == 0:
+            return
         self._writer.write_velodyne_scan(packets, stamps, frame_id=self.frame_id)
         self.counters.scans += 1
         self.counters.packets += len(stamps)
-        self._dirty = True
         try:
-            self.counters.lost_by_gaps += self.gaps.add(packets, stamps)
+            az, us, modes, _products = header_fields(packets)
+            self.counters.lost_by_gaps = self.loss.add(us, az, modes)
         except Exception as err:  # noqa: BLE001 - loss estimation must never stop writing
             self._error(f"loss estimate failed: {err}")
+
+    def _store_invalid(self, packets: np.ndarray, stamps: np.ndarray) -> None:
+        """Keep invalid packets apart, up to INVALID_KEEP_PER_S, so garbage never mixes with data and a
+        packet the check wrongly refused is still on disk; a flood beyond that is only counted."""
+        self.counters.invalid += len(stamps)
+        second = int(stamps[0]) // 1_000_000_000
+        window, stored = self._invalid_window if self._invalid_window[0] == second else (second, 0)
+        keep = min(len(stamps), max(INVALID_KEEP_PER_S - stored, 0))
+        self._invalid_window = (window, stored + keep)
+        if keep:
+            self._writer.write_velodyne_scan(packets[:keep], stamps[:keep], frame_id=self.frame_id,
+                                             topic=INVALID_TOPIC)
+            self.counters.invalid_stored += keep
 
     def _handle(self, item: tuple) -> None:
         kind = item[0]
@@ -217,6 +224,7 @@ class Writer(threading.Thread):
         """Write what is left and finalise the current file."""
         try:
             self._flush_batch()
+            self.counters.lost_by_gaps = self.loss.finish()
             if self._writer is not None:
                 self._writer.write_diagnostics(time.time_ns(), self.diagnostics())
                 self._writer.finish()
