@@ -36,14 +36,20 @@ def count_lost(steps: np.ndarray, nominal: float) -> tuple[int, int]:
 LOSS_WINDOW = 256  # steps of a stream that fix its nominal packet interval
 
 
+GLITCHES = 4  # implausibly short steps (a clock glitch, a stray packet) a window may hold without harm
+
+
 def nominal_step(steps: np.ndarray) -> float:
-    """The step between consecutive packets when none is lost: the mean of the steps within 25 % of the
-    10th percentile. Lost packets only lengthen steps, so this holds while up to 90 % of them are gaps
-    (a median fails at 50 %), and the mean keeps it precise over long gaps (1327 and 1328 µs alternate)."""
+    """The step between consecutive packets when none is lost. Lost packets only lengthen steps, so the
+    shortest steps are the nominal ones: the base is the fifth shortest (four glitches cannot move it),
+    and the nominal the mean of the steps within 25 % of it (1327 and 1328 µs alternate; the mean keeps
+    long gaps exact). It holds while at least five steps of the window are single, i.e. up to ~98 % loss
+    (a median fails at 50 %)."""
     steps = steps[steps > 0]
     if len(steps) == 0:
         return 0.0
-    base = float(np.percentile(steps, 10))
+    k = min(GLITCHES, len(steps) - 1)
+    base = float(np.partition(steps, k)[k])
     near = steps[np.abs(steps - base) <= 0.25 * base]
     return float(near.mean()) if len(near) else base
 
@@ -53,8 +59,8 @@ class LossCounter:
 
     A step of the sensor's µs clock k nominal intervals long means k − 1 lost packets (azimuth steps give
     a second estimate, used when the clock does not advance). The nominal interval of each return mode
-    (single, dual) is fixed from its first LOSS_WINDOW steps, so the figure depends neither on how the
-    stream is batched (the recorder feeds 0.1 s slices, `info` the whole file) nor on a later flood.
+    (single, dual) is fixed from its first LOSS_WINDOW steps (`nominal_step`), so the figure depends neither
+    on how the stream is batched (the recorder feeds 0.1 s slices, `info` the whole file) nor on a flood.
     Feed only valid packets (`packet.check_packets`): garbage has no clock to follow.
     """
 
