@@ -156,7 +156,7 @@ def foreign_message(lidar: UdpCounters, position: UdpCounters, sensor_ip: str | 
     """`1902 packets from 127.0.0.1 ignored: not the sensor IP 192.0.2.7`, for every address seen."""
     sources: dict[str, int] = {}
     for c in (lidar, position):
-        for addr, n in c.foreign_sources.items():
+        for addr, n in dict(c.foreign_sources).items():  # a copy: the receive thread may add an address
             sources[addr] = sources.get(addr, 0) + n
     total = lidar.foreign + position.foreign
     named = ", ".join(f"{n} from {addr}" for addr, n in sorted(sources.items(), key=lambda kv: -kv[1]))
