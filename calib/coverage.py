@@ -43,7 +43,8 @@ def edges_meet(p1: np.ndarray, u1: np.ndarray, p2: np.ndarray, u2: np.ndarray) -
     return float(np.linalg.norm(p1 + s * u1))
 
 
-def _camera_geometry(cam: CameraConfig) -> tuple[np.ndarray, float, float]:
+def camera_geometry(cam: CameraConfig) -> tuple[np.ndarray, float, float]:
+    """(position x, y in the LiDAR frame, facing as yaw CCW from x, half the horizontal FOV), radians."""
     pose = cam.T_lidar_cam
     fwd = pose[:3, 2]
     yaw = math.atan2(fwd[1], fwd[0])  # counter-clockwise from x, in the LiDAR frame
@@ -54,7 +55,7 @@ def _camera_geometry(cam: CameraConfig) -> tuple[np.ndarray, float, float]:
 def pair_coverage(rig: Rig) -> list[PairCoverage]:
     """Every pair of neighbouring cameras (by facing, counter-clockwise) and where their views join."""
     cams = [c for c in rig.cameras if c.calibrated]
-    geo = sorted(((_camera_geometry(c), c.name) for c in cams), key=lambda g: g[0][1])
+    geo = sorted(((camera_geometry(c), c.name) for c in cams), key=lambda g: g[0][1])
     out = []
     for i, ((p1, yaw1, half1), name1) in enumerate(geo):
         (p2, yaw2, half2), name2 = geo[(i + 1) % len(geo)]

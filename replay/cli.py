@@ -47,6 +47,8 @@ class LitmapGroup(click.Group):
         "replay-udp": ("recorder.record.command:replay_udp",
                        "Send recorded Velodyne packets over UDP with their original timing."),
         "sim": ("recorder.sim.command:sim", "The simulated rig: recordings, checkerboards, colour charts."),
+        "calib": ("calib.commands:calib",
+                  "Calibrate the rig: intrinsics, colour, extrinsic (targetless), refine, coverage, check."),
     }
 
     def list_commands(self, ctx: click.Context) -> list[str]:
