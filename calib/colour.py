@@ -224,8 +224,9 @@ def fit_colour(views: Sequence[ChartView], camera: str = "", reference: str = "x
                  for v in views]
         gains, offsets, r2, reversed_order = g2, o2, r2_flip, True
     if np.any(gains <= 0):
-        raise ColourError(f"the fitted gains {np.round(gains, 3).tolist()} are not all positive: the patches do "
-                          f"not look like a ColorChecker under one light")
+        raise ColourError(f"no 24-patch chart found: what the detector took for one ({views[0].name}) does not fit "
+                          f"the chart's colours (gains {np.round(gains, 3).tolist()}, not all positive); give "
+                          f"--corners if a chart is in view")
     m = mo = r2m = None
     if matrix:
         m, mo, r2m = fit_matrix(np.concatenate([v.rgb[used] for v in views]), target)

@@ -286,7 +286,8 @@ def _too_few(active: int, found: int, left_out: list[ViewResult] | None, board: 
     missing = len(left_out or [])
     what = f"{board.cols}×{board.rows}-square board"
     if found == 0:
-        return (f"no {what} found in any of the {missing} images: check --board (squares, not inner corners: "
+        images = "the image" if missing == 1 else f"any of the {missing} images"
+        return (f"no {what} found in {images}: check --board (squares, not inner corners: "
                 f"a 9×6-corner board is 10x7) and that the whole board is in view")
     return (f"only {active} usable views of the {what} ({found} found, {missing} without a board, "
             f"{found - active} rejected as outliers); need at least {MIN_VIEWS}: capture the board at more "

@@ -103,6 +103,8 @@ def run_sfm(images: Mapping[tuple[str, int], np.ndarray], cameras: Mapping[str, 
     """Features, matching and incremental mapping of `images` ((camera, hold) → BGR image)."""
     import pycolmap
 
+    if not os.environ.get("LITMAP_DEBUG"):
+        pycolmap.logging.minloglevel = 2  # COLMAP's INFO and WARNING lines are not for users; errors stay
     threads = threads or os.cpu_count() or 1
     work = Path(workdir)
     image_dir = work / "images"

@@ -1,0 +1,72 @@
+"""`litmap calib colour`: the paper's per-channel fit on simulated charts (R², CIEDE2000), the four cameras
+agreeing after correction, and a clear refusal when there is no chart."""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+from litmap_cli import litmap
+
+from calib.chart import ciede2000
+from calib.rig import load_rig
+from recorder.sim import default_rig, simulate_chart
+
+CAMERAS = ("cam_front", "cam_left", "cam_back", "cam_right")
+
+
+@pytest.fixture(scope="module")
+def charts(tmp_path_factory):
+    """One chart image per camera under the same 480 lx light, each camera's fit written to one rig."""
+    root = tmp_path_factory.mktemp("charts")
+    rig = root / "rig.yaml"
+    fits, truth = {}, default_rig(0)
+    for k, cam in enumerate(CAMERAS):
+        simulate_chart(truth.camera(cam), root / cam, count=1)  # what `litmap sim chart` writes, in-process
+        args = ["--rig", rig] if k else ["-o", rig]
+        out = litmap("calib", "colour", "--camera", cam, root / cam, *args, "--report", root / f"report_{cam}",
+                     "--json")
+        fits[cam] = json.loads(out.stdout)
+    return root, rig, fits
+
+
+def test_fit_per_channel_reaches_r2_099(charts):
+    _root, rig, fits = charts
+    for cam, fit in fits.items():
+        assert fit["patches_used"] >= 20, cam
+        assert min(fit["r2"]) >= 0.99, (cam, fit["r2"])
+        assert fit["delta_e_after_median"] < fit["delta_e_before_median"], cam
+        written = load_rig(rig).camera(cam)
+        assert np.allclose(written.colour_gains, fit["gains"], atol=1e-5)
+        assert np.allclose(written.colour_offsets, fit["offsets"], atol=1e-5)
+
+
+def test_cameras_agree_with_each_other_after_correction(charts):
+    """Median CIEDE2000 between every two cameras' views of the same patches, before and after."""
+    _root, _rig, fits = charts
+    measured = {c: np.array([p["measured"] for p in f["patches"]]) for c, f in fits.items()}
+    corrected = {c: np.clip(m * np.array(fits[c]["gains"]) + np.array(fits[c]["offsets"]), 0, 1)
+                 for c, m in measured.items()}
+    before = np.median([ciede2000(measured[a], measured[b]) for a, b in itertools.combinations(CAMERAS, 2)])
+    after = np.median([ciede2000(corrected[a], corrected[b]) for a, b in itertools.combinations(CAMERAS, 2)])
+    assert after < before
+    print(f"median CIEDE2000 between cameras: {before:.2f} before, {after:.2f} after")
+    assert after < 1.0 < before, (before, after)
+
+
+def test_report_has_the_regression_figure(charts):
+    root, _rig, _fits = charts
+    assert {p.name for p in (root / "report_cam_front").iterdir()} >= {
+        "regression.png", "patches.png", "chart_found.png", "report.json"}
+
+
+def test_images_without_a_chart_are_refused_with_the_cause(tmp_path, shared_data):
+    """A street photo (nothing like a chart) and a checkerboard (grey squares the detector may take for one)."""
+    for photo in (shared_data / "lidar_camera_pjlab" / "ours_3" / "calib.png",
+                  shared_data / "checkerboard_opencv" / "left01.jpg"):
+        result = litmap("calib", "colour", "--camera", "left", photo, "-o", tmp_path / "rig.yaml", ok=False)
+        assert result.stderr.startswith("litmap: error: no 24-patch chart found"), result.stderr
+        assert result.stderr.count("\n") == 1 and "--corners" in result.stderr
+        assert not (tmp_path / "rig.yaml").exists()

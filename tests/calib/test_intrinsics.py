@@ -1,0 +1,80 @@
+"""`litmap calib intrinsics`: OpenCV's published result on its own samples, the simulator's truth on its boards,
+and a clear refusal when there is no board."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+from litmap_cli import litmap
+
+from calib.rig import load_rig
+
+OPENCV = {"fx": 535.916, "cx": 342.283, "cy": 235.571, "rms": 0.393}  # left_intrinsics.yml
+
+
+def _summary(result) -> dict:
+    return json.loads(result.stdout)
+
+
+def test_opencv_samples_match_opencvs_published_calibration(shared_data, tmp_path):
+    folder = shared_data / "checkerboard_opencv"
+    published = (folder / "left_intrinsics.yml").read_text()
+    assert "5.3591573396163199e+02" in published  # the file the figures above come from
+    rig = tmp_path / "rig.yaml"
+    out = _summary(litmap("calib", "intrinsics", "--camera", "left", folder, "--board", "10x7", "--square", "0.025",
+                          "--fix-aspect", "-o", rig, "--json"))
+    for key in ("fx", "cx", "cy"):
+        assert abs(out[key] - OPENCV[key]) / OPENCV[key] < 0.01, (key, out[key])
+    assert out["fx"] == out["fy"]
+    assert abs(out["rms_px"] - OPENCV["rms"]) <= 0.05
+    assert out["views_used"] == 13
+    cam = load_rig(rig).camera("left")
+    assert (cam.width, cam.height) == (640, 480) and np.isclose(cam.K[0, 0], out["fx"])
+    report = tmp_path / "rig-report" / "intrinsics-left"
+    assert {p.name for p in report.iterdir()} >= {"corner_coverage.png", "residuals.png", "left.camera_info.yaml",
+                                                  "report.json"}
+    info = yaml.safe_load((report / "left.camera_info.yaml").read_text())
+    assert info["image_width"] == 640 and np.isclose(info["camera_matrix"]["data"][0], out["fx"])
+    assert out["principal_point_std_deg"][0] > 0
+
+
+def test_simulated_boards_recover_the_true_intrinsics(tmp_path):
+    boards = tmp_path / "boards"
+    litmap("sim", "boards", "--camera", "cam_left", "--count", "12", boards)
+    truth = yaml.safe_load((boards / "boards.yaml").read_text())
+    k = np.array(truth["K"])
+    human = litmap("calib", "intrinsics", "--camera", "cam_left", boards, "--board", "10x7", "--square", "0.04",
+                   "-o", tmp_path / "rig.yaml").stdout
+    assert "RMS" in human and "principal point" in human
+    out = json.loads((tmp_path / "rig-report" / "intrinsics-cam_left" / "report.json").read_text())
+    assert out["rms_px"] <= 0.35
+    for key, true in (("fx", k[0, 0]), ("fy", k[1, 1]), ("cx", k[0, 2]), ("cy", k[1, 2])):
+        assert abs(out[key] - true) / true < 0.005, (key, out[key], true)
+
+
+def test_images_without_a_board_are_refused_with_the_cause(tmp_path, shared_data):
+    street = shared_data / "lidar_camera_pjlab" / "ours_2" / "calib.jpg"  # a real photo with no board in it
+    result = litmap("calib", "intrinsics", "--camera", "front", street, "--board", "10x7", "--square", "0.04",
+                    "-o", tmp_path / "rig.yaml", ok=False)
+    assert result.stderr.startswith("litmap: error: ") and result.stderr.count("\n") == 1, result.stderr
+    assert "no 10×7-square board found in the image" in result.stderr and "--board" in result.stderr
+    assert not (tmp_path / "rig.yaml").exists()
+
+
+def test_too_few_views_are_refused_with_the_count(tmp_path, shared_data):
+    folder = shared_data / "checkerboard_opencv"
+    three = [folder / f"left0{k}.jpg" for k in (1, 2, 3)]
+    result = litmap("calib", "intrinsics", "--camera", "left", *three, "--board", "10x7", "--square", "0.025",
+                    "-o", tmp_path / "rig.yaml", ok=False)
+    assert result.stderr.startswith("litmap: error: only 3 usable views") and result.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize("board, why", [("9", "COLSxROWS"), ("10x7", "--square")])
+def test_bad_board_options_are_one_line(tmp_path, shared_data, board, why):
+    args = ["--square", "-1"] if why == "--square" else ["--square", "0.025"]
+    result = litmap("calib", "intrinsics", "--camera", "left", shared_data / "checkerboard_opencv", "--board", board,
+                    *args, "-o", tmp_path / "rig.yaml", ok=False)
+    assert result.stderr.startswith("litmap: error: ") and result.stderr.count("\n") == 1, result.stderr
