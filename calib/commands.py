@@ -152,6 +152,14 @@ def _camera_from(rig: Rig | None, name: str, width: int, height: int, fps: float
     return replace(rig, cameras=rig.cameras + (cam,)), cam
 
 
+def _rig_camera(rig: Rig, name: str) -> CameraConfig:
+    """The rig's camera `name`; a name the rig lacks is a user error naming the cameras it has."""
+    try:
+        return rig.camera(name)
+    except KeyError as err:
+        raise CalibCommandError(str(err.args[0])) from None
+
+
 def _replace_camera(rig: Rig, camera: CameraConfig) -> Rig:
     return replace(rig, cameras=tuple(camera if c.name == camera.name else c for c in rig.cameras))
 
@@ -551,7 +559,7 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
 
     with _progress(len(wanted), "refine", "camera") as bar:
         for name in wanted:
-            cam = rig.camera(name)
+            cam = _rig_camera(rig, name)
             if not cam.calibrated:
                 raise CalibCommandError(f"rig camera {name} has no K, D and T_cam_lidar to start from")
             views, scans = [], []
@@ -628,7 +636,7 @@ def _refine_data(source: Path, images: tuple[str, ...], rig: Rig, rotations: int
             raise CalibCommandError(f"--image: expected CAMERA=IMAGE, got {value!r}")
         if not Path(path).is_file():
             raise CalibCommandError(f"--image: {path}: no such file")
-        cam = rig.camera(name)
+        cam = _rig_camera(rig, name)
         img = load_image(Path(path))
         if (img.shape[1], img.shape[0]) != (cam.width, cam.height):
             raise CalibCommandError(f"{path}: image is {img.shape[1]}×{img.shape[0]}, the rig's {name} is "
@@ -714,7 +722,7 @@ def check_cmd(recording: Path, rig_path: Path | None, rotation: int | None, repo
     lines, cams = [f"{recording.name}: rotation {k} of {len(rots)} ({len(rot.scan)} points)"], {}
     xyz = rot.scan.xyz.astype(np.float64)
     for name, frame in rot.frames.items():
-        cam = rig.camera(name)
+        cam = _rig_camera(rig, name)
         vis = visibility(cam, rot.scan)
         uv, inside = project_points(xyz, cam.T_cam_lidar, cam)
         depth = np.linalg.norm(xyz @ cam.T_cam_lidar[:3, :3].T + cam.T_cam_lidar[:3, 3], axis=1)
