@@ -27,7 +27,7 @@ from calib.types import CameraFrame, ColouredScan, Scan
 
 from . import kernels
 from .colour import DECODE_LUT, ENCODE_LUT, LUT_SIZE, FrameColour
-from .surface import depth_edges_numpy, range_steps, ring_order, ring_steps, snap_to_surface, vertical_steps
+from .surface import RingGeometry, ring_geometry, ring_order
 
 PoseFn = Callable[[np.ndarray], np.ndarray]  # times (M,) s → world_T_lidar (M, 4, 4)
 EDGE_WIDEN_RANGE_M = 3.0
@@ -127,27 +127,27 @@ def _lens(camera: CameraConfig) -> tuple[np.ndarray, np.ndarray, bool, float]:
     return intr, d, fisheye, max_valid_radius(coeffs, camera.model)
 
 
-def camera_transforms(camera: CameraConfig, scan: Scan, frame_time: float | None, poses: PoseFn | None,
+def camera_transforms(camera: CameraConfig, times: np.ndarray, frame_time: float | None, poses: PoseFn | None,
                       segments: int) -> tuple[np.ndarray, np.ndarray]:
     """(S, 3, 4) LiDAR→camera transforms and each point's segment: one transform for a still rig, else the
     camera at `frame_time` seeing each segment of the rotation from where the LiDAR was then."""
     t_cam_lidar = np.asarray(camera.T_cam_lidar, np.float64)
-    n = len(scan)
+    n = len(times)
     if poses is None or frame_time is None or n == 0:
         return t_cam_lidar[None, :3, :].copy(), np.zeros(n, np.int32)
-    t0, t1 = float(scan.time.min()), float(scan.time.max())
+    t0, t1 = float(times.min()), float(times.max())
     span = max(t1 - t0, 1e-9)
     centres = t0 + (np.arange(segments) + 0.5) * span / segments
     world = poses(np.append(centres, frame_time))
     lidar_at_frame_inv = np.linalg.inv(world[-1])
     transforms = t_cam_lidar @ lidar_at_frame_inv @ world[:-1]
-    seg = np.clip(((scan.time - t0) * (segments / span)).astype(np.int32), 0, segments - 1)
+    seg = np.clip(((times - t0) * (segments / span)).astype(np.int32), 0, segments - 1)
     return np.ascontiguousarray(transforms[:, :3, :]), seg
 
 
-def _view(scan: Scan, xyz: np.ndarray, slack: np.ndarray, widen: np.ndarray, camera: CameraConfig,
+def _view(xyz: np.ndarray, slack: np.ndarray, widen: np.ndarray, camera: CameraConfig,
           transforms: np.ndarray, seg: np.ndarray, opts: ColouriseOptions, backend: str) -> CameraView:
-    n = len(scan)
+    n = len(xyz)
     intr, d, fisheye, r_max = _intrinsics(camera)
     f = 0.5 * (camera.K[0, 0] + camera.K[1, 1])
     half_w = 0.5 * math.radians(opts.beam_spacing_deg[0]) * f  # half a beam spacing each way
@@ -174,36 +174,53 @@ def _view(scan: Scan, xyz: np.ndarray, slack: np.ndarray, widen: np.ndarray, cam
     return CameraView(u, v, rng, ok, vis)
 
 
-def depth_slack(scan: Scan, xyz: np.ndarray, rings: tuple[np.ndarray, np.ndarray], backend: str,
-                edge_footprint: float) -> tuple[np.ndarray, np.ndarray]:
+def depth_slack(geometry: RingGeometry, edge_footprint: float) -> tuple[np.ndarray, np.ndarray]:
     """(slack, widen) of every point. Slack: how much nearer than the point its own surface may come within
     a footprint (m): two firing steps along its ring (a footprint and a depth-buffer cell), or one ring
     step, whichever is larger; a wall seen edge-on or a floor seen at a grazing angle then never hides
-    itself, while a separate nearer object (whose edge only one neighbour touches, see `range_steps`) still
-    does. Widen: the footprint along the ring, `edge_footprint` at the depth edges of near objects (where a
-    camera's offset from the LiDAR moves a silhouette by many pixels), else 1."""
+    itself, while a separate nearer object (whose edge only one neighbour touches) still does. Widen: the
+    footprint along the ring, `edge_footprint` at the depth edges of near objects (where a camera's offset
+    from the LiDAR moves a silhouette by many pixels), else 1."""
+    p = geometry.snapped
+    near = np.einsum("ij,ij->i", p, p) < np.float32(EDGE_WIDEN_RANGE_M ** 2)
+    widen = np.where(geometry.edge & near, np.float32(edge_footprint), np.float32(1.0)).astype(np.float32)
+    return np.maximum(2.0 * geometry.along, geometry.across), widen
+
+
+@dataclass
+class _RingOrdered:
+    """A scan's points sorted ring by ring in firing order, as every kernel here walks them: neighbouring
+    points project to neighbouring pixels, and the ring pass needs no gathers."""
+
+    order: np.ndarray  # scan index of each sorted point
+    xyz: np.ndarray
+    time: np.ndarray
+    geometry: RingGeometry
+
+
+def _ring_ordered(scan: Scan, options: ColouriseOptions, backend: str) -> _RingOrdered:
+    order, starts = ring_order(scan.ring) if len(scan) else (np.zeros(0, np.int64), np.zeros(1, np.int64))
+    xyz = np.ascontiguousarray(scan.xyz[order], np.float32)
     if backend == "numba":
-        along, edge = ring_steps(xyz, scan.ring, rings)
-    else:
-        along, edge = range_steps(xyz, scan.ring, backend, rings), depth_edges_numpy(xyz, scan.ring)
-    across = vertical_steps(xyz, scan.ring, scan.azimuth, backend, rings)
-    near = np.einsum("ij,ij->i", xyz, xyz) < np.float32(EDGE_WIDEN_RANGE_M ** 2)
-    widen = np.where(edge & near, np.float32(edge_footprint), np.float32(1.0)).astype(np.float32)
-    return np.maximum(2.0 * along, across), widen
+        geometry = ring_geometry(xyz, scan.ring[order], scan.azimuth[order], snap=options.snap_to_surface,
+                                 half_window=options.snap_half_window, sorted_starts=starts)
+    else:  # the references work in scan order
+        g = ring_geometry(scan.xyz, scan.ring, scan.azimuth, snap=options.snap_to_surface,
+                          half_window=options.snap_half_window, backend=backend)
+        geometry = RingGeometry(g.snapped[order], g.along[order], g.across[order], g.edge[order])
+    return _RingOrdered(order, xyz, scan.time[order], geometry)
 
 
 def camera_view(scan: Scan, camera: CameraConfig, options: ColouriseOptions = ColouriseOptions(),
                 frame_time: float | None = None, poses: PoseFn | None = None, backend: str = "numba") -> CameraView:
     """One camera's view of a scan, as `colourise` computes it (for overlays and checks)."""
-    n = len(scan)
-    rings = ring_order(scan.ring) if n else (np.zeros(0, np.int64), np.zeros(1, np.int64))
-    xyz = np.ascontiguousarray(scan.xyz, np.float32)
-    if options.snap_to_surface and n:
-        xyz = snap_to_surface(xyz, scan.ring, options.snap_half_window, backend=backend, order=rings)
-    slack, widen = (depth_slack(scan, xyz, rings, backend, options.edge_footprint) if n
-                    else (np.zeros(0, np.float32), np.ones(0, np.float32)))
-    transforms, seg = camera_transforms(camera, scan, frame_time, poses, options.motion_segments)
-    return _view(scan, xyz, slack, widen, camera, transforms, seg, options, backend)
+    ordered = _ring_ordered(scan, options, backend)
+    slack, widen = depth_slack(ordered.geometry, options.edge_footprint)
+    transforms, seg = camera_transforms(camera, ordered.time, frame_time, poses, options.motion_segments)
+    view = _view(ordered.geometry.snapped, slack, widen, camera, transforms, seg, options, backend)
+    back = np.empty_like(ordered.order)
+    back[ordered.order] = np.arange(len(back))
+    return CameraView(view.u[back], view.v[back], view.rng[back], view.in_view[back], view.visible[back])
 
 
 def sharpness_weight(frame: CameraFrame, threshold: float) -> float:
@@ -227,18 +244,15 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
     in_view = np.zeros(n, bool)
     any_visible = np.zeros(n, bool)
     views: list[CameraView] = []
-    xyz = np.ascontiguousarray(scan.xyz, np.float32)
-    rings = ring_order(scan.ring) if n else (np.zeros(0, np.int64), np.zeros(1, np.int64))
-    if options.snap_to_surface and n:
-        xyz = snap_to_surface(xyz, scan.ring, options.snap_half_window, backend=backend, order=rings)
+    ordered = _ring_ordered(scan, options, backend)  # everything below is in ring order
+    xyz = ordered.geometry.snapped
     taps = np.asarray(options.chroma_taps, np.int64)
-    slack, widen = (depth_slack(scan, xyz, rings, backend, options.edge_footprint) if options.occlusion and n
-                    else (np.zeros(n, np.float32), np.ones(n, np.float32)))
+    slack, widen = depth_slack(ordered.geometry, options.edge_footprint)
     for i, cam in enumerate(cams):
         frame = frames.get(cam.name)
-        transforms, seg = camera_transforms(cam, scan, None if frame is None else frame.stamp, poses,
+        transforms, seg = camera_transforms(cam, ordered.time, None if frame is None else frame.stamp, poses,
                                             options.motion_segments)
-        view = _view(scan, xyz, slack, widen, cam, transforms, seg, options, backend)
+        view = _view(xyz, slack, widen, cam, transforms, seg, options, backend)
         views.append(view)
         in_view |= view.in_view
         any_visible |= view.visible
@@ -246,20 +260,21 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
         args = (view.u, view.visible, view.v, float(cam.K[0, 2]), float(cam.K[1, 2]), 0.5 * cam.width,
                 0.5 * cam.height, weight, i, best_score, best_camera)
         (kernels.compete if backend == "numba" else compete_numpy)(*args)
-    coloured = best_camera >= 0
-    rgb = np.zeros((n, 3), np.uint8)
+    rgb_r = np.zeros((n, 3), np.uint8)
     per_camera: dict[str, int] = {}
-    by_ring = rings[0]  # sampled ring by ring: neighbouring points read neighbouring pixels
     for i, cam in enumerate(cams):
-        idx = by_ring[best_camera[by_ring] == i]
+        idx = np.flatnonzero(best_camera == i)
         per_camera[cam.name] = len(idx)
         if len(idx):
             fc = (colour or {}).get(cam.name) or FrameColour.for_camera(cam)
-            rgb[idx] = _sample(frames[cam.name].image, views[i].u, views[i].v, idx, taps, fc, backend)
-    occluded = in_view & ~any_visible
+            rgb_r[idx] = _sample(frames[cam.name].image, views[i].u, views[i].v, idx, taps, fc, backend)
+    order = ordered.order  # back to the scan's own order
+    rgb, camera_of, coloured, occluded = (np.empty_like(a) for a in (rgb_r, best_camera, in_view, in_view))
+    rgb[order], camera_of[order] = rgb_r, best_camera
+    coloured[order], occluded[order] = best_camera >= 0, in_view & ~any_visible
     stats = ColourStats(n, int(coloured.sum()), int((~in_view).sum()), int(occluded.sum()),
-                        int((any_visible & ~coloured).sum()), per_camera)
-    return ColouredScan(scan, rgb, coloured, best_camera, occluded, names), stats
+                        int((any_visible & (best_camera < 0)).sum()), per_camera)
+    return ColouredScan(scan, rgb, coloured, camera_of, occluded, names), stats
 
 
 def _sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, idx: np.ndarray, taps: np.ndarray,
@@ -363,9 +378,10 @@ def sample_numpy(image, u, v, idx, taps, affine, exposure, plain):
     total = np.zeros((len(idx), 3))
     for dy in range(4):
         y = np.clip(iv - 1 + dy, 0, h - 1)
+        row = np.zeros((len(idx), 3))
         for dx in range(4):
-            x = np.clip(iu - 1 + dx, 0, w - 1)
-            total += (wy[dy] * wx[dx])[:, None] * image[y, x, ::-1]
+            row += wx[dx][:, None] * image[y, np.clip(iu - 1 + dx, 0, w - 1), ::-1]
+        total += wy[dy][:, None] * row
     mean = total / 9.0
     if len(taps):
         ru = np.floor(uu + 0.5).astype(int)

@@ -155,14 +155,20 @@ def sample(image, u, v, idx, taps, affine, exposure, decode_lut, encode_lut, pla
         s0 = 0.0
         s1 = 0.0
         s2 = 0.0
+        interior = iu >= 1 and iv >= 1 and iu + 2 < w and iv + 2 < h
         for dy in range(4):
-            y = min(max(iv - 1 + dy, 0), h - 1)
+            y = iv - 1 + dy if interior else min(max(iv - 1 + dy, 0), h - 1)
+            r0 = 0.0
+            r1 = 0.0
+            r2 = 0.0
             for dx in range(4):
-                x = min(max(iu - 1 + dx, 0), w - 1)
-                wt = wy[dy] * wx[dx]
-                s0 += wt * image[y, x, 2]  # R
-                s1 += wt * image[y, x, 1]  # G
-                s2 += wt * image[y, x, 0]  # B
+                x = iu - 1 + dx if interior else min(max(iu - 1 + dx, 0), w - 1)
+                r0 += wx[dx] * image[y, x, 2]  # R
+                r1 += wx[dx] * image[y, x, 1]  # G
+                r2 += wx[dx] * image[y, x, 0]  # B
+            s0 += wy[dy] * r0
+            s1 += wy[dy] * r1
+            s2 += wy[dy] * r2
         m0 = s0 / 9.0
         m1 = s1 / 9.0
         m2 = s2 / 9.0

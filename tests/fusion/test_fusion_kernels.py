@@ -21,7 +21,7 @@ from fusion.colourise import (
     splat_min_range_numpy,
     visible_numpy,
 )
-from fusion.surface import range_steps, ring_order, snap_numpy, snap_to_surface
+from fusion.surface import ring_geometry
 from recorder.sim import default_rig
 from replay.source import open_lidar
 
@@ -80,12 +80,7 @@ def test_depth_buffer_visibility_and_competition_kernels(scan):
     kernels.splat_min_range(view.u, view.v, view.rng, scale, widen, view.in_view, 2.0, 1.2, 5.0, buf)
     np.testing.assert_array_equal(buf, splat_min_range_numpy(view.u, view.v, view.rng, scale, widen, view.in_view,
                                                              2.0, 1.2, 5.0, shape))
-    slack = 2 * range_steps(scan.xyz, scan.ring)
-    from fusion.surface import depth_edges_numpy, ring_steps
-
-    steps, edges = ring_steps(scan.xyz, scan.ring)
-    np.testing.assert_array_equal(edges, depth_edges_numpy(scan.xyz, scan.ring))
-    assert 0.001 < edges.mean() < 0.2
+    slack = 2 * ring_geometry(scan.xyz, scan.ring, scan.azimuth).along
     vis = np.empty(len(scan), np.bool_)
     kernels.visible(view.u, view.v, view.rng, slack, view.in_view, 2.0, buf, 0.1, 0.03, vis)
     np.testing.assert_array_equal(vis, visible_numpy(view.u, view.v, view.rng, slack, view.in_view, 2.0, buf,
@@ -129,19 +124,20 @@ def test_sampling_kernel(taps, plain):
             np.testing.assert_array_equal(one[0], np.floor(image[ys, xs, ::-1].reshape(-1, 3).mean(0) + 0.5))
 
 
-def test_surface_kernels(scan):
-    order = ring_order(scan.ring)
-    a = snap_to_surface(scan.xyz, scan.ring, order=order)
-    b = snap_numpy(scan.xyz, scan.ring)
-    np.testing.assert_allclose(a, b, atol=1e-5)
-    moved = np.linalg.norm(a - scan.xyz, axis=1)
-    assert 0.8 < (moved > 0).mean() and np.median(moved[moved > 0]) < 0.03  # noise-sized moves, nearly all
-    np.testing.assert_allclose(range_steps(scan.xyz, scan.ring), range_steps(scan.xyz, scan.ring, "numpy"),
-                               atol=1e-5)
-    from fusion.surface import vertical_steps
-
-    np.testing.assert_allclose(vertical_steps(scan.xyz, scan.ring, scan.azimuth),
-                               vertical_steps(scan.xyz, scan.ring, scan.azimuth, "numpy"), atol=1e-5)
+@pytest.mark.parametrize("snap", [True, False])
+def test_ring_pass_kernel(scan, snap):
+    a = ring_geometry(scan.xyz, scan.ring, scan.azimuth, snap=snap)
+    b = ring_geometry(scan.xyz, scan.ring, scan.azimuth, snap=snap, backend="numpy")
+    np.testing.assert_allclose(a.snapped, b.snapped, atol=1e-5)
+    np.testing.assert_allclose(a.along, b.along, atol=1e-5)
+    np.testing.assert_allclose(a.across, b.across, atol=1e-5)
+    assert (a.edge != b.edge).sum() <= 2  # a float rounding may tip a point right at the threshold
+    moved = np.linalg.norm(a.snapped - scan.xyz, axis=1)
+    if snap:  # noise-sized moves, nearly all points
+        assert 0.8 < (moved > 0).mean() and np.median(moved[moved > 0]) < 0.03
+    else:
+        assert moved.max() == 0
+    assert 0.001 < a.edge.mean() < 0.2 and np.median(a.along) < 0.05 and np.percentile(a.across, 95) > 0.05
 
 
 def test_whole_stage_numba_equals_numpy(scan, light):
