@@ -66,6 +66,7 @@ class ColouredScan:
     camera: np.ndarray  # (N,) int8
     occluded: np.ndarray  # (N,) bool
     cameras: tuple[str, ...]
+    score: np.ndarray | None = None  # (N,) float32: how good the chosen view was (0..1), the map's weight
 
     def __len__(self) -> int:
         return len(self.coloured)

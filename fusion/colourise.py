@@ -269,12 +269,13 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
             fc = (colour or {}).get(cam.name) or FrameColour.for_camera(cam)
             rgb_r[idx] = _sample(frames[cam.name].image, views[i].u, views[i].v, idx, taps, fc, backend)
     order = ordered.order  # back to the scan's own order
-    rgb, camera_of, coloured, occluded = (np.empty_like(a) for a in (rgb_r, best_camera, in_view, in_view))
-    rgb[order], camera_of[order] = rgb_r, best_camera
+    rgb, camera_of, coloured, occluded, score = (np.empty_like(a) for a in (rgb_r, best_camera, in_view, in_view,
+                                                                            best_score))
+    rgb[order], camera_of[order], score[order] = rgb_r, best_camera, np.maximum(best_score, 0.0)
     coloured[order], occluded[order] = best_camera >= 0, in_view & ~any_visible
     stats = ColourStats(n, int(coloured.sum()), int((~in_view).sum()), int(occluded.sum()),
                         int((any_visible & (best_camera < 0)).sum()), per_camera)
-    return ColouredScan(scan, rgb, coloured, camera_of, occluded, names), stats
+    return ColouredScan(scan, rgb, coloured, camera_of, occluded, names, score), stats
 
 
 def _sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, idx: np.ndarray, taps: np.ndarray,

@@ -11,6 +11,10 @@ in LIGHT and 480–560 in DARK (what noise leaves after the smoothing still coun
 `RELATIVE_BLUR` of the best frame its camera delivered in the last `HISTORY_S` seconds: motion blur comes
 and goes, the scene changes slowly.
 
+Motion blur needs motion: while the odometry says the rig turns and moves too little for a frame's exposure
+to smear the image by `STILL_BLUR_PX` (`expected_blur_px`, with the nearest surface at `NEAR_SURFACE_M`),
+frames are taken without scoring.
+
 Per rotation and camera: the sharp frame nearest the moment the LiDAR swept across that camera's view,
 if within the sync window (16 ms by default).
 """
@@ -30,6 +34,8 @@ from calib.types import Scan
 BLUR_SCALE = 4000.0
 RELATIVE_BLUR = 0.8
 HISTORY_S = 2.0
+STILL_BLUR_PX = 1.0
+NEAR_SURFACE_M = 0.5
 
 
 def _grey_half(image_or_jpeg: bytes | np.ndarray) -> np.ndarray:
@@ -67,6 +73,12 @@ class BlurFilter:
         best = max((s for _, s in self._recent), default=score)
         self._recent.append((stamp, score))
         return score >= self.threshold and score >= self.relative * max(best, score)
+
+
+def expected_blur_px(angular_rad_s: float, speed_m_s: float, exposure_s: float, focal_px: float,
+                     near_m: float = NEAR_SURFACE_M) -> float:
+    """How far (px) the image of a surface `near_m` away moves during one exposure at this motion."""
+    return exposure_s * focal_px * (angular_rad_s + speed_m_s / near_m)
 
 
 @dataclass(frozen=True)

@@ -228,6 +228,87 @@ def review(recording: Path, out: Path, model: str | None, every: int, force: boo
     click.echo(f"{out}: {report.scans} scans ({report.points} points, {report.model}), {images} camera frames")
 
 
+@main.command("replay")
+@click.argument("recordings", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("-o", "--out", "out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="The .rrd file to write.")
+@click.option("--rig", "rig_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="Rig file (default: the one the recording carries).")
+@click.option("--model", default=None, help=MODEL_HELP)
+@click.option("--export", "exports", multiple=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Also write the map (map.ply, map.las, map.laz) or the trajectory (traj.csv, TUM format); "
+                   "repeat for several.")
+@click.option("--start", "start_s", type=float, default=None, help="Seconds after the first rotation to start at.")
+@click.option("--end", "end_s", type=float, default=None, help="Seconds after the first rotation to stop at.")
+@click.option("--full", is_flag=True, help="Every scan and frame in the file (large), not a review file.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.option("--force", is_flag=True, help=FORCE_HELP)
+def replay_cmd(recordings: tuple[Path, ...], out: Path, rig_path: Path | None, model: str | None,
+               exports: tuple[Path, ...], start_s: float | None, end_s: float | None, full: bool, as_json: bool,
+               force: bool) -> None:
+    """Colour and map a recording (or the numbered files of a split recording, in order): a coloured
+    KISS-ICP map, a ready-to-review .rrd, and the map as PLY/LAS for survey software."""
+    import math
+
+    from calib.rig import load_rig
+    from recorder.recording.output import check_output, replacing
+    from replay.export import MAP_SUFFIXES, TRAJECTORY_SUFFIXES
+    from replay.run import replay_recording
+
+    for name, value in (("--start", start_s), ("--end", end_s)):
+        if value is not None and (not math.isfinite(value) or value < 0):
+            raise click.BadParameter(f"must be a finite number of seconds ≥ 0, got {value}", param_hint=name)
+    if start_s is not None and end_s is not None and end_s <= start_s:
+        raise click.BadParameter(f"must be after --start ({start_s} s), got {end_s} s", param_hint="--end")
+    check_output(out, recordings, force=force)
+    for path in exports:
+        if path.suffix.lower() not in MAP_SUFFIXES + TRAJECTORY_SUFFIXES:
+            raise click.BadParameter(f"{path}: the map is written as {', '.join(MAP_SUFFIXES)}, the trajectory as "
+                                     f"{', '.join(TRAJECTORY_SUFFIXES)}", param_hint="--export")
+        check_output(path, recordings, force=force, option="--export")
+    rig = load_rig(rig_path) if rig_path else None
+    with _progress(None, "replay", "s") as bar, replacing(out) as partial:
+        def progress(done_s: float, wall_s: float, total_s: float) -> None:
+            bar.total = round(total_s, 1) or None
+            bar.set_postfix_str(f"{done_s / max(wall_s, 1e-9):.2f}× real time")
+            bar.update(round(done_s, 1) - bar.n)
+
+        summary = replay_recording(list(recordings), partial, rig=rig, model=model, start_s=start_s, end_s=end_s,
+                                   full=full, exports=list(exports), progress=progress)
+    summary.rrd_bytes = out.stat().st_size
+    _warn(summary.warnings)
+    if as_json:
+        click.echo(json.dumps(summary.as_dict(), indent=2))
+        return
+    click.echo(f"{out}: {summary.rotations} rotations")
+    click.echo(summary.table())
+    for path in summary.exports:
+        click.echo(f"  wrote {path}")
+
+
+@main.command()
+@click.argument("rrd", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--web", is_flag=True, help="Serve Rerun's web viewer on --bind for a browser instead of opening "
+                                          "the native viewer.")
+@click.option("--port", type=click.IntRange(1, 65535), default=9090, show_default=True, help="Web viewer port.")
+@click.option("--bind", default="127.0.0.1", show_default=True,
+              help="Address the web viewer listens on (another than 127.0.0.1 only when asked).")
+def view(rrd: Path, web: bool, port: int, bind: str) -> None:
+    """Open a .rrd in the Rerun viewer (native), or serve it to a browser with --web."""
+    import shutil
+    import subprocess
+
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    args = [exe, str(rrd)]
+    if web:
+        args += ["--serve-web", "--bind", bind, "--web-viewer-port", str(port)]
+        click.echo(f"serving {rrd} at http://{bind}:{port} (Ctrl-C stops)", err=True)
+    try:
+        raise SystemExit(subprocess.call(args))
+    except KeyboardInterrupt:
+        raise SystemExit(0) from None
+
+
 def _image_option(values: tuple[str, ...]) -> dict[str, Path]:
     images = {}
     for value in values:

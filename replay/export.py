@@ -107,3 +107,69 @@ def export_scans(
         why = f" ({source.problems[0]})" if source.problems else ""
         raise SourceError(f"{recording}: no valid Velodyne data packets to export{found}{why}")
     return report
+
+
+# ------------------------------------------------------------------------------------- map exports
+
+MAP_SUFFIXES = (".ply", ".las", ".laz")
+
+
+def write_map(points, path: Path) -> Path:
+    """The coloured map (`mapping.colour_map.MapPoints`) as PLY (Open3D: x y z, red green blue) or LAS/LAZ
+    (laspy: point format 2, 16-bit RGB, millimetre scale), metres in the map frame; CloudCompare reads all."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in MAP_SUFFIXES:
+        raise ValueError(f"{path}: write the map as {', '.join(MAP_SUFFIXES)}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if suffix == ".ply":
+        import open3d as o3d
+
+        cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(points.xyz.astype(np.float32)))
+        cloud.point["colors"] = o3d.core.Tensor(points.rgb.astype(np.uint8))
+        if not o3d.t.io.write_point_cloud(str(path), cloud, write_ascii=False):
+            raise OSError(f"{path}: Open3D could not write the map")
+        return path
+    import laspy
+
+    header = laspy.LasHeader(point_format=2, version="1.2")
+    header.scales = np.array([0.001, 0.001, 0.001])
+    header.offsets = np.floor(points.xyz.min(0)) if len(points.xyz) else np.zeros(3)
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = points.xyz[:, 0], points.xyz[:, 1], points.xyz[:, 2]
+    rgb16 = points.rgb.astype(np.uint16) * 257  # 8 → 16 bit, 255 → 65535
+    las.red, las.green, las.blue = rgb16[:, 0], rgb16[:, 1], rgb16[:, 2]
+    las.write(str(path))  # .laz compresses through the lazrs backend
+    return path
+
+
+TRAJECTORY_SUFFIXES = (".csv", ".txt", ".tum")
+
+
+def write_tum(times: list[float], poses: list[np.ndarray], path: Path) -> Path:
+    """The trajectory as TUM rows (time x y z qx qy qz qw: what evo and other trajectory tools read):
+    space-separated for .txt/.tum, comma-separated with a header line for .csv (spreadsheets)."""
+    from scipy.spatial.transform import Rotation
+
+    path = Path(path)
+    p = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+    quat = Rotation.from_matrix(p[:, :3, :3]).as_quat() if len(p) else np.zeros((0, 4))  # x, y, z, w
+    rows = np.column_stack([np.asarray(times, np.float64), p[:, :3, 3], quat])
+    comma = path.suffix.lower() == ".csv"
+    np.savetxt(path, rows, fmt="%.9f" if comma else "%.6f", delimiter="," if comma else " ",
+               header="timestamp,tx,ty,tz,qx,qy,qz,qw" if comma else "timestamp tx ty tz qx qy qz qw",
+               comments="" if comma else "# ")
+    return path
+
+
+def read_tum(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A trajectory written by `write_tum` (or any TUM file) → times (N,), poses (N, 4, 4)."""
+    from scipy.spatial.transform import Rotation
+
+    path = Path(path)
+    comma = path.suffix.lower() == ".csv"
+    rows = np.loadtxt(path, comments="#", delimiter="," if comma else None, skiprows=1 if comma else 0, ndmin=2)
+    poses = np.tile(np.eye(4), (len(rows), 1, 1))
+    poses[:, :3, :3] = Rotation.from_quat(rows[:, 4:8]).as_matrix()
+    poses[:, :3, 3] = rows[:, 1:4]
+    return rows[:, 0], poses

@@ -1,21 +1,29 @@
 """The one place that drives every stage, one line per stage, like KISS-ICP's `register_frame`.
 
-read (rotations on the host clock, frames per camera: `streams`) → sync (the sharp frame nearest each
-camera's sweep) → colour correction and exposure normalisation → enhancement → temporal smoothing →
-fusion (occlusion-aware colouring) → mapping → log/export. Enhancement, smoothing and mapping are hooks
-until their stages land; each is a plain callable over the stage types.
+read (rotations on the host clock, frames per camera: `streams`) → odometry (the rotation's pose: fusion
+needs the motion; the candidate frames decode meanwhile) → sync (the sharp frame nearest each camera's
+sweep; unscored while the odometry says the rig is still) → colour correction and
+exposure normalisation → enhancement → temporal smoothing → fusion (occlusion-aware colouring) → map →
+log/export (`run.py`). Enhancement and smoothing are plain callables over the frames (identity until that
+stage is configured).
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from calib.rig import Rig
 from calib.types import CameraFrame, ColouredScan
-from fusion.colour import frame_colour, reference_exposure
-from fusion.colourise import ColouriseOptions, ColourStats, PoseFn, colourise, options_for_scan
+from fusion.colour import FrameColour, frame_colour, reference_exposure
+from fusion.colourise import ColouriseOptions, ColourStats, colourise, options_for_scan
+from fusion.sync import STILL_BLUR_PX, expected_blur_px
+from mapping.colour_map import ColourMap
+from mapping.odometry import Odometry, OdometryConfig
 
 from .streams import RecordingStreams, Rotation
 
@@ -28,47 +36,109 @@ def _unchanged(frames: dict[str, CameraFrame]) -> dict[str, CameraFrame]:
 
 @dataclass
 class Coloured:
-    """What one rotation became: the coloured scan, where its points went, and the frames used."""
+    """What one rotation became: the coloured scan, where its points went, its pose, the frames used,
+    and the time each stage took."""
 
     scan: ColouredScan
     stats: ColourStats
     rotation: Rotation
+    pose: np.ndarray  # world_T_lidar at the rotation's last point
+    frames: dict[str, CameraFrame]  # the frames fusion used (enhanced where they were)
+    stage_ms: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
 class Pipeline:
-    """Stages over one recording; `run()` yields every rotation, coloured."""
+    """Stages over one recording; `run()` yields every rotation, coloured and mapped."""
 
     streams: RecordingStreams
     options: ColouriseOptions | None = None
-    poses: PoseFn | None = None  # time → world_T_lidar, for motion-aware colouring (mapping supplies it)
-    enhance: FrameStage = _unchanged  # low-light enhancement (its own stage, later)
+    odometry: Odometry | None = None  # None: a still rig (every rotation at the origin)
+    colour_map: ColourMap | None = None
+    enhance: FrameStage = _unchanged  # low-light enhancement
     smooth: FrameStage = _unchanged  # temporal smoothing of brightness across a camera's frames
+    exposure_step: bool = True
     reference: float | None = field(default=None, init=False)
 
     @staticmethod
-    def open(path: str | Path, rig: Rig | None = None, model: str | None = None, **kw) -> Pipeline:
-        return Pipeline(RecordingStreams(path, rig, model), **kw)
+    def open(paths: str | Path | list, rig: Rig | None = None, model: str | None = None, *, mapping: bool = True,
+             start_s: float | None = None, end_s: float | None = None, voxel_m: float = 0.05, **kw) -> Pipeline:
+        streams = RecordingStreams(paths, rig, model, start_s, end_s)
+        if mapping:
+            kw.setdefault("odometry", Odometry(OdometryConfig()))
+            kw.setdefault("colour_map", ColourMap(voxel_m))
+        return Pipeline(streams, **kw)
 
     @property
     def rig(self) -> Rig:
         return self.streams.rig
 
-    def colour(self, rotation: Rotation) -> Coloured:
-        rig = self.rig
-        frames = rotation.frames
-        if self.options is None:  # the beam spacing as this recording's LiDAR spun
-            self.options = options_for_scan(rotation.scan)
+    def colours(self, frames: dict[str, CameraFrame]) -> dict[str, FrameColour]:
         if self.reference is None:
             self.reference = reference_exposure(frames)
-        colours = {name: frame_colour(rig.camera(name), f, self.reference) for name, f in frames.items()}
-        frames = self.enhance(frames)
+        if not self.exposure_step:
+            return {n: FrameColour.for_camera(self.rig.camera(n)) for n in frames}
+        return {n: frame_colour(self.rig.camera(n), f, self.reference) for n, f in frames.items()}
+
+    def still(self, frames: dict[str, CameraFrame]) -> bool:
+        """Whether the rig moves too little for any camera's exposure to be motion-blurred (so that the
+        next rotation's frames need no blur scoring); never without odometry."""
+        if self.odometry is None or len(self.odometry.trajectory) < 3:
+            return False
+        turn, speed = self.odometry.trajectory.motion()
+        for cam in self.rig.cameras:
+            if not cam.calibrated:
+                continue
+            frame = frames.get(cam.name)
+            exposure = frame.exposure_s if frame is not None and frame.exposure_s else 1.0 / cam.fps
+            if expected_blur_px(turn, speed, exposure, float(cam.K[0, 0])) >= STILL_BLUR_PX:
+                return False
+        return True
+
+    def step(self, rotation: Rotation) -> Coloured:
+        clock = _Clock()
+        rig, scan = self.rig, rotation.scan
+        if self.options is None:  # the beam spacing as this recording's LiDAR spun
+            self.options = options_for_scan(scan)
+        pose = self.odometry.register(scan) if self.odometry else np.eye(4)
+        clock.lap("odometry")
+        rotation.resolve()
+        self.streams.still = self.still(rotation.frames)
+        clock.lap("decode_sync")
+        colours = self.colours(rotation.frames)
+        frames = self.enhance(rotation.frames)
+        clock.lap("enhance")
         frames = self.smooth(frames)
-        scan, stats = colourise(rotation.scan, rig.cameras, frames, colour=colours, poses=self.poses,
-                                options=self.options,
-                                blur_threshold=rig.fusion.blur_threshold)
-        return Coloured(scan, stats, rotation)
+        coloured, stats = colourise(scan, rig.cameras, frames, colour=colours,
+                                    poses=self.odometry.trajectory if self.odometry else None,
+                                    options=self.options, blur_threshold=rig.fusion.blur_threshold)
+        clock.lap("fusion")
+        if self.colour_map is not None:
+            world = self.odometry.world_points(scan) if self.odometry else scan.xyz
+            self.colour_map.update(world, coloured.rgb, coloured.coloured, coloured.camera, coloured.score)
+            clock.lap("map")
+        return Coloured(coloured, stats, rotation, pose, frames, clock.ms)
 
     def run(self) -> Iterator[Coloured]:
-        for rotation in self.streams.rotations():
-            yield self.colour(rotation)
+        clock = _Clock()
+        for rotation in self.streams.rotations(resolved=False):
+            read_ms = clock.lap_ms()
+            result = self.step(rotation)
+            result.stage_ms = {"read_sync": read_ms, **result.stage_ms}
+            clock.lap_ms()
+            yield result
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.t = time.perf_counter()
+        self.ms: dict[str, float] = {}
+
+    def lap(self, name: str) -> None:
+        self.ms[name] = self.lap_ms()
+
+    def lap_ms(self) -> float:
+        now = time.perf_counter()
+        ms, self.t = (now - self.t) * 1e3, now
+        return ms
+

@@ -43,6 +43,7 @@ class LidarSource:
     data_port: int = 2368
     position_port: int = 8308
     salvage_suspect: bool = False  # read chunks that fail their CRC message by message (mcap)
+    skipped: int = 0  # messages of the LiDAR topic whose payload is damaged (mcap)
 
     def _problem(self, line: str) -> None:
         if line and line not in self.problems:
@@ -92,6 +93,7 @@ class LidarSource:
                 yield np.concatenate(raw), np.concatenate(stamps) * 1e-9
             for line in reader.problems:
                 self._problem(line)
+            self.skipped = max(self.skipped, reader.undecodable)  # read once per pass, counted once
 
     def _capture_batches(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         report = ImportReport(str(self.path), "")

@@ -2,14 +2,18 @@
 
 The LiDAR's own clock is mapped onto the host's once, from all of the recording's packets (`fusion.clock`),
 so point times and camera stamps share one time line. Camera frames are read alongside in time order and
-held only around the rotation being coloured; each candidate frame is blur-scored from a reduced decode,
-and only the frames a rotation uses are decoded in full. Memory stays bounded however long the recording.
+held only around the rotation being coloured. Only the frames within the sync window of a camera's sweep
+are decoded, on a small thread pool (OpenCV decodes without holding Python's lock, so the decoding runs
+beside the odometry), and blur-scored from that decode; while the rig stands still (`still`, set from the
+odometry) nothing can be motion-blurred and the nearest frame is taken unscored. Memory stays bounded
+however long the recording.
 """
 
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,7 +21,7 @@ import cv2
 import numpy as np
 
 from calib.lidar_models import SensorModel
-from calib.rig import Rig, RigError, parse_rig
+from calib.rig import LidarConfig, Rig, RigError, parse_rig
 from calib.types import CameraFrame, Scan
 from fusion.clock import SensorClock, fit_clock
 from fusion.sync import BlurFilter, Candidate, blur_score, nearest_sharp, sweep_time
@@ -34,31 +38,35 @@ from recorder.velodyne import PacketFields, sensor_time_s
 
 from .source import LidarSource, SourceError, open_lidar
 
+DECODE_THREADS = 2
 READ_AHEAD_S = 0.5  # frames are read this far past the rotation (their log time trails their capture)
 KEEP_BEHIND_S = 1.0
 
 
-def recording_rig(source: LidarSource) -> Rig:
-    """The rig file a recording carries in its metadata."""
+def recording_rig(source: LidarSource) -> Rig | None:
+    """The rig file a recording carries in its metadata (None when it carries none: a capture or a bag)."""
     text = source.metadata.get(METADATA_NAME, {}).get(META_RIG)
     if not text:
-        raise SourceError(f"{source.path}: the recording carries no rig file; pass --rig rig.yaml")
+        return None
     try:
         return parse_rig(text, f"{source.path} (its rig)")
     except RigError as err:
         raise SourceError(f"{err}; pass --rig rig.yaml") from None
 
 
-def fit_recording_clock(source: LidarSource, model: SensorModel) -> SensorClock | None:
-    """The sensor→host clock of a recording's data packets (None without enough packets)."""
+def fit_recording_clock(sources: LidarSource | Sequence[LidarSource],
+                        model: SensorModel) -> tuple[SensorClock | None, tuple[float, float] | None]:
+    """The sensor→host clock of a recording's data packets over all its files (None without enough), and
+    the host-time span the packets cover (None without packets)."""
     sensor, host = [], []
-    for raw, stamps in source.batches():
+    for raw, stamps in _chained([sources] if isinstance(sources, LidarSource) else sources):
         sensor.append(sensor_time_s(PacketFields(raw).timestamp, stamps))
         host.append(stamps)
+    span = (float(min(h.min() for h in host)), float(max(h.max() for h in host))) if host else None
     if not sensor or sum(len(s) for s in sensor) < 2:
-        return None
+        return None, span
     duration = float(model.firing_offsets_s(False)[-1, -1])
-    return fit_clock(np.concatenate(sensor), np.concatenate(host), packet_duration_s=duration)
+    return fit_clock(np.concatenate(sensor), np.concatenate(host), packet_duration_s=duration), span
 
 
 @dataclass
@@ -72,6 +80,13 @@ class FrameRecord:
     gain: float | None = None
     score: float | None = None  # blur score, computed when the frame first becomes a candidate
     sharp: bool = False  # the blur filter's verdict, given once, in capture order
+    judged: bool = False
+    decoded: Future | None = None  # (BGR image or None when undecodable, blur score or None)
+
+
+def _decode(jpeg: bytes, score: bool) -> tuple[np.ndarray | None, float | None]:
+    image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    return image, (blur_score(image) if score and image is not None else None)
 
 
 @dataclass
@@ -82,17 +97,32 @@ class Rotation:
     frames: dict[str, CameraFrame]
     missing: dict[str, str] = field(default_factory=dict)
     blurred: int = 0  # candidate frames skipped as blurred
+    jpegs: dict[str, bytes] = field(default_factory=dict)  # the chosen frames as recorded
+    resolver: Callable[[], None] | None = field(default=None, repr=False)
+
+    def resolve(self) -> Rotation:
+        """Wait for the candidate frames' decoding and choose each camera's frame (once)."""
+        if self.resolver is not None:
+            resolver, self.resolver = self.resolver, None
+            resolver()
+        return self
+
+
+def _chained(sources: Sequence[LidarSource]) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    for source in sources:
+        yield from source.batches()
 
 
 class CameraFrames:
-    """Frames of the rig's cameras in capture order, read ahead of the rotation being coloured."""
+    """Frames of the rig's cameras in capture order, over all files of a recording, read ahead of the
+    rotation being coloured."""
 
-    def __init__(self, path: Path, cameras: list[str]) -> None:
-        self.reader = RecordingReader(path)
-        have = set(self.reader.cameras())
+    def __init__(self, paths: Sequence[Path], cameras: list[str]) -> None:
+        self.readers = [RecordingReader(p) for p in paths]
+        have = set().union(*(r.cameras() for r in self.readers)) if self.readers else set()
         self.cameras = [c for c in cameras if c in have]
         topics = [camera_image_topic(c) for c in self.cameras] + [camera_exposure_topic(c) for c in self.cameras]
-        self._messages = self.reader.decoded(topics) if self.cameras else iter(())
+        self._messages = (item for r in self.readers for item in r.decoded(topics)) if self.cameras else iter(())
         self.buffers: dict[str, deque[FrameRecord]] = {c: deque() for c in self.cameras}
         self._exposures: dict[tuple[str, int], tuple[float, float]] = {}
         self._pending: dict[str, list[tuple[int, FrameRecord]]] = {c: [] for c in self.cameras}
@@ -100,7 +130,16 @@ class CameraFrames:
         self.done = not self.cameras
 
     def close(self) -> None:
-        self.reader.close()
+        for reader in self.readers:
+            reader.close()
+
+    @property
+    def problems(self) -> list[str]:
+        return [line for r in self.readers for line in r.problems]
+
+    @property
+    def skipped(self) -> int:
+        return sum(r.undecodable for r in self.readers)
 
     def advance(self, until: float) -> None:
         """Read messages until one logged after `until` (host s)."""
@@ -140,41 +179,102 @@ class CameraFrames:
 
 
 class RecordingStreams:
-    """Rotations of a recording with, for each, the sharp frame of every camera nearest its sweep time."""
+    """Rotations of a recording (one file, or the numbered files of a split recording, read as one) with,
+    for each, the sharp frame of every camera nearest its sweep time. `start_s`/`end_s` keep the part of
+    the recording between those seconds after its first rotation."""
 
-    def __init__(self, path: str | Path, rig: Rig | None = None, model: str | None = None) -> None:
-        self.path = Path(path)
-        self.source = open_lidar(self.path)
+    def __init__(self, paths: str | Path | Sequence[str | Path], rig: Rig | None = None, model: str | None = None,
+                 start_s: float | None = None, end_s: float | None = None) -> None:
+        self.paths = [Path(p) for p in ([paths] if isinstance(paths, (str, Path)) else paths)]
+        if not self.paths:
+            raise SourceError("no recording given")
+        self.sources = [open_lidar(p) for p in self.paths]
+        self.source = self.sources[0]
+        self.path = self.paths[0]
         self.model, self.model_source = self.source.resolve_model(model)
+        self.problems: list[str] = []
         self.rig = rig if rig is not None else recording_rig(self.source)
-        self.clock = fit_recording_clock(self.source, self.model)
+        if self.rig is None:
+            self.rig = Rig(LidarConfig(model=self.model.name), ())
+            self._problem(f"{self.path}: carries no rig file, so no camera is used (pass --rig rig.yaml for "
+                          "colours)")
+        self.clock, self.span = fit_recording_clock(self.sources, self.model)
         self.filters = {c.name: BlurFilter(self.rig.fusion.blur_threshold) for c in self.rig.cameras}
+        self.start_s, self.end_s = start_s, end_s
+        self.still = False  # set by the pipeline from the odometry: nothing moves enough to blur a frame
+        self.skipped_frames = 0  # camera messages or images that could not be decoded
+
+    @property
+    def duration_s(self) -> float:
+        """Seconds of LiDAR data that `scans()` will cover (start/end applied)."""
+        if self.span is None:
+            return 0.0
+        end = self.span[1] - self.span[0] if self.end_s is None else min(self.end_s, self.span[1] - self.span[0])
+        return max(end - (self.start_s or 0.0), 0.0)
 
     def scans(self) -> Iterator[Scan]:
         """Rotations with point times and stamps on the host clock."""
-        if self.clock is None:
-            yield from self.source.scans(self.model)
-            return
-        for scan in self.source.scans(self.model, time_source="sensor"):
-            scan.time[:] = self.clock.to_host(scan.time)
-            scan.stamp = float(self.clock.to_host(scan.stamp))
-            yield scan
+        from recorder.velodyne import ScanAssembler
 
-    def rotations(self) -> Iterator[Rotation]:
-        frames = CameraFrames(self.path, [c.name for c in self.rig.cameras if c.calibrated])
+        time_source = "host" if self.clock is None else "sensor"
+        assembler = ScanAssembler(self.model, None, time_source=time_source)
+        first = None
+
+        def mapped(scans: Iterator[Scan]) -> Iterator[Scan]:
+            for scan in scans:
+                if self.clock is not None:
+                    scan.time[:] = self.clock.to_host(scan.time)
+                    scan.stamp = float(self.clock.to_host(scan.stamp))
+                yield scan
+
+        def all_scans() -> Iterator[Scan]:
+            for raw, stamps in _chained(self.sources):
+                yield from assembler.scans(raw, stamps)
+            yield from assembler.finish()
+
+        for scan in mapped(all_scans()):
+            first = scan.stamp if first is None else first
+            if self.start_s is not None and scan.stamp - first < self.start_s:
+                continue
+            if self.end_s is not None and scan.stamp - first > self.end_s:
+                break
+            yield scan
+        message = assembler.problems.message(", ".join(str(p) for p in self.paths))
+        for line in ([message] if message else []) + [p for src in self.sources for p in src.problems]:
+            self._problem(line)
+
+    def rotations(self, resolved: bool = True) -> Iterator[Rotation]:
+        """Every rotation with its frames; `resolved=False` yields each as soon as its frames are being
+        decoded (call `Rotation.resolve()` before using them) so that other work can run meanwhile."""
+        mcaps = [src.path for src in self.sources if src.kind == "mcap"]
+        frames = CameraFrames(mcaps, [c.name for c in self.rig.cameras if c.calibrated])
         window = self.rig.fusion.sync_window_s
+        pool = ThreadPoolExecutor(DECODE_THREADS, thread_name_prefix="decode") if frames.cameras else None
         try:
             for scan in self.scans():
-                yield self._rotation(scan, frames, window)
+                rotation = self._rotation(scan, frames, window, pool)
+                yield rotation.resolve() if resolved else rotation
         finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
             frames.close()
+            for line in frames.problems:
+                self._problem(line)
+            self.skipped_frames += frames.skipped
 
-    def _rotation(self, scan: Scan, frames: CameraFrames, window: float) -> Rotation:
+    @property
+    def skipped_messages(self) -> int:
+        """Damaged messages skipped so far (LiDAR and camera), each counted once."""
+        return sum(src.skipped for src in self.sources) + self.skipped_frames
+
+    def _rotation(self, scan: Scan, frames: CameraFrames, window: float, pool: ThreadPoolExecutor | None) -> Rotation:
         times = {c.name: sweep_time(scan, c) for c in self.rig.cameras if c.calibrated}
         if times:
             frames.advance(max(times.values()) + window + READ_AHEAD_S)
             frames.drop_before(min(times.values()) - KEEP_BEHIND_S)
         rotation = Rotation(scan, {})
+        still = self.still
+        pending: list[tuple[str, float, list[FrameRecord]]] = []
         for cam in self.rig.cameras:
             if cam.name not in times:
                 rotation.missing[cam.name] = "no intrinsics or mounting in the rig"
@@ -183,20 +283,47 @@ class RecordingStreams:
                 rotation.missing[cam.name] = "no image topic in the recording"
                 continue
             t = times[cam.name]
-            near = [r for r in frames.buffers[cam.name] if abs(r.stamp - t) <= window]
-            candidates = []
+            near = sorted((r for r in frames.buffers[cam.name] if abs(r.stamp - t) <= window), key=lambda r: r.stamp)
+            if still and near:  # nothing can be motion-blurred: the nearest frame, unscored
+                near = [min(near, key=lambda r: abs(r.stamp - t))]
             for r in near:
-                if r.score is None:
-                    r.score = blur_score(r.jpeg)
-                    r.sharp = self.filters[cam.name].sharp(r.stamp, r.score)
-                candidates.append(Candidate(cam.name, r.stamp, r.sharp, r))
+                if r.decoded is None:
+                    r.decoded = pool.submit(_decode, r.jpeg, not still)
+            pending.append((cam.name, t, near))
+        rotation.resolver = lambda: self._choose(rotation, pending, window)
+        return rotation
+
+    def _choose(self, rotation: Rotation, pending: list[tuple[str, float, list[FrameRecord]]], window: float) -> None:
+        for name, t, near in pending:
+            candidates, images = [], {}
+            for r in near:
+                image, score = r.decoded.result()
+                if not r.judged:
+                    r.judged = True
+                    if image is None:
+                        r.sharp = False
+                        self.skipped_frames += 1
+                        self._problem(f"{name}: an undecodable camera frame at {r.stamp:.3f} s was skipped")
+                    elif score is None:
+                        r.sharp = True  # still rig (or scored elsewhere): taken as sharp
+                    else:
+                        r.score = score
+                        r.sharp = self.filters[name].sharp(r.stamp, score)
+                images[id(r)] = image
+                candidates.append(Candidate(name, r.stamp, r.sharp, r))
+                r.decoded = None  # the image lives on in the rotation only (a candidate again is decoded again)
             chosen = nearest_sharp(candidates, t, window)
-            rotation.blurred += sum(not c.sharp for c in candidates)
+            decodable = [c for c in candidates if images[id(c.key)] is not None]
+            rotation.blurred += sum(not c.sharp for c in decodable)
             if chosen is None:
-                rotation.missing[cam.name] = "blurred" if candidates else f"no frame within {window * 1e3:.0f} ms"
+                rotation.missing[name] = ("blurred" if decodable else "undecodable frame") if candidates \
+                    else f"no frame within {window * 1e3:.0f} ms"
                 continue
             record: FrameRecord = chosen.key
-            image = cv2.imdecode(np.frombuffer(record.jpeg, np.uint8), cv2.IMREAD_COLOR)
-            rotation.frames[cam.name] = CameraFrame(cam.name, record.stamp, image, record.exposure_s, record.gain,
-                                                    record.score)
-        return rotation
+            rotation.frames[name] = CameraFrame(name, record.stamp, images[id(record)], record.exposure_s,
+                                                record.gain, record.score)
+            rotation.jpegs[name] = record.jpeg
+
+    def _problem(self, line: str) -> None:
+        if line not in self.problems:
+            self.problems.append(line)

@@ -1,0 +1,153 @@
+"""`litmap replay`: a recording in, a coloured map and a ready-to-review `.rrd` out, with a summary.
+
+Streams the recording rotation by rotation (memory does not grow with its length: frames are held only
+around the rotation being coloured, the map grows with the place, not with time) through
+`pipeline.Pipeline`, logs each rotation (`rrd.ReplayLog`) and exports the map and trajectory at the end.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from calib.camera import brightness
+from calib.rig import Rig
+
+from .export import TRAJECTORY_SUFFIXES, write_map, write_tum
+from .pipeline import Pipeline
+from .rrd import ReplayLog, ReviewSizes
+
+
+@dataclass
+class ReplaySummary:
+    rotations: int = 0
+    points: int = 0
+    coloured: int = 0
+    occluded: int = 0
+    frames_used: int = 0
+    frames_blurred: int = 0
+    frames_missing: int = 0
+    frames_enhanced: int = 0
+    skipped_messages: int = 0
+    map_points: int = 0
+    trajectory_m: float = 0.0
+    recording_s: float = 0.0
+    wall_s: float = 0.0
+    stage_ms: dict[str, float] = field(default_factory=dict)  # total per stage
+    rrd_bytes: int = 0
+    exports: list[Path] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def realtime(self) -> float:
+        return self.recording_s / self.wall_s if self.wall_s else 0.0
+
+    def as_dict(self) -> dict:
+        """Every figure of the summary (what `litmap replay --json` prints)."""
+        from dataclasses import asdict
+
+        d = asdict(self)
+        d["exports"] = [str(p) for p in self.exports]
+        d["realtime"] = self.realtime
+        d["rrd_mb_per_min"] = self.rrd_bytes / 1e6 / max(self.recording_s / 60.0, 1e-9)
+        return d
+
+    def table(self) -> str:
+        per = max(self.rotations, 1)
+        mb_min = self.rrd_bytes / 1e6 / max(self.recording_s / 60.0, 1e-9)
+        rows = [
+            ("rotations", f"{self.rotations}"),
+            ("points", f"{self.points:,}"),
+            ("coloured", f"{100 * self.coloured / max(self.points, 1):.2f} %"),
+            ("occluded (left uncoloured)", f"{100 * self.occluded / max(self.points, 1):.2f} %"),
+            ("frames used / blurred / missing", f"{self.frames_used} / {self.frames_blurred} / {self.frames_missing}"),
+            ("frames enhanced", f"{self.frames_enhanced}"),
+            ("damaged messages skipped", f"{self.skipped_messages}"),
+            ("map points (voxels)", f"{self.map_points:,}"),
+            ("trajectory", f"{self.trajectory_m:.2f} m"),
+            ("recording / replay time", f"{self.recording_s:.1f} s / {self.wall_s:.1f} s"),
+            ("real-time factor", f"{self.realtime:.2f}×"),
+            (".rrd size", f"{self.rrd_bytes / 1e6:.1f} MB ({mb_min:.1f} MB per minute of recording)"),
+        ]
+        rows += [(f"time per rotation: {stage}", f"{ms / per:.1f} ms") for stage, ms in self.stage_ms.items()]
+        width = max(len(k) for k, _ in rows)
+        return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None, model: str | None = None,
+                     start_s: float | None = None, end_s: float | None = None, full: bool = False,
+                     exports: Sequence[Path] = (),
+                     progress: Callable[[float, float, float], None] | None = None) -> ReplaySummary:
+    """Replay `paths` (one recording, or its split files in order) into `out` (.rrd)."""
+    import time
+
+    start = time.perf_counter()
+    pipeline = Pipeline.open(list(paths), rig, model, start_s=start_s, end_s=end_s)
+    rig = pipeline.rig
+    summary = ReplaySummary()
+    if not rig.cameras and not pipeline.streams.problems:  # (a capture without a rig says so itself)
+        summary.warnings.append("the rig has no cameras: the map is geometry only")
+    elif rig.cameras and not any(c.calibrated for c in rig.cameras):
+        summary.warnings.append("no camera of the rig has intrinsics and a mounting: the map is geometry only "
+                                "(calibrate the rig first)")
+    used: dict[str, int] = {}
+    why_not: dict[str, str] = {}
+    log = ReplayLog(out, rig, Path(paths[0]).stem, ReviewSizes.full() if full else ReviewSizes())
+    first = last = None
+    try:
+        for step in pipeline.run():
+            r = step.rotation
+            first = r.scan.stamp if first is None else first
+            last = r.scan.stamp
+            summary.rotations += 1
+            summary.points += step.stats.points
+            summary.coloured += step.stats.coloured
+            summary.occluded += step.stats.occluded
+            summary.frames_used += len(r.frames)
+            summary.frames_blurred += r.blurred
+            summary.frames_missing += sum(1 for why in r.missing.values() if why != "blurred")
+            for name in r.frames:
+                used[name] = used.get(name, 0) + 1
+            why_not.update(r.missing)
+            for stage, ms in step.stage_ms.items():
+                summary.stage_ms[stage] = summary.stage_ms.get(stage, 0.0) + ms
+            t0 = time.perf_counter()
+            jpegs = r.jpegs
+            bright = {}
+            for n, raw in r.frames.items():
+                used_frame = step.frames.get(n, raw)
+                b = brightness(raw.image)
+                bright[n] = (b, b if used_frame.image is raw.image else brightness(used_frame.image))
+            blur = {n: f.sharpness for n, f in r.frames.items() if f.sharpness is not None}
+            share = {"coloured": 100 * step.stats.share("coloured"), "occluded": 100 * step.stats.share("occluded")}
+            log.rotation(r.scan.index, r.scan.stamp, step.pose, step.scan, jpegs, share, bright, blur,
+                         step.stage_ms, {})
+            if pipeline.colour_map is not None and log.map_due(r.scan.stamp):
+                log.map(r.scan.stamp, pipeline.colour_map.points())
+            summary.stage_ms["log"] = summary.stage_ms.get("log", 0.0) + (time.perf_counter() - t0) * 1e3
+            if progress is not None:
+                progress(last - first, time.perf_counter() - start, pipeline.streams.duration_s)
+        if pipeline.colour_map is not None and summary.rotations:
+            points = pipeline.colour_map.points()
+            log.map(last, points)
+            summary.map_points = len(points.xyz)
+            for path in exports:
+                if Path(path).suffix.lower() in TRAJECTORY_SUFFIXES:
+                    traj = pipeline.odometry.trajectory
+                    summary.exports.append(write_tum(traj.times, traj.poses, Path(path)))
+                else:
+                    summary.exports.append(write_map(points, Path(path)))
+        summary.warnings += pipeline.streams.problems
+        for cam in rig.cameras:
+            if cam.calibrated and not used.get(cam.name) and summary.rotations:
+                summary.warnings.append(f"{cam.name}: coloured nothing ({why_not.get(cam.name, 'no frames')})")
+    finally:
+        log.close()
+    summary.skipped_messages = pipeline.streams.skipped_messages
+    if pipeline.odometry is not None:
+        summary.trajectory_m = pipeline.odometry.trajectory.length_m()
+    summary.recording_s = (last - first + 0.1) if first is not None else 0.0
+    summary.wall_s = time.perf_counter() - start
+    summary.rrd_bytes = Path(out).stat().st_size if Path(out).exists() else 0
+    return summary

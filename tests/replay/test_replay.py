@@ -1,0 +1,275 @@
+"""`litmap replay` end to end: a simulated walk with cameras in, a coloured map, a review `.rrd` and exports
+out, each checked against the simulator's truth; recordings without cameras, with a camera missing, with
+damaged messages or cut by a crash; the real VLP-16 capture."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib.rig import load_rig, save_rig
+from mapping.evaluation import trajectory_error
+from recorder.sim import default_rig
+from recorder.sim.record import load_truth
+from replay.export import read_tum
+from tests.litmap_cli import litmap
+
+RERUN = str(Path(sys.executable).with_name("rerun"))
+
+
+def _truth(mcap: Path) -> tuple[np.ndarray, np.ndarray]:
+    doc, arrays = load_truth(mcap)
+    return doc["epoch_ns"] * 1e-9 + arrays["trajectory_t"], arrays["trajectory_world_T_lidar"]
+
+
+def _replay(mcap: Path, out_dir: Path, *extra: object, rig: Path | None = None, ok: bool | None = True):
+    out_dir.mkdir(parents=True, exist_ok=True)
+    args = ["replay", mcap, "-o", out_dir / "out.rrd", "--json", *extra]
+    if rig is not None:
+        args += ["--rig", rig]
+    result = litmap(*args, ok=ok)
+    return (json.loads(result.stdout) if result.returncode == 0 else None), result
+
+
+def _true_rig(seed: int, path: Path) -> Path:
+    save_rig(default_rig(seed).rig, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def walk_replay(walk, tmp_path_factory):
+    """The short simulated walk with four cameras, replayed with the true rig, exporting everything."""
+    out = tmp_path_factory.mktemp("walk_replay")
+    rig = _true_rig(1, out / "true.rig.yaml")
+    summary, result = _replay(walk.mcap, out, "--export", out / "map.ply", "--export", out / "map.las",
+                              "--export", out / "traj.csv", rig=rig)
+    return summary, out, result
+
+
+def _plain_kiss_icp(mcap: Path) -> tuple[list[float], list[np.ndarray]]:
+    """KISS-ICP's own pipeline with our settings on the same rotations: the anchor our odometry must match."""
+    from kiss_icp.kiss_icp import KissICP
+
+    from mapping.odometry import OdometryConfig
+    from replay.streams import RecordingStreams
+
+    icp = KissICP(OdometryConfig().kiss())
+    times, poses = [], []
+    for scan in RecordingStreams(mcap, rig=default_rig(1).rig.with_cameras([])).scans():
+        icp.register_frame(np.array(scan.xyz, np.float64), np.array(scan.time, np.float64))
+        times.append(float(scan.time.max()))
+        poses.append(icp.last_pose.copy())
+    return times, poses
+
+
+def test_walk_trajectory_against_the_truth(walk, walk_replay):
+    summary, out, _ = walk_replay
+    times, poses = read_tum(out / "traj.csv")
+    assert len(times) == summary["rotations"] == walk.rotations
+    truth_t, truth_poses = _truth(walk.mcap)
+    ours = trajectory_error(times, poses, truth_t, truth_poses)
+    plain = trajectory_error(*_plain_kiss_icp(walk.mcap), truth_t, truth_poses)
+    print(f"walk {summary['recording_s']:.1f} s: ours {ours.line()}; plain KISS-ICP {plain.line()}")
+    assert ours.distance_m > 0.25  # the rig walked (from a standstill)
+    assert ours.ate_m <= plain.ate_m + 0.005
+    assert ours.axis_rms_m[1] < 0.05 and ours.axis_rms_m[2] < 0.05  # across the corridor and up: constrained
+    assert ours.ate_m < 0.35  # along it KISS-ICP drifts (a corridor-proof odometry is its own issue)
+
+
+def test_walk_is_coloured_and_counted(walk, walk_replay):
+    summary, _, result = walk_replay
+    assert summary["rotations"] == walk.rotations
+    assert summary["points"] > 25_000 * walk.rotations
+    assert summary["coloured"] / summary["points"] > 0.6  # some rotations lack a sharp, synchronised frame
+    assert summary["frames_used"] > 2 * walk.rotations
+    assert summary["skipped_messages"] == 0 and not summary["warnings"]
+    assert set(summary["stage_ms"]) >= {"read_sync", "odometry", "decode_sync", "fusion", "map", "log"}
+    assert summary["rrd_bytes"] == (Path(summary["exports"][0]).parent / "out.rrd").stat().st_size
+
+
+def test_map_colours_against_the_truth(light, tmp_path):
+    """The still LIGHT recording: every voxel's colour against the surface's true colour where it lies."""
+    from recorder.sim import build_scene
+    from recorder.sim.scoring import ciede2000
+
+    rig = _true_rig(3, tmp_path / "true.rig.yaml")
+    summary, _ = _replay(light.mcap, tmp_path, "--export", tmp_path / "map.ply", "--export", tmp_path / "traj.txt",
+                         rig=rig)
+    import open3d as o3d
+
+    cloud = o3d.t.io.read_point_cloud(str(tmp_path / "map.ply"))
+    xyz = cloud.point["positions"].numpy().astype(np.float64)
+    rgb = cloud.point["colors"].numpy()
+    times, _ = read_tum(tmp_path / "traj.txt")
+    truth_t, truth_poses = _truth(light.mcap)
+    start = truth_poses[np.searchsorted(truth_t, times[0]).clip(0, len(truth_t) - 1)]
+    world = xyz @ start[:3, :3].T + start[:3, 3]  # the map frame is the LiDAR's at the first rotation
+    doc, _ = load_truth(light.mcap)
+    truth = build_scene(doc["scene"]["seed"]).true_colour(world)
+    coloured = rgb.any(1)
+    err = ciede2000(rgb[coloured] / 255.0, truth[coloured])
+    print(f"map of LIGHT: {len(xyz)} voxels, {coloured.mean():.1%} coloured, median ΔE00 {np.median(err):.2f}")
+    assert len(xyz) == summary["map_points"]
+    assert coloured.mean() > 0.95
+    assert np.median(err) < 6.5  # what fusion's own colours reach on this scene (tests/fusion)
+
+
+def test_rrd_verifies_and_holds_the_review_entities(walk_replay):
+    _, out, _ = walk_replay
+    verify = subprocess.run([RERUN, "rrd", "verify", str(out / "out.rrd")], capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr[-2000:]
+    stats = subprocess.run([RERUN, "rrd", "stats", str(out / "out.rrd")], capture_output=True, text=True)
+    entities = {line.split(":")[0] for line in stats.stdout.splitlines() if line.startswith("/")}
+    expected = {"/world/map", "/world/trajectory", "/world/rig", "/world/rig/lidar/scan", "/world/rig/lidar/by_camera",
+                "/plots/share/coloured", "/plots/time/fusion"}
+    expected |= {f"/world/rig/{c}/image" for c in ("cam_front", "cam_left", "cam_back", "cam_right")}
+    expected |= {f"/plots/brightness/{c}/raw" for c in ("cam_front", "cam_left", "cam_back", "cam_right")}
+    assert expected <= entities, sorted(expected - entities)
+    assert any(e.startswith("/viewport") for e in entities)  # the default blueprint travels in the file
+    assert "/world/rig/lidar/raw" not in entities  # raw scans only with --full
+
+
+def test_exports_read_back_with_the_colours(walk_replay):
+    import laspy
+    import open3d as o3d
+
+    summary, out, _ = walk_replay
+    cloud = o3d.t.io.read_point_cloud(str(out / "map.ply"))
+    xyz = cloud.point["positions"].numpy()
+    rgb = cloud.point["colors"].numpy()
+    las = laspy.read(str(out / "map.las"))
+    assert len(xyz) == len(las.points) == summary["map_points"] > 1000
+    las_xyz = np.column_stack([las.x, las.y, las.z])
+    assert np.abs(las_xyz - xyz).max() < 0.001  # millimetre scale
+    las_rgb = np.column_stack([las.red, las.green, las.blue]) // 257
+    assert np.array_equal(las_rgb, rgb)
+    coloured = rgb.any(1).mean()
+    assert coloured > 0.5
+    extent = xyz.max(0) - xyz.min(0)
+    assert 1.5 < extent[1] < 4.0  # the corridor's width (2.4 m) across y, in metres
+
+
+def test_geometry_only_without_cameras(walk_lidar, tmp_path):
+    summary, result = _replay(walk_lidar.mcap, tmp_path, "--export", tmp_path / "map.laz")
+    assert summary["rotations"] == walk_lidar.rotations
+    assert summary["coloured"] == 0 and summary["map_points"] > 1000
+    assert "geometry only" in result.stderr
+    import laspy
+
+    assert len(laspy.read(str(tmp_path / "map.laz")).points) == summary["map_points"]
+
+
+def test_one_missing_camera_topic_leaves_the_others(calib_moving, tmp_path):
+    """A recording with only cam_left and cam_back replayed with the four-camera rig."""
+    rig = _true_rig(2, tmp_path / "true.rig.yaml")
+    summary, result = _replay(calib_moving.mcap, tmp_path, rig=rig)
+    assert summary["coloured"] > 0
+    assert summary["frames_used"] >= calib_moving.rotations  # two cameras, most rotations
+    assert "cam_front: coloured nothing (no image topic in the recording)" in result.stderr
+    assert "cam_right: coloured nothing" in result.stderr
+    assert "cam_left" not in result.stderr.replace("cam_left,", "")
+
+
+def _rewrite(src: Path, dst: Path, edit) -> None:
+    """Copy an MCAP message by message (schemas, channels, metadata kept), `edit(index, topic, data)` returning
+    the bytes to write instead."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as f_in, open(dst, "wb") as f_out:
+        reader = make_reader(f_in)
+        writer = Writer(f_out)
+        writer.start(profile="ros2", library="test")
+        schemas, channels = {}, {}
+        for k, (schema, channel, message) in enumerate(reader.iter_messages(log_time_order=False)):
+            if schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
+                                                               schemas[schema.id], channel.metadata)
+            writer.add_message(channels[channel.id], message.log_time, edit(k, channel.topic, message.data),
+                               message.publish_time, message.sequence)
+        f_in.seek(0)
+        for record in make_reader(f_in).iter_metadata():
+            writer.add_metadata(record.name, record.metadata)
+        writer.finish()
+
+
+def test_damaged_messages_are_skipped_and_counted(walk, tmp_path):
+    """A JPEG of garbage, an image message cut short and a LiDAR message cut short, mid-file."""
+    rig = _true_rig(1, tmp_path / "true.rig.yaml")
+    seen: dict[str, int] = {}
+
+    def damage(k: int, topic: str, data: bytes) -> bytes:
+        seen[topic] = seen.get(topic, 0) + 1
+        n = seen[topic]
+        if topic == "/cam_left/image_raw/compressed" and n == 12:
+            return data[:-2000] + bytes(2000)  # a valid message whose JPEG is broken
+        if topic == "/cam_front/image_raw/compressed" and n == 12:
+            return data[:40]
+        if topic == "/velodyne_packets" and n == 5:
+            return data[:100]
+        return data
+
+    bad = tmp_path / "damaged.mcap"
+    _rewrite(walk.mcap, bad, damage)
+    summary, result = _replay(bad, tmp_path / "out", rig=rig)
+    clean, _ = _replay(walk.mcap, tmp_path / "clean", rig=rig)
+    assert summary["skipped_messages"] >= 2  # the two cut messages (the broken JPEG when it was a candidate)
+    assert "skipped" in result.stderr
+    assert summary["rotations"] >= clean["rotations"] - 1
+    assert summary["frames_used"] >= clean["frames_used"] - 6  # a LiDAR message is a rotation: its 4 frames go
+    per_rotation, per_frame = clean["coloured"] / clean["rotations"], clean["coloured"] / clean["frames_used"]
+    assert summary["coloured"] >= clean["coloured"] - per_rotation - 2 * per_frame  # nothing more than the damage
+
+
+def test_a_recording_cut_by_a_crash_replays_up_to_the_cut(walk, tmp_path):
+    rig = _true_rig(1, tmp_path / "true.rig.yaml")
+    cut = tmp_path / "cut.mcap"
+    blob = walk.mcap.read_bytes()
+    cut.write_bytes(blob[: int(len(blob) * 0.6)])
+    summary, result = _replay(cut, tmp_path / "out", rig=rig)
+    assert 0.3 * walk.rotations <= summary["rotations"] < walk.rotations
+    assert summary["coloured"] > 0
+    assert "cut" in result.stderr or "truncated" in result.stderr or "ends" in result.stderr
+
+
+def test_real_vlp16_capture_replays_to_a_geometry_map(shared_data, tmp_path):
+    pcap = shared_data / "velodyne" / "vlp-16-test-90deg-1-50-frames.pcap"
+    summary, result = _replay(pcap, tmp_path, "--model", "VLP-16", "--export", tmp_path / "map.ply")
+    assert summary["rotations"] >= 50
+    assert summary["points"] > 500_000
+    assert summary["coloured"] == 0 and summary["map_points"] > 5000
+    assert "no rig file" in result.stderr
+
+
+def test_bad_arguments_are_one_line(walk, tmp_path):
+    r = litmap("replay", walk.mcap, "-o", tmp_path / "x.rrd", "--export", tmp_path / "map.xyz", ok=False)
+    assert "--export" in r.stderr and ".ply" in r.stderr
+    r = litmap("replay", walk.mcap, "-o", tmp_path / "x.rrd", "--start", "2", "--end", "1", ok=False)
+    assert "--end" in r.stderr
+    bad_rig = tmp_path / "bad.yaml"
+    bad_rig.write_text("lidar: {model: VLP-99}\n")
+    r = litmap("replay", walk.mcap, "-o", tmp_path / "x.rrd", "--rig", bad_rig, ok=False)
+    assert "bad.yaml" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def test_start_and_end_select_part_of_the_recording(walk, tmp_path):
+    rig = _true_rig(1, tmp_path / "true.rig.yaml")
+    summary, _ = _replay(walk.mcap, tmp_path, "--start", "0.3", "--end", "0.75", rig=rig)
+    assert 3 <= summary["rotations"] <= 6
+
+
+def test_the_rig_file_in_the_recording_is_used_by_default(walk, tmp_path):
+    """The recording carries the nominal rig (uncalibrated colour, nominal mounting): replay uses it."""
+    shutil.copy(walk.mcap, tmp_path / "walk.mcap")
+    summary, _ = _replay(tmp_path / "walk.mcap", tmp_path / "out")
+    assert summary["coloured"] > 0
+    assert load_rig(walk.rig_yaml).cameras  # the nominal rig written beside it has the four cameras
