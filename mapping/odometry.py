@@ -30,7 +30,7 @@ class OdometryConfig:
     max_range_m: float = 30.0
     max_points_per_voxel: int = 5
     deskew: bool = True
-    max_threads: int = 0  # 0: all cores
+    max_threads: int = 1  # the other core decodes the frames meanwhile (0: all cores)
 
     def kiss(self):
         from kiss_icp.config import KISSConfig

@@ -320,5 +320,103 @@ def bench_fusion(shared_data: Path | None, repeats: int = 5) -> list[BenchRow]:
     return rows
 
 
+REPLAY_TARGETS = {"LIGHT": 3.0, "DARK": 1.0}  # × real time on this 2-core machine (DESIGN.md)
+REPLAY_SECONDS = 4.0
+MEMORY_MINUTES = 5.0
+
+
+def loop_recording(src: Path, dst: Path, seconds: float) -> Path:
+    """`src` played again and again for `seconds`: every stamp (log times, message headers, the packets'
+    receive stamps and their own sensor clock) moved on by the loop's length, so that it reads as one long
+    recording of a rig standing in the same place. For measuring memory over long replays."""
+    import struct
+
+    from recorder.recording import RecordingWriter
+    from recorder.recording.schemas import VELODYNE_SCAN, decode_velodyne_scan, encode_velodyne_scan
+
+    with RecordingReader(src) as reader:
+        messages = [(m.topic, m.schema_name, m.log_time_ns, m.publish_time_ns, bytes(m.data))
+                    for m in reader.messages()]
+        metadata = reader.metadata()
+    first, last = min(m[2] for m in messages), max(m[2] for m in messages)
+    loop_ns = last - first + 100_000_000
+    with RecordingWriter(dst) as writer:
+        for name, data in metadata.items():
+            writer.add_metadata(name, data)
+        for k in range(max(1, int(np.ceil(seconds * 1e9 / loop_ns)))):
+            shift = k * loop_ns
+            for topic, schema, log_ns, pub_ns, data in messages:
+                if schema == VELODYNE_SCAN:
+                    packets, stamps, header, frame = decode_velodyne_scan(data)
+                    packets = packets.copy()
+                    sensor_us = packets[:, 1200:1204].copy().view("<u4")[:, 0].astype(np.int64)
+                    packets[:, 1200:1204] = ((sensor_us + shift // 1000) % 3_600_000_000).astype("<u4") \
+                        .view(np.uint8).reshape(-1, 4)
+                    data = encode_velodyne_scan(packets, stamps + shift, header + shift, frame)
+                elif k and len(data) >= 12 and data[:2] == b"\x00\x01":  # CDR: every message starts with a header
+                    sec, nsec = struct.unpack_from("<iI", data, 4)
+                    total = sec * 1_000_000_000 + nsec + shift
+                    data = data[:4] + struct.pack("<iI", total // 1_000_000_000, total % 1_000_000_000) + data[12:]
+                if k and topic.endswith("/camera_info"):
+                    continue
+                writer.write_raw(topic, schema, data, log_ns + shift, pub_ns + shift)
+    return dst
+
+
+def _peak_rss_mb(args: list[str]) -> tuple[float, float]:
+    """Peak resident memory (MB) and wall time of `litmap ARGS` in a fresh process."""
+    import resource
+    import subprocess
+    import sys
+
+    start = time.perf_counter()
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    subprocess.run([sys.executable, "-m", "replay.cli", *args], check=True, capture_output=True, text=True)
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return max(peak, before) / 1024.0, time.perf_counter() - start
+
+
+def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
+    """The whole replay (decode → sync → colour → map → review .rrd) on simulated LIGHT and DARK recordings
+    against the real-time targets, with the time per stage; then the peak memory of a replay of a
+    recording 1 and 5 minutes long (memory must not grow with the length)."""
+    import tempfile
+
+    from calib.rig import save_rig
+    from recorder.sim import default_rig, simulate
+    from replay.run import replay_recording
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        rig = default_rig(3).rig
+        rig_path = save_rig(rig, tmp / "rig.yaml")
+        for label, lux in (("LIGHT", 480.0), ("DARK", 0.5)):
+            path = tmp / f"{label}.mcap"
+            simulate(path, "eval", lux=lux, duration=REPLAY_SECONDS, seed=3)
+            best = None
+            for _ in range(max(1, repeats)):
+                summary = replay_recording([path], tmp / f"{label}.rrd", rig=rig)
+                best = summary if best is None or summary.realtime > best.realtime else best
+            target = REPLAY_TARGETS[label]
+            rows.append(BenchRow(f"replay {label} ({lux:g} lx, {best.rotations} rotations, 4 cameras)",
+                                 best.realtime, "× real time", f">= {target:g}", best.realtime >= target))
+            per = max(best.rotations, 1)
+            for stage, ms in best.stage_ms.items():
+                rows.append(BenchRow(f"  {label}: {stage}", ms / per, "ms / rotation"))
+            rows.append(BenchRow(f"  {label}: review .rrd", best.rrd_bytes / 1e6 / (best.recording_s / 60.0),
+                                 "MB / min", "<= 50", best.rrd_bytes / 1e6 / (best.recording_s / 60.0) <= 50))
+        for minutes in (1.0, MEMORY_MINUTES):
+            long = loop_recording(tmp / "LIGHT.mcap", tmp / f"long{minutes:g}.mcap", 60.0 * minutes)
+            peak, wall = _peak_rss_mb(["replay", str(long), "--rig", str(rig_path), "-o", str(tmp / "long.rrd"),
+                                       "--force"])
+            rows.append(BenchRow(f"replay of a {minutes:g}-minute recording: peak memory", peak, "MB"))
+            rows.append(BenchRow(f"replay of a {minutes:g}-minute recording: × real time", 60.0 * minutes / wall,
+                                 "× real time"))
+            long.unlink()
+    return rows
+
+
 BENCHES: dict[str, Callable[..., list[BenchRow]]] = {"decode": bench_decode, "recording": bench_recording,
-                                                     "live": bench_live, "fusion": bench_fusion}
+                                                     "live": bench_live, "fusion": bench_fusion,
+                                                     "replay": bench_replay}

@@ -351,7 +351,8 @@ def colourise(scan: Path, images: tuple[str, ...], rig_path: Path, out: Path) ->
 
 
 @main.command()
-@click.argument("which", type=click.Choice(["decode", "recording", "live", "fusion", "all"]), default="all")
+@click.argument("which", type=click.Choice(["decode", "recording", "live", "fusion", "replay", "all"]),
+                default="all")
 @click.option("--shared-data", type=click.Path(path_type=Path), default=None,
               help="Folder with the real recordings (default: ../shared/data next to the checkout).")
 @click.option("--repeats", default=5, show_default=True, help="Runs per measurement; the best is kept.")

@@ -1,0 +1,50 @@
+"""The trajectory as a pose function of time: interpolation on SE(3), and the fast second-order path of
+`transform` against the exact per-point poses."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mapping.evaluation import trajectory_error
+from mapping.odometry import Trajectory, _exp_rotation
+
+
+def _pose(angle_z: float, t: tuple[float, float, float]) -> np.ndarray:
+    p = np.eye(4)
+    p[:3, :3] = _exp_rotation(np.array([0.0, 0.0, angle_z]))
+    p[:3, 3] = t
+    return p
+
+
+def test_interpolation_is_exact_for_a_steady_turn():
+    traj = Trajectory()
+    for k in range(4):
+        traj.append(0.1 * k, _pose(0.05 * k, (0.1 * k, 0.0, 0.0)))
+    mid = traj(np.array([0.15]))[0]
+    np.testing.assert_allclose(mid, _pose(0.075, (0.15, 0.0, 0.0)), atol=1e-12)
+    ahead = traj(np.array([0.35]))[0]  # past the last pose: the last motion goes on
+    np.testing.assert_allclose(ahead, _pose(0.175, (0.35, 0.0, 0.0)), atol=1e-12)
+
+
+def test_transform_fast_path_matches_per_point_poses():
+    rng = np.random.default_rng(0)
+    traj = Trajectory()
+    traj.append(0.0, _pose(0.0, (0.0, 0.0, 0.0)))
+    traj.append(0.1, _pose(np.radians(3.0), (0.12, 0.01, 0.0)))  # 30°/s, a brisk turn
+    xyz = rng.uniform(-20, 20, (5000, 3))
+    t = rng.uniform(0.0, 0.1, 5000)
+    fast = traj.transform(xyz, t)
+    poses = traj(t)
+    exact = np.einsum("nij,nj->ni", poses[:, :3, :3], xyz) + poses[:, :3, 3]
+    assert np.abs(fast - exact).max() < 7e-4  # (rotation in 100 ms)³ / 6 × range: 0.67 mm at 28 m
+
+
+def test_trajectory_error_of_a_drift_along_x():
+    truth_t = np.linspace(0, 10, 101)
+    truth = np.stack([_pose(0.0, (1.0 + 0.8 * t, 2.0, 0.0)) for t in truth_t])  # starts away from the origin
+    est_t = truth_t[::10]
+    est = [_pose(0.0, (0.76 * t, 0.0, 0.0)) for t in est_t]  # 5 % short along x
+    err = trajectory_error(est_t, est, truth_t, truth)
+    assert abs(err.distance_m - 8.0) < 1e-9
+    assert abs(err.final_m - 0.4) < 1e-9 and abs(err.drift_pct - 5.0) < 1e-6
+    assert err.axis_rms_m[1] < 1e-12 and err.axis_rms_m[2] < 1e-12
