@@ -20,6 +20,7 @@ USER_ERRORS = (
     "recorder.velodyne.calibration.CalibrationError",
     "calib.lidar_models.UnknownModelError",
     "replay.source.SourceError",
+    "fusion.enhance.runtime.EnhancerError",
 )
 
 
@@ -240,12 +241,14 @@ def review(recording: Path, out: Path, model: str | None, every: int, force: boo
                    "repeat for several.")
 @click.option("--start", "start_s", type=float, default=None, help="Seconds after the first rotation to start at.")
 @click.option("--end", "end_s", type=float, default=None, help="Seconds after the first rotation to stop at.")
+@click.option("--enhance", type=click.Choice(["auto", "on", "off"]), default="auto", show_default=True,
+              help="Low-light enhancement: auto enhances frames darker than the rig's dark_threshold.")
 @click.option("--full", is_flag=True, help="Every scan and frame in the file (large), not a review file.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("--force", is_flag=True, help=FORCE_HELP)
 def replay_cmd(recordings: tuple[Path, ...], out: Path, rig_path: Path | None, model: str | None,
-               exports: tuple[Path, ...], start_s: float | None, end_s: float | None, full: bool, as_json: bool,
-               force: bool) -> None:
+               exports: tuple[Path, ...], start_s: float | None, end_s: float | None, enhance: str, full: bool,
+               as_json: bool, force: bool) -> None:
     """Colour and map a recording (or the numbered files of a split recording, in order): a coloured
     KISS-ICP map, a ready-to-review .rrd, and the map as PLY/LAS for survey software."""
     import math
@@ -274,7 +277,7 @@ def replay_cmd(recordings: tuple[Path, ...], out: Path, rig_path: Path | None, m
             bar.update(round(done_s, 1) - bar.n)
 
         summary = replay_recording(list(recordings), partial, rig=rig, model=model, start_s=start_s, end_s=end_s,
-                                   full=full, exports=list(exports), progress=progress)
+                                   full=full, exports=list(exports), enhance=enhance, progress=progress)
     summary.rrd_bytes = out.stat().st_size
     _warn(summary.warnings)
     if as_json:
@@ -284,6 +287,46 @@ def replay_cmd(recordings: tuple[Path, ...], out: Path, rig_path: Path | None, m
     click.echo(summary.table())
     for path in summary.exports:
         click.echo(f"  wrote {path}")
+
+
+@main.command("enhance")
+@click.argument("source", type=click.Path(exists=True, path_type=Path))
+@click.option("-o", "--out", "out", required=True, type=click.Path(path_type=Path),
+              help="An image (for one image), else a folder.")
+@click.option("--mode", type=click.Choice(["auto", "on"]), default="auto", show_default=True,
+              help="auto: only frames darker than --dark-threshold; on: every frame.")
+@click.option("--dark-threshold", type=click.FloatRange(0.0, 1.0), default=0.12, show_default=True,
+              help="Mean brightness (0..1) below which a frame counts as dark.")
+@click.option("--frames", "as_frames", is_flag=True, help="For a recording: JPEG frames per camera, not MP4 videos.")
+@click.option("--force", is_flag=True, help=FORCE_HELP)
+def enhance_cmd(source: Path, out: Path, mode: str, dark_threshold: float, as_frames: bool, force: bool) -> None:
+    """Low-light enhancement with litmap's model: an image, a folder of images, or a recording's camera
+    frames (an MP4 per camera, smoothed over time as in the replay)."""
+    from fusion.enhance import Enhancer
+    from recorder.recording import MAGIC
+    from recorder.recording.output import check_output
+    from replay.enhance import IMAGE_SUFFIXES, enhance_images, enhance_recording
+
+    check_output(out, [source], force=force)
+    enhancer = Enhancer()
+    if source.is_dir():
+        inputs = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not inputs:
+            raise click.UsageError(f"{source}: no images ({', '.join(IMAGE_SUFFIXES)}) in this folder")
+        total = len(inputs)
+    elif _head(source, len(MAGIC)) == MAGIC:
+        inputs, total = None, None
+    elif source.suffix.lower() in IMAGE_SUFFIXES:
+        inputs, total = [source], 1
+    else:
+        raise click.UsageError(f"{source}: neither an image ({', '.join(IMAGE_SUFFIXES)}) nor a litmap recording")
+    with _progress(total, "enhance", "frame") as bar:
+        if inputs is None:
+            report = enhance_recording(source, out, mode, dark_threshold, enhancer, as_frames, bar.update)
+        else:
+            report = enhance_images(inputs, out, mode, dark_threshold, enhancer, bar.update)
+    _warn(report.skipped)
+    click.echo(f"{out}: {report.enhanced} of {report.frames} frames enhanced, {len(report.written)} files written")
 
 
 @main.command()
@@ -307,6 +350,11 @@ def view(rrd: Path, web: bool, port: int, bind: str) -> None:
         raise SystemExit(subprocess.call(args))
     except KeyboardInterrupt:
         raise SystemExit(0) from None
+
+
+def _head(path: Path, n: int) -> bytes:
+    with open(path, "rb") as f:
+        return f.read(n)
 
 
 def _image_option(values: tuple[str, ...]) -> dict[str, Path]:

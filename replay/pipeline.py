@@ -3,15 +3,15 @@
 read (rotations on the host clock, frames per camera: `streams`) → odometry (the rotation's pose: fusion
 needs the motion; the candidate frames decode meanwhile) → sync (the sharp frame nearest each camera's
 sweep; unscored while the odometry says the rig is still) → colour correction and
-exposure normalisation → enhancement → temporal smoothing → fusion (occlusion-aware colouring) → map →
-log/export (`run.py`). Enhancement and smoothing are plain callables over the frames (identity until that
-stage is configured).
+exposure normalisation → enhancement (dark frames through our model) → temporal smoothing (per camera) →
+fusion (occlusion-aware colouring) → map → log/export (`run.py`). An enhanced frame looks as if lit like
+the frames the camera's colour was calibrated on, so it takes the calibration without the exposure step.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,17 +21,12 @@ from calib.rig import Rig
 from calib.types import CameraFrame, ColouredScan
 from fusion.colour import FrameColour, frame_colour, reference_exposure
 from fusion.colourise import ColouriseOptions, ColourStats, colourise, options_for_scan
+from fusion.enhance.stage import EnhanceStage
 from fusion.sync import STILL_BLUR_PX, expected_blur_px
 from mapping.colour_map import ColourMap
 from mapping.odometry import Odometry, OdometryConfig
 
 from .streams import RecordingStreams, Rotation
-
-FrameStage = Callable[[dict[str, CameraFrame]], dict[str, CameraFrame]]
-
-
-def _unchanged(frames: dict[str, CameraFrame]) -> dict[str, CameraFrame]:
-    return frames
 
 
 @dataclass
@@ -44,6 +39,7 @@ class Coloured:
     rotation: Rotation
     pose: np.ndarray  # world_T_lidar at the rotation's last point
     frames: dict[str, CameraFrame]  # the frames fusion used (enhanced where they were)
+    enhanced: tuple[str, ...] = ()  # cameras whose frame was enhanced
     stage_ms: dict[str, float] = field(default_factory=dict)
 
 
@@ -55,15 +51,20 @@ class Pipeline:
     options: ColouriseOptions | None = None
     odometry: Odometry | None = None  # None: a still rig (every rotation at the origin)
     colour_map: ColourMap | None = None
-    enhance: FrameStage = _unchanged  # low-light enhancement
-    smooth: FrameStage = _unchanged  # temporal smoothing of brightness across a camera's frames
+    enhancement: EnhanceStage | None = None  # low-light enhancement and its temporal smoothing
     exposure_step: bool = True
     reference: float | None = field(default=None, init=False)
 
     @staticmethod
     def open(paths: str | Path | list, rig: Rig | None = None, model: str | None = None, *, mapping: bool = True,
-             start_s: float | None = None, end_s: float | None = None, voxel_m: float = 0.05, **kw) -> Pipeline:
+             start_s: float | None = None, end_s: float | None = None, voxel_m: float = 0.05,
+             enhance: str = "off", **kw) -> Pipeline:
+        """A pipeline over a recording; `enhance` auto (dark frames), on or off (see `EnhanceStage`)."""
         streams = RecordingStreams(paths, rig, model, start_s, end_s)
+        if enhance != "off":
+            from fusion.enhance import Enhancer
+
+            kw.setdefault("enhancement", EnhanceStage(Enhancer(), enhance, streams.rig.fusion.dark_threshold))
         if mapping:
             kw.setdefault("odometry", Odometry(OdometryConfig()))
             kw.setdefault("colour_map", ColourMap(voxel_m))
@@ -95,6 +96,13 @@ class Pipeline:
                 return False
         return True
 
+    def enhance(self, frames: dict[str, CameraFrame]) -> tuple[dict[str, CameraFrame], tuple[str, ...]]:
+        return self.enhancement.enhance(frames) if self.enhancement else (frames, ())
+
+    def smooth(self, raw: dict[str, CameraFrame], frames: dict[str, CameraFrame],
+               enhanced: tuple[str, ...]) -> dict[str, CameraFrame]:
+        return self.enhancement.smooth(raw, frames, enhanced) if self.enhancement else frames
+
     def step(self, rotation: Rotation) -> Coloured:
         clock = _Clock()
         rig, scan = self.rig, rotation.scan
@@ -106,9 +114,12 @@ class Pipeline:
         self.streams.still = self.still(rotation.frames)
         clock.lap("decode_sync")
         colours = self.colours(rotation.frames)
-        frames = self.enhance(rotation.frames)
+        frames, enhanced = self.enhance(rotation.frames)
+        for name in enhanced:
+            colours[name] = FrameColour.for_camera(rig.camera(name))
         clock.lap("enhance")
-        frames = self.smooth(frames)
+        frames = self.smooth(rotation.frames, frames, enhanced)
+        clock.lap("smooth")
         coloured, stats = colourise(scan, rig.cameras, frames, colour=colours,
                                     poses=self.odometry.trajectory if self.odometry else None,
                                     options=self.options, blur_threshold=rig.fusion.blur_threshold)
@@ -117,7 +128,7 @@ class Pipeline:
             world = self.odometry.world_points(scan) if self.odometry else scan.xyz
             self.colour_map.update(world, coloured.rgb, coloured.coloured, coloured.camera, coloured.score)
             clock.lap("map")
-        return Coloured(coloured, stats, rotation, pose, frames, clock.ms)
+        return Coloured(coloured, stats, rotation, pose, frames, enhanced, clock.ms)
 
     def run(self) -> Iterator[Coloured]:
         clock = _Clock()

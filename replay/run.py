@@ -77,13 +77,13 @@ class ReplaySummary:
 
 def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None, model: str | None = None,
                      start_s: float | None = None, end_s: float | None = None, full: bool = False,
-                     exports: Sequence[Path] = (),
+                     exports: Sequence[Path] = (), enhance: str = "auto",
                      progress: Callable[[float, float, float], None] | None = None) -> ReplaySummary:
     """Replay `paths` (one recording, or its split files in order) into `out` (.rrd)."""
     import time
 
     start = time.perf_counter()
-    pipeline = Pipeline.open(list(paths), rig, model, start_s=start_s, end_s=end_s)
+    pipeline = Pipeline.open(list(paths), rig, model, start_s=start_s, end_s=end_s, enhance=enhance)
     rig = pipeline.rig
     summary = ReplaySummary()
     if not rig.cameras and not pipeline.streams.problems:  # (a capture without a rig says so itself)
@@ -106,6 +106,7 @@ def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None
             summary.occluded += step.stats.occluded
             summary.frames_used += len(r.frames)
             summary.frames_blurred += r.blurred
+            summary.frames_enhanced += len(step.enhanced)
             summary.frames_missing += sum(1 for why in r.missing.values() if why != "blurred")
             for name in r.frames:
                 used[name] = used.get(name, 0) + 1
@@ -122,7 +123,7 @@ def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None
             blur = {n: f.sharpness for n, f in r.frames.items() if f.sharpness is not None}
             share = {"coloured": 100 * step.stats.share("coloured"), "occluded": 100 * step.stats.share("occluded")}
             log.rotation(r.scan.index, r.scan.stamp, step.pose, step.scan, jpegs, share, bright, blur,
-                         step.stage_ms, {})
+                         step.stage_ms, {n: step.frames[n].image for n in step.enhanced})
             if pipeline.colour_map is not None and log.map_due(r.scan.stamp):
                 log.map(r.scan.stamp, pipeline.colour_map.points())
             summary.stage_ms["log"] = summary.stage_ms.get("log", 0.0) + (time.perf_counter() - t0) * 1e3

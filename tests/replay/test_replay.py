@@ -117,7 +117,6 @@ def test_map_colours_against_the_truth(light, tmp_path):
     print(f"map of LIGHT: {len(xyz)} voxels, {coloured.mean():.1%} coloured, median ΔE00 {np.median(err):.2f}")
     assert len(xyz) == summary["map_points"]
     assert coloured.mean() > 0.95
-X
 
 
 def test_rrd_verifies_and_holds_the_review_entities(walk_replay):

@@ -1,0 +1,68 @@
+"""Running the committed enhancement model with onnxruntime (no PyTorch at run time).
+
+The ONNX graph takes and returns whole frames as the camera gives them: (N, H, W, 3) uint8 BGR in, the
+same out; conversion to float, channel order for the convolutions, and the rounding back happen inside
+the graph, so the wrapper does no per-pixel work of its own. H and W must be multiples of the network's
+`block` (its metadata); other sizes are padded by reflection here and cropped back, never resized.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from calib.camera import brightness
+
+MODEL_PATH = Path(__file__).with_name("litnet.onnx")
+
+
+class EnhancerError(RuntimeError):
+    """The model file is missing or is not a litmap enhancement model; the message names the file."""
+
+
+class Enhancer:
+    """The model in an onnxruntime session set for this machine (all cores, full graph optimisation)."""
+
+    def __init__(self, path: str | Path = MODEL_PATH, threads: int | None = None) -> None:
+        import onnxruntime as ort
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise EnhancerError(f"{self.path}: no enhancement model here (run `make train-enhancer`)")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads or os.cpu_count() or 1
+        options.inter_op_num_threads = 1
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        try:
+            self.session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
+        except Exception as err:  # onnxruntime raises its own Fail/InvalidGraph types
+            raise EnhancerError(f"{self.path}: not a loadable ONNX model ({str(err).splitlines()[0]})") from None
+        self.metadata = dict(self.session.get_modelmeta().custom_metadata_map)
+        if self.metadata.get("litmap_model") != "litnet":
+            raise EnhancerError(f"{self.path}: not a litmap enhancement model (no litmap_model=litnet metadata)")
+        self.block = int(self.metadata.get("block", "16"))
+        self.input = self.session.get_inputs()[0].name
+
+    def __call__(self, frames: np.ndarray | list[np.ndarray]) -> np.ndarray | list[np.ndarray]:
+        """Enhance one BGR uint8 frame (H, W, 3), or a list of frames of one size (run as one batch)."""
+        single = isinstance(frames, np.ndarray)
+        batch = [frames] if single else list(frames)
+        if not batch:
+            return []
+        h, w = batch[0].shape[:2]
+        if any(f.shape != batch[0].shape or f.dtype != np.uint8 or f.ndim != 3 for f in batch):
+            raise ValueError("frames must be uint8 BGR images of one size")
+        ph, pw = -h % self.block, -w % self.block
+        x = np.stack(batch)
+        if ph or pw:
+            x = np.pad(x, ((0, 0), (0, ph), (0, pw), (0, 0)), mode="reflect")
+        y = self.session.run(None, {self.input: x})[0][:, :h, :w]
+        return y[0] if single else list(y)
+
+
+def is_dark(image: np.ndarray, threshold: float) -> bool:
+    """Whether a frame is dark enough to enhance: mean brightness (0..1) below the rig's `dark_threshold`."""
+    return brightness(image) < threshold

@@ -1,0 +1,107 @@
+"""DARK/LIGHT training pairs for the low-light model: the same camera, scene and pose at 0.5 lx and 480 lx.
+
+Each pair is one sharp render of the scene (a pose taken along a scenario's trajectory), exposed twice
+through the camera's whole chain (auto-exposure, sensor noise at its gain, response, JPEG) at the two
+light levels, so the only difference is the light. A `PairSpec` names the seeds (scenes and rigs), poses
+and cameras; `TRAINING` and `HELD_OUT` never share a seed, so the held-out figures are measured on scenes
+and rigs the model never saw. Made pairs are cached (`LITMAP_CACHE`, default ~/.cache/litmap).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .camera import CameraSim
+from .rig import default_rig
+from .scene import build_scene
+from .trajectory import make_trajectory
+
+DARK_LUX = 0.5
+LIGHT_LUX = 480.0
+CACHE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class PairSpec:
+    seeds: tuple[int, ...]
+    scenarios: tuple[str, ...] = ("walk", "calib", "eval")
+    poses: int = 3  # per seed and scenario, spread along its trajectory
+    cameras: tuple[str, ...] = ("cam_front", "cam_left", "cam_back", "cam_right")
+    dark_lux: float = DARK_LUX
+    light_lux: float = LIGHT_LUX
+    profile: str = "ideal"
+
+    def describe(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    def key(self) -> str:
+        return hashlib.sha1(f"{CACHE_VERSION}:{self.describe()}".encode()).hexdigest()[:12]
+
+
+TRAINING = PairSpec(seeds=tuple(range(10, 22)))
+HELD_OUT = PairSpec(seeds=(100, 101), poses=2)
+
+
+@dataclass
+class PairSet:
+    dark: list[np.ndarray] = field(default_factory=list)  # BGR uint8 frames as recorded (JPEG decoded)
+    light: list[np.ndarray] = field(default_factory=list)
+    labels: list[str] = field(default_factory=list)  # "seed/scenario/pose/camera"
+
+    def __len__(self) -> int:
+        return len(self.dark)
+
+
+def _jpeg(sim: CameraSim, bgr: np.ndarray) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(sim.encode(bgr), np.uint8), cv2.IMREAD_COLOR)
+
+
+def _exposed(sim: CameraSim, linear: np.ndarray, lux: float, rng: np.random.Generator) -> np.ndarray:
+    exposure = sim.auto_exposure(linear, lux)
+    mean, std = sim.sensor_model(linear, exposure)
+    return _jpeg(sim, sim.expose(mean, std, rng))
+
+
+def make_pairs(spec: PairSpec) -> PairSet:
+    out = PairSet()
+    for seed in spec.seeds:
+        rig = default_rig(seed)
+        scene = build_scene(seed)
+        rng = np.random.default_rng(seed)
+        for scenario in spec.scenarios:
+            traj = make_trajectory(scenario)
+            times = np.linspace(0.1, traj.duration - 0.1, spec.poses + 2)[1:-1]
+            for k, t in enumerate(times):
+                pose = traj.poses(float(t))
+                for name in spec.cameras:
+                    sim = CameraSim(rig.camera(name), scene)
+                    linear = sim.render(pose, ids=False).linear
+                    out.dark.append(_exposed(sim, linear, spec.dark_lux, rng))
+                    out.light.append(_exposed(sim, linear, spec.light_lux, rng))
+                    out.labels.append(f"{seed}/{scenario}/{k}/{name}")
+    return out
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("LITMAP_CACHE", Path.home() / ".cache" / "litmap"))
+
+
+def load_pairs(spec: PairSpec) -> PairSet:
+    """The pairs of `spec`, made once and cached as PNG-free raw arrays (npz)."""
+    path = cache_dir() / "pairs" / f"{spec.key()}.npz"
+    if path.exists():
+        with np.load(path) as data:
+            return PairSet(list(data["dark"]), list(data["light"]), [str(s) for s in data["labels"]])
+    pairs = make_pairs(spec)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".partial.npz")
+    np.savez(tmp, dark=np.stack(pairs.dark), light=np.stack(pairs.light), labels=np.array(pairs.labels))
+    tmp.replace(path)
+    return pairs

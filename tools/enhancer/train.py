@@ -1,0 +1,160 @@
+"""`make train-enhancer`: train LitNet on the simulator's DARK/LIGHT pairs and write `fusion/enhance/litnet.onnx`.
+
+Reproducible: a fixed seed, a fixed number of steps, the same pairs (`recorder.sim.pairs`, seeds the
+held-out set never uses). Loss: L1 + 0.25 × (1 − SSIM, 7×7 box window) on the unfolded frames, so the model is asked for
+both the brightness and the structure; Adam, learning rate 2e-3 with a cosine decay to 1 %; batches of 8
+random 192×192 crops, flipped at random, the dark crop augmented (exposure ×0.6–1.6, white balance ±15 %
+per channel, extra noise, JPEG quality 60–95) so that the model does not learn one camera's exact levels.
+The ONNX file carries the settings and the held-out figures in its metadata.
+
+    python -m tools.enhancer.train [--steps 4000] [--out fusion/enhance/litnet.onnx]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from fusion.enhance.quality import psnr, ssim
+from fusion.enhance.runtime import MODEL_PATH
+from recorder.sim.pairs import HELD_OUT, TRAINING, PairSet, load_pairs
+
+CROP = 192
+BATCH = 8
+SEED = 20261213
+MODEL_VERSION = "1"
+
+
+def _augment(dark: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    lin = (dark.astype(np.float32) / 255.0) ** 2.2
+    lin *= rng.uniform(0.6, 1.6) * rng.uniform(0.85, 1.15, 3).astype(np.float32)
+    out = np.clip(lin, 0, 1) ** (1 / 2.2) * 255.0
+    out += rng.normal(0.0, rng.uniform(0.0, 3.0), out.shape).astype(np.float32)
+    out = np.clip(out, 0, 255).astype(np.uint8)
+    ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(60, 96))])
+    return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+
+
+def _batch(pairs: PairSet, rng: np.random.Generator):
+    import torch
+
+    xs, ys = [], []
+    for _ in range(BATCH):
+        k = int(rng.integers(len(pairs)))
+        dark, light = pairs.dark[k], pairs.light[k]
+        h, w = dark.shape[:2]
+        r, c = int(rng.integers(0, h - CROP + 1)), int(rng.integers(0, w - CROP + 1))
+        d, li = dark[r:r + CROP, c:c + CROP], light[r:r + CROP, c:c + CROP]
+        if rng.random() < 0.5:
+            d, li = d[:, ::-1], li[:, ::-1]
+        if rng.random() < 0.5:
+            d, li = d[::-1], li[::-1]
+        xs.append(_augment(np.ascontiguousarray(d), rng) if rng.random() < 0.7 else np.ascontiguousarray(d))
+        ys.append(np.ascontiguousarray(li))
+    to = lambda a: torch.from_numpy(np.stack(a)).permute(0, 3, 1, 2).float() / 255.0  # noqa: E731
+    return to(xs), to(ys)
+
+
+def _ssim_loss(x, y):
+    """1 − SSIM with a 7×7 box window (pooling is cheap on a CPU; the figures use the Gaussian SSIM)."""
+    from torch.nn import functional as F
+
+    def blur(t):  # separable: PyTorch's 2-D pooling on a CPU costs the whole window per output
+        return F.avg_pool2d(F.avg_pool2d(t, (1, 7), 1), (7, 1), 1)
+
+    c1, c2 = 0.01 ** 2, 0.03 ** 2
+    mx, my = blur(x), blur(y)
+    sxx, syy, sxy = blur(x * x) - mx * mx, blur(y * y) - my * my, blur(x * y) - mx * my
+    s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
+    return 1.0 - s.mean()
+
+
+def train(steps: int, pairs: PairSet, log_every: int = 100):
+    import torch
+
+    from .net import LitNet, fold, unfold
+
+    torch.manual_seed(SEED)
+    torch.set_num_threads(2)
+    rng = np.random.default_rng(SEED)
+    net = LitNet()
+    opt = torch.optim.Adam(net.parameters(), lr=2e-3)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps, eta_min=2e-5)
+    start = time.perf_counter()
+    for step in range(1, steps + 1):
+        x, y = _batch(pairs, rng)
+        out = unfold(net(fold(x)))
+        loss = (out - y).abs().mean() + 0.25 * _ssim_loss(out, y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        if step % log_every == 0 or step == 1:
+            print(f"step {step}/{steps}  loss {loss.item():.4f}  {time.perf_counter() - start:.0f} s", flush=True)
+    return net, time.perf_counter() - start
+
+
+def export(net, path: Path, metadata: dict[str, str]) -> Path:
+    import onnx
+    import torch
+
+    from .net import BLOCK, Uint8Frames
+
+    net.eval()
+    graph = Uint8Frames(net)
+    example = torch.zeros(1, 64, 64, 3, dtype=torch.uint8)
+    tmp = path.with_suffix(".tmp.onnx")
+    torch.onnx.export(graph, (example,), str(tmp), input_names=["frames"], output_names=["enhanced"],
+                      dynamic_axes={"frames": {0: "n", 1: "h", 2: "w"}, "enhanced": {0: "n", 1: "h", 2: "w"}},
+                      opset_version=17, dynamo=False)
+    model = onnx.load(str(tmp))
+    meta = {"litmap_model": "litnet", "version": MODEL_VERSION, "block": str(BLOCK), **metadata}
+    for key, value in meta.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    onnx.save(model, str(path))
+    tmp.unlink()
+    return path
+
+
+def evaluate(path: Path, pairs: PairSet) -> dict[str, float]:
+    """PSNR and SSIM of the exported model on `pairs` (full frames, onnxruntime), as in the README."""
+    from fusion.enhance.runtime import Enhancer
+
+    enhancer = Enhancer(path)
+    p, s = [], []
+    for dark, light in zip(pairs.dark, pairs.light):
+        out = enhancer(dark)
+        p.append(psnr(out, light))
+        s.append(ssim(out, light))
+    return {"psnr_db": float(np.mean(p)), "ssim": float(np.mean(s))}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=4000)
+    parser.add_argument("--out", type=Path, default=MODEL_PATH)
+    args = parser.parse_args()
+    t0 = time.perf_counter()
+    training = load_pairs(TRAINING)
+    held_out = load_pairs(HELD_OUT)
+    made = time.perf_counter() - t0
+    print(f"{len(training)} training pairs, {len(held_out)} held out ({made:.0f} s to make or load)")
+    net, seconds = train(args.steps, training)
+    settings = {"steps": args.steps, "batch": BATCH, "crop": CROP, "seed": SEED, "loss": "L1 + 0.25 (1 - SSIM)",
+                "lr": "2e-3 cosine to 2e-5", "training": TRAINING.describe(), "held_out": HELD_OUT.describe(),
+                "train_seconds": round(seconds)}
+    path = export(net, args.out, {"training": json.dumps(settings)})
+    figures = evaluate(path, held_out)
+    export(net, args.out, {"training": json.dumps(settings), "held_out_figures": json.dumps(figures)})
+    print(f"{path}: {path.stat().st_size / 1e6:.2f} MB, held out PSNR {figures['psnr_db']:.2f} dB, "
+          f"SSIM {figures['ssim']:.3f}; training took {seconds / 60:.1f} min")
+
+
+if __name__ == "__main__":
+    main()
