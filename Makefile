@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 OUT    := out
 SHARED := ../shared/data
 
-.PHONY: demo test lint bench sysdeps clean
+.PHONY: demo test lint bench sysdeps testdeps clean
 
 # open3d loads libusb-1.0 at import time; install it from Debian when missing.
 sysdeps:
@@ -16,6 +16,17 @@ sysdeps:
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 >/dev/null; \
 	  else \
 	    echo "open3d needs the Debian package libusb-1.0-0; run:  sudo apt-get install -y libusb-1.0-0"; exit 1; \
+	  fi; \
+	fi
+
+# The live view's browser test drives Debian's chromium (playwright uses it; it downloads no browser).
+testdeps:
+	@if [ ! -x /usr/bin/chromium ]; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    echo "installing chromium (for the live view's browser test)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; \
+	  else \
+	    echo "note: the browser test skips without the Debian package chromium:  sudo apt-get install -y chromium"; \
 	  fi; \
 	fi
 
@@ -41,6 +52,7 @@ demo: $(STAMP)
 	@echo "demo done: open $(OUT)/demo.rrd or $(OUT)/vlp16.rrd with '$(BIN)/rerun FILE'"
 
 test: $(STAMP)
+	@$(MAKE) --no-print-directory testdeps
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)

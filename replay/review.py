@@ -7,12 +7,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
+from recorder.liveview.layout import SCAN, WORLD, camera_entity, intensity_colours
 from recorder.recording import RecordingReader
 from recorder.recording.output import OutputError, is_input
 
 from .source import SourceError, open_lidar
+
+__all__ = ["ReviewReport", "intensity_colours", "write_review"]
 
 
 @dataclass
@@ -22,16 +23,6 @@ class ReviewReport:
     images: dict[str, int] = field(default_factory=dict)
     model: str = ""
     problems: list[str] = field(default_factory=list)
-
-
-def intensity_colours(intensity: np.ndarray, full_scale: int = 100) -> np.ndarray:
-    """Turbo colour map over 0..full_scale of the reflectivity (VeloView's default range: diffuse
-    surfaces report 0–100, retro-reflectors 101–255 and saturate)."""
-    import cv2
-
-    levels = np.clip(np.arange(256) * 255.0 / full_scale, 0, 255).astype(np.uint8)
-    lut = cv2.applyColorMap(levels[:, None], cv2.COLORMAP_TURBO)[:, 0, ::-1]
-    return lut[intensity]
 
 
 def write_review(
@@ -48,12 +39,12 @@ def write_review(
     report = ReviewReport(model=sensor.name)
     stream = rr.RecordingStream("litmap", recording_id=Path(recording).stem)
     stream.save(str(out))
-    stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    stream.log(WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     for scan in source.scans(sensor):
         if scan.index % every:
             continue
         stream.set_time("time", timestamp=scan.stamp)
-        stream.log("world/lidar/scan", rr.Points3D(scan.xyz, colors=intensity_colours(scan.intensity), radii=0.015))
+        stream.log(SCAN, rr.Points3D(scan.xyz, colors=intensity_colours(scan.intensity), radii=0.015))
         stream.log("plots/points_per_scan", rr.Scalars(float(len(scan))))
         report.scans += 1
         report.points += len(scan)
@@ -64,7 +55,7 @@ def write_review(
             for image in reader.images():
                 stream.set_time("time", timestamp=image.stamp_ns * 1e-9)
                 media = "image/png" if "png" in image.format else "image/jpeg"
-                stream.log(f"cameras/{image.camera}", rr.EncodedImage(contents=bytes(image.data), media_type=media))
+                stream.log(camera_entity(image.camera), rr.EncodedImage(contents=bytes(image.data), media_type=media))
                 report.images[image.camera] = report.images.get(image.camera, 0) + 1
             source.problems.extend(p for p in reader.problems if p not in source.problems)
     stream.flush()

@@ -25,6 +25,33 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+CHROMIUM = "/usr/bin/chromium"
+# Debian's chromium, headless, with software WebGL (SwiftShader), and no calls home (the network is closed)
+CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--headless", "--no-sandbox",
+                 "--disable-gpu", "--no-first-run", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync"]
+
+
+@pytest.fixture(scope="session")
+def chromium():
+    """Headless Chromium driven by playwright (`make test` installs both); missing, it fails under
+    CI=true and skips (with the reason) elsewhere."""
+    missing = [] if os.path.exists(CHROMIUM) else [f"{CHROMIUM} (Debian package chromium)"]
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        missing.append("playwright (pip install -e '.[dev]')")
+    if missing:
+        reason = f"browser tests need {' and '.join(missing)}"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(reason)
+        pytest.skip(reason)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield browser
+        browser.close()
+
+
 @pytest.fixture(scope="session")
 def sim_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("sim")

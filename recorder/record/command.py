@@ -75,22 +75,37 @@ PORT = click.IntRange(1, 65535)
               help="Stop cleanly when the output disk has less than this many MB free.")
 @click.option("--status-every", type=SECONDS, default=None,
               help="Seconds between status lines (default: 1 on a terminal, 5 otherwise).")
-def record(rig_path: Path, out_dir: Path, duration: float | None, split_size: float | None,
+@click.option("--live-view", is_flag=True,
+              help="Serve a live view (Rerun's web viewer) of the latest rotation, thumbnails and health plots, "
+                   "from a separate process that can never slow the recording.")
+@click.option("--live-port", type=click.IntRange(1, 65534), default=9090, show_default=True,
+              help="TCP port of the live view's web page; its gRPC data stream uses the next port.")
+@click.option("--live-bind", type=Address(), default="127.0.0.1", show_default=True,
+              help="Address the live view listens on (0.0.0.0: every interface, e.g. the rig's Wi-Fi).")
+@click.pass_context
+def record(ctx: click.Context, rig_path: Path, out_dir: Path, duration: float | None, split_size: float | None,
            split_duration: float | None, bind: str | None, data_port: int | None, position_port: int | None,
-           sensor_ip: str | None, min_free: float, status_every: float | None) -> None:
+           sensor_ip: str | None, min_free: float, status_every: float | None, live_view: bool, live_port: int,
+           live_bind: str) -> None:
     """Record Velodyne UDP packets and every camera of the rig into MCAP files, losing nothing.
 
     SIGINT / SIGTERM stop cleanly and finalise the file; a failing camera is reported and retried while
     everything else keeps recording.
     """
     from calib.rig import load_rig
+    from recorder.liveview.feed import LiveViewOptions
     from recorder.record.cameras import check_sources
     from recorder.record.session import Recorder, RecordOptions
 
+    if not live_view:
+        for name in ("live_port", "live_bind"):
+            if ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT:
+                raise click.UsageError(f"--{name.replace('_', '-')} needs --live-view")
     rig = load_rig(rig_path)
     check_sources(rig, str(rig_path))
     opts = RecordOptions(out_dir, duration, split_size, split_duration, bind, data_port, position_port, sensor_ip,
-                         min_free, status_every, keep_signal_handlers=True)
+                         min_free, status_every, keep_signal_handlers=True,
+                         live_view=LiveViewOptions(live_bind, live_port) if live_view else None)
     tty = sys.stderr.isatty()
 
     def console(line: str) -> None:
@@ -117,6 +132,8 @@ def record(rig_path: Path, out_dir: Path, duration: float | None, split_size: fl
                    f"{stored}", err=True)
     for cam, events in result.camera_failures.items():
         click.echo(f"camera {cam}: {len(events)} problem(s), last: {events[-1]}")
+    if result.live_view:
+        click.echo(f"live view: {result.live_view}")
     if result.problems:  # already printed, once, when it happened (`litmap: error: …`)
         sys.exit(2)
 

@@ -16,6 +16,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from calib.rig import Rig
+from recorder.liveview.feed import LiveFeed, LiveViewOptions, check_ports
+from recorder.liveview.protocol import (
+    PLOT_DISK_FREE,
+    PLOT_DROPPED,
+    PLOT_FPS,
+    PLOT_LOST,
+    PLOT_PACKETS,
+    PLOT_WRITE,
+    STATS_TIME,
+)
 from recorder.recording import (
     META_LIDAR_MODEL,
     META_RECORDER_VERSION,
@@ -47,6 +57,7 @@ class RecordOptions:
     min_free_mb: float = 500.0
     status_every_s: float | None = None  # None: every second on a terminal, every 5 s otherwise
     keep_signal_handlers: bool = False  # the command's own process: later SIGINTs must not abort the exit
+    live_view: LiveViewOptions | None = None  # serve the live view (a separate process) while recording
 
 
 @dataclass
@@ -65,6 +76,7 @@ class RecordResult:
     camera_failures: dict[str, list[str]] = field(default_factory=dict)
     stop_reason: str = ""
     problems: list[str] = field(default_factory=list)
+    live_view: str = ""  # what became of the live view, when there was one
 
 
 def check_writable(out_dir: Path) -> None:
@@ -93,6 +105,7 @@ class Recorder:
         self.stop = StopSignal(restore=not opts.keep_signal_handlers)
         self.q: queue.SimpleQueue = queue.SimpleQueue()
         self.problems: list[str] = []
+        self.live: LiveFeed | None = None
 
     def _image_sink(self, camera: str, jpeg: bytes, stamp: int) -> bool:
         w = self.writer
@@ -101,12 +114,17 @@ class Recorder:
                 return False
             w.image_bytes_pending += len(jpeg)
         self.q.put((IMAGE, camera, jpeg, stamp))
+        if self.live is not None:
+            self.live.image(camera, jpeg, stamp)
         return True
 
     def _camera_event(self, camera: str, level: int, message: str) -> None:
         self.console(("litmap: warning: " if level else "litmap: note: ") + message)
         status = DiagnosticStatus(f"litmap recorder: camera {camera}", level, message, camera)
-        self.q.put((DIAGNOSTICS, time.time_ns(), [status]))
+        stamp = time.time_ns()
+        self.q.put((DIAGNOSTICS, stamp, [status]))
+        if self.live is not None:
+            self.live.diagnostics(stamp, [status])
 
     def _fatal(self, message: str) -> None:
         self.problems.append(message)
@@ -122,6 +140,9 @@ class Recorder:
         if data_port == position_port:
             raise RecorderError(f"data and position ports are both {data_port}")
         check_writable(o.out_dir)
+        if o.live_view is not None:
+            check_ports(o.live_view)
+            self.live = LiveFeed(o.live_view, lid.model, [c.name for c in self.rig.cameras])
         data_sock, _ = open_udp_socket(bind, data_port)
         try:
             pos_sock, _ = open_udp_socket(bind, position_port)
@@ -147,16 +168,18 @@ class Recorder:
             self.writer = Writer(self.q, o.out_dir, metadata=metadata, cameras=self.rig.cameras,
                                  diagnostics=lambda: self.monitor.diagnostics(), on_fatal=self._fatal,
                                  split_size=split, split_duration_s=o.split_duration_s, chunk_size=chunk,
-                                 frame_id=lid.frame_id)
+                                 frame_id=lid.frame_id, preview=self.live.lidar if self.live else None)
         except Exception:
             data_sock.close()
             pos_sock.close()
             raise
         self.monitor = Monitor(o.out_dir, self.data_rx.counters, self.pos_rx.counters,
                                {t.cfg.name: t.counters for t in self.cameras}, self.writer.counters, o.min_free_mb,
-                               sensor_ip)
+                               sensor_ip, self.live)
         self.monitor.tick()
         with self.stop:
+            if self.live is not None:
+                self.live.start()  # from this (main) thread: the view's death-with-parent signal is tied to it
             for t in (self.data_rx, self.pos_rx, self.writer, *self.cameras):
                 t.start()
             self.console(f"litmap: recording to {self.writer.counters.files[0]} (UDP {bind}:{data_port} and "
@@ -174,6 +197,8 @@ class Recorder:
             self.monitor.tick()
             for alert in self.monitor.alerts():
                 self.console(f"litmap: warning: {alert}")
+            if self.live is not None:
+                self._feed_live()
             now = time.monotonic()
             if now - last_line >= every - 1e-3:
                 last_line = now
@@ -186,6 +211,17 @@ class Recorder:
             if not self.writer.is_alive():
                 self.stop.set("writer stopped")
 
+    def _feed_live(self) -> None:
+        """The once-a-second plots and diagnostics for the live view, and what it has to say."""
+        live, m, s = self.live, self.monitor, self.monitor.snapshot
+        for line in live.poll():
+            self.console(line)
+        live.stats({
+            STATS_TIME: time.time(), PLOT_PACKETS: s.packets_per_s, PLOT_LOST: m.drops,
+            PLOT_FPS: s.fps, PLOT_DROPPED: {n: c.queue_drops for n, c in m.cameras.items()},
+            PLOT_DISK_FREE: s.disk_free_mb / 1e3, PLOT_WRITE: s.mb_per_s})
+        live.diagnostics(time.time_ns(), m.diagnostics())
+
     def _shutdown(self) -> None:
         for t in (self.data_rx, self.pos_rx):
             t.join(timeout=2.0)
@@ -194,6 +230,8 @@ class Recorder:
         self.monitor.tick()
         self.q.put((STOP,))
         self.writer.join()
+        if self.live is not None:
+            self.live.close()
 
     def _result(self) -> RecordResult:
         w, m = self.writer.counters, self.monitor
@@ -204,4 +242,5 @@ class Recorder:
             lost_by_gaps=w.lost_by_gaps, invalid=w.invalid, invalid_stored=w.invalid_stored,
             wrong_size=m.wrong_size, foreign=m.foreign,
             foreign_message=foreign_message(m.lidar, m.position, m.sensor_ip) if m.foreign else "",
-            camera_failures=fails, stop_reason=self.stop.reason, problems=list(self.problems))
+            camera_failures=fails, stop_reason=self.stop.reason, problems=list(self.problems),
+            live_view=self.live.summary() if self.live is not None else "")

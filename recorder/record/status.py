@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from recorder.liveview.feed import LiveFeed
 from recorder.recording import DiagnosticStatus
 
 from .cameras import CameraCounters
@@ -30,6 +31,7 @@ class Snapshot:
     position_per_s: float = 0.0
     fps: dict[str, float] = field(default_factory=dict)
     mb_written: float = 0.0
+    mb_per_s: float = 0.0  # written over the interval
     disk_free_mb: float = 0.0
 
 
@@ -45,12 +47,14 @@ class Monitor:
         writer: WriterCounters,
         min_free_mb: float,
         sensor_ip: str | None = None,
+        live: LiveFeed | None = None,
     ) -> None:
+        self.live = live
         self.out_dir, self.lidar, self.position, self.cameras, self.writer = out_dir, lidar, position, cameras, writer
         self.min_free_mb = min_free_mb
         self.sensor_ip = sensor_ip
         self.snapshot = Snapshot()
-        self._prev: tuple[float, int, int, dict[str, int]] | None = None
+        self._prev: tuple[float, int, int, dict[str, int], int] | None = None
         self._diag: list[DiagnosticStatus] = []
         self._alerted: set[str] = set()
 
@@ -58,14 +62,16 @@ class Monitor:
         now = time.monotonic()
         frames = {n: c.frames for n, c in self.cameras.items()}
         s = Snapshot(fps={n: 0.0 for n in frames})
+        written = self.writer.bytes_written
         if self._prev is not None:
-            t0, p0, q0, f0 = self._prev
+            t0, p0, q0, f0, b0 = self._prev
             dt = max(now - t0, 1e-6)
             s.packets_per_s = (self.writer.packets - p0) / dt
             s.position_per_s = (self.position.received - q0) / dt
             s.fps = {n: (frames[n] - f0.get(n, 0)) / dt for n in frames}
-        self._prev = (now, self.writer.packets, self.position.received, frames)
-        s.mb_written = self.writer.bytes_written / 1e6
+            s.mb_per_s = (written - b0) / 1e6 / dt
+        self._prev = (now, self.writer.packets, self.position.received, frames, written)
+        s.mb_written = written / 1e6
         try:
             s.disk_free_mb = shutil.disk_usage(self.out_dir).free / 1e6
         except OSError:
@@ -98,7 +104,15 @@ class Monitor:
         return (f"lidar {s.packets_per_s:6.0f} pkt/s  pos {s.position_per_s:3.0f}/s  fps [{cams}]  "
                 f"drops {self.drops} (kernel {self.lidar.kernel_drops}, gaps {self.writer.lost_by_gaps})  "
                 f"ignored {self.foreign} foreign, {self.wrong_size} wrong size, {self.writer.invalid} invalid  "
-                f"{s.mb_written:8.1f} MB  free {s.disk_free_mb / 1e3:6.1f} GB")
+                f"{s.mb_written:8.1f} MB  free {s.disk_free_mb / 1e3:6.1f} GB" + self._live_part())
+
+    def _live_part(self) -> str:
+        if self.live is None:
+            return ""
+        if self.live.state == "stopped":
+            return "  view STOPPED"
+        dropped = f", {self.live.dropped} dropped" if self.live.dropped else ""
+        return f"  view {self.live.status_word()}{dropped}"
 
     def alerts(self) -> list[str]:
         """Warnings the operator must see once, the moment they first apply (then the counts go on the
@@ -149,6 +163,12 @@ class Monitor:
             w.last_error or "ok", "",
             {"file": w.files[-1] if w.files else "", "files": str(len(w.files)), "mb_written": f"{s.mb_written:.1f}",
              "disk_free_mb": f"{s.disk_free_mb:.0f}", "errors": str(w.errors)}))
+        if self.live is not None:
+            v = self.live
+            out.append(DiagnosticStatus(
+                "litmap recorder: live view", WARN if v.state == "stopped" else OK,
+                f"stopped: {v.why}" if v.state == "stopped" else v.state, "",
+                {"state": v.state, "updates_sent": str(v.sent), "dropped": str(v.dropped)}))
         return out
 
 

@@ -72,12 +72,14 @@ class Writer(threading.Thread):
         split_duration_s: float | None = None,
         chunk_size: int = 2 << 20,
         frame_id: str = "velodyne",
+        preview: Callable[[np.ndarray, np.ndarray], None] | None = None,
     ) -> None:
         super().__init__(name="writer", daemon=True)
         self.q, self.out_dir, self.metadata, self.cameras = q, out_dir, metadata, cameras
         self.diagnostics, self.on_fatal, self.prefix = diagnostics, on_fatal, prefix
         self.split_size, self.split_duration_s, self.chunk_size, self.frame_id = (
             split_size, split_duration_s, chunk_size, frame_id)
+        self.preview = preview  # the live view's copy of each written slice (never blocks)
         self.counters = WriterCounters()
         self.loss = LossCounter()
         self._invalid_window = (0, 0)  # (second, packets stored in it)
@@ -143,6 +145,11 @@ class Writer(threading.Thread):
             self.counters.lost_by_gaps = self.loss.add(us, az, modes)
         except Exception as err:  # noqa: BLE001 - loss estimation must never stop writing
             self._error(f"loss estimate failed: {err}")
+        if self.preview is not None:
+            try:
+                self.preview(packets, stamps)
+            except Exception as err:  # noqa: BLE001 - nor may the live view
+                self._error(f"live view: {type(err).__name__}: {err}")
 
     def _store_invalid(self, packets: np.ndarray, stamps: np.ndarray) -> None:
         """Keep invalid packets apart, up to INVALID_KEEP_PER_S, so garbage never mixes with data and a
