@@ -69,7 +69,8 @@ def decode_inputs(shared_data: Path | None) -> list[tuple[str, str, np.ndarray, 
 
 def bench_decode(shared_data: Path | None, repeats: int = 5) -> list[BenchRow]:
     """Our scan assembly (numba and numpy backends) vs velodyne-decoder's StreamDecoder on the same
-    packets in the same process, then the numba kernels' start-up cost."""
+    packets in the same process, the numba kernels' start-up cost, and what the live view (which
+    decodes one rotation a second) costs per second of recording."""
     import velodyne_decoder as vd
 
     vd_models = {"VLP-16": vd.Model.VLP16, "HDL-32E": vd.Model.HDL32E, "Puck Hi-Res": vd.Model.PuckHiRes}
@@ -78,7 +79,111 @@ def bench_decode(shared_data: Path | None, repeats: int = 5) -> list[BenchRow]:
         rows += _decode_rows(label, model_name, raw, stamps, vd_models[model_name], repeats)
     if numba_error() is None:
         rows += jit_rows()
+    rows += live_view_rows(repeats)
     return rows
+
+
+LIVE_RATE = 3016.0  # packets/s: twice the VLP-16's dual-return rate, the recorder benchmark's load
+LIVE_CAMERAS = 4
+
+
+def _second_of_frames(rate: float, cameras: int) -> list[tuple[int, dict, bytes]]:
+    """The frames the recorder sends the live view in one second at `rate` packets/s with `cameras`
+    1280×720 test-pattern cameras: one packet window, a thumbnail per camera, plots and diagnostics."""
+    from calib.rig import CameraConfig
+    from recorder.liveview import protocol as p
+    from recorder.record.cameras import PatternCamera
+
+    n = int(p.SCAN_WINDOW_S * rate)
+    raw, _ = synthetic_puck(n / 754.0 + 0.01)
+    raw = raw[:n]
+    t0 = time.time_ns()
+    stamps = t0 + (np.arange(n) * 1e9 / rate).astype(np.int64)
+    names = [f"cam{i}" for i in range(cameras)]
+    frames = [(p.PACKETS, {"n": n}, stamps.astype("<i8").tobytes() + raw.tobytes())]
+    for name in names:
+        jpeg, stamp = PatternCamera(CameraConfig(name, f"testpattern:{name}", 1280, 720, 30.0), {}).read()
+        frames.append((p.IMAGE, {"camera": name, "stamp_ns": stamp}, jpeg))
+    frames.append((p.STATS, {p.STATS_TIME: t0 * 1e-9, p.PLOT_PACKETS: rate, p.PLOT_LOST: 0,
+                             p.PLOT_FPS: dict.fromkeys(names, 30.0), p.PLOT_DROPPED: dict.fromkeys(names, 0),
+                             p.PLOT_DISK_FREE: 50.0, p.PLOT_WRITE: 7.4}, b""))
+    status = [["litmap recorder: lidar", 0, "ok"], ["litmap recorder: position", 0, "ok"],
+              *([f"litmap recorder: camera {c}", 0, "recording"] for c in names), ["litmap recorder: writer", 0, "ok"]]
+    frames.append((p.DIAGNOSTICS, {"stamp_ns": t0, "status": status}, b""))
+    return frames
+
+
+def live_view_rows(repeats: int = 5, rate: float = LIVE_RATE, cameras: int = LIVE_CAMERAS) -> list[BenchRow]:
+    """The live view's CPU per second of recording: the view process decoding the rotation it shows and
+    logging it, the thumbnails, plots and log (encoded, then thrown away: serving them is Rerun's server's work, in
+    `tests/bench/bench_recorder.py --live-view`), and the recorder's side (the feed, 3 s in real time)."""
+    import rerun as rr
+
+    from recorder.liveview.view import LiveView, warm_up
+
+    frames = _second_of_frames(rate, cameras)
+    import os
+
+    stream = rr.RecordingStream("litmap_live_bench")
+    stream.save(os.devnull)  # encoded as for the server, then thrown away
+    view = LiveView(stream, "Puck Hi-Res", [f"cam{i}" for i in range(cameras)])
+    warm_up()
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.process_time()
+        for frame in frames:
+            view.handle(*frame)
+        stream.flush()
+        best = min(best, time.process_time() - start)
+    stream.disconnect()
+    feed = feed_cost(rate, cameras)
+    label = f"{rate:.0f} packets/s, {cameras} × 1280×720 cameras"
+    return [BenchRow(f"live view process: CPU per second of recording ({label})", best * 1000, "ms/s"),
+            BenchRow(f"live view feed in the recorder: CPU per second of recording ({label})", feed * 1000, "ms/s")]
+
+
+def feed_cost(rate: float, cameras: int, seconds: float = 3.0) -> float:
+    """CPU seconds per second of the recorder's side of the view: the writer's slices, every camera frame
+    and the plots offered to the feed in real time, its sender writing them to a pipe that a process
+    other than this one reads."""
+    import sys
+
+    from recorder.liveview.feed import LiveFeed, LiveViewOptions
+    from recorder.liveview.protocol import READY, STATS
+    from recorder.record.writer import SCAN_SLICE_NS
+    from recorder.recording import DiagnosticStatus
+
+    names = [f"cam{i}" for i in range(cameras)]
+    per_slice = int(rate * SCAN_SLICE_NS * 1e-9)
+    raw, _ = synthetic_puck(per_slice / 754.0 + 0.01)
+    raw = raw[:per_slice]
+    jpeg = bytes(90_000)
+    feed = LiveFeed(LiveViewOptions(), "Puck Hi-Res", names)
+    feed.start([sys.executable, "-c", f"import sys; print({READY!r}, flush=True); "
+                "[None for _ in iter(lambda: sys.stdin.buffer.read(1 << 20), b'')]"])
+    while feed.state == "starting":
+        time.sleep(0.01)
+    plots = next(meta for kind, meta, _ in _second_of_frames(rate, cameras) if kind == STATS)
+    statuses = [DiagnosticStatus(f"litmap recorder: camera {name}", 0, "recording", name) for name in names]
+    start_cpu, t0 = time.process_time(), time.monotonic()
+    frame, slice_ns, second = 0, 0, 0
+    while (elapsed := time.monotonic() - t0) < seconds:
+        if elapsed >= second:  # the status loop's plots and diagnostics
+            feed.stats(plots)
+            feed.diagnostics(time.time_ns(), statuses)
+            second += 1
+        while frame < elapsed * 30:  # each camera's frames, as the camera threads hand them over
+            for name in names:
+                feed.image(name, jpeg, time.time_ns())
+            frame += 1
+        while slice_ns < elapsed * 1e9:  # the writer's 0.1 s slices
+            stamps = time.time_ns() + (np.arange(per_slice) * 1e9 / rate).astype(np.int64)
+            feed.lidar(raw, stamps)
+            slice_ns += SCAN_SLICE_NS
+        time.sleep(0.01)
+    cpu = time.process_time() - start_cpu
+    feed.close()
+    return cpu / seconds
 
 
 def _decode_rows(label: str, model_name: str, raw: np.ndarray, stamps: np.ndarray, vd_model, repeats: int):

@@ -103,12 +103,13 @@ class LiveFeed:
         self._last_thumb: dict[str, float] = {}
 
     # ---------------------------------------------------------------- process
-    def start(self) -> None:
+    def start(self, cmd: list[str] | None = None) -> None:
+        """Starts the view process (`cmd`: another reader of the frames, for the benchmark)."""
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_PACKAGE_ROOT), env.get("PYTHONPATH", "")) if p)
-        cmd = [sys.executable, "-m", "recorder.liveview", "--bind", self.opts.bind, "--port", str(self.opts.port),
-               "--grpc-port", str(self.opts.grpc_port), "--model", self.model, "--parent-pid", str(os.getpid()),
-               *(f"--camera={c}" for c in self.cameras)]
+        cmd = cmd or [sys.executable, "-m", "recorder.liveview", "--bind", self.opts.bind, "--port",
+                      str(self.opts.port), "--grpc-port", str(self.opts.grpc_port), "--model", self.model,
+                      "--parent-pid", str(os.getpid()), *(f"--camera={c}" for c in self.cameras)]
         # its own session: a Ctrl-C at the terminal is the recorder's to handle, and it stops the view itself
         try:
             self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
