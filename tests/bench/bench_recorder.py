@@ -136,6 +136,7 @@ def run(args: argparse.Namespace, raw: np.ndarray, live: bool) -> dict:
         cpu1 = proc.cpu_times()
         view1, client1 = _cpu(view), _cpu(others) - _cpu(view)
         bytes1 = sum(f.stat().st_size for f in recorded_files(tmp / "out"))
+        time.sleep(1.0)  # what a loaded receive thread still has queued is received before the stop
         if client:
             client.close()
         code = rec.stop()
@@ -143,6 +144,7 @@ def run(args: argparse.Namespace, raw: np.ndarray, live: bool) -> dict:
         return {
             "sent": sent, "took": took, "recorded": len(packets), "lost": sent - len(packets),
             "identical": packets.tobytes() == raw[:sent].tobytes(), "code": code, "stdout": rec.stdout.strip(),
+            "prefix": packets.tobytes() == raw[:len(packets)].tobytes(),
             "cpu": (cpu1.user + cpu1.system - cpu0.user - cpu0.system) / took,
             "view_cpu": (view1 - view0) / took, "client_cpu": (client1 - client0) / took,
             "mb_per_s": (bytes1 - bytes0) / 1e6 / took, "files": len(recorded_files(tmp / "out")),
@@ -151,7 +153,8 @@ def run(args: argparse.Namespace, raw: np.ndarray, live: bool) -> dict:
 
 def _report(label: str, r: dict, sim_cpu: float, per_frame: float) -> None:
     print(f"[{label}] sent {r['sent']} packets in {r['took']:.1f} s ({r['sent'] / r['took']:.0f}/s)")
-    print(f"[{label}] packets lost: {r['lost']} (recorded {r['recorded']}, byte-identical in order: "
+    tail = " (all at the end: still queued when the recorder stopped)" if r["lost"] and r["prefix"] else ""
+    print(f"[{label}] packets lost: {r['lost']}{tail} (recorded {r['recorded']}, byte-identical in order: "
           f"{r['identical']})")
     print(f"[{label}] recorder CPU: {100 * r['cpu']:.0f}% of one core (of which simulated cameras' JPEG encoding "
           f"~{100 * sim_cpu:.0f}%: {1e3 * per_frame:.1f} ms/frame), {psutil.cpu_count()} cores")
