@@ -144,9 +144,10 @@ def live_view_rows(repeats: int = 5, rate: float = LIVE_RATE, cameras: int = LIV
 
 def feed_cost(rate: float, cameras: int, seconds: float = 3.0) -> float:
     """CPU seconds per second of the recorder's side of the view: the writer's slices, every camera frame
-    and the plots offered to the feed in real time, its sender writing them to a pipe that a process
-    other than this one reads."""
+    and the plots offered to the feed in real time, and its sender thread writing them to a pipe that a
+    process other than this one reads (each thread's own CPU time)."""
     import sys
+    import threading
 
     from recorder.liveview.feed import LiveFeed, LiveViewOptions
     from recorder.liveview.protocol import READY, STATS
@@ -165,9 +166,13 @@ def feed_cost(rate: float, cameras: int, seconds: float = 3.0) -> float:
         time.sleep(0.01)
     plots = next(meta for kind, meta, _ in _second_of_frames(rate, cameras) if kind == STATS)
     statuses = [DiagnosticStatus(f"litmap recorder: camera {name}", 0, "recording", name) for name in names]
-    start_cpu, t0 = time.process_time(), time.monotonic()
+    sender = next(t for t in threading.enumerate() if t.name == "live-view-sender")
+    sender_clock = time.pthread_getcpuclockid(sender.ident)  # the sender thread's own CPU time
+    sender0, calls, t0 = time.clock_gettime(sender_clock), 0.0, time.monotonic()
     frame, slice_ns, second = 0, 0, 0
     while (elapsed := time.monotonic() - t0) < seconds:
+        stamps = time.time_ns() + (np.arange(per_slice) * 1e9 / rate).astype(np.int64)
+        c0 = time.thread_time()  # the calls the capture threads make, not this loop's own work
         if elapsed >= second:  # the status loop's plots and diagnostics
             feed.stats(plots)
             feed.diagnostics(time.time_ns(), statuses)
@@ -177,11 +182,11 @@ def feed_cost(rate: float, cameras: int, seconds: float = 3.0) -> float:
                 feed.image(name, jpeg, time.time_ns())
             frame += 1
         while slice_ns < elapsed * 1e9:  # the writer's 0.1 s slices
-            stamps = time.time_ns() + (np.arange(per_slice) * 1e9 / rate).astype(np.int64)
             feed.lidar(raw, stamps)
             slice_ns += SCAN_SLICE_NS
+        calls += time.thread_time() - c0
         time.sleep(0.01)
-    cpu = time.process_time() - start_cpu
+    cpu = calls + time.clock_gettime(sender_clock) - sender0
     feed.close()
     return cpu / seconds
 

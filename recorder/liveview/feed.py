@@ -203,6 +203,9 @@ class LiveFeed:
 
     def lidar(self, packets, stamps) -> None:  # noqa: ANN001 - numpy arrays (N, 1206) uint8 and (N,) int64 ns
         """A writer slice of valid packets: about once a second, SCAN_WINDOW_S of them go to the view."""
+        if self.state != "on":
+            self._window = None
+            return
         first = int(stamps[0])
         if self._window is None:
             if first - self._last_window < SCAN_EVERY_S * 1e9:
