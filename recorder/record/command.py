@@ -77,7 +77,7 @@ PORT = click.IntRange(1, 65535)
               help="Seconds between status lines (default: 1 on a terminal, 5 otherwise).")
 @click.option("--live-view", is_flag=True,
               help="Serve a live view (Rerun's web viewer) of the latest rotation, thumbnails and health plots, "
-                   "from a separate process that can never slow the recording.")
+                   "from a separate process that the recording never waits for.")
 @click.option("--live-port", type=click.IntRange(1, 65534), default=9090, show_default=True,
               help="TCP port of the live view's web page; its gRPC data stream uses the next port.")
 @click.option("--live-bind", type=Address(), default="127.0.0.1", show_default=True,

@@ -200,3 +200,12 @@ def test_live_view_options_are_checked_before_recording(tmp_path):
     assert result.returncode == 2
     assert result.stderr.strip() == f"litmap: error: live view: TCP port {web + 1} on 127.0.0.1 is already in use"
     assert not recorded_files(out)
+
+
+def test_view_and_its_server_die_with_a_killed_recorder(tmp_path):
+    rec, _port, web = _start(tmp_path, [])
+    (view,) = children(rec.proc.pid)
+    (server,) = children(view)
+    rec.kill9()
+    wait_for(lambda: not alive(view) and not alive(server), 10, "the view and its server to follow the recorder")
+    assert listening(web) == [] and listening(web + 1) == []
