@@ -91,12 +91,12 @@ class LiveFeed:
         self.state = "starting"
         self.why = ""
         self.sent = 0  # frames written to the view
-        self.dropped = 0  # preview items dropped because the queue was full (or the view had stopped)
+        self.dropped = 0  # preview items dropped because the queue was full (the view was busy)
         self.bytes_sent = 0
         self.output: collections.deque[str] = collections.deque(maxlen=8)  # the view's last lines
         self.proc: subprocess.Popen | None = None
         self._closing = threading.Event()
-        self._alerts: list[str] = []
+        self._alerts: collections.deque[str] = collections.deque()  # appended by the output thread too
         self._alerted = False
         self._window: tuple[list, list, int, int] | None = None  # stamps, packets, first stamp, count
         self._last_window = -(1 << 62)
@@ -168,7 +168,9 @@ class LiveFeed:
             if self.state == "stopped":
                 self._alerted = True
                 self._alerts.append(f"litmap: warning: live view stopped: {self.why}; recording goes on without it")
-        alerts, self._alerts = self._alerts, []
+        alerts = []
+        while self._alerts:
+            alerts.append(self._alerts.popleft())
         return alerts
 
     def close(self) -> None:
