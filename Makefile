@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 OUT    := out
 SHARED := ../shared/data
 
-.PHONY: demo test lint bench sysdeps testdeps clean
+.PHONY: demo test lint bench train-enhancer sysdeps testdeps clean
 
 # open3d loads libusb-1.0 at import time; install it from Debian when missing.
 sysdeps:
@@ -56,10 +56,15 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
-	$(BIN)/ruff check recorder replay calib fusion mapping tests
+	$(BIN)/ruff check recorder replay calib fusion mapping tools tests
 
 bench: $(STAMP)
 	$(BIN)/litmap bench
+
+# Reproduces fusion/enhance/litnet.onnx: PyTorch CPU from the train extra, a fixed seed and step count.
+train-enhancer: $(STAMP)
+	$(BIN)/python -m pip install -q -e '.[dev,train]'
+	$(BIN)/python -m tools.enhancer.train
 
 clean:
 	rm -rf $(OUT) .pytest_cache

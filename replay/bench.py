@@ -527,6 +527,48 @@ def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
     return rows
 
 
+ENHANCE_TARGET_FPS = 40.0  # 1280×720 on 2 cores (DESIGN.md)
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return float(line.split()[1]) / 1024.0
+    return 0.0
+
+
+def bench_enhance(shared_data: Path | None, repeats: int = 3) -> list[BenchRow]:
+    """Frames per second of the enhancement model at 1280×720 on this machine's cores, one stream and
+    four (one batch per rotation, as the replay runs it), beside the baselines; the memory it takes."""
+    import cv2
+
+    from fusion.enhance import Enhancer
+    from fusion.enhance.baselines import clahe, gamma_denoised, gamma_to
+    from recorder.sim.pairs import HELD_OUT, load_pairs
+
+    pairs = load_pairs(HELD_OUT)
+    frames = [d for d in pairs.dark if d.shape == (720, 1280, 3)][:4]
+    before = _rss_mb()
+    enhancer = Enhancer()
+    enhancer(frames[0])
+    memory = _rss_mb() - before
+    one = best_rate(lambda: enhancer(frames[0]), 1, repeats, 1.0)[0]
+    four = best_rate(lambda: enhancer(frames), 4, repeats, 1.0)[0]
+    rows = [BenchRow("LitNet, one stream (1280×720)", one, "frames/s", f">= {ENHANCE_TARGET_FPS:g}",
+                     one >= ENHANCE_TARGET_FPS),
+            BenchRow("LitNet, four streams (a batch of 4 per call)", four, "frames/s", f">= {ENHANCE_TARGET_FPS:g}",
+                     four >= ENHANCE_TARGET_FPS),
+            BenchRow("LitNet: memory in use (session and buffers)", memory, "MB")]
+    target = 0.45
+    for name, fn in (("gamma to the target brightness", lambda f: gamma_to(f, target)),
+                     ("CLAHE", clahe), ("gamma + fastNlMeansDenoisingColored", lambda f: gamma_denoised(f, target))):
+        cv2.setNumThreads(0)
+        rate = best_rate(lambda fn=fn: fn(frames[0]), 1, repeats, 1.0 if "Nl" not in name else 0.1)[0]
+        rows.append(BenchRow(f"baseline: {name}", rate, "frames/s"))
+    return rows
+
+
 BENCHES: dict[str, Callable[..., list[BenchRow]]] = {"decode": bench_decode, "recording": bench_recording,
                                                      "live": bench_live, "fusion": bench_fusion,
-                                                     "replay": bench_replay}
+                                                     "enhance": bench_enhance, "replay": bench_replay}

@@ -333,21 +333,33 @@ def enhance_cmd(source: Path, out: Path, mode: str, dark_threshold: float, as_fr
 @click.argument("rrd", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--web", is_flag=True, help="Serve Rerun's web viewer on --bind for a browser instead of opening "
                                           "the native viewer.")
-@click.option("--port", type=click.IntRange(1, 65535), default=9090, show_default=True, help="Web viewer port.")
+@click.option("--port", type=click.IntRange(1, 65535), default=9090, show_default=True,
+              help="Web viewer port (the recording is served on the next port).")
 @click.option("--bind", default="127.0.0.1", show_default=True,
               help="Address the web viewer listens on (another than 127.0.0.1 only when asked).")
 def view(rrd: Path, web: bool, port: int, bind: str) -> None:
     """Open a .rrd in the Rerun viewer (native), or serve it to a browser with --web."""
     import shutil
+    import socket
     import subprocess
+    from urllib.parse import quote
 
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     args = [exe, str(rrd)]
     if web:
-        args += ["--serve-web", "--bind", bind, "--web-viewer-port", str(port)]
-        click.echo(f"serving {rrd} at http://{bind}:{port} (Ctrl-C stops)", err=True)
+        grpc = port + 1 if port < 65535 else port - 1
+        for p in (port, grpc):
+            with socket.socket() as probe:
+                try:
+                    probe.bind((bind, p))
+                except OSError as err:
+                    raise click.UsageError(f"cannot listen on {bind}:{p} ({err.strerror}); choose another --port") \
+                        from None
+        args += ["--serve-web", "--bind", bind, "--web-viewer-port", str(port), "--port", str(grpc)]
+        url = f"http://{bind}:{port}/?url=" + quote(f"rerun+http://{bind}:{grpc}/proxy", safe="")
+        click.echo(f"serving {rrd}: open {url}  (Ctrl-C stops)", err=True)
     try:
-        raise SystemExit(subprocess.call(args))
+        raise SystemExit(subprocess.call(args, stderr=subprocess.DEVNULL if web else None))
     except KeyboardInterrupt:
         raise SystemExit(0) from None
 
@@ -399,7 +411,7 @@ def colourise(scan: Path, images: tuple[str, ...], rig_path: Path, out: Path) ->
 
 
 @main.command()
-@click.argument("which", type=click.Choice(["decode", "recording", "live", "fusion", "replay", "all"]),
+@click.argument("which", type=click.Choice(["decode", "recording", "live", "fusion", "enhance", "replay", "all"]),
                 default="all")
 @click.option("--shared-data", type=click.Path(path_type=Path), default=None,
               help="Folder with the real recordings (default: ../shared/data next to the checkout).")

@@ -71,7 +71,9 @@ def blueprint(rig: Rig):
     )
     right = rrb.Vertical(rrb.Grid(*views_2d) if views_2d else rrb.TextLogView(origin="/log"), plots,
                          row_shares=[3, 2])
-    return rrb.Blueprint(rrb.Horizontal(three_d, right, column_shares=[3, 2]), collapse_panels=True)
+    return rrb.Blueprint(rrb.Horizontal(three_d, right, column_shares=[3, 2]),
+                         rrb.BlueprintPanel(state="expanded"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(state="collapsed"))
 
 
 class ReplayLog:

@@ -15,7 +15,7 @@ from calib.camera import brightness
 from calib.rig import Rig
 
 from .export import TRAJECTORY_SUFFIXES, write_map, write_tum
-from .pipeline import Pipeline
+from .pipeline import Coloured, Pipeline
 from .rrd import ReplayLog, ReviewSizes
 
 
@@ -78,8 +78,10 @@ class ReplaySummary:
 def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None, model: str | None = None,
                      start_s: float | None = None, end_s: float | None = None, full: bool = False,
                      exports: Sequence[Path] = (), enhance: str = "auto",
-                     progress: Callable[[float, float, float], None] | None = None) -> ReplaySummary:
-    """Replay `paths` (one recording, or its split files in order) into `out` (.rrd)."""
+                     progress: Callable[[float, float, float], None] | None = None,
+                     observe: Callable[[Coloured], None] | None = None) -> ReplaySummary:
+    """Replay `paths` (one recording, or its split files in order) into `out` (.rrd); `observe` sees every
+    coloured rotation (the demo scores them against the simulator's truth)."""
     import time
 
     start = time.perf_counter()
@@ -97,6 +99,8 @@ def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None
     first = last = None
     try:
         for step in pipeline.run():
+            if observe is not None:
+                observe(step)
             r = step.rotation
             first = r.scan.stamp if first is None else first
             last = r.scan.stamp

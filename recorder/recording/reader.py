@@ -273,7 +273,8 @@ class RecordingReader:
     def _chunk_data(self, unit: Unit) -> bytes | memoryview:
         idx = self._index
         idx.file.seek(unit.offset + 9)
-        body = memoryview(idx.file.read(unit.length))
+        # a cut chunk's length field may be damaged too: never ask for more than the file holds
+        body = memoryview(idx.file.read(max(0, min(unit.length, idx.size - unit.offset - 9))))
         header = chunk_header(body, unit.length) if unit.complete else None
         if unit.complete and header is None:
             raise _ChunkError("has a damaged header")

@@ -45,8 +45,8 @@ class PairSpec:
         return hashlib.sha1(f"{CACHE_VERSION}:{self.describe()}".encode()).hexdigest()[:12]
 
 
-TRAINING = PairSpec(seeds=tuple(range(10, 22)))
-HELD_OUT = PairSpec(seeds=(100, 101), poses=2)
+TRAINING = PairSpec(seeds=tuple(range(10, 20)))
+HELD_OUT = PairSpec(seeds=(100, 101), scenarios=("walk", "eval"), poses=1)  # 16 pairs: quick enough for a test
 
 
 @dataclass

@@ -272,3 +272,50 @@ def test_the_rig_file_in_the_recording_is_used_by_default(walk, tmp_path):
     summary, _ = _replay(tmp_path / "walk.mcap", tmp_path / "out")
     assert summary["coloured"] > 0
     assert load_rig(walk.rig_yaml).cameras  # the nominal rig written beside it has the four cameras
+
+
+def test_view_web_serves_the_replay_to_a_browser(walk_replay, chromium, tmp_path):
+    """`litmap view --web` in headless Chromium: the page draws the recording (the coloured map and scan in
+    the 3-D view, the camera images), not Rerun's empty welcome page. The viewer draws on a canvas, so the
+    entity tree is checked in the file itself (test_rrd_verifies_and_holds_the_review_entities)."""
+    import socket
+    import time
+
+    import cv2
+
+    _, out, _ = walk_replay
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "replay.cli", "view", str(out / "out.rrd"), "--web", "--port",
+                             str(port)], stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline()
+        url = next(w for w in line.split() if w.startswith("http://"))
+        assert url.startswith(f"http://127.0.0.1:{port}/?url=")
+        page = chromium.new_page(viewport={"width": 1280, "height": 800})
+        shot, three_d, cameras = tmp_path / "view.png", 0.0, 0.0
+        end = time.monotonic() + 90
+        while time.monotonic() < end:
+            try:
+                page.goto(url) if three_d == 0.0 and cameras == 0.0 and page.url == "about:blank" else None
+            except Exception:  # the server may still be starting
+                time.sleep(1)
+                continue
+            page.wait_for_timeout(2000)
+            page.screenshot(path=str(shot))
+            image = cv2.imread(str(shot))
+            three_d, cameras = _coloured(image[100:700, 250:750]), _coloured(image[100:500, 800:1270])
+            if three_d > 0.03 and cameras > 0.03:
+                break
+        page.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    assert three_d > 0.03 and cameras > 0.03, (three_d, cameras, shot)
+
+
+def _coloured(image: np.ndarray) -> float:
+    """Share of coloured pixels: Rerun's panels and an empty view are grey (under 1 %)."""
+    rgb = image.astype(np.int16)
+    return float(np.mean(rgb.max(axis=-1) - rgb.min(axis=-1) > 30))

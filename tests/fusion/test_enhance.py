@@ -1,0 +1,104 @@
+"""The committed enhancement model: its held-out figures reproduce, it lifts dark frames and leaves bright
+ones, survives black and saturated frames, and runs with onnxruntime alone."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from calib.camera import brightness
+from fusion.enhance import MODEL_PATH, Enhancer
+from fusion.enhance.baselines import gamma_to
+from fusion.enhance.quality import psnr, ssim
+from fusion.enhance.stage import EnhanceStage
+
+PAPER_PSNR, PAPER_SSIM = 26.6, 0.79
+
+
+@pytest.fixture(scope="module")
+def enhancer() -> Enhancer:
+    return Enhancer()
+
+
+@pytest.fixture(scope="module")
+def held_out():
+    from recorder.sim.pairs import HELD_OUT, load_pairs
+
+    return load_pairs(HELD_OUT)
+
+
+@pytest.fixture(scope="module")
+def figures(enhancer, held_out):
+    out = [enhancer(d) for d in held_out.dark]
+    return {"psnr": np.array([psnr(o, li) for o, li in zip(out, held_out.light)]),
+            "ssim": np.array([ssim(o, li) for o, li in zip(out, held_out.light)]),
+            "raw_psnr": np.array([psnr(d, li) for d, li in zip(held_out.dark, held_out.light)]),
+            "gamma_psnr": np.array([psnr(gamma_to(d, brightness(li)), li) for d, li in zip(held_out.dark,
+                                                                                        held_out.light)])}
+
+
+def test_held_out_figures_reach_the_paper_and_match_the_file(enhancer, figures):
+    p, s = figures["psnr"].mean(), figures["ssim"].mean()
+    print(f"held out: PSNR {p:.2f} dB, SSIM {s:.3f} (raw dark {figures['raw_psnr'].mean():.2f} dB, "
+          f"gamma {figures['gamma_psnr'].mean():.2f} dB)")
+    assert p >= PAPER_PSNR and s >= PAPER_SSIM
+    reported = json.loads(enhancer.metadata["held_out_figures"])
+    assert abs(reported["psnr_db"] - p) < 0.01 and abs(reported["ssim"] - s) < 0.001
+
+
+def test_every_dark_frame_gains_brightness_and_psnr(enhancer, held_out, figures):
+    assert np.all(figures["psnr"] > figures["raw_psnr"] + 10)
+    out = enhancer(held_out.dark[0])
+    assert brightness(out) > 2 * brightness(held_out.dark[0])
+    assert abs(brightness(out) - brightness(held_out.light[0])) < 0.08
+
+
+def test_bright_frames_are_left_alone_in_auto_mode(enhancer, held_out):
+    from calib.types import CameraFrame
+
+    stage = EnhanceStage(enhancer, "auto", 0.12)
+    frames = {"bright": CameraFrame("bright", 0.0, held_out.light[0]),
+              "dark": CameraFrame("dark", 0.0, held_out.dark[0])}
+    out, names = stage.enhance(frames)
+    assert names == ("dark",)
+    assert out["bright"].image is held_out.light[0]
+    assert not np.array_equal(out["dark"].image, held_out.dark[0])
+
+
+@pytest.mark.parametrize("value", [0, 255])
+def test_black_and_saturated_frames(enhancer, value):
+    frame = np.full((720, 1280, 3), value, np.uint8)
+    out = enhancer(frame)
+    assert out.dtype == np.uint8 and out.shape == frame.shape
+    if value == 255:
+        assert out.mean() > 200
+
+
+def test_any_size_comes_back_the_same_size(enhancer):
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 40, (479, 641, 3), dtype=np.uint8)
+    assert enhancer(frame).shape == frame.shape
+    batch = enhancer([frame, frame])
+    assert len(batch) == 2 and np.array_equal(batch[0], batch[1])
+
+
+def test_runs_with_onnxruntime_alone(tmp_path):
+    """No PyTorch at run time: the model loads and runs with torch made unimportable."""
+    code = ("import sys; sys.modules['torch'] = None\n"
+            "import numpy as np\n"
+            "from fusion.enhance import Enhancer\n"
+            "out = Enhancer()(np.full((64, 96, 3), 10, np.uint8))\n"
+            "print(out.shape, 'torch' in sys.modules and sys.modules['torch'] is not None)\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=MODEL_PATH.parents[2])
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.strip() == "(64, 96, 3) False"
+
+
+def test_model_file_is_small_and_says_how_it_was_trained(enhancer):
+    assert MODEL_PATH.stat().st_size < 5e6
+    training = json.loads(enhancer.metadata["training"])
+    assert {"steps", "seed", "training", "held_out", "loss"} <= set(training)

@@ -1,0 +1,65 @@
+"""Temporal smoothing of enhanced frames: less flicker on a still scene, no trail behind a moving object."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from fusion.enhance import TemporalSmoother
+from fusion.enhance.smoothing import GRID
+
+
+def _scene(h: int = 180, w: int = 320) -> np.ndarray:
+    yy, xx = np.mgrid[0:h, 0:w]
+    return np.dstack([60 + 40 * np.sin(xx / 17.0), 80 + 30 * np.cos(yy / 11.0), 70 + 0 * xx]).astype(np.float32)
+
+
+def test_flicker_on_a_still_dark_scene_drops():
+    """An 'enhanced' sequence whose brightness wobbles frame to frame (as a network's answer to noise does)."""
+    rng = np.random.default_rng(0)
+    base = _scene()
+    raw = np.clip(base * 0.1, 0, 255).astype(np.uint8)
+    smoother = TemporalSmoother()
+    plain, smoothed = [], []
+    for _ in range(40):
+        wobble = rng.normal(1.0, 0.06) * (1 + 0.04 * rng.standard_normal((1, 1, 3)))
+        enhanced = np.clip(base * wobble + rng.normal(0, 2, base.shape), 0, 255).astype(np.uint8)
+        noisy_raw = np.clip(raw.astype(np.float32) + rng.normal(0, 0.5, raw.shape), 0, 255).astype(np.uint8)
+        plain.append(enhanced.mean())
+        smoothed.append(smoother(noisy_raw, enhanced).mean())
+    var_plain, var_smoothed = np.var(np.diff(plain)), np.var(np.diff(smoothed))
+    print(f"frame-to-frame brightness variance: {var_plain:.3f} plain, {var_smoothed:.3f} smoothed")
+    assert var_smoothed < 0.35 * var_plain
+    assert abs(np.mean(smoothed[5:]) - np.mean(plain[5:])) < 1.5  # no drift of the level
+
+
+def test_no_trail_behind_a_moving_object():
+    """A bright square crossing a still scene: once it has left a cell, that cell is back at the scene's
+    level at once, not after a decay."""
+    base = _scene()
+    h, w = base.shape[:2]
+    smoother = TemporalSmoother()
+    still = base.astype(np.uint8)
+    out = None
+    for k in range(12):
+        frame = base.copy()
+        x0 = 10 + 25 * k
+        if k < 8:
+            frame[60:120, x0:x0 + 40] = 250
+        img = frame.astype(np.uint8)
+        out = smoother(img // 8, img)  # the raw frame is a dark copy: its cells change where the square is
+    cell_w, cell_h = w / GRID[0], h / GRID[1]
+    behind = out[int(2 * cell_h):int(7 * cell_h), :int(8 * cell_w)].astype(np.float32)
+    truth = still[int(2 * cell_h):int(7 * cell_h), :int(8 * cell_w)].astype(np.float32)
+    assert np.abs(behind - truth).mean() < 2.0  # the trail would leave the square's brightness behind
+    assert smoother.restarted > 0
+
+
+def test_smoothing_keeps_uint8_and_shape_and_resets():
+    smoother = TemporalSmoother()
+    img = cv2.cvtColor(_scene().astype(np.uint8), cv2.COLOR_RGB2BGR)
+    for _ in range(3):
+        out = smoother(img // 4, img)
+        assert out.dtype == np.uint8 and out.shape == img.shape
+    smoother.reset()
+    assert np.array_equal(smoother(img // 4, img), img)  # after a reset the first frame passes unchanged
