@@ -61,10 +61,15 @@ class Pipeline:
              enhance: str = "off", **kw) -> Pipeline:
         """A pipeline over a recording; `enhance` auto (dark frames), on or off (see `EnhanceStage`)."""
         streams = RecordingStreams(paths, rig, model, start_s, end_s)
-        if enhance != "off":
-            from fusion.enhance import Enhancer
+        if enhance != "off" and any(c.calibrated for c in streams.rig.cameras):
+            from fusion.enhance import Enhancer, EnhancerError
 
-            kw.setdefault("enhancement", EnhanceStage(Enhancer(), enhance, streams.rig.fusion.dark_threshold))
+            try:
+                kw.setdefault("enhancement", EnhanceStage(Enhancer(), enhance, streams.rig.fusion.dark_threshold))
+            except EnhancerError as err:
+                if enhance == "on":
+                    raise
+                streams.problems.append(f"{err}: dark frames are not enhanced")
         if mapping:
             kw.setdefault("odometry", Odometry(OdometryConfig()))
             kw.setdefault("colour_map", ColourMap(voxel_m))

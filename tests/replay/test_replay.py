@@ -88,7 +88,8 @@ def test_walk_is_coloured_and_counted(walk, walk_replay):
     assert summary["points"] > 25_000 * walk.rotations
     assert summary["coloured"] / summary["points"] > 0.6  # some rotations lack a sharp, synchronised frame
     assert summary["frames_used"] > 2 * walk.rotations
-    assert summary["skipped_messages"] == 0 and not summary["warnings"]
+    assert summary["skipped_messages"] == 0
+    assert not [w for w in summary["warnings"] if "enhancement model" not in w]
     assert set(summary["stage_ms"]) >= {"read_sync", "odometry", "decode_sync", "fusion", "map", "log"}
     assert summary["rrd_bytes"] == (Path(summary["exports"][0]).parent / "out.rrd").stat().st_size
 
@@ -305,14 +306,19 @@ def test_view_web_serves_the_replay_to_a_browser(walk_replay, chromium, tmp_path
             page.wait_for_timeout(2000)
             page.screenshot(path=str(shot))
             image = cv2.imread(str(shot))
-            three_d, cameras = _coloured(image[100:700, 250:750]), _coloured(image[100:500, 800:1270])
-            if three_d > 0.03 and cameras > 0.03:
+            three_d, cameras = _drawn(image[100:700, 250:750]), _coloured(image[100:450, 860:1270])
+            if three_d > 0.05 and cameras > 0.03:
                 break
         page.close()
     finally:
         proc.terminate()
         proc.wait(10)
-    assert three_d > 0.03 and cameras > 0.03, (three_d, cameras, shot)
+    assert three_d > 0.05 and cameras > 0.03, (three_d, cameras, shot)  # the points, the four camera images
+
+
+def _drawn(image: np.ndarray) -> float:
+    """Share of pixels darker than the 3-D view's light background (the map's and the scan's points)."""
+    return float(np.mean(image.max(axis=-1) < 200))
 
 
 def _coloured(image: np.ndarray) -> float:
