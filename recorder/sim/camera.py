@@ -21,6 +21,12 @@ Signal chain (why each step is there):
 5. response: sRGB encoding and the camera's own per-channel gain/gamma/offset, as one lookup table;
 6. JPEG via cv2.imencode.
 Images are BGR uint8 (OpenCV order), as the JPEGs decode.
+
+Under the field profile's lamps (`scene.lighting`) step 1 renders albedo × irradiance instead: the fixtures'
+light baked into the mesh plus the headlamp with its shadows (exactly per pixel for an exact render; for a
+warped one at the coarse grid, interpolated inside planar cells, exactly at every other pixel), a walking
+person is drawn in where nearer than the scene, and step 2 adds the rolling shutter (each row sampled at its
+own time). Steps 3-6 are then the webcam's (`uvc.py`, `isp.py`) instead of these.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ import numpy as np
 from calib.camera import pixel_rays, project, srgb_encode
 from calib.rig import CameraConfig
 
+from .person import PERSON_ID, Person
 from .rig import CameraTruth
 from .scene import Scene
 from .trajectory import Trajectory
@@ -40,7 +47,13 @@ from .warp import WarpRenderer
 
 PSF_SIGMA_PX = 0.4
 BLUR_SAMPLE_SPACING_PX = 1.5  # motion-blur copies at most this far apart (each read bilinearly, then the PSF)
+# A field camera (a webcam, whose frames the ISP smooths and sharpens anyway) takes cheaper choices: canvas
+# samples read bilinearly, motion-blur copies up to 2 px apart with the lens blur applied after them (so it
+# also smooths the copies' comb), and a wider lens blur
+FIELD_PSF_SIGMA_PX = 0.55
+FIELD_BLUR_SPACING_PX = 2.0
 MAX_BLUR_ROUNDS = 7  # 128 copies: blur up to 190 px keeps that spacing
+PERSON_CELL_PX = 8  # the walking person is looked for on this coarse grid first
 _RAY_CACHE: dict[tuple, np.ndarray] = {}
 
 
@@ -63,6 +76,7 @@ class Render:
     subframes: int = 1  # image copies integrated over the exposure (1 = no motion blur)
     blur_px: float = 0.0  # longest image motion during the exposure (99.5th percentile over the image)
     grid_points: np.ndarray | None = None  # (gh, gw, 3) world points of the warping renderer's coarse rays
+    share: np.ndarray | None = None  # (H, W) float32 share of the light that flickers (lit scenes only)
 
 
 @dataclass(frozen=True)
@@ -75,44 +89,127 @@ class Exposure:
 class CameraSim:
     """Renders and exposes one camera of the rig in a scene."""
 
-    def __init__(self, truth: CameraTruth, scene: Scene) -> None:
+    def __init__(self, truth: CameraTruth, scene: Scene, person: Person | None = None) -> None:
         self.truth = truth
+        self.person = person
         self.camera = truth.camera
         self.scene = scene
         self.rays = camera_rays(truth.camera)
         self.T_lidar_cam = np.linalg.inv(truth.camera.T_cam_lidar)
         self._lut = self._response_lut()
         self._warp: WarpRenderer | None = None
+        self.fast = truth.field is not None
+        self.psf_sigma = FIELD_PSF_SIGMA_PX if self.fast else PSF_SIGMA_PX
+        self.blur_spacing = FIELD_BLUR_SPACING_PX if self.fast else BLUR_SAMPLE_SPACING_PX
 
     @property
     def warp(self) -> WarpRenderer:
         if self._warp is None:
             c = self.camera
-            self._warp = WarpRenderer(c.width, c.height, c.K, np.asarray(c.D, np.float64), self.rays, self.scene)
+            self._warp = WarpRenderer(c.width, c.height, c.K, np.asarray(c.D, np.float64), self.rays, self.scene,
+                                      cv2.INTER_LINEAR if self.fast else cv2.INTER_CUBIC, kernels=self.fast)
         return self._warp
+
+    @property
+    def lit(self) -> bool:
+        return self.scene.lighting is not None
+
+    def shade(self, points: np.ndarray, prim: np.ndarray, bary: np.ndarray, world_T_lidar: np.ndarray,
+              visibility: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Irradiance (N, 3), its flickering share (N,) and the headlamp's visibility (N,) at surface hits:
+        baked fixtures + the headlamp, shadowed by shadow rays or by the `visibility` given."""
+        light = self.scene.lighting
+        assert light is not None
+        hit = np.flatnonzero(prim >= 0)
+        e = np.zeros((len(prim), 3), np.float32)
+        share = np.ones(len(prim), np.float32)
+        vis = np.zeros(len(prim), np.float32)
+        if len(hit):
+            es = light.static(self.scene, prim[hit], bary[hit])
+            p, n = points[hit], self.scene.smooth_normals(prim[hit], bary[hit])
+            g = light.headlamp_unshadowed(p, n, world_T_lidar)
+            v = light.headlamp_visibility(self.scene, p, n, world_T_lidar, g > 1e-7) if visibility is None \
+                else visibility[hit].astype(np.float32)
+            lamp = light.headlamp
+            eh = (g * v)[:, None] * lamp.rgb[None] if lamp is not None else 0.0
+            e[hit] = es + eh
+            share[hit] = light.fixture_share(es, e[hit])
+            vis[hit] = v
+        return e, share, vis
+
+    def _person(self, linear: np.ndarray, depth: np.ndarray, obj: np.ndarray | None, share: np.ndarray | None,
+                world_T_lidar: np.ndarray, t: float | None) -> None:
+        """Draw the walking person (at time t) into a render where it is nearer than the scene: rays of the
+        pixels whose 8-px cell, or a neighbour, sees the person's bounding capsule, intersected exactly."""
+        if self.person is None or t is None:
+            return
+        w = self.world_T_cam(world_T_lidar)
+        h, wd = self.camera.height, self.camera.width
+        coarse = self.rays[::PERSON_CELL_PX, ::PERSON_CELL_PX]
+        gh, gw = coarse.shape[:2]
+        near = self.person.bounds_hit(w[:3, 3], coarse.reshape(-1, 3) @ w[:3, :3].T, t).reshape(gh, gw)
+        if not near.any():
+            return
+        near = cv2.dilate(near.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        mask = np.repeat(np.repeat(near, PERSON_CELL_PX, 0), PERSON_CELL_PX, 1)[:h, :wd]
+        idx = np.flatnonzero(mask)
+        rays = self.rays.reshape(-1, 3)[idx] @ w[:3, :3].T
+        tp, normal, part = self.person.intersect(w[:3, 3], rays, t)
+        front = np.flatnonzero(tp < depth.reshape(-1)[idx])
+        if len(front) == 0:
+            return
+        p = w[:3, 3] + tp[front, None] * rays[front]
+        albedo, _ = self.person.appearance(p, part[front])
+        n = normal[front]
+        yy, xx = np.divmod(idx[front], wd)
+        if self.lit:
+            light = self.scene.lighting
+            es = (light.fixture_irradiance(None, p, n) + light.ambient_rgb()).astype(np.float32)
+            e = es + light.headlamp_irradiance(None, p, n, world_T_lidar)
+            albedo = albedo * e
+            if share is not None:
+                share[yy, xx] = light.fixture_share(es, e)
+        linear[yy, xx] = albedo
+        depth[yy, xx] = tp[front]
+        if obj is not None:
+            obj[yy, xx] = PERSON_ID
 
     # ------------------------------------------------------------------ geometry
     def world_T_cam(self, world_T_lidar: np.ndarray) -> np.ndarray:
         return world_T_lidar @ self.T_lidar_cam
 
-    def render(self, world_T_lidar: np.ndarray, ids: bool = True) -> Render:
-        """A sharp render at one rig pose."""
+    def render(self, world_T_lidar: np.ndarray, ids: bool = True, t: float | None = None) -> Render:
+        """A sharp render at one rig pose (and time `t`, where a person walks)."""
         w = self.world_T_cam(world_T_lidar)
         d = self.rays.reshape(-1, 3) @ w[:3, :3].T.astype(np.float32)
-        hits = self.scene.cast(w[:3, 3].astype(np.float32), d)
-        t = np.where(hits.hit, hits.t, 0.0)
-        points = w[:3, 3] + t[:, None] * d
+        hits = self.scene.cast(w[:3, 3].astype(np.float32), d, bary=self.lit)
+        t_hit = np.where(hits.hit, hits.t, 0.0)
+        points = w[:3, 3] + t_hit[:, None] * d
         albedo = self.scene.albedo(points, hits.prim)
         h, wd = self.camera.height, self.camera.width
-        linear = cv2.GaussianBlur(albedo.reshape(h, wd, 3), (0, 0), PSF_SIGMA_PX)
+        share = None
+        if self.lit:
+            e, share, _ = self.shade(points, hits.prim, hits.bary, world_T_lidar)
+            albedo *= e
+            share = share.reshape(h, wd)
         obj = self.scene.object_id(hits.prim).astype(np.int16).reshape(h, wd) if ids else np.zeros((h, wd), np.int16)
-        return Render(linear, hits.t.reshape(h, wd), obj)
+        depth = hits.t.reshape(h, wd)
+        albedo = albedo.reshape(h, wd, 3)
+        self._person(albedo, depth, obj if ids else None, share, world_T_lidar, t)
+        linear = cv2.GaussianBlur(albedo, (0, 0), self.psf_sigma)
+        return Render(linear, depth, obj, share=share)
 
-    def render_moving(self, world_T_lidar: np.ndarray) -> Render:
+    def render_moving(self, world_T_lidar: np.ndarray, t: float | None = None) -> Render:
         """A sharp render at one pose of a moving rig, through the warping renderer (ids are not kept)."""
-        r = self.warp.render(self.world_T_cam(world_T_lidar))
-        linear = cv2.GaussianBlur(r.linear, (0, 0), PSF_SIGMA_PX)
-        return Render(linear, r.depth, np.zeros(r.depth.shape, np.int16), grid_points=r.grid_points)
+        shade = (lambda p, prim, bary, vis=None: self.shade(p, prim, bary, world_T_lidar, vis)) if self.lit else None
+        r = self.warp.render(self.world_T_cam(world_T_lidar), shade)
+        linear = r.linear
+        if self.lit:
+            linear = linear * r.irradiance
+        self._person(linear, r.depth, None, r.share, world_T_lidar, t)
+        if not self.fast:  # a field camera's lens blur comes after the motion blur
+            linear = cv2.GaussianBlur(linear, (0, 0), PSF_SIGMA_PX)
+        return Render(linear, r.depth, np.zeros(r.depth.shape, np.int16), grid_points=r.grid_points, share=r.share)
 
     def image_motion(self, points_world: np.ndarray, pose_a: np.ndarray, pose_b: np.ndarray) -> np.ndarray:
         """Image displacement (..., 2) px of world points between rig poses a and b (0 where not in front)."""
@@ -128,18 +225,33 @@ class CameraSim:
         flow = np.where(ok[:, None], uv[1] - uv[0], 0.0)
         return flow.reshape(points_world.shape[:-1] + (2,))
 
-    def motion_blur(self, mid: Render, pose_start: np.ndarray, pose_end: np.ndarray) -> Render:
-        """`mid` (rendered at the exposure's middle) integrated over the image motion from start to end."""
+    def motion_blur(self, mid: Render, pose_start: np.ndarray, pose_end: np.ndarray,
+                    rolling: tuple[np.ndarray, np.ndarray] | None = None) -> Render:
+        """`mid` (rendered at the exposure's middle) integrated over the image motion from start to end;
+        `rolling` (the poses when the top and the bottom row are exposed) adds the rolling shutter: each row
+        is first moved by the image motion between the middle row's time and its own."""
         if mid.grid_points is None:
             raise ValueError("motion blur needs a render from render_moving (its coarse geometry)")
+        if self.fast:
+            return self._motion_blur_kernels(mid, pose_start, pose_end, rolling)
         flow = self.image_motion(mid.grid_points, pose_start, pose_end).astype(np.float32)
         w = self.warp
         fx = cv2.remap(np.ascontiguousarray(flow[..., 0]), *w.grid_maps, cv2.INTER_LINEAR)
         fy = cv2.remap(np.ascontiguousarray(flow[..., 1]), *w.grid_maps, cv2.INTER_LINEAR)
         length = float(np.percentile(np.hypot(flow[..., 0], flow[..., 1]), 99.5))
-        if length < BLUR_SAMPLE_SPACING_PX:
-            return Render(mid.linear, mid.depth, mid.object_id, 1, length, mid.grid_points)
-        rounds = int(np.clip(np.ceil(np.log2(length / BLUR_SAMPLE_SPACING_PX)), 1, MAX_BLUR_ROUNDS))
+        base_x, base_y = w.pixel_x, w.pixel_y
+        if rolling is not None:
+            rs = self.image_motion(mid.grid_points, *rolling).astype(np.float32)
+            h = self.camera.height
+            row = (np.arange(h, dtype=np.float32) / np.float32(h - 1) - np.float32(0.5))[:, None]
+            base_x = w.pixel_x - cv2.remap(np.ascontiguousarray(rs[..., 0]), *w.grid_maps, cv2.INTER_LINEAR) * row
+            base_y = w.pixel_y - cv2.remap(np.ascontiguousarray(rs[..., 1]), *w.grid_maps, cv2.INTER_LINEAR) * row
+        if length < self.blur_spacing:
+            if rolling is None:
+                return Render(mid.linear, mid.depth, mid.object_id, 1, length, mid.grid_points, mid.share)
+            img = cv2.remap(mid.linear, base_x, base_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            return Render(img, mid.depth, mid.object_id, 1, length, mid.grid_points, mid.share)
+        rounds = int(np.clip(np.ceil(np.log2(length / self.blur_spacing)), 1, MAX_BLUR_ROUNDS))
         # Round 1 averages copies at ±F/4 (F: a pixel's motion over the exposure); round k > 1 averages the
         # result with itself moved on by F/2^k, which doubles the copies and moves their centre by F/2^(k+1).
         # Round 1 is placed early by the sum of those moves, so the 2^rounds copies, F/2^rounds apart, end up
@@ -148,7 +260,7 @@ class CameraSim:
         lead = sum(0.5 ** (k + 1) for k in range(2, rounds + 1))
         copies = []
         for a in (-0.25 - lead, 0.25 - lead):
-            copies.append(cv2.remap(img, cv2.scaleAdd(fx, a, w.pixel_x), cv2.scaleAdd(fy, a, w.pixel_y),
+            copies.append(cv2.remap(img, cv2.scaleAdd(fx, a, base_x), cv2.scaleAdd(fy, a, base_y),
                                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
         img = cv2.addWeighted(copies[0], 0.5, copies[1], 0.5, 0.0)
         for k in range(2, rounds + 1):
@@ -156,19 +268,67 @@ class CameraSim:
             moved = cv2.remap(img, cv2.scaleAdd(fx, a, w.pixel_x), cv2.scaleAdd(fy, a, w.pixel_y),
                               cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             img = cv2.addWeighted(img, 0.5, moved, 0.5, 0.0)
-        return Render(img, mid.depth, mid.object_id, 2 ** rounds, length, mid.grid_points)
+        return Render(img, mid.depth, mid.object_id, 2 ** rounds, length, mid.grid_points, mid.share)
 
-    def render_exposure(self, traj: Trajectory, t_mid: float, exposure_s: float, mid: Render | None = None
-                        ) -> Render:
+    def _motion_blur_kernels(self, mid: Render, pose_start: np.ndarray, pose_end: np.ndarray,
+                             rolling: tuple[np.ndarray, np.ndarray] | None) -> Render:
+        """`motion_blur` for field cameras: the image motion upsampled by a warp_kernels pass instead of
+        remaps, copies 2 px apart, the rolling shutter folded into the first round."""
+        from .warp_kernels import grid_bilinear
+
+        h, wd = self.camera.height, self.camera.width
+        w = self.warp
+        flow = self.image_motion(mid.grid_points, pose_start, pose_end).astype(np.float32)
+        length = float(np.percentile(np.hypot(flow[..., 0], flow[..., 1]), 99.5))
+        layers = [flow.transpose(2, 0, 1)]
+        if rolling is not None:
+            layers.append(self.image_motion(mid.grid_points, *rolling).astype(np.float32).transpose(2, 0, 1))
+        up = grid_bilinear(np.ascontiguousarray(np.concatenate(layers, 0)), w.grid_cell, h, wd)
+        fx, fy = up[0], up[1]
+        base_x, base_y = w.pixel_x, w.pixel_y
+        if rolling is not None:
+            row = (np.arange(h, dtype=np.float32) / np.float32(h - 1) - np.float32(0.5))[:, None]
+            base_x = w.pixel_x - up[2] * row
+            base_y = w.pixel_y - up[3] * row
+        img = mid.linear
+        if length < self.blur_spacing:
+            if rolling is not None:
+                img = cv2.remap(img, base_x, base_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            return Render(img, mid.depth, mid.object_id, 1, length, mid.grid_points, mid.share)
+        rounds = int(np.clip(np.ceil(np.log2(length / self.blur_spacing)), 1, MAX_BLUR_ROUNDS))
+        lead = sum(0.5 ** (k + 1) for k in range(2, rounds + 1))
+        copies = [cv2.remap(img, cv2.scaleAdd(fx, a, base_x), cv2.scaleAdd(fy, a, base_y), cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE) for a in (-0.25 - lead, 0.25 - lead)]
+        img = cv2.addWeighted(copies[0], 0.5, copies[1], 0.5, 0.0)
+        for k in range(2, rounds + 1):
+            a = 0.5 ** k
+            moved = cv2.remap(img, cv2.scaleAdd(fx, a, w.pixel_x), cv2.scaleAdd(fy, a, w.pixel_y),
+                              cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            img = cv2.addWeighted(img, 0.5, moved, 0.5, 0.0)
+        return Render(img, mid.depth, mid.object_id, 2 ** rounds, length, mid.grid_points, mid.share)
+
+    def render_exposure(self, traj: Trajectory, t_mid: float, exposure_s: float, mid: Render | None = None,
+                        readout_s: float = 0.0) -> Render:
         """The image integrated over [t_mid - exposure/2, t_mid + exposure/2]: exact and sharp when the rig is
-        still, otherwise the warping renderer's image at t_mid blurred along the motion."""
+        still, otherwise the warping renderer's image at t_mid blurred along the motion (and, with a
+        `readout_s`, each row exposed that much later than the one above it in all, a rolling shutter)."""
         t0, t1 = t_mid - exposure_s / 2, t_mid + exposure_s / 2
-        if traj.is_static(t0, t1):
-            return mid if mid is not None and mid.grid_points is None else self.render(traj.poses(t_mid), ids=False)
-        mid = mid if mid is not None and mid.grid_points is not None else self.render_moving(traj.poses(t_mid))
-        if exposure_s <= 0:
+        r0, r1 = t_mid - readout_s / 2, t_mid + readout_s / 2
+        if traj.is_static(min(t0, r0), max(t1, r1)):
+            if mid is not None and mid.grid_points is None:
+                return mid
+            return self.render(traj.poses(t_mid), ids=False, t=t_mid)
+        mid = mid if mid is not None and mid.grid_points is not None else self.render_moving(traj.poses(t_mid), t_mid)
+        if exposure_s <= 0 and readout_s <= 0:
+            if self.fast:
+                return Render(cv2.GaussianBlur(mid.linear, (0, 0), self.psf_sigma), mid.depth, mid.object_id,
+                              grid_points=mid.grid_points, share=mid.share)
             return mid
-        return self.motion_blur(mid, traj.poses(t0), traj.poses(t1))
+        rolling = (traj.poses(r0), traj.poses(r1)) if readout_s > 0 else None
+        out = self.motion_blur(mid, traj.poses(t0), traj.poses(t1), rolling)
+        if self.fast:
+            out.linear = cv2.GaussianBlur(out.linear, (0, 0), self.psf_sigma)
+        return out
 
     # ------------------------------------------------------------------ exposure and sensor
     def auto_exposure(self, linear: np.ndarray, lux: float) -> Exposure:

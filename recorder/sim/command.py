@@ -1,6 +1,7 @@
 """`litmap sim`: simulated recordings and calibration captures from the command line.
 
-    litmap sim OUT.mcap --scenario eval|calib|walk [--lux 480] [--duration S] [--seed N] [--lidar ...] [--dual]
+    litmap sim OUT.mcap --scenario eval|calib|walk [--profile ideal|field] [--lux 480] [--duration S] [--seed N]
+               [--lidar ...] [--dual] [--cameras none|NAME,…] [--tunnel …] [--mains-hz …]
     litmap sim --live --port 2368 [--host 127.0.0.1] [--scenario ...] [--duration S] [--seed N] [--lidar ...] [--dual]
     litmap sim boards --camera NAME OUT_DIR
     litmap sim chart --camera NAME OUT_DIR
@@ -12,6 +13,7 @@ from pathlib import Path
 
 import click
 
+from .profile import PROFILES, TUNNELS
 from .rig import CAMERA_NAMES, default_rig
 from .trajectory import SCENARIOS
 
@@ -37,30 +39,70 @@ def sim() -> None:
     """Simulated rig: recordings (OUT.mcap), live UDP packets (--live) and calibration captures (boards, chart)."""
 
 
+def _cameras(value: str | None) -> tuple[str, ...] | None:
+    """`--cameras`: none (a LiDAR-only recording), or camera names separated by commas (default: all)."""
+    if value is None:
+        return None
+    if value.strip().lower() in ("none", ""):
+        return ()
+    names = tuple(n.strip() for n in value.split(",") if n.strip())
+    bad = [n for n in names if n not in CAMERA_NAMES]
+    if bad:
+        raise click.BadParameter(f"unknown camera {bad[0]!r}; cameras: {', '.join(CAMERA_NAMES)} or none",
+                                 param_hint="--cameras")
+    return names
+
+
 @sim.command("record")
 @click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--scenario", type=click.Choice(SCENARIOS), default="eval", show_default=True)
-@click.option("--lux", type=float, default=480.0, show_default=True, help="illuminance (0.5 = DARK, 480 = LIGHT)")
+@click.option("--profile", type=click.Choice(list(PROFILES)), default="ideal", show_default=True,
+              help="ideal: uniform light, perfect sensors; field: lamps, webcams, LiDAR dropouts, rough tunnel")
+@click.option("--lux", type=float, default=480.0, show_default=True,
+              help="illuminance (0.5 = DARK, 480 = LIGHT); field: at the reference point, the crossing's floor")
 @click.option("--duration", type=float, default=None, help="seconds (default: eval 25, calib 20, walk 30)")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--lidar", type=click.Choice(["puck-hires", "vlp16"]), default="puck-hires", show_default=True)
 @click.option("--dual", is_flag=True, help="dual-return packets")
-@click.option("--workers", type=int, default=2, show_default=True, help="camera threads")
-@click.option("--clock-offset", type=float, default=0.0, show_default=True,
-              help="seconds the LiDAR's own clock reads ahead of the host's")
-@click.option("--clock-drift", type=float, default=0.0, show_default=True,
-              help="ppm the LiDAR's clock runs fast against the host's")
-@click.option("--receive-jitter", type=float, default=25e-6, show_default=True,
-              help="mean queueing delay of host receive stamps, seconds (exponential)")
-def record(out: Path, scenario: str, lux: float, duration: float | None, seed: int, lidar: str, dual: bool,
-           workers: int, clock_offset: float, clock_drift: float, receive_jitter: float) -> None:
+@click.option("--workers", type=int, default=2, show_default=True, help="camera worker processes")
+@click.option("--cameras", "camera_names", default=None,
+              help="none (LiDAR only) or camera names separated by commas  [default: all four]")
+@click.option("--tunnel", type=click.Choice(TUNNELS), default=None,
+              help="field profile: the tunnel's cross-section  [default: arch]")
+@click.option("--mains-hz", type=click.Choice(["0", "50", "60"]), default=None,
+              help="field profile: mains frequency the fixtures flicker at twice of; 0: steady  [default: 50]")
+@click.option("--clock-offset", type=float, default=None,
+              help="seconds the LiDAR's own clock reads ahead of the host's  [default: ideal 0, field 0.35]")
+@click.option("--clock-drift", type=float, default=None,
+              help="ppm the LiDAR's clock runs fast against the host's  [default: ideal 0, field 20]")
+@click.option("--receive-jitter", type=float, default=None,
+              help="mean queueing delay of host receive stamps, seconds (exponential)  [default: ideal 25e-6, "
+                   "field 60e-6]")
+def record(out: Path, scenario: str, profile: str, lux: float, duration: float | None, seed: int, lidar: str,
+           dual: bool, workers: int, camera_names: str | None, tunnel: str | None, mains_hz: str | None,
+           clock_offset: float | None, clock_drift: float | None, receive_jitter: float | None) -> None:
     """Write a simulated recording, its ground truth and a nominal rig file."""
     import math
 
     from tqdm import tqdm
 
+    from .profile import with_changes
     from .record import LidarClock, simulate
+    from .rig import LidarTruth
 
+    prof = PROFILES[profile]
+    if (tunnel is not None or mains_hz is not None) and not prof.light.lamps:
+        raise click.BadParameter("only the field profile has a tunnel shape and lamps",
+                                 param_hint="--tunnel/--mains-hz")
+    if tunnel is not None:
+        prof = with_changes(prof, scene={"tunnel": tunnel})
+    if mains_hz is not None:
+        prof = with_changes(prof, light={"mains_hz": float(mains_hz)})
+    ls, base = prof.lidar, LidarTruth()
+    defaults = (ls.clock_offset_s, ls.clock_drift_ppm, ls.receive_jitter_s) if ls.field else \
+        (base.clock_offset_s, base.clock_drift_ppm, base.receive_jitter_s)
+    given = (clock_offset, clock_drift, receive_jitter)
+    clock_offset, clock_drift, receive_jitter = (d if v is None else v for v, d in zip(given, defaults))
     for name, value in (("--clock-offset", clock_offset), ("--clock-drift", clock_drift),
                         ("--receive-jitter", receive_jitter)):
         if not math.isfinite(value):
@@ -68,7 +110,8 @@ def record(out: Path, scenario: str, lux: float, duration: float | None, seed: i
     if receive_jitter < 0 or abs(clock_drift) > 1000 or abs(clock_offset) > 3600:
         raise click.BadParameter("jitter must be ≥ 0, |drift| ≤ 1000 ppm, |offset| ≤ 3600 s",
                                  param_hint="--clock-offset/--clock-drift/--receive-jitter")
-    clock = LidarClock(clock_offset, clock_drift, receive_jitter)
+    clock = LidarClock(clock_offset, clock_drift, receive_jitter) if any(v is not None for v in given) else None
+    cameras = _cameras(camera_names)
 
     if lux <= 0:
         raise click.BadParameter("must be positive", param_hint="--lux")
@@ -79,7 +122,7 @@ def record(out: Path, scenario: str, lux: float, duration: float | None, seed: i
             bar.refresh()
 
         res = simulate(out, scenario, lux=lux, duration=duration, seed=seed, lidar=lidar, dual=dual,
-                       progress=progress, workers=workers, clock=clock)
+                       progress=progress, workers=workers, cameras=cameras, clock=clock, profile=prof)
     frames = sum(res.frames.values())
     bright = ", ".join(f"{k} {v:.3f}" for k, v in res.mean_brightness.items())
     click.echo(f"{res.mcap}: {res.rotations} rotations ({res.packets} packets), {frames} frames "
@@ -95,7 +138,9 @@ def record(out: Path, scenario: str, lux: float, duration: float | None, seed: i
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--lidar", type=click.Choice(["puck-hires", "vlp16"]), default="puck-hires", show_default=True)
 @click.option("--dual", is_flag=True, help="dual-return packets")
-def live(port: int, host: str, scenario: str, duration: float | None, seed: int, lidar: str, dual: bool) -> None:
+@click.option("--profile", type=click.Choice(list(PROFILES)), default="ideal", show_default=True)
+def live(port: int, host: str, scenario: str, duration: float | None, seed: int, lidar: str, dual: bool,
+         profile: str) -> None:
     """Send the simulated LiDAR's packets over UDP at the real rate (the bytes `litmap sim OUT.mcap` writes
     for the same options). The recorder records its rig's cameras meanwhile (`testpattern:NAME` sources for a
     test pattern)."""
@@ -104,7 +149,7 @@ def live(port: int, host: str, scenario: str, duration: float | None, seed: int,
     if duration is not None and duration <= 0:
         raise click.BadParameter("must be positive", param_hint="--duration")
     try:
-        res = send_live(host, port, scenario, duration, seed, lidar, dual)
+        res = send_live(host, port, scenario, duration, seed, lidar, dual, profile=profile)
     except ValueError as err:
         raise click.BadParameter(str(err), param_hint="--host") from None
     except KeyboardInterrupt:

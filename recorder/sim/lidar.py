@@ -5,6 +5,11 @@ per packet in dual mode; each block's azimuth is the spin's azimuth at that bloc
 channel's azimuth is what the decoder will compute from the block azimuths (packet-mean rotation rate ×
 firing delay, float32, rounded to 0.01°), so decoded points land on the surfaces the rays hit. Every firing
 is cast from the rig pose at its own time, so scans are skewed when the rig moves.
+
+Field profile (`LidarTruth.field`): weak returns drop out (reflectivity, incidence, range against the
+sensor's threshold), each laser adds its range offset and scales its intensity, beams straddling a depth
+step return mixed ranges, a little dust answers near the sensor, and a walking person is in the way; these
+draws come from their own random stream, so the ideal profile's bytes never change.
 """
 
 from __future__ import annotations
@@ -24,13 +29,16 @@ from recorder.velodyne import (
     pack_dual_returns,
 )
 
-from .rig import LidarTruth
-from .scene import MATERIALS, Scene
+from .person import Person
+from .rig import FieldLidar, LidarTruth
+from .scene import MATERIALS, WET_REFLECTIVITY, Scene
 from .trajectory import Trajectory
 
 MIN_RANGE_M = 0.1
 RECEIVE_LATENCY_S = 60e-6
 BEAM_HALF_DIVERGENCE_CDEG = 9.0  # the Puck's ~3 mrad beam: edge firings see two surfaces (dual return)
+DUST_RANGE_M = (0.3, 3.0)
+DUST_REFLECTIVITY = (1, 6)
 
 
 @dataclass
@@ -60,8 +68,10 @@ def channel_azimuths(model: SensorModel, block_az: np.ndarray, dual: bool) -> np
 class LidarSim:
     """Ray-casting Velodyne of `config.model` spinning at `config.rpm` in `scene`."""
 
-    def __init__(self, scene: Scene, config: LidarConfig, truth: LidarTruth, seed: int, epoch_us: int) -> None:
+    def __init__(self, scene: Scene, config: LidarConfig, truth: LidarTruth, seed: int, epoch_us: int,
+                 person: Person | None = None) -> None:
         self.scene = scene
+        self.person = person
         self.config = config
         self.truth = truth
         self.model = get_model(config.model)
@@ -83,15 +93,20 @@ class LidarSim:
         us = np.rint(k * self.period_s * 1e6).astype(np.int64)
         return k, us * 1e-6
 
-    def _shade(self, hits_t, prim, normal, dirs, points) -> np.ndarray:
-        """Calibrated reflectivity byte: material × incidence × local albedo, a little range loss."""
+    def _shade(self, hits_t, prim, normal, dirs, points, physical: bool = False):
+        """Calibrated reflectivity byte: material × incidence × local albedo, a little range loss (and, when
+        `physical`, also the surface's own reflectivity and the incidence cosine, for detection)."""
         mat = self.scene.tri_material[np.maximum(prim, 0)]
         cos = np.abs(np.einsum("...k,...k->...", normal, dirs))
         albedo = self.scene.albedo(points.reshape(-1, 3), prim.reshape(-1)).reshape(points.shape)
         luma = albedo @ np.array([0.3, 0.59, 0.11], np.float32)
         tex = np.clip(0.5 + 0.5 * luma / self._base_luma[mat], 0.3, 1.6)
-        r = self._refl[mat] * (0.4 + 0.6 * cos) * tex * (1 - 0.15 * np.minimum(hits_t / 50, 1))
-        return r
+        surface = self._refl[mat] * tex
+        if physical and self.scene.spec.wet_floor > 0:
+            wet = self.scene.wetness(points.reshape(-1, 3), prim.reshape(-1)).reshape(prim.shape)
+            surface = surface * (1 - (1 - np.float32(WET_REFLECTIVITY)) * wet)
+        r = surface * (0.4 + 0.6 * cos) * (1 - 0.15 * np.minimum(hits_t / 50, 1))
+        return (r, surface, cos) if physical else r
 
     def _cast(self, poses: np.ndarray, origin_l: np.ndarray, dir_l: np.ndarray):
         rot = poses[..., :3, :3]
@@ -120,6 +135,9 @@ class LidarSim:
             poses = traj.poses(fire_t)
         origin_l, dir_l = beam_geometry(m, az, laser)
         hits, o, d = self._cast(poses, origin_l, dir_l)
+        if self.truth.field is not None:
+            return self._simulate_field(hits, o, d, poses, m, k, t_pkt, block_t, block_az, az, laser, fire_t,
+                                        origin_l, rng, chunk)
         ok = np.isfinite(hits.t) & (hits.t <= self.truth.max_range_m)
         dist = np.where(ok, hits.t + rng.normal(0.0, self.truth.range_noise_m, hits.t.shape), np.nan)
         ok &= dist > MIN_RANGE_M
@@ -139,6 +157,80 @@ class LidarSim:
         recv = t_pkt + self.offsets[-1, -1] + RECEIVE_LATENCY_S + rng.exponential(self.truth.receive_jitter_s, n)
         stamps_ns = self.epoch_us * 1000 + np.rint(recv * 1e9).astype(np.int64)
         stamps_ns = np.maximum.accumulate(stamps_ns)
+        rotation = np.floor(self.phase_cdeg(block_t[:, -1]) / 36000.0).astype(np.int64)
+        return LidarPackets(packets, stamps_ns, t_pkt, rotation, count)
+
+    def _stamps(self, t_pkt: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Sensor µs stamps and host receive stamps (ns) of packets starting at t_pkt."""
+        ts_us = self.epoch_us + np.rint(self.truth.sensor_time(t_pkt) * 1e6).astype(np.int64)
+        recv = t_pkt + self.offsets[-1, -1] + RECEIVE_LATENCY_S + rng.exponential(self.truth.receive_jitter_s,
+                                                                                   len(t_pkt))
+        stamps_ns = np.maximum.accumulate(self.epoch_us * 1000 + np.rint(recv * 1e9).astype(np.int64))
+        return ts_us, stamps_ns
+
+    def _simulate_field(self, hits, o, d, poses, m, k, t_pkt, block_t, block_az, az, laser, fire_t, origin_l,
+                        rng, chunk):
+        """The field profile's packets: a walking person, mixed pixels, dropouts, dust, per-laser biases."""
+        f: FieldLidar = self.truth.field  # type: ignore[assignment]
+        frng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xF1E1D, chunk]))
+        n = len(k)
+        t = hits.t.astype(np.float64)
+        normal = hits.normal.astype(np.float64)
+        prim = hits.prim
+        shape = t.shape
+        dd = np.broadcast_to(d, shape + (3,))
+        oo = np.broadcast_to(o, shape + (3,))
+        t_safe = np.where(np.isfinite(t), t, 0.0)
+        refl, surface, cos = self._shade(t_safe, prim, normal, dd, oo + t_safe[..., None] * dd, physical=True)
+        if self.person is not None:
+            tp, n_p, part = self.person.intersect(oo.reshape(-1, 3), dd.reshape(-1, 3), fire_t.reshape(-1))
+            tp, part = tp.reshape(shape), part.reshape(shape)
+            front = tp < t
+            if front.any():
+                pts = (oo + np.where(front, tp, 0.0)[..., None] * dd)[front]
+                _, p_refl = self.person.appearance(pts, part[front])
+                c = np.abs(np.einsum("ij,ij->i", n_p.reshape(shape + (3,))[front], dd[front]))
+                t = np.where(front, tp, t)
+                refl[front] = p_refl * (0.4 + 0.6 * c)
+                surface[front], cos[front] = p_refl, c
+        ok = np.isfinite(t) & (t <= self.truth.max_range_m)
+        # mixed pixels: the beam's edge sees another surface
+        dist = t.copy()
+        if f.mixed_prob > 0:
+            o2, d2 = beam_geometry(m, az + BEAM_HALF_DIVERGENCE_CDEG, laser)
+            h2, _, _ = self._cast(poses, o2, d2)
+            t2 = h2.t.astype(np.float64)
+            edge = ok & np.isfinite(t2) & (np.abs(t2 - t) > f.mixed_edge_m)
+            mixed = edge & (frng.random(shape) < f.mixed_prob)
+            w = frng.uniform(0.15, 0.85, shape)
+            dist = np.where(mixed, t + w * (t2 - t), dist)
+        dist = dist + rng.normal(0.0, self.truth.range_noise_m, shape)
+        # weak returns drop out
+        detect = frng.random(shape) < f.detect_probability(surface, cos, np.where(ok, t, 1.0))
+        ok &= detect
+        # dust near the sensor answers a few firings
+        dust = frng.random(shape) < f.dust_rate
+        dist = np.where(dust, frng.uniform(*DUST_RANGE_M, shape), dist)
+        refl = np.where(dust, frng.integers(DUST_REFLECTIVITY[0], DUST_REFLECTIVITY[1] + 1, shape), refl)
+        ok |= dust
+        # the sensor's per-laser calibration errors
+        dist = dist + np.asarray(f.range_offset_m)[laser]
+        refl = refl * np.asarray(f.intensity_gain)[laser]
+        ok &= dist > MIN_RANGE_M
+        dist = np.where(ok, dist, np.nan)
+        refl = np.clip(np.rint(refl + rng.normal(0, 1.0, shape)), 0, 255).astype(np.uint8)
+        refl[~ok] = 0
+        ts_us, stamps_ns = self._stamps(t_pkt, rng)
+        if self.dual:
+            pair_d, pair_r = dist[:, 0::2], refl[:, 0::2]
+            distance, reflectivity = pack_dual_returns((pair_d, pair_r), (pair_d, pair_r),
+                                                       (np.full(pair_d.shape, np.nan), np.zeros(pair_d.shape,
+                                                                                               np.uint8)))
+            count = ok[:, 0::2].reshape(n, -1).sum(1).astype(np.int32)  # one return: both blocks hold it
+            packets = encode_ranges(m, block_az, distance, reflectivity, ts_us, return_mode=RETURN_DUAL)
+        else:
+            count = ok.reshape(n, -1).sum(1).astype(np.int32)
+            packets = encode_ranges(m, block_az, dist, refl, ts_us, return_mode=RETURN_STRONGEST)
         rotation = np.floor(self.phase_cdeg(block_t[:, -1]) / 36000.0).astype(np.int64)
         return LidarPackets(packets, stamps_ns, t_pkt, rotation, count)
 

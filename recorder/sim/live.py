@@ -43,11 +43,12 @@ def resolve_host(host: str) -> str:
 
 
 def _produce(conn, scenario: str, duration: float | None, seed: int, lidar: str, dual: bool, part: int,
-             parts: int) -> None:
+             parts: int, profile: str = "ideal") -> None:
     """A producer process: the packets and receive stamps of windows part, part + parts, … down the pipe,
     then None (a window's bytes depend only on its index, so the split never changes them)."""
     try:
-        traj, _scene, _truth, lidar_sim = lidar_setup(scenario, duration, seed, lidar, dual)
+        traj, _scene, _truth, lidar_sim = lidar_setup(scenario, duration, seed, lidar, dual,
+                                                      profile=profile)
         for win, (w0, w1) in enumerate(window_bounds(traj)):
             if win % parts == part:
                 lp = lidar_window(lidar_sim, traj, win, w0, w1)
@@ -63,7 +64,7 @@ def _produce(conn, scenario: str, duration: float | None, seed: int, lidar: str,
 
 def send_live(host: str = "127.0.0.1", port: int = 2368, scenario: str = "eval", duration: float | None = None,
               seed: int = 0, lidar: str = "puck-hires", dual: bool = False, stop: threading.Event | None = None,
-              progress: Callable[[int, float], None] | None = None) -> LiveResult:
+              progress: Callable[[int, float], None] | None = None, profile: str = "ideal") -> LiveResult:
     """Send the recording's packets to (host, port) over UDP in real time; returns what was sent."""
     if not 1 <= int(port) <= 65535:
         raise ValueError(f"port must be in 1..65535, got {port}")
@@ -76,7 +77,7 @@ def send_live(host: str = "127.0.0.1", port: int = 2368, scenario: str = "eval",
     pipes, producers = [], []
     for part in range(parts):
         parent, child = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=_produce, args=(child, scenario, duration, seed, lidar, dual, part, parts),
+        proc = ctx.Process(target=_produce, args=(child, scenario, duration, seed, lidar, dual, part, parts, profile),
                            name=f"sim-live-producer-{part}", daemon=True)
         proc.start()
         child.close()

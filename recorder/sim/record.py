@@ -6,12 +6,17 @@ its own seed and each camera's frames are made in order by one worker, so the sp
 the LiDAR packets of the window are made meanwhile, and messages leave a small heap in log-time order. A
 camera whose rig pose has not changed reuses its render and sensor model, so a stationary recording costs
 one render per camera plus fresh noise per frame; a moving one goes through the warping renderer.
+
+Under the field profile each camera is a webcam with its own clock (`uvc.UvcCamera`): it is asked for every
+frame before a window's end and decides itself when they are (its frame rate follows its exposure), what
+they are stamped, and which it drops or repeats.
 """
 
 from __future__ import annotations
 
 import heapq
 import multiprocessing as mp
+import os
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
@@ -33,11 +38,15 @@ from recorder.recording import (
 )
 from recorder.velodyne import get_model
 
+from . import scene as scene_module
 from .camera import CameraSim
 from .lidar import LidarPackets, LidarSim
-from .rig import CameraTruth, SimRig, default_rig, dump_yaml, nominal_rig, sim_camera_dict
+from .person import Person
+from .profile import IDEAL, Profile, get_profile
+from .rig import CameraTruth, SimRig, default_rig, dump_yaml, nominal_error, nominal_rig, sim_camera_dict
 from .scene import Scene, build_scene
 from .trajectory import Trajectory, make_trajectory
+from .uvc import FIELD_COLUMNS, FieldFrame, UvcCamera
 
 EPOCH_US = 1_714_558_354_250_000  # 2024-05-01 10:12:34.25 UTC: the simulated clock at t = 0
 WINDOW_S = 0.1
@@ -120,36 +129,67 @@ def _render_frames(state: _CameraState, traj: Trajectory, lux: float, seed: int,
     return out
 
 
+Job = list[tuple[int, float]] | float  # ideal: (index, capture time) of each frame; field: the window's end
+
+
+def make_person(profile: Profile, scenario: str) -> Person | None:
+    """The walking person of the field profile's walk (nobody elsewhere)."""
+    return Person() if profile.scene.person and scenario == "walk" else None
+
+
+def _camera_states(truths: dict[int, CameraTruth], scene: Scene, person: Person | None, lux: float, seed: int
+                   ) -> dict[int, _CameraState | UvcCamera]:
+    return {i: UvcCamera(CameraSim(c, scene, person), i, seed, lux, EPOCH_US * 1000) if c.field is not None
+            else _CameraState(CameraSim(c, scene, person), i) for i, c in truths.items()}
+
+
+def _camera_work(states: dict[int, _CameraState | UvcCamera], traj: Trajectory, lux: float, seed: int,
+                 jobs: dict[int, Job]) -> dict[int, list]:
+    out: dict[int, list] = {}
+    for i, job in sorted(jobs.items()):
+        st = states[i]
+        if isinstance(st, UvcCamera):
+            out[i] = st.frames_until(traj, float(job))  # type: ignore[arg-type]
+        else:
+            out[i] = _render_frames(st, traj, lux, seed, job)  # type: ignore[arg-type]
+    return out
+
+
 class _InProcessCameras:
     """Camera frames rendered here, one camera after another (workers ≤ 1)."""
 
-    def __init__(self, truths: tuple[CameraTruth, ...], scene: Scene, traj: Trajectory, lux: float, seed: int):
-        self.states = [_CameraState(CameraSim(c, scene), i) for i, c in enumerate(truths)]
+    def __init__(self, truths: tuple[CameraTruth, ...], scene: Scene, traj: Trajectory, lux: float, seed: int,
+                 person: Person | None = None):
+        self.states = _camera_states(dict(enumerate(truths)), scene, person, lux, seed)
         self.args = (traj, lux, seed)
-        self.jobs: dict[int, list[tuple[int, float]]] = {}
+        self.jobs: dict[int, Job] = {}
 
-    def submit(self, jobs: dict[int, list[tuple[int, float]]]) -> None:
+    def submit(self, jobs: dict[int, Job]) -> None:
         self.jobs = jobs
 
-    def collect(self) -> dict[int, list[tuple[int, float, bytes, tuple]]]:
-        return {i: _render_frames(self.states[i], *self.args, j) for i, j in sorted(self.jobs.items())}
+    def collect(self) -> dict[int, list]:
+        return _camera_work(self.states, *self.args, self.jobs)
 
     def close(self) -> None:
-        self.states = []
+        self.states = {}
+
+
+_ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
 def _camera_worker(conn: Any, seed: int, scenario: str, duration: float, lux: float,
-                   truths: dict[int, CameraTruth]) -> None:
+                   truths: dict[int, CameraTruth], profile: Profile = IDEAL) -> None:
     """A worker process owning some cameras: it keeps their renderer state between windows."""
     import cv2
 
     cv2.setNumThreads(1)  # one core per worker process
+    scene_module.CAST_THREADS = 1
     try:
-        scene = build_scene(seed)
+        scene = build_scene(seed, profile)
         traj = make_trajectory(scenario, duration)
-        states = {i: _CameraState(CameraSim(truth, scene), i) for i, truth in truths.items()}
+        states = _camera_states(truths, scene, make_person(profile, scenario), lux, seed)
         while (jobs := conn.recv()) is not None:
-            conn.send({i: _render_frames(states[i], traj, lux, seed, j) for i, j in sorted(jobs.items())})
+            conn.send(_camera_work(states, traj, lux, seed, jobs))
     except BaseException as err:  # reported to the parent, which raises it
         conn.send(err)
     finally:
@@ -162,22 +202,31 @@ class _ProcessCameras:
     share one interpreter lock, and much of a frame's work is short numpy calls that hold it."""
 
     def __init__(self, truths: tuple[CameraTruth, ...], n: int, scenario: str, duration: float, lux: float,
-                 seed: int):
+                 seed: int, profile: Profile = IDEAL):
         ctx = mp.get_context("spawn")
         self.owner = {i: i * n // len(truths) for i in range(len(truths))}
         self.conns, self.procs = [], []
-        for w in range(n):
-            mine = {i: truth for i, truth in enumerate(truths) if self.owner[i] == w}
-            parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_camera_worker, args=(child, seed, scenario, duration, lux, mine),
-                               name=f"sim-cameras-{w}", daemon=True)
-            proc.start()
-            child.close()
-            self.conns.append(parent)
-            self.procs.append(proc)
+        saved = {k: os.environ.get(k) for k in _ONE_THREAD}
+        os.environ.update({k: "1" for k in _ONE_THREAD})  # workers inherit it: one core each, no spinning pools
+        try:
+            for w in range(n):
+                mine = {i: truth for i, truth in enumerate(truths) if self.owner[i] == w}
+                parent, child = ctx.Pipe()
+                proc = ctx.Process(target=_camera_worker, args=(child, seed, scenario, duration, lux, mine, profile),
+                                   name=f"sim-cameras-{w}", daemon=True)
+                proc.start()
+                child.close()
+                self.conns.append(parent)
+                self.procs.append(proc)
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
         self.waiting: list[int] = []
 
-    def submit(self, jobs: dict[int, list[tuple[int, float]]]) -> None:
+    def submit(self, jobs: dict[int, Job]) -> None:
         self.waiting = []
         for w, conn in enumerate(self.conns):
             mine = {i: j for i, j in jobs.items() if self.owner[i] == w}
@@ -185,8 +234,8 @@ class _ProcessCameras:
                 conn.send(mine)
                 self.waiting.append(w)
 
-    def collect(self) -> dict[int, list[tuple[int, float, bytes, tuple]]]:
-        out: dict[int, list[tuple[int, float, bytes, tuple]]] = {}
+    def collect(self) -> dict[int, list]:
+        out: dict[int, list] = {}
         for w in self.waiting:
             reply = self.conns[w].recv()
             if isinstance(reply, BaseException):
@@ -210,16 +259,19 @@ class _ProcessCameras:
 
 
 def lidar_setup(scenario: str, duration: float | None, seed: int, lidar: str, dual: bool,
-                clock: LidarClock | None = None) -> tuple[Trajectory, Scene, SimRig, LidarSim]:
+                clock: LidarClock | None = None, profile: str | Profile = IDEAL
+                ) -> tuple[Trajectory, Scene, SimRig, LidarSim]:
     """The trajectory, scene, true rig and simulated LiDAR of a recording (shared by `simulate` and live mode,
     so both produce the same packets for the same arguments)."""
+    prof = get_profile(profile)
     traj = make_trajectory(scenario, duration)
-    scene = build_scene(seed)
-    truth = default_rig(seed, lidar=get_model(lidar).name, dual=dual)
+    scene = build_scene(seed, prof)
+    truth = default_rig(seed, lidar=get_model(lidar).name, dual=dual, profile=prof)
     if clock is not None:
         truth = replace(truth, lidar=replace(truth.lidar, clock_offset_s=clock.offset_s,
                                              clock_drift_ppm=clock.drift_ppm, receive_jitter_s=clock.jitter_s))
-    return traj, scene, truth, LidarSim(scene, truth.rig.lidar, truth.lidar, seed, EPOCH_US)
+    lidar_sim = LidarSim(scene, truth.rig.lidar, truth.lidar, seed, EPOCH_US, make_person(prof, scenario))
+    return traj, scene, truth, lidar_sim
 
 
 @dataclass(frozen=True)
@@ -252,11 +304,14 @@ def lidar_windows(lidar_sim: LidarSim, traj: Trajectory) -> Iterator[tuple[int, 
 def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, duration: float | None = None,
              seed: int = 0, lidar: str = "puck-hires", dual: bool = False,
              progress: Callable[[float, float], None] | None = None, workers: int = 2,
-             cameras: tuple[str, ...] | None = None, clock: LidarClock | None = None) -> SimResult:
-    """Write a simulated recording to `out_mcap` and its truth and nominal rig beside it."""
+             cameras: tuple[str, ...] | None = None, clock: LidarClock | None = None,
+             profile: str | Profile = IDEAL) -> SimResult:
+    """Write a simulated recording to `out_mcap` and its truth and nominal rig beside it; `cameras=()` makes a
+    LiDAR-only one; `profile` is `ideal` (the default), `field` or a `Profile`."""
     start_clock = time.perf_counter()
     out_mcap = Path(out_mcap)
-    traj, scene, truth, lidar_sim = lidar_setup(scenario, duration, seed, lidar, dual, clock)
+    prof = get_profile(profile)
+    traj, scene, truth, lidar_sim = lidar_setup(scenario, duration, seed, lidar, dual, clock, prof)
     if cameras is not None:
         truth = truth.with_cameras(cameras)
     nominal = nominal_rig(truth, seed)
@@ -270,6 +325,8 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
                 "lux": repr(float(lux)), "seed": str(seed), "duration_s": repr(traj.duration),
                 META_LIDAR_MODEL: truth.rig.lidar.model, "return_mode": truth.rig.lidar.return_mode,
                 META_RIG: dump_rig(nominal)}
+    if not prof.ideal:
+        metadata["profile"] = prof.name
 
     heap: list[tuple[int, int, Callable[[RecordingWriter], None]]] = []
     seq = 0
@@ -278,7 +335,8 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
     rot_returns: list[int] = []
     rot_index: list[int] = []
     total_packets = 0
-    schedules = [frame_times(s.truth.camera.fps, s.truth.phase_s, traj.duration) for s in tracks]
+    schedules = [frame_times(s.truth.camera.fps, s.truth.phase_s, traj.duration) if s.truth.field is None
+                 else np.zeros(0) for s in tracks]
     cursors = [0] * len(tracks)
 
     def push(log_ns: int, fn: Callable[[RecordingWriter], None]) -> None:
@@ -297,9 +355,9 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
     if not tracks:
         cams: _InProcessCameras | _ProcessCameras = _InProcessCameras((), scene, traj, lux, seed)
     elif workers <= 1:
-        cams = _InProcessCameras(truth.cameras, scene, traj, lux, seed)
+        cams = _InProcessCameras(truth.cameras, scene, traj, lux, seed, lidar_sim.person)
     else:
-        cams = _ProcessCameras(truth.cameras, min(workers, len(tracks)), scenario, traj.duration, lux, seed)
+        cams = _ProcessCameras(truth.cameras, min(workers, len(tracks)), scenario, traj.duration, lux, seed, prof)
     try:
         with RecordingWriter(out_mcap, metadata=metadata) as writer:
             for s in tracks:
@@ -309,10 +367,13 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
                     push(ns, lambda w, c=c, ns=ns: w.write_camera_info(c.name, c.width, c.height, c.K, c.D,
                                                                           "plumb_bob", ns))
             for win, (w0, w1) in enumerate(window_bounds(traj)):
-                jobs: dict[int, list[tuple[int, float]]] = {}
+                jobs: dict[int, Job] = {}
                 for i, times in enumerate(schedules):
+                    if tracks[i].truth.field is not None:
+                        jobs[i] = w1  # a webcam keeps its own clock
+                        continue
                     while cursors[i] < len(times) and times[cursors[i]] < w1:
-                        jobs.setdefault(i, []).append((cursors[i], float(times[cursors[i]])))
+                        jobs.setdefault(i, []).append((cursors[i], float(times[cursors[i]])))  # type: ignore[union-attr]
                         cursors[i] += 1
                 cams.submit(jobs)  # cameras render while this process makes the window's packets
                 lp = lidar_window(lidar_sim, traj, win, w0, w1)
@@ -325,6 +386,9 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
                     pending.append(part)
                 for i, frames in cams.collect().items():
                     s = tracks[i]
+                    if s.truth.field is not None:
+                        _push_field_frames(s, frames, push)
+                        continue
                     for _k, t, jpeg, row in frames:
                         exp = row[2]
                         stamp = epoch_ns + int(round((t + stamp_rng.normal(0, STAMP_JITTER_S)) * 1e9))
@@ -347,12 +411,26 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
     finally:
         cams.close()
 
-    _write_truth(truth_yaml, truth_npz, scene, truth, traj, lux, seed, tracks, rot_index, rot_packets, rot_returns)
+    _write_truth(truth_yaml, truth_npz, scene, truth, traj, lux, seed, tracks, rot_index, rot_packets, rot_returns,
+                 nominal, lidar_sim.person)
     return SimResult(out_mcap, truth_yaml, truth_npz, rig_yaml, len(rot_packets), total_packets,
-                     {s.truth.name: len(s.frames) for s in tracks},
+                     {s.truth.name: sum(1 for f in s.frames if len(f) <= 7 or f[13] != 0) for s in tracks},
                      {s.truth.name: float(np.mean([f[6] for f in s.frames])) if s.frames else 0.0
                       for s in tracks},
                      time.perf_counter() - start_clock)
+
+
+def _push_field_frames(track: _CameraTrack, frames: list[FieldFrame], push) -> None:
+    """A webcam's frames into the heap: delivered ones (and repeats) as images and exposures."""
+    name = track.truth.name
+    for fr in frames:
+        track.frames.append(fr.row)
+        if fr.jpeg is None:
+            continue
+        push(fr.log_ns, lambda w, jpeg=fr.jpeg, stamp=fr.stamp_ns, log=fr.log_ns:
+             w.write_compressed_image(name, jpeg, stamp, log_time_ns=log))
+        push(fr.log_ns, lambda w, stamp=fr.stamp_ns, log=fr.log_ns, e=fr.exposure_s, g=fr.gain:
+             w.write_camera_exposure(name, stamp, e, g, log_time_ns=log))
 
 
 def _select(lp: LidarPackets, mask: np.ndarray) -> LidarPackets:
@@ -361,8 +439,8 @@ def _select(lp: LidarPackets, mask: np.ndarray) -> LidarPackets:
 
 def _write_truth(yaml_path: Path, npz_path: Path, scene: Scene, truth: SimRig, traj: Trajectory, lux: float, seed: int,
                  tracks: list[_CameraTrack], rot_index: list[int], rot_packets: list[int],
-                 rot_returns: list[int]) -> None:
-    doc = {
+                 rot_returns: list[int], nominal: Any = None, person: Person | None = None) -> None:
+    doc: dict[str, Any] = {
         "scenario": traj.name, "duration_s": traj.duration, "lux": float(lux), "seed": seed,
         "epoch_ns": EPOCH_US * 1000,
         "time": "truth times are seconds since epoch_ns; recording stamps are epoch_ns + t",
@@ -378,6 +456,20 @@ def _write_truth(yaml_path: Path, npz_path: Path, scene: Scene, truth: SimRig, t
         "rig": rig_to_dict(truth.rig),
         "cameras": [sim_camera_dict(s.truth) for s in tracks],
     }
+    if nominal is not None:
+        doc["nominal_error"] = nominal_error(truth.rig, nominal)
+    if not truth.profile.ideal:
+        doc["profile"] = truth.profile.summary()
+        doc["scene"]["tunnel"] = scene.spec.tunnel
+        if scene.lighting is not None:
+            doc["lighting"] = scene.lighting.describe()
+        if truth.lidar.field is not None:
+            doc["lidar"]["field"] = truth.lidar.field.summary()
+        if person is not None:
+            doc["person"] = person.describe()
+        doc["camera_frames"] = {"columns": list(FIELD_COLUMNS), "delivered": "1 delivered, 0 dropped, 2 a repeat "
+                                "of frame content_of", "stamp_t": "NaN when dropped",
+                                "awb": "white balance gains (R, G, B) on the linear signal"}
     yaml_path.write_text(dump_yaml(doc))
     t = np.arange(0.0, traj.duration + 1e-9, 0.01)
     arrays: dict[str, np.ndarray] = {
@@ -385,8 +477,19 @@ def _write_truth(yaml_path: Path, npz_path: Path, scene: Scene, truth: SimRig, t
         "rotation_index": np.asarray(rot_index, np.int64), "rotation_packets": np.asarray(rot_packets, np.int64),
         "rotation_returns": np.asarray(rot_returns, np.int64),
     }
+    if truth.lidar.field is not None:
+        arrays["laser_range_offset_m"] = np.asarray(truth.lidar.field.range_offset_m)
+        arrays["laser_intensity_gain"] = np.asarray(truth.lidar.field.intensity_gain)
+    if person is not None:
+        x, y, _ = person.position(t)
+        arrays["person_t"], arrays["person_xy"] = t, np.stack([x, y], 1)
     for s in tracks:
-        f = np.asarray(s.frames, np.float64).reshape(-1, 7)
+        if s.truth.field is not None:
+            f = np.asarray(s.frames, np.float64).reshape(-1, len(FIELD_COLUMNS))
+            for j, col in enumerate(FIELD_COLUMNS):
+                arrays[f"{s.truth.name}/{col}"] = f[:, j]
+            arrays[f"{s.truth.name}/mixing"] = np.asarray(s.truth.field.mixing)
+        f = np.asarray([r[:7] for r in s.frames], np.float64).reshape(-1, 7)
         name = s.truth.name
         arrays[f"{name}/capture_t"] = f[:, 0]
         arrays[f"{name}/stamp_t"] = f[:, 1]

@@ -4,6 +4,10 @@ Four corridors (2.4 m wide, 3 m high, arms reaching 17 m from the crossing) meet
 objects (boxes, a locker, bins, a drum, a chair, a cone, a crate) stand near the crossing, clear of the walls
 and of the rig, so clustering has objects to find in every camera's view. World frame: x east, y north,
 z up, metres, floor at z = 0. Object placement jitter and all texture noise come from the seed.
+
+The ideal profile's mesh is flat quads; the field profile's (`tunnel.py`) is gridded surfaces with relief,
+an arched profile, clutter against the walls and glowing lamp diffusers, lit by `Scene.lighting`. The same
+objects stand in the same places in both (their placement draws come first from the same stream).
 """
 
 from __future__ import annotations
@@ -15,7 +19,9 @@ import open3d as o3d
 
 from calib.camera import srgb_encode
 
-from . import textures
+from . import textures, tunnel
+from .lighting import Lighting, make_lighting
+from .profile import IDEAL, SceneSpec, get_profile
 
 HALF_WIDTH = 1.2
 HEIGHT = 3.0
@@ -44,8 +50,16 @@ MATERIALS: tuple[Material, ...] = (
     Material("chair", "painted", (0.09, 0.09, 0.10), 12.0),
     Material("cone", "painted", (0.85, 0.30, 0.02), 140.0),
     Material("crate_red", "painted", (0.50, 0.06, 0.05), 35.0),
+    # the field profile's (appended, so the ideal mesh's material indices stay as they were)
+    Material("shotcrete", "rock", (0.42, 0.40, 0.37), 30.0),
+    Material("rock", "rock", (0.30, 0.28, 0.26), 24.0),
+    Material("pipe", "painted", (0.28, 0.40, 0.33), 45.0),
+    Material("cable", "painted", (0.04, 0.04, 0.045), 6.0),
+    Material("lamp", "lamp", (1.0, 1.0, 1.0), 80.0),
 )
 MATERIAL_INDEX = {m.name: i for i, m in enumerate(MATERIALS)}
+WET_DARKENING = 0.55  # a wet floor's albedo factor (water fills the pores)
+WET_REFLECTIVITY = 0.12  # and its LiDAR reflectivity factor (a mirror returns little to the sensor)
 
 
 @dataclass
@@ -67,6 +81,7 @@ class Hits:
     t: np.ndarray
     prim: np.ndarray
     normal: np.ndarray
+    bary: np.ndarray | None = None  # (..., 2) barycentric (u, v): point = (1-u-v) v0 + u v1 + v v2
 
     @property
     def hit(self) -> np.ndarray:
@@ -74,23 +89,33 @@ class Hits:
 
 
 class _MeshBuilder:
-    """Accumulates triangles with their material, object id and texture-coordinate offset."""
+    """Accumulates triangles with their material, object id and texture-coordinate offset; each `add` is one
+    surface (one texture mapping, `uvmode` -1 = by the triangle's normal axis). With a grid `step` (field
+    profile) boxes and frustums are gridded too, and `build` drops degenerate triangles."""
 
-    def __init__(self) -> None:
+    def __init__(self, step: float = 0.0) -> None:
+        self.step = step
         self.vertices: list[np.ndarray] = []
         self.triangles: list[np.ndarray] = []
         self.material: list[np.ndarray] = []
         self.object: list[np.ndarray] = []
         self.offset: list[np.ndarray] = []
+        self.surface: list[np.ndarray] = []
+        self.uvmode: list[np.ndarray] = []
+        self.lamp: list[np.ndarray] = []
         self.count = 0
 
-    def add(self, verts: np.ndarray, tris: np.ndarray, material: str, obj: int, offset: tuple[float, float]) -> None:
+    def add(self, verts: np.ndarray, tris: np.ndarray, material: str, obj: int, offset: tuple[float, float],
+            uvmode: int = -1, lamp: int = -1) -> None:
         self.vertices.append(np.asarray(verts, np.float64))
         self.triangles.append(np.asarray(tris, np.int64) + self.count)
         n = len(tris)
         self.material.append(np.full(n, MATERIAL_INDEX[material], np.int16))
         self.object.append(np.full(n, obj, np.int16))
         self.offset.append(np.tile(np.asarray(offset, np.float32), (n, 1)))
+        self.surface.append(np.full(n, len(self.surface), np.int32))
+        self.uvmode.append(np.full(n, uvmode, np.int8))
+        self.lamp.append(np.full(len(verts), lamp, np.int16))
         self.count += len(verts)
 
     def quad(self, corner, eu, ev, material: str, obj: int = 0, offset=(0.0, 0.0)) -> None:
@@ -99,6 +124,20 @@ class _MeshBuilder:
 
     def box(self, centre, size, yaw_deg: float, material: str, obj: int, offset) -> None:
         sx, sy, sz = (s / 2 for s in size)
+        if self.step:
+            cy, sy_ = np.cos(np.deg2rad(yaw_deg)), np.sin(np.deg2rad(yaw_deg))
+            rot = np.array([[cy, -sy_, 0], [sy_, cy, 0], [0, 0, 1]])
+            for axis in range(3):
+                h = np.array([sx, sy, sz])
+                eu_ax, ev_ax = [a for a in range(3) if a != axis]
+                for sign in (-1, 1):
+                    corner = -h.copy()
+                    corner[axis] = sign * h[axis]
+                    eu, ev, face = np.zeros(3), np.zeros(3), np.zeros(3)
+                    eu[eu_ax], ev[ev_ax], face[axis] = 2 * h[eu_ax], 2 * h[ev_ax], sign
+                    tunnel.plane(self, corner @ rot.T + np.asarray(centre), eu @ rot.T, ev @ rot.T, self.step / 2,
+                                 material, face @ rot.T, obj, offset)
+            return
         corners = np.array([[x, y, z] for z in (-sz, sz) for y in (-sy, sy) for x in (-sx, sx)])
         faces = np.array([[0, 2, 3], [0, 3, 1], [4, 5, 7], [4, 7, 6], [0, 1, 5], [0, 5, 4],
                           [2, 6, 7], [2, 7, 3], [0, 4, 6], [0, 6, 2], [1, 3, 7], [1, 7, 5]])
@@ -106,6 +145,22 @@ class _MeshBuilder:
 
     def frustum(self, base_centre, r_bottom: float, r_top: float, height: float, material: str, obj: int,
                 offset, segments: int = 32) -> None:
+        if self.step:
+            c = np.asarray(base_centre, np.float64)
+            nz = max(1, int(np.ceil(height / (self.step / 2))))
+            nr = max(1, int(np.ceil(max(r_bottom, r_top) / (self.step / 2))))
+            a, t = np.meshgrid(np.linspace(0, 2 * np.pi, segments + 1), np.linspace(0, 1, nz + 1))
+            radial = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], -1)
+            r = r_bottom + (r_top - r_bottom) * t
+            side = c + r[..., None] * radial + (height * t)[..., None] * np.array([0, 0, 1.0])
+            tunnel.surface(self, side, radial, material, obj, offset, -1)
+            a, f = np.meshgrid(np.linspace(0, 2 * np.pi, segments + 1), np.linspace(0, 1, nr + 1))
+            disc = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], -1) * f[..., None]
+            for z, rr, up in ((0.0, r_bottom, -1.0), (height, r_top, 1.0)):
+                cap = c + rr * disc + np.array([0, 0, z])
+                tunnel.surface(self, cap, np.broadcast_to(np.array([0, 0, up]), cap.shape), material, obj, offset,
+                               tunnel.UV_XY)
+            return
         a = np.linspace(0, 2 * np.pi, segments, endpoint=False)
         ring0 = np.stack([r_bottom * np.cos(a), r_bottom * np.sin(a), np.zeros_like(a)], 1)
         ring1 = np.stack([r_top * np.cos(a), r_top * np.sin(a), np.full_like(a, height)], 1)
@@ -118,8 +173,14 @@ class _MeshBuilder:
         self.add(verts + np.asarray(base_centre), np.concatenate([side, bottom, top]), material, obj, offset)
 
     def build(self) -> tuple[np.ndarray, ...]:
-        return (np.concatenate(self.vertices), np.concatenate(self.triangles), np.concatenate(self.material),
-                np.concatenate(self.object), np.concatenate(self.offset))
+        """(vertices, triangles, material, object, texture offset, surface, uvmode, vertex lamp)."""
+        verts, tris = np.concatenate(self.vertices), np.concatenate(self.triangles)
+        rest = [np.concatenate(a) for a in (self.material, self.object, self.offset, self.surface, self.uvmode)]
+        if self.step:
+            v = verts[tris]
+            keep = np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1) > 1e-9
+            tris, rest = tris[keep], [a[keep] for a in rest]
+        return (verts, tris, *rest, np.concatenate(self.lamp))
 
 
 def _place(points: np.ndarray, centre, yaw_deg: float) -> np.ndarray:
@@ -195,7 +256,10 @@ def _objects(b: _MeshBuilder, rng: np.random.Generator) -> list[SceneObject]:
 
 @dataclass
 class Scene:
-    """The mesh, its per-triangle attributes and a ray caster; build with `build_scene(seed)`."""
+    """The mesh, its per-triangle attributes and a ray caster; build with `build_scene(seed)`.
+
+    Field-profile scenes also carry each triangle's surface and texture mapping, the lamps (`lighting`), the
+    lamp index of the glowing diffusers' vertices and the spec they were built from."""
 
     seed: int
     vertices: np.ndarray  # (V, 3) float64
@@ -205,9 +269,16 @@ class Scene:
     tri_offset: np.ndarray  # (T, 2) float32 texture offset (so objects do not share the walls' noise)
     objects: list[SceneObject]
     noise: textures.NoiseTables = field(repr=False)
+    spec: SceneSpec = field(default_factory=SceneSpec)
+    tri_surface: np.ndarray | None = field(default=None, repr=False)  # (T,) int32 (gridded scenes)
+    tri_uvmode: np.ndarray | None = field(default=None, repr=False)  # (T,) int8 texture mapping (gridded)
+    vertex_lamp: np.ndarray | None = field(default=None, repr=False)  # (V,) int16, ≥ 0: a lamp's diffuser
+    lighting: Lighting | None = field(default=None, repr=False)
     _caster: o3d.t.geometry.RaycastingScene = field(init=False, repr=False)
     _tri_normal: np.ndarray = field(init=False, repr=False)
     _tri_axis: np.ndarray = field(init=False, repr=False)
+    _vertex_normals: np.ndarray | None = field(init=False, repr=False, default=None)
+    _wet: np.float32 | None = field(init=False, repr=False, default=None)
     tri_plane: np.ndarray = field(init=False, repr=False)  # (T,) int32: triangles sharing plane and texture
 
     def __post_init__(self) -> None:
@@ -220,6 +291,10 @@ class Scene:
         n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
         self._tri_normal = (n / np.linalg.norm(n, axis=1, keepdims=True)).astype(np.float32)
         self._tri_axis = np.argmax(np.abs(self._tri_normal), axis=1).astype(np.int8)
+        if self.tri_surface is not None:
+            # gridded surfaces are smooth within themselves, and one texture mapping each
+            self.tri_plane = self.tri_surface.astype(np.int32)
+            return
         # one id per textured plane: the albedo is continuous across triangles with the same id, so an image
         # sample of one id may stand in for a nearby point of the same id (the camera's warping renderer)
         offset_d = np.einsum("ij,ij->i", self._tri_normal.astype(np.float64), v[:, 0])
@@ -228,18 +303,19 @@ class Scene:
         self.tri_plane = np.unique(key, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int32)
 
     # ------------------------------------------------------------------ geometry queries
-    def cast(self, origins: np.ndarray, directions: np.ndarray) -> Hits:
+    def cast(self, origins: np.ndarray, directions: np.ndarray, bary: bool = False) -> Hits:
         """Cast rays (unit directions, world frame); misses get t = inf and prim = -1."""
         rays = np.concatenate([np.broadcast_to(origins, directions.shape), directions], axis=-1)
         flat = np.ascontiguousarray(rays.reshape(-1, 6), dtype=np.float32)
-        ans = self._caster.cast_rays(o3d.core.Tensor(flat), nthreads=0)
+        ans = self._caster.cast_rays(o3d.core.Tensor(flat), nthreads=CAST_THREADS)
         t = ans["t_hit"].numpy()
         prim = ans["primitive_ids"].numpy().astype(np.int64)
         miss = ~np.isfinite(t)
         prim[miss] = -1
         normal = self._tri_normal[np.maximum(prim, 0)]
         shape = directions.shape[:-1]
-        return Hits(t.reshape(shape), prim.reshape(shape), normal.reshape(shape + (3,)))
+        uv = ans["primitive_uvs"].numpy().reshape(shape + (2,)) if bary else None
+        return Hits(t.reshape(shape), prim.reshape(shape), normal.reshape(shape + (3,)), uv)
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """Unsigned distance from each point to the nearest surface (metres)."""
@@ -252,12 +328,50 @@ class Scene:
         ans = self._caster.compute_closest_points(q)
         return ans["points"].numpy().astype(np.float64), ans["primitive_ids"].numpy().astype(np.int64)
 
+    @property
+    def vertex_normals(self) -> np.ndarray:
+        """(V, 3) float32 area-weighted normals (smooth within a surface; surfaces do not share vertices)."""
+        if self._vertex_normals is None:
+            v = self.vertices[self.triangles]
+            n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+            acc = np.zeros((len(self.vertices), 3))
+            for k in range(3):
+                np.add.at(acc, self.triangles[:, k], n)
+            norm = np.linalg.norm(acc, axis=1, keepdims=True)
+            self._vertex_normals = (acc / np.maximum(norm, 1e-12)).astype(np.float32)
+        return self._vertex_normals
+
+    def smooth_normals(self, prim: np.ndarray, bary: np.ndarray) -> np.ndarray:
+        """(N, 3) interpolated vertex normals at hits (the shading normal of relief)."""
+        vn = self.vertex_normals
+        tri = self.triangles[np.maximum(prim, 0)]
+        u, v = bary[:, 0:1], bary[:, 1:2]
+        n = (1 - u - v) * vn[tri[:, 0]] + u * vn[tri[:, 1]] + v * vn[tri[:, 2]]
+        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+    def emissive_vertices(self) -> np.ndarray:
+        if self.vertex_lamp is None:
+            return np.zeros(len(self.vertices), bool)
+        return self.vertex_lamp >= 0
+
     # ------------------------------------------------------------------ appearance
     def _uv(self, points: np.ndarray, prim: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        axis = self._tri_axis[prim]
         p = points.astype(np.float32)
+        if self.tri_uvmode is None:
+            axis = self._tri_axis[prim]
+        else:
+            mode = self.tri_uvmode[prim]
+            axis = np.where(mode < 0, self._tri_axis[prim], mode)
         u = np.where(axis == 0, p[:, 1], p[:, 0])
         v = np.where(axis == 2, p[:, 1], p[:, 2])
+        if self.tri_uvmode is not None and np.any(axis >= tunnel.UV_ARCH_X):
+            arch = axis >= tunnel.UV_ARCH_X
+            along_x = axis == tunnel.UV_ARCH_X
+            lateral = np.where(along_x, p[:, 1], p[:, 0])
+            theta = np.arctan2((p[:, 2] - tunnel.SPRING_M) / tunnel.RISE_M, lateral / np.float32(HALF_WIDTH))
+            arc = (np.float32(np.pi / 2) - theta) * np.float32((HALF_WIDTH + tunnel.RISE_M) / 2)
+            u = np.where(arch, np.where(along_x, p[:, 0], p[:, 1]), u)
+            v = np.where(arch, arc, v).astype(np.float32)
         off = self.tri_offset[prim]
         return u + off[:, 0], v + off[:, 1]
 
@@ -277,7 +391,34 @@ class Scene:
             material = MATERIALS[int(m)]
             base = np.asarray(material.albedo, np.float32)
             out[idx[sel]] = textures.PATTERNS[material.pattern](self.noise, u[sel], v[sel], base)
+        if self.spec.wet_floor > 0:
+            wet = self.wetness(points[idx], prim[idx])
+            out[idx] *= (1 - (1 - np.float32(WET_DARKENING)) * wet)[:, None]
         return np.clip(out, 0.0, 1.0)
+
+    def wetness(self, points: np.ndarray, prim: np.ndarray) -> np.ndarray:
+        """0..1 per surface point: 1 inside a puddle on the floor (field profile), 0 elsewhere."""
+        share = self.spec.wet_floor
+        out = np.zeros(len(prim), np.float32)
+        if share <= 0:
+            return out
+        floor = (prim >= 0) & (self.tri_material[np.maximum(prim, 0)] == MATERIAL_INDEX["floor"])
+        if floor.any():
+            p = points[floor].astype(np.float32)
+            out[floor] = np.clip((self._puddles(p[:, 0], p[:, 1]) - self._wet_level()) / np.float32(0.04), 0, 1)
+        return out
+
+    def _puddles(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return self.noise.fbm(x + np.float32(41.0), y + np.float32(23.0), (1.6, 0.7, 0.3), 4)
+
+    def _wet_level(self) -> np.float32:
+        """The puddle noise level that leaves `spec.wet_floor` of the floor wet (measured on the floor)."""
+        if self._wet is None:
+            rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x3E7]))
+            x = rng.uniform(-ARM_END, ARM_END, 40000).astype(np.float32)
+            y = rng.uniform(-HALF_WIDTH, HALF_WIDTH, 40000).astype(np.float32)
+            self._wet = np.float32(np.quantile(self._puddles(x, y), 1 - self.spec.wet_floor))
+        return self._wet
 
     def reflectivity(self, prim: np.ndarray) -> np.ndarray:
         """Material LiDAR reflectivity per triangle (0 for misses)."""
@@ -294,8 +435,9 @@ class Scene:
 
     def true_colour(self, points: np.ndarray) -> np.ndarray:
         """Ground-truth colour (N, 3) float in 0..1 sRGB: the nearest surface's albedo as an ideal camera
-        (identity response, exposed so albedo 1 reads 1) sees it at 480 lx; the truth fused colours are
-        scored against."""
+        (identity response, exposed so albedo 1 reads 1) sees it at 480 lx of uniform light; the truth fused
+        colours are scored against. Under the field profile's lamps a pixel shows albedo × the light there
+        (`lighting.irradiance`), which this colour leaves out on purpose."""
         surface, prim = self.closest(np.asarray(points, np.float64).reshape(-1, 3))
         return srgb_encode(self.albedo(surface, prim)).astype(np.float64)
 
@@ -307,11 +449,39 @@ class Scene:
         return mesh
 
 
-def build_scene(seed: int = 0) -> Scene:
-    """The corridor intersection for `seed` (same seed, same scene, same textures)."""
+CAST_THREADS = 0  # Open3D threads per cast (0: all); camera worker processes set 1, one core each
+
+
+def build_scene(seed: int = 0, profile=IDEAL) -> Scene:
+    """The corridor intersection for `seed` under `profile` (same seed and profile, same scene)."""
+    prof = get_profile(profile)
+    spec = prof.scene
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5CE7E]))
-    b = _MeshBuilder()
-    _structure(b, rng)
+    noise = textures.NoiseTables(seed)
+    if not spec.gridded and not prof.light.lamps:
+        b = _MeshBuilder()
+        _structure(b, rng)
+        objects = _objects(b, rng)
+        verts, tris, mat, obj, off, *_ = b.build()
+        return Scene(seed, verts, tris, mat, obj, off, objects, noise, spec)
+    # the field scene: the ideal structure's draws are made (and its quads dropped) so the objects stand where
+    # they stand in the ideal scene; the gridded structure takes its own stream
+    _structure(_MeshBuilder(), rng)
+    b = _MeshBuilder(spec.mesh_step_m)
     objects = _objects(b, rng)
-    verts, tris, mat, obj, off = b.build()
-    return Scene(seed, verts, tris, mat, obj, off, objects, textures.NoiseTables(seed))
+    frng = np.random.default_rng(np.random.SeedSequence([seed, 0xF1E7D]))
+    tunnel.structure(b, frng, noise, spec)
+    if spec.clutter:
+        wall_h = tunnel.SPRING_M if spec.tunnel == "arch" else HEIGHT
+        for k, kind, mat_name, centre, size in tunnel.clutter(b, frng, noise, spec, len(objects) + 1, wall_h):
+            objects.append(SceneObject(k, kind, mat_name, tuple(float(c) for c in centre),
+                                       tuple(float(c) for c in size), 0.0))
+    lighting = None
+    if prof.light.lamps:
+        ls = prof.light
+        lighting = make_lighting(seed, ls.fixtures, ls.headlamp, ls.headlamp_gain, ls.ambient, ls.mains_hz,
+                                 ls.flicker_depth, ls.shadow_samples,
+                                 lambda x, y: tunnel.ceiling_height(spec.tunnel, x, y))
+        tunnel.lamp_housings(b, lighting.fixtures, spec.mesh_step_m)
+    verts, tris, mat, obj, off, surf, uvmode, lamp = b.build()
+    return Scene(seed, verts, tris, mat, obj, off, objects, noise, spec, surf, uvmode, lamp, lighting)

@@ -156,4 +156,33 @@ def cardboard(noise: NoiseTables, u: np.ndarray, v: np.ndarray, base: np.ndarray
     return _signs(noise, u, v, rgb, (0.3, 0.25), 0.6, 4)
 
 
-PATTERNS = {"wall": wall, "floor": floor, "ceiling": ceiling, "painted": painted, "cardboard": cardboard}
+def rock(noise: NoiseTables, u: np.ndarray, v: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """Shotcrete over rock (field profile): mottling, grain, cracks, water streaks, rock-bolt plates on a
+    1.3 m pattern, a few tags."""
+    mott = noise.fbm(u, v, (1.1, 0.35, 0.1, 0.03), 1)
+    grain = noise.fbm(u, v, (0.012, 0.005), 6)
+    crack = ((np.abs(noise.fbm(u, v, (0.8, 0.3, 0.1), 2)) < 0.012) & (noise.value(u, v, 1.7, 3) > 0.6)
+             ).astype(np.float32)
+    streak = noise.value(u * np.float32(4.0), v * np.float32(0.25), 0.5, 7)
+    shade = 1 + 0.55 * mott + 0.6 * grain - 0.55 * crack
+    rgb = base[None, :] * (shade * (1 - 0.35 * np.clip(streak - 0.55, 0, 1) * 2.2))[:, None]
+    cell = np.float32(1.3)
+    i, j = np.floor(u / cell), np.floor(v / cell)
+    lu, lv = u / cell - i, v / cell - j
+    cu = 0.3 + 0.4 * noise.cell_random(i, j, 5)
+    cv = 0.3 + 0.4 * noise.cell_random(i + 11, j, 5)
+    du, dv = np.abs(lu - cu), np.abs(lv - cv)
+    plate = (du < 0.058) & (dv < 0.058)
+    nut = du * du + dv * dv < np.float32(0.016 ** 2)
+    rgb = np.where(plate[:, None], np.array([0.30, 0.29, 0.27], np.float32) * (1 + 0.3 * grain)[:, None], rgb)
+    rgb = np.where(nut[:, None], np.float32(0.07), rgb)
+    return _signs(noise, u, v, rgb, (2.3, 1.7), 0.08, 1)
+
+
+def lamp(noise: NoiseTables, u: np.ndarray, v: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """A lamp's diffuser: white (its glow comes from the lighting)."""
+    return np.repeat(base[None, :], len(u), 0)
+
+
+PATTERNS = {"wall": wall, "floor": floor, "ceiling": ceiling, "painted": painted, "cardboard": cardboard,
+            "rock": rock, "lamp": lamp}

@@ -16,6 +16,12 @@ textured-plane id they hit. Canvas tiles are rendered only when a frame needs th
    the canvas at their exact points the same way;
 4. evaluating the textures directly for what is left (surfaces the key pose could not see).
 
+With a `shade` function (the field profile's lamps), each frame's light is evaluated exactly at the coarse
+grid and at every pixel of step 3, and interpolated inside the planar cells (light is smooth within a
+surface; a shadow edge crossing a cell comes out a few pixels soft) — step 3's pixels take the headlamp's
+shadow from the grid too, interpolated, instead of a shadow ray each; keys hold albedo only, since the
+headlamp moves with the camera.
+
 A new key starts when the camera has moved or turned too far from the current one, or when too much of a
 frame had to be evaluated directly. Samples are point samples of the albedo like the exact renderer's, read
 through one bicubic interpolation (never warped twice), so warped frames are nearly as detailed as exact ones
@@ -24,6 +30,7 @@ through one bicubic interpolation (never warped twice), so warped frames are nea
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -53,6 +60,11 @@ class WarpedRender:
     grid_points: np.ndarray  # (gh, gw, 3) world points hit by the coarse rays (NaN = nothing)
     direct_fraction: float  # share of pixels whose albedo was evaluated directly
     new_key: bool
+    irradiance: np.ndarray | None = None  # (H, W, 3) float32 light at each pixel (with `shade`)
+    share: np.ndarray | None = None  # (H, W) float32 share of it that flickers (with `shade`)
+
+
+Shade = Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray]]  # (points, prim, bary[, visibility])
 
 
 def remap_points(src: np.ndarray, x: np.ndarray, y: np.ndarray, interpolation: int) -> np.ndarray:
@@ -81,14 +93,17 @@ class _Key:
 class WarpRenderer:
     """The warping renderer of one camera (its state: up to MAX_KEYS keys, oldest first)."""
 
-    def __init__(self, width: int, height: int, k: np.ndarray, d: np.ndarray, rays: np.ndarray, scene: Scene
-                 ) -> None:
+    def __init__(self, width: int, height: int, k: np.ndarray, d: np.ndarray, rays: np.ndarray, scene: Scene,
+                 interpolation: int = cv2.INTER_CUBIC, kernels: bool = False) -> None:
         self.width, self.height = width, height
+        self.interpolation = interpolation  # how canvas samples are read (bilinear: faster, a little softer)
+        self.kernels = kernels  # upsample with warp_kernels (field cameras) instead of cv2.remap
         self.scene = scene
         self.rays = rays.reshape(-1, 3)
         gx = np.arange(0, width + CELL_PX, CELL_PX, dtype=np.float64)
         gy = np.arange(0, height + CELL_PX, CELL_PX, dtype=np.float64)
         self.grid_shape = (len(gy), len(gx))
+        self.grid_cell = CELL_PX
         u, v = np.meshgrid(gx, gy)
         xy = undistort(np.stack([u.ravel(), v.ravel()], 1), k, d)
         g = np.concatenate([xy, np.ones((len(xy), 1))], 1)
@@ -213,7 +228,9 @@ class WarpRenderer:
         sampling = float(np.median(density[:ch, :cw][good])) if good.any() else 0.0
         return X, Y, good, sampling
 
-    def render(self, world_T_cam: np.ndarray) -> WarpedRender:
+    def render(self, world_T_cam: np.ndarray, shade: Shade | None = None) -> WarpedRender:
+        """The frame at `world_T_cam`; `shade(points, prim, barycentrics[, visibility])` → (irradiance, share,
+        visibility) lights it."""
         scene = self.scene
         h, w = self.height, self.width
         ch, cw = self.cells
@@ -222,7 +239,7 @@ class WarpRenderer:
 
         # 1. coarse grid: exact geometry at every 8th pixel; planar cells; which key samples each one well
         gd = self.grid_rays @ rot.T
-        gh = scene.cast(origin, gd)
+        gh = scene.cast(origin, gd, bary=shade is not None)
         gs = self.grid_shape
         P = scene.plane_id(gh.prim).reshape(gs)
         gpts = origin + np.where(gh.hit, gh.t, 0.0).astype(np.float32)[:, None] * gd
@@ -244,7 +261,7 @@ class WarpRenderer:
         #    the bilinearly interpolated mapping, kept where that key saw the same plane there. Each cell's own
         #    four corners sit in a 2×2 block of a small texture, so one bilinear remap of it interpolates every
         #    cell from its own key's corners, although neighbouring cells may use different keys
-        lin, fine = cv2.INTER_LINEAR, cv2.INTER_CUBIC
+        lin, fine = cv2.INTER_LINEAR, self.interpolation
         canvas_h = self.canvas_shape[0]
         source = np.full((ch, cw), -1, np.int32)
         for i in range(len(self.keys) - 1, -1, -1):  # newest first, so older keys overwrite: oldest wins
@@ -261,13 +278,38 @@ class WarpRenderer:
             for c, (dy, dx) in enumerate(((0, 0), (1, 0), (0, 1), (1, 1))):
                 blocks[0, dy::2, dx::2][mine] = quad_x[c][mine]
                 blocks[1, dy::2, dx::2][mine] = quad_y[c][mine]
-        map_x, map_y = (cv2.remap(b, *self.block_maps, lin) for b in blocks)
+        if self.kernels:
+            from .warp_kernels import block_bilinear
+
+            map_x, map_y = (block_bilinear(b, CELL_PX, h, w) for b in blocks)
+        else:
+            map_x, map_y = (cv2.remap(b, *self.block_maps, lin) for b in blocks)
         linear = cv2.remap(self.atlas_albedo, map_x, map_y, fine, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         seen = cv2.remap(self.atlas_plane, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
                          borderValue=-2.0)
         expected = np.where(source >= 0, P[:ch, :cw], -5).astype(np.float32)
         ok = seen == cv2.resize(expected, (cw * CELL_PX, ch * CELL_PX), interpolation=cv2.INTER_NEAREST)[:h, :w]
-        depth = cv2.remap(np.where(gh.hit, gh.t, 0.0).reshape(gs).astype(np.float32), *self.grid_maps, lin)
+        gdepth = np.where(gh.hit, gh.t, 0.0).reshape(gs).astype(np.float32)
+        irradiance = share = visibility = None
+        if self.kernels:
+            from .warp_kernels import grid_bilinear
+
+            layers = [gdepth[None]]
+            if shade is not None:
+                ge, gshare, gvis = shade(gpts, gh.prim, gh.bary)
+                layers += [ge.reshape(gs + (3,)).astype(np.float32).transpose(2, 0, 1), gshare.reshape((1,) + gs),
+                           gvis.reshape((1,) + gs)]
+            up = grid_bilinear(np.ascontiguousarray(np.concatenate(layers, 0), np.float32), CELL_PX, h, w)
+            depth = up[0]
+            if shade is not None:
+                irradiance, share, visibility = np.ascontiguousarray(up[1:4].transpose(1, 2, 0)), up[4], up[5]
+        else:
+            depth = cv2.remap(gdepth, *self.grid_maps, lin)
+            if shade is not None:
+                ge, gshare, gvis = shade(gpts, gh.prim, gh.bary)
+                irradiance = cv2.remap(ge.reshape(gs + (3,)), *self.grid_maps, lin)
+                share = cv2.remap(gshare.reshape(gs), *self.grid_maps, lin)
+                visibility = cv2.remap(gvis.reshape(gs), *self.grid_maps, lin)
 
         # 3. every other pixel (outlines, corners, surfaces a key saw hidden): its exact ray, then the keys in
         #    turn if one saw that point, then the textures themselves
@@ -276,10 +318,14 @@ class WarpRenderer:
         direct = 0
         if len(idx):
             d = self.rays[idx] @ rot.T
-            hits = scene.cast(origin, d)
+            hits = scene.cast(origin, d, bary=shade is not None)
             t = np.where(hits.hit, hits.t, 0.0)
             pts = origin + t[:, None] * d
             plane = scene.plane_id(hits.prim)
+            if shade is not None:
+                pe, pshare, _ = shade(pts, hits.prim, hits.bary, visibility.reshape(-1)[idx])
+                irradiance.reshape(-1, 3)[idx] = pe
+                share.reshape(-1)[idx] = pshare
             todo = np.flatnonzero(hits.hit)
             for key in reversed(self.keys):  # the newest key saw from nearest
                 if len(todo) == 0:
@@ -296,7 +342,8 @@ class WarpRenderer:
                 flat[idx[todo]] = scene.albedo(pts[todo], hits.prim[todo])
             flat[idx[~hits.hit]] = 0.0
             depth.reshape(-1)[idx] = np.where(hits.hit, hits.t, np.inf)
-        np.maximum(linear, 0.0, out=linear)  # the bicubic kernel's lobes can undershoot a black edge
+        if fine == cv2.INTER_CUBIC:
+            np.maximum(linear, 0.0, out=linear)  # the bicubic kernel's lobes can undershoot a black edge
         self.last_direct = direct / (h * w)
         grid_points = np.where(gh.hit[:, None], gpts, np.nan).reshape(gs + (3,))
-        return WarpedRender(linear, depth, grid_points, self.last_direct, new_key)
+        return WarpedRender(linear, depth, grid_points, self.last_direct, new_key, irradiance, share)

@@ -1,0 +1,205 @@
+"""The field profile's webcam: a UVC camera's control loop around its sensor and ISP (`isp.py`).
+
+Per frame, in the camera's own time:
+- auto exposure: the exposure × gain product follows the brightness of the frames before (a damped step in
+  log scale, starting settled); exposure lengthens first, up to the camera's limit, and the frame rate is
+  the highest it offers whose interval holds that exposure (so it drops in the dark: 30 → 15 → 7.5 fps),
+  then gain rises;
+- the frame is the scene integrated over that exposure, row by row (rolling shutter: `readout_s` from the
+  top row to the bottom one), under the fixtures' flicker;
+- auto white balance: grey-world gains from the raw frame, settling with `awb_tau_s`, plus a slow random
+  drift; the gains each frame used are in the truth;
+- JPEG quality: a rate controller steering the frames towards the camera's bitrate budget;
+- delivery: the stamp is the capture time (the middle row's mid-exposure) plus the camera's latency bias
+  and jitter; a few frames are dropped, a few delivered twice (the previous frame again, with this one's
+  stamp).
+Frames are produced for a time window at a time, in order, so a camera's state carries over between
+windows and the bytes do not depend on how windows are split among worker processes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from calib.camera import brightness, srgb_decode, srgb_encode
+
+from .camera import CameraSim, Render
+from .isp import SensorFrame, apply_lut, isp, noise_bank, output_lut, raw_channel_means, sensor_maps, sensor_raw
+from .trajectory import Trajectory
+
+DELIVERED, DROPPED, DUPLICATE = 1, 0, 2
+RECEIVE_S = (0.001, 0.003)  # host receive after the stamp (log time)
+
+
+@dataclass
+class FieldFrame:
+    """One frame as the camera produced it: its JPEG (None when dropped), stamps and truth row."""
+
+    index: int
+    capture_t: float
+    jpeg: bytes | None
+    stamp_ns: int
+    log_ns: int
+    exposure_s: float  # of the delivered content (a duplicate carries the frame before's)
+    gain: float
+    row: tuple  # see FIELD_COLUMNS
+
+
+FIELD_COLUMNS = ("capture_t", "stamp_t", "exposure_s", "gain", "subframes", "blur_px", "brightness", "fps",
+                 "jpeg_quality", "awb_r", "awb_g", "awb_b", "flicker", "delivered", "content_of")
+
+
+class UvcCamera:
+    """One field camera's state over a recording (see the module docstring)."""
+
+    def __init__(self, sim: CameraSim, index: int, seed: int, lux: float, epoch_ns: int) -> None:
+        f = sim.truth.field
+        if f is None:
+            raise ValueError(f"{sim.truth.name} has no field behaviour (ideal profile)")
+        self.sim, self.f, self.index, self.seed, self.lux, self.epoch_ns = sim, f, index, seed, lux, epoch_ns
+        self.maps = sensor_maps(sim.truth, seed, index)
+        self.bank = noise_bank(seed, index)
+        self.next_t = sim.truth.phase_s
+        self.k = 0
+        self.product: float | None = None
+        self.fps = max(f.frame_rates)
+        self.awb: np.ndarray | None = None
+        self.drift = np.zeros(3)
+        self.quality = 80
+        self.last: FieldFrame | None = None
+        self._pose_key: bytes | None = None
+        self._render: Render | None = None
+
+    # ------------------------------------------------------------------ control
+    def _settled_product(self, linear: np.ndarray) -> float:
+        """Exposure × gain (s) that puts the mean output at the target: the loop's starting point."""
+        s = self.sim.truth.sensor
+        sample = linear[::8, ::8].reshape(-1, 3)
+        lo, hi = -14.0, 8.0
+        for _ in range(30):
+            mid = (lo + hi) / 2
+            if float(np.mean(srgb_encode(sample * np.exp(mid)))) < s.ae_target:
+                lo = mid
+            else:
+                hi = mid
+        return float(np.exp((lo + hi) / 2)) / (max(self.lux, 1e-9) * s.sensitivity)
+
+    def _controls(self) -> tuple[float, float, float]:
+        """(exposure s, gain, fps) for the next frame from the exposure product."""
+        s, f = self.sim.truth.sensor, self.f
+        assert self.product is not None
+        e = float(np.clip(self.product, s.min_exposure_s, f.max_exposure_s))
+        rates = sorted(f.frame_rates, reverse=True)
+        fits = [r for r in rates if 1.0 / r >= e * (1 - 1e-9)]
+        fps = fits[0] if fits else rates[-1]
+        if fps > self.fps and e > 0.8 / fps:  # go up a rate only with a margin, so it does not flap
+            fps = self.fps
+        e = min(e, 1.0 / fps)
+        self.fps = fps
+        gain = float(np.clip(self.product / e, 1.0, f.max_gain))
+        return e, gain, fps
+
+    # ------------------------------------------------------------------ frames
+    def _scene(self, traj: Trajectory, t: float, exposure_s: float) -> Render:
+        """The scene integrated over this frame's exposure and readout (reused while the rig is still)."""
+        sim, f = self.sim, self.f
+        span = max(exposure_s, f.readout_s) / 2 + 0.02
+        static = traj.is_static(t - span, t + span)
+        key = traj.poses(t).tobytes() if static else None
+        if static and key == self._pose_key and self._render is not None:
+            return self._render
+        if static:
+            r = sim.render(traj.poses(t), ids=False, t=t)
+        else:
+            mid = sim.render_moving(traj.poses(t), t)
+            r = sim.render_exposure(traj, t, exposure_s, mid, readout_s=f.readout_s)
+        self._pose_key, self._render = key, r
+        return r
+
+    def frames_until(self, traj: Trajectory, t_end: float) -> list[FieldFrame]:
+        """Every frame whose capture time falls before `t_end` (and the recording's end)."""
+        out = []
+        while self.next_t < min(t_end, traj.duration):
+            out.append(self._frame(traj))
+        return out
+
+    def _frame(self, traj: Trajectory) -> FieldFrame:
+        sim, f, s = self.sim, self.f, self.sim.truth.sensor
+        t, k = self.next_t, self.k
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xF1CA, self.index, k]))
+        if self.product is None:
+            first = self._scene(traj, t, f.max_exposure_s)
+            self.product = self._settled_product(first.linear)
+        exposure, gain, fps = self._controls()
+        r = self._scene(traj, t, exposure)
+        h, w = r.linear.shape[:2]
+        full = (1 << s.adc_bits) - 1
+        row_t = t + (np.arange(h) / (h - 1) - 0.5) * f.readout_s
+        light = sim.scene.lighting
+        rows = light.flicker(row_t, exposure) if light is not None else np.ones(h, np.float32)
+        share = r.share if r.share is not None else np.zeros((h, w), np.float32)
+        hb, wb = self.bank.shape
+        fr = SensorFrame(
+            e_per_linear=self.lux * s.sensitivity * exposure * s.full_well_e,
+            codes_per_e=gain / s.full_well_e * (full - s.black_level_dn), black=float(s.black_level_dn),
+            full_well=s.full_well_e, read_e=s.read_noise_e, full_code=full, rows=rows.astype(np.float32),
+            row_e=(rng.standard_normal(h) * f.row_noise_e).astype(np.float32),
+            offsets=(int(rng.integers(hb)), int(rng.integers(wb)), int(rng.integers(hb)), int(rng.integers(wb))))
+        raw = sensor_raw(r.linear, share, np.asarray(f.mixing), self.maps, self.maps.dark_e(exposure), self.bank, fr)
+        means = raw_channel_means(raw, s.black_level_dn, full)
+        target = np.array([means[1] / means[0], 1.0, means[1] / means[2]])
+        dt = 1.0 / fps
+        if self.awb is None:
+            self.awb = target
+        awb = np.clip(self.awb * np.exp(self.drift), 0.25, 4.0)
+        bgr16 = cv2.cvtColor(raw, cv2.COLOR_BayerRGGB2BGR)
+        img = _lut(bgr16, output_lut(sim.truth, awb))
+        img = isp(img, gain, f.denoise, f.sharpen)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
+        if not ok:
+            raise RuntimeError(f"{sim.truth.name}: JPEG encoding failed")
+        jpeg, quality = buf.tobytes(), self.quality
+        bright = brightness(img)
+        # the loops, for the next frame
+        self.product = float(np.clip(
+            self.product * (srgb_decode(s.ae_target) / max(float(srgb_decode(bright)), 1e-5)) ** f.ae_speed,
+            s.min_exposure_s, f.max_exposure_s * f.max_gain))
+        self.awb = self.awb + (target - self.awb) * (1 - np.exp(-dt / f.awb_tau_s))
+        rho = np.exp(-dt / f.awb_drift_tau_s)
+        self.drift = self.drift * rho + f.awb_drift * np.sqrt(1 - rho * rho) * rng.standard_normal(3) * [1, 0, 1]
+        budget = f.bitrate_bps / 8 / fps
+        step = int(np.clip(np.rint(10 * np.log(budget / len(jpeg))), -5, 5))
+        self.quality = int(np.clip(self.quality + step, *f.jpeg_quality_range))
+        # delivery
+        stamp_t = t + f.latency_s + rng.normal(0, f.jitter_s)
+        ready = t + exposure / 2 + f.readout_s / 2
+        log_t = max(stamp_t, ready) + rng.uniform(*RECEIVE_S)
+        u = rng.random()
+        state, content, exp_out, gain_out = DELIVERED, k, exposure, gain
+        if u < f.drop_rate:
+            state, jpeg = DROPPED, None
+        elif u < f.drop_rate + f.dup_rate and self.last is not None:
+            state, content = DUPLICATE, self.last.row[-1]
+            jpeg, exp_out, gain_out = self.last.jpeg, self.last.exposure_s, self.last.gain
+        stamp_ns = self.epoch_ns + int(round(stamp_t * 1e9))
+        log_ns = self.epoch_ns + int(round(log_t * 1e9))
+        flick = float(np.mean(1 + np.mean(share) * (rows - 1)))
+        row = (t, stamp_t if state != DROPPED else np.nan, exposure, gain, r.subframes, r.blur_px, bright, fps,
+               quality, *awb, flick, state, content)
+        frame = FieldFrame(k, t, jpeg, stamp_ns, log_ns, exp_out, gain_out, row)
+        if state == DELIVERED:
+            self.last = frame
+        self.next_t = t + dt
+        self.k += 1
+        return frame
+
+
+def _lut(bgr16: np.ndarray, lut: np.ndarray) -> np.ndarray:
+    try:
+        from .isp_kernels import lut_kernel
+    except ImportError:  # numba missing: the reference
+        return apply_lut(bgr16, lut)
+    return lut_kernel(bgr16, lut)
