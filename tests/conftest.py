@@ -71,3 +71,52 @@ def calib_moving(sim_dir: Path):
 @pytest.fixture(scope="session")
 def vlp16(sim_dir: Path):
     return _simulate(sim_dir / "vlp16.mcap", "eval", duration=0.5, seed=5, lidar="vlp16", cameras=())
+
+
+# ---------------------------------------------------------------------------------------- field profile
+
+
+def _field(**parts):
+    from recorder.sim.profile import FIELD, with_changes
+
+    return with_changes(FIELD, **parts) if parts else FIELD
+
+
+@pytest.fixture(scope="session")
+def field_light(sim_dir: Path):
+    """Half a second of the field profile's evaluation at 480 lx, four webcams (mains flicker on)."""
+    return _simulate(sim_dir / "field_light.mcap", "eval", lux=480, duration=0.5, seed=3, profile=_field())
+
+
+@pytest.fixture(scope="session")
+def field_dark(sim_dir: Path):
+    """A second at 0.5 lx: long enough for a few frames at the webcams' slowest frame rates."""
+    return _simulate(sim_dir / "field_dark.mcap", "eval", lux=0.5, duration=1.0, seed=3, profile=_field())
+
+
+@pytest.fixture(scope="session")
+def field_steady(sim_dir: Path):
+    """Steady lamps (no mains flicker), two webcams, for the photometric checks."""
+    return _simulate(sim_dir / "field_steady.mcap", "eval", lux=480, duration=0.2, seed=3,
+                     cameras=("cam_front", "cam_back"), profile=_field(light={"mains_hz": 0.0}))
+
+
+@pytest.fixture(scope="session")
+def field_timing(sim_dir: Path):
+    """Three seconds of one webcam with raised drop and repeat rates, for stamp statistics."""
+    return _simulate(sim_dir / "field_timing.mcap", "eval", lux=480, duration=3.0, seed=4, cameras=("cam_right",),
+                     profile=_field(camera={"drop_rate": 0.06, "dup_rate": 0.04}))
+
+
+@pytest.fixture(scope="session")
+def field_lidar_flat(sim_dir: Path):
+    """The field LiDAR in a tunnel with flat walls (box profile, no relief), LiDAR only."""
+    return _simulate(sim_dir / "field_lidar_flat.mcap", "eval", duration=0.5, seed=3, cameras=(),
+                     profile=_field(scene={"tunnel": "box", "relief_m": 0.0, "floor_relief_m": 0.0}))
+
+
+@pytest.fixture(scope="session")
+def field_walk_lidar(sim_dir: Path):
+    """The field walk's LiDAR (a person walking towards the trolley), LiDAR only."""
+    return _simulate(sim_dir / "field_walk_lidar.mcap", "walk", duration=1.0, seed=1, cameras=(),
+                     profile=_field())

@@ -1,11 +1,11 @@
 """Lamps for the field profile: ceiling fixtures and the trolley's headlamp, with falloff and shadows.
 
-Units: illuminance is relative to the reference illuminance, the fixtures' illuminance on a horizontal
-surface at the reference point (the floor at the crossing's centre), so `--lux` scales the whole light and
-0.5 lx looks like 480 lx, only darker. A surface of albedo a under irradiance E (RGB, relative) renders as
-a · E, i.e. what the ideal profile renders (a · 1) under uniform light of the reference illuminance; the
-scene's `true_colour` stays the albedo (what fusion is scored against), and `irradiance` here says how far
-each point's light is from that.
+Units: illuminance is relative to the reference illuminance, the fixtures' mean illuminance on the floor
+within 5 m of the crossing's centre (what a lighting survey reports for an area; no shadows counted),
+so `--lux` scales the whole light and 0.5 lx looks like 480 lx, only darker. A surface of albedo a under
+irradiance E (RGB, relative) renders as a · E, i.e. what the ideal profile renders (a · 1) under uniform
+light of the reference illuminance; the scene's `true_colour` stays the albedo (what fusion is scored
+against), and `irradiance` here says how far each point's light is from that.
 
 - Fixtures are tube lamps under the ceiling, Lambertian downwards (I = I0 cos θ from the nadir), each with
   its own colour temperature; each is sampled at a few points along the tube, so the objects' shadows have
@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])  # linear sRGB → luminance Y
 _XYZ_TO_SRGB = np.array([[3.2406, -1.5372, -0.4986], [-0.9689, 1.8758, 0.0415], [0.0557, -0.2040, 1.0570]])
-REFERENCE_POINT = (0.0, 0.0, 0.005)  # on the floor at the crossing's centre, facing up
+REFERENCE_RADIUS_M = 5.0  # the reference illuminance: the mean over the floor this close to the crossing's centre
 SHADOW_BIAS_M = 0.01
 HEADLAMP_MOUNT = (0.05, 0.0, 0.32)  # on the trolley's mast, above the LiDAR (LiDAR frame, m)
 HEADLAMP_PITCH_DEG = 12.0  # aimed forward (+x of the LiDAR), a little down
@@ -42,7 +42,7 @@ FIXTURES = (
     (0.35, -0.45, "x", 0.9, 4000.0, 1.0),
     (7.2, 0.0, "x", 1.2, 5000.0, 1.3),
     (-7.8, 0.0, "x", 1.2, 3000.0, 1.2),
-    (0.0, 9.5, "y", 0.6, 2200.0, 0.8),
+    (0.0, 8.2, "y", 1.2, 2200.0, 1.4),
     (0.0, -6.2, "y", 1.2, 6500.0, 1.1),
     (14.8, 0.0, "x", 0.6, 4000.0, 0.7),
 )
@@ -266,12 +266,14 @@ class Lighting:
 
     def describe(self) -> dict:
         """The lamps as the truth file records them."""
-        return {"reference_point": list(REFERENCE_POINT),
-                "units": "illuminance relative to the fixtures' illuminance on the floor at the reference point "
-                         "(= --lux); a surface of albedo a renders as a * E",
+        return {"reference": f"mean fixture illuminance on the floor within {REFERENCE_RADIUS_M} m of (0, 0), "
+                             "unshadowed (= --lux)",
+                "units": "illuminance relative to the reference (times --lux: lux); a surface of albedo a renders "
+                         "as a * E",
                 "ambient_rgb": self.ambient_rgb().tolist(), "mains_hz": self.mains_hz,
                 "flicker_depth": self.flicker_depth, "flicker_phase_rad": self.flicker_phase,
-                "flicker": "fixture output 1 + depth * cos(2 pi * 2 mains_hz * t + phase), t s since epoch",
+                "flicker": "fixture output 1 + depth * cos(2 pi * 2 mains_hz * t + phase), t in truth time (s since "
+                           "the recording start); each image row integrates it over its own exposure",
                 "shadow_samples": self.shadow_samples,
                 "fixture_emission": "Lambertian downwards: I = intensity * cos(angle from nadir), spread over "
                                     "shadow_samples points along the tube",
@@ -291,6 +293,15 @@ def _visible(scene: Scene, origins: np.ndarray, target: np.ndarray, dist: np.nda
     return ~(hits.t < dist - 0.02)
 
 
+def reference_points(step: float = 0.25) -> np.ndarray:
+    """The floor points (N, 3) the reference illuminance is the mean over: the crossing's floor plan (arms
+    1.2 m wide) within REFERENCE_RADIUS_M of its centre."""
+    g = np.arange(-REFERENCE_RADIUS_M, REFERENCE_RADIUS_M + 1e-9, step)
+    x, y = np.meshgrid(g, g)
+    keep = (np.hypot(x, y) <= REFERENCE_RADIUS_M) & ((np.abs(x) <= 1.2) | (np.abs(y) <= 1.2))
+    return np.stack([x[keep], y[keep], np.full(keep.sum(), 0.005)], 1)
+
+
 def make_lighting(seed: int, fixtures: int, headlamp: bool, headlamp_gain: float, ambient: float,
                   mains_hz: float, flicker_depth: float, shadow_samples: int, ceiling_z, scene_cast=None
                   ) -> Lighting:
@@ -307,8 +318,9 @@ def make_lighting(seed: int, fixtures: int, headlamp: bool, headlamp_gain: float
         lamps.append(Lamp(f"fixture_{k}", "fixture", (float(x), float(y), z), axis, length,
                           float(cct + rng.uniform(-250, 250)), float(power * rng.uniform(0.85, 1.15))))
     light = Lighting(tuple(lamps), 0.0, mains_hz, flicker_depth, float(rng.uniform(0, 2 * np.pi)), shadow_samples)
-    ref = np.asarray(REFERENCE_POINT, np.float64)[None]
-    e_ref = float(light.fixture_irradiance(None, ref, np.array([[0.0, 0.0, 1.0]]))[0] @ LUMA) if lamps else 1.0
+    ref = reference_points()
+    up = np.tile([0.0, 0.0, 1.0], (len(ref), 1))
+    e_ref = float(np.mean(light.fixture_irradiance(None, ref, up) @ LUMA)) if lamps else 1.0
     scale = 1.0 / e_ref
     lamps = [Lamp(lp.name, lp.kind, lp.position, lp.axis, lp.length_m, lp.cct_k, lp.intensity * scale)
              for lp in lamps]

@@ -33,16 +33,16 @@ class SceneSpec:
 
 @dataclass(frozen=True)
 class LightSpec:
-    """Lamps instead of uniform light. `--lux` is the illuminance the fixtures give a horizontal surface at
-    the reference point (the floor at the crossing's centre), so every level lights the scene the same way."""
+    """Lamps instead of uniform light. `--lux` is the fixtures' mean illuminance on the floor around the
+    crossing (lighting.REFERENCE_RADIUS_M), so every level lights the scene the same way."""
 
     lamps: bool = False
     fixtures: int = 6  # ceiling fixtures, each with its own colour temperature
     headlamp: bool = True  # the trolley's lamp, moving with the rig
-    headlamp_gain: float = 40.0  # on-axis illuminance at 1 m, in units of the reference illuminance
+    headlamp_gain: float = 12.0  # on-axis illuminance at 1 m, in units of the reference illuminance
     mains_hz: float = 0.0  # 50 or 60: fixtures flicker at twice that; 0: steady
     flicker_depth: float = 0.35  # peak-to-mean modulation of the fixtures' output
-    ambient: float = 0.012  # bounce light, a fraction of the reference illuminance everywhere
+    ambient: float = 0.06  # bounce light, a fraction of the reference illuminance everywhere
     shadow_samples: int = 6  # points along each tube fixture (soft shadows)
 
 

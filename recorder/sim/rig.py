@@ -80,8 +80,9 @@ class SensorSpec:
 class FieldCamera:
     """A UVC webcam's behaviour on top of its sensor (field profile), as realised for one camera.
 
-    Exposure lengthens up to `max_exposure_s`, then gain rises to `max_gain`; the frame rate is the highest
-    of `frame_rates` whose interval holds the exposure. Rows are read out over `readout_s` (rolling shutter).
+    Exposure lengthens to the fastest frame interval, gain rises to `gain_knee`, then exposure lengthens up
+    to `max_exposure_s` and gain to `max_gain`; the frame rate is the highest of `frame_rates` whose interval
+    holds the exposure. Rows are read out over `readout_s` (rolling shutter).
     The sensor's colour crosstalk `mixing` (3×3, rows sum to 1) is left uncorrected by the ISP, which white
     balances (grey world, settling over `awb_tau_s`, wandering by `awb_drift`), denoises (more at high gain)
     and sharpens. Stamps are capture (mid-exposure, middle row) + `latency_s` + N(0, `jitter_s`); a frame is
@@ -110,6 +111,7 @@ class FieldCamera:
     hot_e_per_s: tuple[float, float]  # dark current of the hot pixels, electrons per second (range)
     bitrate_bps: float
     ae_speed: float = 0.5  # share of the brightness error the auto-exposure corrects per frame (log scale)
+    gain_knee: float = 4.0  # gain reached at the fastest frame rate before exposures lengthen and it drops
     awb_drift_tau_s: float = 8.0
     jpeg_quality_range: tuple[int, int] = (40, 92)
 
@@ -266,10 +268,10 @@ _CAMERAS = (
 )
 # The field profile's webcams: longest exposure, frame rates offered, largest gain, corner/centre brightness.
 _FIELD_CAMERAS = {
-    "cam_front": (1 / 7.5, (30.0, 15.0, 7.5), 16.0, 0.62),
-    "cam_left": (1 / 10, (30.0, 20.0, 15.0, 10.0), 12.0, 0.50),
-    "cam_back": (1 / 15, (30.0, 15.0), 10.0, 0.56),
-    "cam_right": (1 / 10, (30.0, 15.0, 10.0), 16.0, 0.70),
+    "cam_front": (1 / 7.5, (30.0, 15.0, 7.5), 8.0, 0.62),
+    "cam_left": (1 / 10, (30.0, 20.0, 15.0, 10.0), 10.0, 0.50),
+    "cam_back": (1 / 15, (30.0, 15.0), 8.0, 0.56),
+    "cam_right": (1 / 10, (30.0, 15.0, 10.0), 12.0, 0.70),
 }
 MOUNT_RADIUS_M = 0.065
 MOUNT_HEIGHT_M = 0.095

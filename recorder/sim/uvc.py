@@ -2,9 +2,10 @@
 
 Per frame, in the camera's own time:
 - auto exposure: the exposure × gain product follows the brightness of the frames before (a damped step in
-  log scale, starting settled); exposure lengthens first, up to the camera's limit, and the frame rate is
-  the highest it offers whose interval holds that exposure (so it drops in the dark: 30 → 15 → 7.5 fps),
-  then gain rises;
+  log scale, starting settled); exposure lengthens first, up to the fastest frame interval, then gain rises
+  to its knee, then exposure lengthens up to the camera's limit and the frame rate is the highest it offers
+  whose interval holds that exposure (so it drops in the dark: 30 → 15 → 7.5 fps), then gain rises to its
+  maximum;
 - the frame is the scene integrated over that exposure, row by row (rolling shutter: `readout_s` from the
   top row to the bottom one), under the fixtures' flicker;
 - auto white balance: grey-world gains from the raw frame, settling with `awb_tau_s`, plus a slow random
@@ -88,18 +89,25 @@ class UvcCamera:
         return float(np.exp((lo + hi) / 2)) / (max(self.lux, 1e-9) * s.sensitivity)
 
     def _controls(self) -> tuple[float, float, float]:
-        """(exposure s, gain, fps) for the next frame from the exposure product."""
+        """(exposure s, gain, fps) for the next frame from the exposure product: exposure up to the fastest
+        frame interval, then gain up to the knee, then longer exposures at lower frame rates (the highest
+        rate offered whose interval holds the exposure), then gain up to its maximum."""
         s, f = self.sim.truth.sensor, self.f
         assert self.product is not None
-        e = float(np.clip(self.product, s.min_exposure_s, f.max_exposure_s))
+        p = self.product
         rates = sorted(f.frame_rates, reverse=True)
+        fastest = 1.0 / rates[0]
+        if p <= fastest * f.gain_knee:
+            e = float(np.clip(p, s.min_exposure_s, fastest))
+        else:
+            e = float(np.clip(p / f.gain_knee, fastest, f.max_exposure_s))
         fits = [r for r in rates if 1.0 / r >= e * (1 - 1e-9)]
         fps = fits[0] if fits else rates[-1]
         if fps > self.fps and e > 0.8 / fps:  # go up a rate only with a margin, so it does not flap
             fps = self.fps
         e = min(e, 1.0 / fps)
         self.fps = fps
-        gain = float(np.clip(self.product / e, 1.0, f.max_gain))
+        gain = float(np.clip(p / e, 1.0, f.max_gain))
         return e, gain, fps
 
     # ------------------------------------------------------------------ frames
@@ -126,8 +134,40 @@ class UvcCamera:
             out.append(self._frame(traj))
         return out
 
+    def expose(self, linear: np.ndarray, share: np.ndarray | None, t: float, exposure_s: float, gain: float,
+               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """The sensor's raw RGGB mosaic (H, W) uint16 of the linear image captured at t, and the rows' flicker."""
+        s, f = self.sim.truth.sensor, self.f
+        h, w = linear.shape[:2]
+        full = (1 << s.adc_bits) - 1
+        row_t = t + (np.arange(h) / (h - 1) - 0.5) * f.readout_s
+        light = self.sim.scene.lighting
+        rows = light.flicker(row_t, exposure_s) if light is not None else np.ones(h, np.float32)
+        hb, wb = self.bank.shape
+        fr = SensorFrame(
+            e_per_linear=self.lux * s.sensitivity * exposure_s * s.full_well_e,
+            codes_per_e=gain / s.full_well_e * (full - s.black_level_dn), black=float(s.black_level_dn),
+            full_well=s.full_well_e, read_e=s.read_noise_e, full_code=full, rows=rows.astype(np.float32),
+            row_e=(rng.standard_normal(h) * f.row_noise_e).astype(np.float32),
+            offsets=(int(rng.integers(hb)), int(rng.integers(wb)), int(rng.integers(hb)), int(rng.integers(wb))))
+        share = share if share is not None else np.zeros((h, w), np.float32)
+        raw = sensor_raw(linear, share, np.asarray(f.mixing), self.maps, self.maps.dark_e(exposure_s), self.bank, fr)
+        return raw, rows
+
+    def develop(self, raw: np.ndarray, awb: np.ndarray, gain: float) -> np.ndarray:
+        """The ISP's 8-bit BGR image of a raw mosaic: demosaic, white balance and response, denoise, sharpen."""
+        bgr16 = cv2.cvtColor(raw, cv2.COLOR_BayerRGGB2BGR)
+        img = _lut(bgr16, output_lut(self.sim.truth, awb))
+        return isp(img, gain, self.f.denoise, self.f.sharpen)
+
+    def grey_world(self, raw: np.ndarray) -> np.ndarray:
+        """White balance gains (R, G, B) that make this raw frame's mean grey."""
+        s = self.sim.truth.sensor
+        means = raw_channel_means(raw, s.black_level_dn, (1 << s.adc_bits) - 1)
+        return np.array([means[1] / means[0], 1.0, means[1] / means[2]])
+
     def _frame(self, traj: Trajectory) -> FieldFrame:
-        sim, f, s = self.sim, self.f, self.sim.truth.sensor
+        f, s = self.f, self.sim.truth.sensor
         t, k = self.next_t, self.k
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xF1CA, self.index, k]))
         if self.product is None:
@@ -135,32 +175,16 @@ class UvcCamera:
             self.product = self._settled_product(first.linear)
         exposure, gain, fps = self._controls()
         r = self._scene(traj, t, exposure)
-        h, w = r.linear.shape[:2]
-        full = (1 << s.adc_bits) - 1
-        row_t = t + (np.arange(h) / (h - 1) - 0.5) * f.readout_s
-        light = sim.scene.lighting
-        rows = light.flicker(row_t, exposure) if light is not None else np.ones(h, np.float32)
-        share = r.share if r.share is not None else np.zeros((h, w), np.float32)
-        hb, wb = self.bank.shape
-        fr = SensorFrame(
-            e_per_linear=self.lux * s.sensitivity * exposure * s.full_well_e,
-            codes_per_e=gain / s.full_well_e * (full - s.black_level_dn), black=float(s.black_level_dn),
-            full_well=s.full_well_e, read_e=s.read_noise_e, full_code=full, rows=rows.astype(np.float32),
-            row_e=(rng.standard_normal(h) * f.row_noise_e).astype(np.float32),
-            offsets=(int(rng.integers(hb)), int(rng.integers(wb)), int(rng.integers(hb)), int(rng.integers(wb))))
-        raw = sensor_raw(r.linear, share, np.asarray(f.mixing), self.maps, self.maps.dark_e(exposure), self.bank, fr)
-        means = raw_channel_means(raw, s.black_level_dn, full)
-        target = np.array([means[1] / means[0], 1.0, means[1] / means[2]])
+        raw, rows = self.expose(r.linear, r.share, t, exposure, gain, rng)
+        target = self.grey_world(raw)
         dt = 1.0 / fps
         if self.awb is None:
             self.awb = target
         awb = np.clip(self.awb * np.exp(self.drift), 0.25, 4.0)
-        bgr16 = cv2.cvtColor(raw, cv2.COLOR_BayerRGGB2BGR)
-        img = _lut(bgr16, output_lut(sim.truth, awb))
-        img = isp(img, gain, f.denoise, f.sharpen)
+        img = self.develop(raw, awb, gain)
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.quality])
         if not ok:
-            raise RuntimeError(f"{sim.truth.name}: JPEG encoding failed")
+            raise RuntimeError(f"{self.sim.truth.name}: JPEG encoding failed")
         jpeg, quality = buf.tobytes(), self.quality
         bright = brightness(img)
         # the loops, for the next frame
@@ -186,7 +210,8 @@ class UvcCamera:
             jpeg, exp_out, gain_out = self.last.jpeg, self.last.exposure_s, self.last.gain
         stamp_ns = self.epoch_ns + int(round(stamp_t * 1e9))
         log_ns = self.epoch_ns + int(round(log_t * 1e9))
-        flick = float(np.mean(1 + np.mean(share) * (rows - 1)))
+        share_mean = float(np.mean(r.share)) if r.share is not None else 0.0
+        flick = float(np.mean(1 + share_mean * (rows - 1)))
         row = (t, stamp_t if state != DROPPED else np.nan, exposure, gain, r.subframes, r.blur_px, bright, fps,
                quality, *awb, flick, state, content)
         frame = FieldFrame(k, t, jpeg, stamp_ns, log_ns, exp_out, gain_out, row)
