@@ -226,14 +226,16 @@ class CameraSim:
         return flow.reshape(points_world.shape[:-1] + (2,))
 
     def motion_blur(self, mid: Render, pose_start: np.ndarray, pose_end: np.ndarray,
-                    rolling: tuple[np.ndarray, np.ndarray] | None = None) -> Render:
+                    rolling: tuple[np.ndarray, np.ndarray] | None = None,
+                    moved: tuple[np.ndarray, np.ndarray] | None = None) -> Render:
         """`mid` (rendered at the exposure's middle) integrated over the image motion from start to end;
         `rolling` (the poses when the top and the bottom row are exposed) adds the rolling shutter: each row
-        is first moved by the image motion between the middle row's time and its own."""
+        is first moved by the image motion between the middle row's time and its own; `moved` (field
+        cameras: the pose `mid` was rendered at and this frame's) first moves the whole image on."""
         if mid.grid_points is None:
             raise ValueError("motion blur needs a render from render_moving (its coarse geometry)")
         if self.fast:
-            return self._motion_blur_kernels(mid, pose_start, pose_end, rolling)
+            return self._motion_blur_kernels(mid, pose_start, pose_end, rolling, moved)
         flow = self.image_motion(mid.grid_points, pose_start, pose_end).astype(np.float32)
         w = self.warp
         fx = cv2.remap(np.ascontiguousarray(flow[..., 0]), *w.grid_maps, cv2.INTER_LINEAR)
@@ -271,7 +273,8 @@ class CameraSim:
         return Render(img, mid.depth, mid.object_id, 2 ** rounds, length, mid.grid_points, mid.share)
 
     def _motion_blur_kernels(self, mid: Render, pose_start: np.ndarray, pose_end: np.ndarray,
-                             rolling: tuple[np.ndarray, np.ndarray] | None) -> Render:
+                             rolling: tuple[np.ndarray, np.ndarray] | None,
+                             moved: tuple[np.ndarray, np.ndarray] | None = None) -> Render:
         """`motion_blur` for field cameras: the image motion upsampled by a warp_kernels pass instead of
         remaps, copies 2 px apart, the rolling shutter folded into the first round."""
         from .warp_kernels import grid_bilinear
@@ -283,6 +286,8 @@ class CameraSim:
         layers = [flow.transpose(2, 0, 1)]
         if rolling is not None:
             layers.append(self.image_motion(mid.grid_points, *rolling).astype(np.float32).transpose(2, 0, 1))
+        if moved is not None:
+            layers.append(self.image_motion(mid.grid_points, *moved).astype(np.float32).transpose(2, 0, 1))
         up = grid_bilinear(np.ascontiguousarray(np.concatenate(layers, 0)), w.grid_cell, h, wd)
         fx, fy = up[0], up[1]
         base_x, base_y = w.pixel_x, w.pixel_y
@@ -290,9 +295,11 @@ class CameraSim:
             row = (np.arange(h, dtype=np.float32) / np.float32(h - 1) - np.float32(0.5))[:, None]
             base_x = w.pixel_x - up[2] * row
             base_y = w.pixel_y - up[3] * row
+        if moved is not None:
+            base_x, base_y = base_x - up[-2], base_y - up[-1]
         img = mid.linear
         if length < self.blur_spacing:
-            if rolling is not None:
+            if rolling is not None or moved is not None:
                 img = cv2.remap(img, base_x, base_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             return Render(img, mid.depth, mid.object_id, 1, length, mid.grid_points, mid.share)
         rounds = int(np.clip(np.ceil(np.log2(length / self.blur_spacing)), 1, MAX_BLUR_ROUNDS))
@@ -308,10 +315,11 @@ class CameraSim:
         return Render(img, mid.depth, mid.object_id, 2 ** rounds, length, mid.grid_points, mid.share)
 
     def render_exposure(self, traj: Trajectory, t_mid: float, exposure_s: float, mid: Render | None = None,
-                        readout_s: float = 0.0) -> Render:
+                        readout_s: float = 0.0, mid_t: float | None = None) -> Render:
         """The image integrated over [t_mid - exposure/2, t_mid + exposure/2]: exact and sharp when the rig is
         still, otherwise the warping renderer's image at t_mid blurred along the motion (and, with a
-        `readout_s`, each row exposed that much later than the one above it in all, a rolling shutter)."""
+        `readout_s`, each row exposed that much later than the one above it in all, a rolling shutter; with a
+        `mid_t`, `mid` was rendered then and is moved on to t_mid first)."""
         t0, t1 = t_mid - exposure_s / 2, t_mid + exposure_s / 2
         r0, r1 = t_mid - readout_s / 2, t_mid + readout_s / 2
         if traj.is_static(min(t0, r0), max(t1, r1)):
@@ -325,7 +333,8 @@ class CameraSim:
                               grid_points=mid.grid_points, share=mid.share)
             return mid
         rolling = (traj.poses(r0), traj.poses(r1)) if readout_s > 0 else None
-        out = self.motion_blur(mid, traj.poses(t0), traj.poses(t1), rolling)
+        moved = (traj.poses(mid_t), traj.poses(t_mid)) if mid_t is not None and mid_t != t_mid else None
+        out = self.motion_blur(mid, traj.poses(t0), traj.poses(t1), rolling, moved)
         if self.fast:
             out.linear = cv2.GaussianBlur(out.linear, (0, 0), self.psf_sigma)
         return out

@@ -203,7 +203,8 @@ class LidarSim:
             edge = ok & np.isfinite(t2) & (np.abs(t2 - t) > f.mixed_edge_m)
             mixed = edge & (frng.random(shape) < f.mixed_prob)
             w = frng.uniform(0.15, 0.85, shape)
-            dist = np.where(mixed, t + w * (np.where(mixed, t2, t) - t), dist)
+            near = np.where(mixed, t, 0.0)
+            dist = np.where(mixed, near + w * (np.where(mixed, t2, 0.0) - near), dist)
         dist = dist + rng.normal(0.0, self.truth.range_noise_m, shape)
         # weak returns drop out
         detect = frng.random(shape) < f.detect_probability(surface, cos, np.where(ok, t, 1.0))

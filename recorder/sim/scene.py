@@ -457,8 +457,9 @@ def build_scene(seed: int = 0, profile=IDEAL) -> Scene:
     prof = get_profile(profile)
     spec = prof.scene
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5CE7E]))
-    noise = textures.NoiseTables(seed)
-    if not spec.gridded and not prof.light.lamps:
+    field_scene = spec.gridded or prof.light.lamps
+    noise = textures.NoiseTables(seed, fast=field_scene)
+    if not field_scene:
         b = _MeshBuilder()
         _structure(b, rng)
         objects = _objects(b, rng)

@@ -19,13 +19,19 @@ _MASK = TABLE_SIZE - 1
 
 
 class NoiseTables:
-    """Random lattice values for value noise; one table per seed, shared by all materials."""
+    """Random lattice values for value noise; one table per seed, shared by all materials.
 
-    def __init__(self, seed: int, layers: int = 8) -> None:
+    `fast` (the field profile's scenes) evaluates the noise with numba kernels (`texture_kernels.py`): the
+    same lattice and smoothstep, with exact interpolation weights where OpenCV's lookup rounds them to
+    1/32, several times faster; the ideal profile keeps the OpenCV lookup, so its images stay as they were."""
+
+    def __init__(self, seed: int, layers: int = 8, fast: bool = False) -> None:
         rng = np.random.default_rng(np.random.SeedSequence([seed, 0x7E87]))
         self.tables = rng.random((layers, TABLE_SIZE, TABLE_SIZE), dtype=np.float32)
         # one wrapped row and column more, so the lookup at the last cell interpolates towards the first
         self._padded = [np.pad(t, ((0, 1), (0, 1)), mode="wrap") for t in self.tables]
+        self.fast = fast
+        self._stack = np.stack(self._padded) if fast else None
 
     def value(self, u: np.ndarray, v: np.ndarray, cell: float, layer: int) -> np.ndarray:
         """Smooth value noise in 0..1 with lattice spacing `cell` metres.
@@ -37,6 +43,8 @@ class NoiseTables:
         n = int(np.prod(shape))
         if n == 0:
             return np.zeros(shape, np.float32)
+        if self.fast:
+            return self._fbm_fast(u, v, (cell,), layer, octave=False)
         cols = _REMAP_ROW if n >= _REMAP_ROW else n
         rows = -(-n // cols)
         maps = []
@@ -54,8 +62,21 @@ class NoiseTables:
         out = cv2.remap(t, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         return out.reshape(-1)[:n].reshape(shape)
 
+    def _fbm_fast(self, u: np.ndarray, v: np.ndarray, cells: tuple[float, ...], layer: int, octave: bool
+                  ) -> np.ndarray:
+        from .texture_kernels import fbm_kernel
+
+        shape = np.shape(u)
+        uu = np.ascontiguousarray(np.ravel(u), np.float32)
+        vv = np.ascontiguousarray(np.ravel(v), np.float32)
+        inv = np.array([1.0 / c for c in cells], np.float32)
+        layers = np.array([(layer + k) % len(self.tables) for k in range(len(cells))], np.int64)
+        return fbm_kernel(uu, vv, inv, layers, self._stack, octave).reshape(shape)
+
     def fbm(self, u: np.ndarray, v: np.ndarray, cells: tuple[float, ...], layer: int) -> np.ndarray:
         """Sum of octaves (coarse to fine, halving weights), centred on 0, roughly in -0.5..0.5."""
+        if self.fast and np.size(u):
+            return self._fbm_fast(u, v, cells, layer, octave=True)
         out = np.zeros(np.shape(u), dtype=np.float32)
         weight, total = 1.0, 0.0
         for k, cell in enumerate(cells):
@@ -159,9 +180,9 @@ def cardboard(noise: NoiseTables, u: np.ndarray, v: np.ndarray, base: np.ndarray
 def rock(noise: NoiseTables, u: np.ndarray, v: np.ndarray, base: np.ndarray) -> np.ndarray:
     """Shotcrete over rock (field profile): mottling, grain, cracks, water streaks, rock-bolt plates on a
     1.3 m pattern, a few tags."""
-    mott = noise.fbm(u, v, (1.1, 0.35, 0.1, 0.03), 1)
+    mott = noise.fbm(u, v, (1.1, 0.3, 0.07), 1)
     grain = noise.fbm(u, v, (0.012, 0.005), 6)
-    crack = ((np.abs(noise.fbm(u, v, (0.8, 0.3, 0.1), 2)) < 0.012) & (noise.value(u, v, 1.7, 3) > 0.6)
+    crack = ((np.abs(noise.fbm(u, v, (0.8, 0.2), 2)) < 0.012) & (noise.value(u, v, 1.7, 3) > 0.6)
              ).astype(np.float32)
     streak = noise.value(u * np.float32(4.0), v * np.float32(0.25), 0.5, 7)
     shade = 1 + 0.55 * mott + 0.6 * grain - 0.55 * crack

@@ -7,7 +7,8 @@ Per frame, in the camera's own time:
   whose interval holds that exposure (so it drops in the dark: 30 → 15 → 7.5 fps), then gain rises to its
   maximum;
 - the frame is the scene integrated over that exposure, row by row (rolling shutter: `readout_s` from the
-  top row to the bottom one), under the fixtures' flicker;
+  top row to the bottom one), under the fixtures' flicker; a moving camera renders its scene for every
+  other frame and moves that render on by the image motion for the frame between (`REUSE_RENDER_S`);
 - auto white balance: grey-world gains from the raw frame, settling with `awb_tau_s`, plus a slow random
   drift; the gains each frame used are in the truth;
 - JPEG quality: a rate controller steering the frames towards the camera's bitrate budget;
@@ -33,6 +34,7 @@ from .trajectory import Trajectory
 
 DELIVERED, DROPPED, DUPLICATE = 1, 0, 2
 RECEIVE_S = (0.001, 0.003)  # host receive after the stamp (log time)
+REUSE_RENDER_S = 0.04  # a moving camera's render serves the next frame too when it follows this soon
 
 
 @dataclass
@@ -73,6 +75,8 @@ class UvcCamera:
         self.last: FieldFrame | None = None
         self._pose_key: bytes | None = None
         self._render: Render | None = None
+        self._mid: Render | None = None
+        self._mid_t = 0.0
 
     # ------------------------------------------------------------------ control
     def _settled_product(self, linear: np.ndarray) -> float:
@@ -121,9 +125,16 @@ class UvcCamera:
             return self._render
         if static:
             r = sim.render(traj.poses(t), ids=False, t=t)
+            self._mid = None
+        elif self._mid is not None and t - self._mid_t < REUSE_RENDER_S:
+            # every other moving frame: the render before, moved on by the image motion since (exact on
+            # surfaces, a few pixels off at depth steps, inside the motion blur)
+            r = sim.render_exposure(traj, t, exposure_s, self._mid, readout_s=f.readout_s, mid_t=self._mid_t)
+            self._mid = None
         else:
             mid = sim.render_moving(traj.poses(t), t)
             r = sim.render_exposure(traj, t, exposure_s, mid, readout_s=f.readout_s)
+            self._mid, self._mid_t = mid, t
         self._pose_key, self._render = key, r
         return r
 

@@ -45,12 +45,14 @@ TILE_PX = 32
 CANVAS_MARGIN_PX = (640, 360)
 MAX_KEYS = 3
 NEW_KEY_CELLS = 0.02  # share of planar cells no key samples well enough that starts a new key
+FIELD_NEW_KEY_CELLS = 0.06
 NEW_KEY_DIRECT = 0.03  # share of the last frame's pixels evaluated directly that starts a new key
 MIN_CANVAS_SAMPLING = 0.6  # canvas pixels per image pixel; below this the key would blur the frame
 MAX_CANVAS_SAMPLING = 4.0  # above this (the surface is much further away than from the key) a newer key serves
 NEW_KEY_SAMPLING = 1.6  # median canvas pixels per image pixel of the newest key that starts a new key: new
 #                         surfaces entering the view would otherwise be rendered far denser than needed
 _ROW = 1024  # cv2.remap wants 2-D maps: long pixel lists are folded into rows of this length
+REUSE_DISTANCE_RATIO = 1.1  # an older key may fill a new key's pixel if it saw the point from no further away
 
 
 @dataclass
@@ -98,6 +100,8 @@ class WarpRenderer:
         self.width, self.height = width, height
         self.interpolation = interpolation  # how canvas samples are read (bilinear: faster, a little softer)
         self.kernels = kernels  # upsample with warp_kernels (field cameras) instead of cv2.remap
+        # field cameras start new keys later: the cells no key serves are cast one pixel at a time meanwhile
+        self.new_key_cells = FIELD_NEW_KEY_CELLS if kernels else NEW_KEY_CELLS
         self.scene = scene
         self.rays = rays.reshape(-1, 3)
         gx = np.arange(0, width + CELL_PX, CELL_PX, dtype=np.float64)
@@ -130,6 +134,8 @@ class WarpRenderer:
         self.last_direct = 0.0
         self.keys_made = 0
         self.tiles_rendered = 0
+        self.tiles_reused_px = 0  # canvas pixels a new key took from an older one (field cameras)
+        self._rays: np.ndarray | None = None
 
     @staticmethod
     def _canvas_radial(width: int, height: int, k: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -197,6 +203,11 @@ class WarpRenderer:
         h, w = self.canvas_shape
         keep = (ii < w) & (jj < h)
         ii, jj = ii[keep], jj[keep]
+        if self.kernels:
+            self._render_tiles_reusing(key, ii, jj)
+            key.done[todo[:, 0], todo[:, 1]] = True
+            self.tiles_rendered += len(todo)
+            return
         a, b = (ii - self.cx) / self.fx, (jj - self.cy) / self.fy
         rho = np.hypot(a, b)
         theta = np.interp(rho, self.radius, self.theta)
@@ -211,6 +222,51 @@ class WarpRenderer:
         self.atlas_plane[rows, ii] = self.scene.plane_id(hits.prim)
         key.done[todo[:, 0], todo[:, 1]] = True
         self.tiles_rendered += len(todo)
+
+    def _canvas_rays(self) -> np.ndarray:
+        """(canvas h, canvas w, 3) float32 unit rays of the canvas in its key's camera frame (every key's)."""
+        if self._rays is None:
+            h, w = self.canvas_shape
+            jj, ii = np.mgrid[0:h, 0:w].astype(np.float64)
+            a, b = (ii - self.cx) / self.fx, (jj - self.cy) / self.fy
+            rho = np.hypot(a, b)
+            theta = np.interp(rho, self.radius, self.theta)
+            s = np.sin(theta) / np.maximum(rho, 1e-12)
+            self._rays = np.stack([a * s, b * s, np.cos(theta)], -1).astype(np.float32)
+        return self._rays
+
+    def _render_tiles_reusing(self, key: _Key, ii: np.ndarray, jj: np.ndarray) -> None:
+        """Fill canvas pixels (ii, jj) of a new key (field cameras): cast them, then take each point's albedo
+        from an older key that saw it at least as finely (the same surface at all four bilinear taps), and
+        evaluate the textures only for the rest. Receding and sideways cameras so skip most texture work."""
+        h = self.canvas_shape[0]
+        d = self._canvas_rays()[jj, ii] @ key.world_T_cam[:3, :3].T.astype(np.float32)
+        origin = key.world_T_cam[:3, 3].astype(np.float32)
+        hits = self.scene.cast(origin, d)
+        t = np.where(hits.hit, hits.t, 0.0)
+        pts = origin + t[:, None] * d
+        plane = self.scene.plane_id(hits.prim)
+        albedo = np.zeros((len(ii), 3), np.float32)
+        todo = np.flatnonzero(hits.hit)
+        here = np.linalg.norm(pts[todo] - origin, axis=1)
+        for old in reversed([k for k in self.keys if k is not key]):
+            if len(todo) == 0:
+                break
+            o = old.world_T_cam[:3, 3]
+            denser = np.linalg.norm(pts[todo] - o, axis=1) <= REUSE_DISTANCE_RATIO * here
+            x, y, inside = self._to_canvas(old, pts[todo].astype(np.float64))
+            ok = inside & denser
+            yy = y + old.slot * h
+            for dx, dy in ((-0.5, -0.5), (0.5, -0.5), (-0.5, 0.5), (0.5, 0.5)):
+                ok &= remap_points(self.atlas_plane, x + dx, yy + dy, cv2.INTER_NEAREST) == plane[todo]
+            albedo[todo[ok]] = remap_points(self.atlas_albedo, x[ok], yy[ok], cv2.INTER_LINEAR)
+            todo, here = todo[~ok], here[~ok]
+            self.tiles_reused_px += int(ok.sum())
+        if len(todo):
+            albedo[todo] = self.scene.albedo(pts[todo], hits.prim[todo])
+        rows = jj + key.slot * h
+        self.atlas_albedo[rows, ii] = albedo
+        self.atlas_plane[rows, ii] = plane
 
     # ------------------------------------------------------------------ frames
     def _grid_in_key(self, key: _Key, points: np.ndarray, planar: np.ndarray):
@@ -250,7 +306,7 @@ class WarpRenderer:
         for _, _, good, _ in in_keys:
             served |= good
         unserved = np.count_nonzero(planar & ~served) / planar.size
-        new_key = (not self.keys or unserved > NEW_KEY_CELLS or self.last_direct > NEW_KEY_DIRECT
+        new_key = (not self.keys or unserved > self.new_key_cells or self.last_direct > NEW_KEY_DIRECT
                    or in_keys[-1][3] > NEW_KEY_SAMPLING)
         if new_key:
             self._new_key(world_T_cam)

@@ -149,6 +149,35 @@ def test_upsampling_kernels_match_remap():
                                cv2.remap(blocks, *wr.block_maps, cv2.INTER_LINEAR), atol=1e-3, rtol=1e-5)
 
 
+def test_texture_kernel_matches_opencv_lookup():
+    """The field scenes' numba value noise gives the ideal scenes' OpenCV lookup, to a hair."""
+    from recorder.sim.textures import NoiseTables
+
+    ref, fast = NoiseTables(2), NoiseTables(2, fast=True)
+    rng = np.random.default_rng(3)
+    u, v = (rng.uniform(-300, 300, 50000).astype(np.float32) for _ in range(2))
+    for cell in (1.3, 0.05, 0.004):
+        np.testing.assert_allclose(fast.value(u, v, cell, 5), ref.value(u, v, cell, 5), atol=1e-4)
+    np.testing.assert_allclose(fast.fbm(u, v, (0.9, 0.3, 0.1), 6), ref.fbm(u, v, (0.9, 0.3, 0.1), 6), atol=1e-4)
+
+
+def test_moved_render_stands_in_for_the_next_frame():
+    """A moving webcam's render at t, moved on by the image motion to t + 1/30 s, looks like the render at
+    t + 1/30 s itself (the frames between renders of a moving field camera)."""
+    scene, rig = build_scene(1, FIELD), default_rig(1, profile=FIELD)
+    traj = make_trajectory("walk")
+    cam = CameraSim(rig.camera("cam_left"), scene)
+    t0, t1, e, ro = 5.0, 5.0 + 1 / 30, 0.01, rig.camera("cam_left").field.readout_s
+    moved = cam.render_exposure(traj, t1, e, cam.render_moving(traj.poses(t0), t0), ro, mid_t=t0).linear
+    fresh = cam.render_exposure(traj, t1, e, cam.render_moving(traj.poses(t1), t1), ro).linear
+    still = cam.render_exposure(traj, t1, e, cam.render_moving(traj.poses(t0), t0), ro).linear  # not moved on
+
+    def grey(x):
+        return cv2.GaussianBlur(x.mean(2), (0, 0), 2)[40:-40, 40:-40]
+    err, lag = np.mean(np.abs(grey(moved) - grey(fresh))), np.mean(np.abs(grey(still) - grey(fresh)))
+    assert err < 0.3 * lag and err < 0.01 * np.mean(grey(fresh)) + 0.002, (err, lag)
+
+
 def _payloads(path):
     with RecordingReader(path) as r:
         return [(m.topic, m.log_time_ns, bytes(m.data)) for m in r.messages()]
