@@ -30,7 +30,9 @@ LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 def profile_of(truth: dict):
-    """The profile a recording was made with (its truth records every knob)."""
+    """The profile a recording was made with (its truth records every knob; ideal truths record none)."""
+    if "profile" not in truth:
+        return get_profile("ideal")
     prof = get_profile(truth["profile"]["name"])
     return with_changes(prof, **{k: v for k, v in truth["profile"].items() if k != "name"})
 
