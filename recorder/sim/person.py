@@ -42,6 +42,7 @@ class Person:
     stop_x: float = -15.2
     stride_m: float = 1.4
     swing_deg: float = 24.0
+    kernel: bool = True  # intersect with warp_kernels.capsules_hit (False: the numpy reference, _capsule)
 
     def position(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, walked distance) at times t (s since the recording start)."""
@@ -109,6 +110,11 @@ class Person:
         else:
             sa, sb, radius = self.capsules(tt[near])  # (M, 7, 3)
         on, dn = o[near], d[near]
+        if self.kernel:
+            from .warp_kernels import capsules_hit
+
+            best[near], part[near], normal[near] = capsules_hit(on, dn, sa, sb, np.asarray(radius, np.float64))
+            return best, normal, part
         for k in range(len(radius)):
             hit_t, hit_n = _capsule(on, dn, sa[:, k], sb[:, k], radius[k])
             better = hit_t < best[near]
@@ -118,15 +124,15 @@ class Person:
 
     def appearance(self, points: np.ndarray, part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Albedo (N, 3) and LiDAR reflectivity (N,) of hit points on parts."""
-        kinds = np.array([p[0].split("_")[0] for p in _PARTS])
-        kind = kinds[np.maximum(part, 0)]
+        names = list(_ALBEDO)
+        kind = np.array([names.index(p[0].split("_")[0]) for p in _PARTS])[np.maximum(part, 0)]
         band = np.zeros(len(part), bool)
         for z0, z1 in BANDS_Z:
             band |= (points[:, 2] > z0) & (points[:, 2] < z1)
-        band &= (kind == "torso") | (kind == "arm")
-        kind = np.where(band, "band", kind)
-        albedo = np.array([_ALBEDO[k] for k in kind], np.float32).reshape(-1, 3)
-        refl = np.array([_REFLECTIVITY[k] for k in kind], np.float32)
+        band &= (kind == names.index("torso")) | (kind == names.index("arm"))
+        kind = np.where(band, names.index("band"), kind)
+        albedo = np.array([_ALBEDO[k] for k in names], np.float32)[kind]
+        refl = np.array([_REFLECTIVITY[k] for k in names], np.float32)[kind]
         return albedo, refl
 
     def distance(self, points: np.ndarray, t: np.ndarray) -> np.ndarray:

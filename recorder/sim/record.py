@@ -3,7 +3,8 @@
 Work is done in 0.1 s windows: every camera frame captured in the window is handed to the camera workers
 (processes, each owning some cameras and their renderer state for the whole recording; each frame's noise has
 its own seed and each camera's frames are made in order by one worker, so the split never changes the bytes),
-the LiDAR packets of the window are made meanwhile, and messages leave a small heap in log-time order. A
+a few windows ahead, so a worker whose cameras were quick goes on while another finishes; the LiDAR packets of
+the window are made meanwhile, and messages leave a small heap in log-time order. A
 camera whose rig pose has not changed reuses its render and sensor model, so a stationary recording costs
 one render per camera plus fresh noise per frame; a moving one goes through the warping renderer.
 
@@ -17,7 +18,10 @@ from __future__ import annotations
 import heapq
 import multiprocessing as mp
 import os
+import queue
+import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -53,6 +57,7 @@ WINDOW_S = 0.1
 STAMP_JITTER_S = 0.0004
 READOUT_S = 0.012
 CAMERA_INFO_PERIOD_S = 1.0
+LOOKAHEAD_WINDOWS = 3  # windows of camera work queued ahead of the one being written
 
 
 @dataclass
@@ -162,13 +167,13 @@ class _InProcessCameras:
                  person: Person | None = None):
         self.states = _camera_states(dict(enumerate(truths)), scene, person, lux, seed)
         self.args = (traj, lux, seed)
-        self.jobs: dict[int, Job] = {}
+        self.jobs: deque[dict[int, Job]] = deque()
 
     def submit(self, jobs: dict[int, Job]) -> None:
-        self.jobs = jobs
+        self.jobs.append(jobs)
 
     def collect(self) -> dict[int, list]:
-        return _camera_work(self.states, *self.args, self.jobs)
+        return _camera_work(self.states, *self.args, self.jobs.popleft())
 
     def close(self) -> None:
         self.states = {}
@@ -184,15 +189,27 @@ def _camera_worker(conn: Any, seed: int, scenario: str, duration: float, lux: fl
 
     cv2.setNumThreads(1)  # one core per worker process
     scene_module.CAST_THREADS = 1
+    # results leave through a thread, so the worker goes on with the windows queued behind while the parent
+    # is still busy with an earlier one
+    results: queue.Queue = queue.Queue()
+
+    def send() -> None:
+        while (item := results.get()) is not None:
+            conn.send(item)
+
+    sender = threading.Thread(target=send, name="sim-results", daemon=True)
+    sender.start()
     try:
         scene = build_scene(seed, profile)
         traj = make_trajectory(scenario, duration)
         states = _camera_states(truths, scene, make_person(profile, scenario), lux, seed)
         while (jobs := conn.recv()) is not None:
-            conn.send(_camera_work(states, traj, lux, seed, jobs))
+            results.put(_camera_work(states, traj, lux, seed, jobs))
     except BaseException as err:  # reported to the parent, which raises it
-        conn.send(err)
+        results.put(err)
     finally:
+        results.put(None)
+        sender.join()
         conn.close()
 
 
@@ -224,24 +241,24 @@ class _ProcessCameras:
                     os.environ.pop(k, None)
                 else:
                     os.environ[k] = v
-        self.waiting: list[int] = []
+        self.waiting: deque[list[int]] = deque()  # per submitted window, the workers that owe a reply
 
     def submit(self, jobs: dict[int, Job]) -> None:
-        self.waiting = []
+        waiting = []
         for w, conn in enumerate(self.conns):
             mine = {i: j for i, j in jobs.items() if self.owner[i] == w}
             if mine:
                 conn.send(mine)
-                self.waiting.append(w)
+                waiting.append(w)
+        self.waiting.append(waiting)
 
     def collect(self) -> dict[int, list]:
         out: dict[int, list] = {}
-        for w in self.waiting:
+        for w in self.waiting.popleft():
             reply = self.conns[w].recv()
             if isinstance(reply, BaseException):
                 raise reply
             out.update(reply)
-        self.waiting = []
         return dict(sorted(out.items()))
 
     def close(self) -> None:
@@ -366,7 +383,9 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
                     ns = epoch_ns + int(round(k * CAMERA_INFO_PERIOD_S * 1e9))
                     push(ns, lambda w, c=c, ns=ns: w.write_camera_info(c.name, c.width, c.height, c.K, c.D,
                                                                           "plumb_bob", ns))
-            for win, (w0, w1) in enumerate(window_bounds(traj)):
+            windows = window_bounds(traj)
+
+            def jobs_for(w1: float) -> dict[int, Job]:
                 jobs: dict[int, Job] = {}
                 for i, times in enumerate(schedules):
                     if tracks[i].truth.field is not None:
@@ -375,7 +394,14 @@ def simulate(out_mcap: str | Path, scenario: str = "eval", lux: float = 480.0, d
                     while cursors[i] < len(times) and times[cursors[i]] < w1:
                         jobs.setdefault(i, []).append((cursors[i], float(times[cursors[i]])))  # type: ignore[union-attr]
                         cursors[i] += 1
-                cams.submit(jobs)  # cameras render while this process makes the window's packets
+                return jobs
+
+            # cameras render a few windows ahead while this process makes the packets and writes
+            for ahead in range(min(LOOKAHEAD_WINDOWS, len(windows))):
+                cams.submit(jobs_for(windows[ahead][1]))
+            for win, (w0, w1) in enumerate(windows):
+                if win + LOOKAHEAD_WINDOWS < len(windows):
+                    cams.submit(jobs_for(windows[win + LOOKAHEAD_WINDOWS][1]))
                 lp = lidar_window(lidar_sim, traj, win, w0, w1)
                 total_packets += len(lp.packets)
                 for r in np.unique(lp.rotation):

@@ -7,8 +7,9 @@ Per frame, in the camera's own time:
   whose interval holds that exposure (so it drops in the dark: 30 → 15 → 7.5 fps), then gain rises to its
   maximum;
 - the frame is the scene integrated over that exposure, row by row (rolling shutter: `readout_s` from the
-  top row to the bottom one), under the fixtures' flicker; a moving camera renders its scene for every
-  other frame and moves that render on by the image motion for the frame between (`REUSE_RENDER_S`);
+  top row to the bottom one), under the fixtures' flicker; a moving camera renders its scene afresh once
+  the rig has moved 3.5 cm or turned 0.6° since the last render, and moves that render on by the image
+  motion for the frames between (at walking speed every other frame);
 - auto white balance: grey-world gains from the raw frame, settling with `awb_tau_s`, plus a slow random
   drift; the gains each frame used are in the truth;
 - JPEG quality: a rate controller steering the frames towards the camera's bitrate budget;
@@ -34,7 +35,10 @@ from .trajectory import Trajectory
 
 DELIVERED, DROPPED, DUPLICATE = 1, 0, 2
 RECEIVE_S = (0.001, 0.003)  # host receive after the stamp (log time)
-REUSE_RENDER_S = 0.04  # a moving camera's render serves the next frame too when it follows this soon
+# a moving camera's render serves the frames after it while the rig has moved and turned this little since
+REUSE_RENDER_S = 0.1
+REUSE_MAX_M = 0.035
+REUSE_MAX_DEG = 0.6
 
 
 @dataclass
@@ -123,20 +127,32 @@ class UvcCamera:
         key = traj.poses(t).tobytes() if static else None
         if static and key == self._pose_key and self._render is not None:
             return self._render
-        if static:
+        if static and sim._warp is None:  # the first still pose: rendered exactly, once
             r = sim.render(traj.poses(t), ids=False, t=t)
             self._mid = None
-        elif self._mid is not None and t - self._mid_t < REUSE_RENDER_S:
-            # every other moving frame: the render before, moved on by the image motion since (exact on
-            # surfaces, a few pixels off at depth steps, inside the motion blur)
-            r = sim.render_exposure(traj, t, exposure_s, self._mid, readout_s=f.readout_s, mid_t=self._mid_t)
+        elif static:  # a hold after a move: the warping renderer's keys have most of it already
+            mid = sim.render_moving(traj.poses(t), t)
+            r = Render(cv2.GaussianBlur(mid.linear, (0, 0), sim.psf_sigma), mid.depth, mid.object_id,
+                       grid_points=mid.grid_points, share=mid.share)
             self._mid = None
+        elif self._mid is not None and self._close_to_render(traj, t):
+            # the render of a frame before, moved on by the image motion since (exact on surfaces, a few
+            # pixels off at depth steps, inside the motion blur)
+            r = sim.render_exposure(traj, t, exposure_s, self._mid, readout_s=f.readout_s, mid_t=self._mid_t)
         else:
             mid = sim.render_moving(traj.poses(t), t)
             r = sim.render_exposure(traj, t, exposure_s, mid, readout_s=f.readout_s)
             self._mid, self._mid_t = mid, t
         self._pose_key, self._render = key, r
         return r
+
+    def _close_to_render(self, traj: Trajectory, t: float) -> bool:
+        """Whether the last render may stand in for the frame at t: the camera moved and turned little since."""
+        if t - self._mid_t > REUSE_RENDER_S:
+            return False
+        a, b = traj.poses(self._mid_t), traj.poses(t)
+        turn = np.degrees(np.arccos(np.clip((np.trace(a[:3, :3].T @ b[:3, :3]) - 1) / 2, -1, 1)))
+        return bool(np.linalg.norm(b[:3, 3] - a[:3, 3]) <= REUSE_MAX_M and turn <= REUSE_MAX_DEG)
 
     def frames_until(self, traj: Trajectory, t_end: float) -> list[FieldFrame]:
         """Every frame whose capture time falls before `t_end` (and the recording's end)."""

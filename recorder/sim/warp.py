@@ -26,6 +26,8 @@ A new key starts when the camera has moved or turned too far from the current on
 frame had to be evaluated directly. Samples are point samples of the albedo like the exact renderer's, read
 through one bicubic interpolation (never warped twice), so warped frames are nearly as detailed as exact ones
 (variance of the Laplacian within ~10 %), well within the motion blur every moving frame gets on top.
+Field cameras' canvases are 0.7 times as dense as their images (a 1.4 px canvas sample under a
+motion blur of several pixels), which halves the texture work.
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ CANVAS_MARGIN_PX = (640, 360)
 MAX_KEYS = 3
 NEW_KEY_CELLS = 0.02  # share of planar cells no key samples well enough that starts a new key
 FIELD_NEW_KEY_CELLS = 0.06
+FIELD_CANVAS_DENSITY = 0.7  # canvas pixels per image pixel at the key pose, field cameras
 NEW_KEY_DIRECT = 0.03  # share of the last frame's pixels evaluated directly that starts a new key
 MIN_CANVAS_SAMPLING = 0.6  # canvas pixels per image pixel; below this the key would blur the frame
 MAX_CANVAS_SAMPLING = 4.0  # above this (the surface is much further away than from the key) a newer key serves
@@ -122,10 +125,20 @@ class WarpRenderer:
         self.grid_maps = cv2.convertMaps(self.grid_map_x, self.grid_map_y, cv2.CV_16SC2)
         self.cells = ((height + CELL_PX - 1) // CELL_PX, (width + CELL_PX - 1) // CELL_PX)
         mx, my = CANVAS_MARGIN_PX
-        self.canvas_shape = (height + 2 * my, width + 2 * mx)
+        # field cameras sample their canvases more coarsely than the image (their moving frames are blurred
+        # by several pixels anyway): fewer texture evaluations per key
+        self.density = FIELD_CANVAS_DENSITY if kernels else 1.0
+        dens = self.density
+        self.canvas_shape = (int(np.ceil((height + 2 * my) * dens)), int(np.ceil((width + 2 * mx) * dens)))
+        self.min_sampling, self.max_sampling = MIN_CANVAS_SAMPLING * dens, MAX_CANVAS_SAMPLING * dens
+        self.new_key_sampling = NEW_KEY_SAMPLING * dens
         self.canvas_tiles = (-(-self.canvas_shape[0] // TILE_PX), -(-self.canvas_shape[1] // TILE_PX))
-        self.fx, self.fy = float(k[0, 0]), float(k[1, 1])
-        self.cx, self.cy = float(k[0, 2]) + mx, float(k[1, 2]) + my
+        if kernels:
+            self.fx, self.fy = float(k[0, 0]) * dens, float(k[1, 1]) * dens
+            self.cx, self.cy = (float(k[0, 2]) + mx) * dens, (float(k[1, 2]) + my) * dens
+        else:
+            self.fx, self.fy = float(k[0, 0]), float(k[1, 1])
+            self.cx, self.cy = float(k[0, 2]) + mx, float(k[1, 2]) + my
         self.theta, self.radius = self._canvas_radial(width, height, k, d)
         ch, cw = self.canvas_shape
         self.atlas_albedo = np.zeros((MAX_KEYS * ch, cw, 3), np.float32)
@@ -278,7 +291,7 @@ class WarpRenderer:
         sy = np.hypot(X[1:, :-1] - X[:-1, :-1], Y[1:, :-1] - Y[:-1, :-1]) / CELL_PX
         good = IN[:-1, :-1] & IN[1:, :-1] & IN[:-1, 1:] & IN[1:, 1:]
         density = np.sqrt(sx * sy)
-        good &= (np.minimum(sx, sy) >= MIN_CANVAS_SAMPLING) & (np.maximum(sx, sy) <= MAX_CANVAS_SAMPLING)
+        good &= (np.minimum(sx, sy) >= self.min_sampling) & (np.maximum(sx, sy) <= self.max_sampling)
         ch, cw = self.cells
         good = good[:ch, :cw] & planar
         sampling = float(np.median(density[:ch, :cw][good])) if good.any() else 0.0
@@ -307,7 +320,7 @@ class WarpRenderer:
             served |= good
         unserved = np.count_nonzero(planar & ~served) / planar.size
         new_key = (not self.keys or unserved > self.new_key_cells or self.last_direct > NEW_KEY_DIRECT
-                   or in_keys[-1][3] > NEW_KEY_SAMPLING)
+                   or in_keys[-1][3] > self.new_key_sampling)
         if new_key:
             self._new_key(world_T_cam)
             in_keys = in_keys[-(MAX_KEYS - 1):] if len(in_keys) >= MAX_KEYS else in_keys

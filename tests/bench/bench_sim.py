@@ -137,9 +137,10 @@ def figures(src: Path) -> None:
         simulate(steady, "eval", lux=480, duration=0.2, seed=3, cameras=("cam_front", "cam_back"),
                  profile=with_changes(FIELD, light={"mains_hz": 0.0}))
     f = fm.measure_falloff(steady)
+    measured = f["e_bright"] * f["bright"] / (f["e_dim"] * f["dim"])
     print(f"- falloff: brightest tenth of wall pixels gets {f['e_bright'] / f['e_dim']:.2f}× the dimmest tenth's "
-          f"light (configured lamps); measured signal ratio {f['e_bright'] * f['bright'] / (f['e_dim'] * f['dim']):.2f}×;"
-          f" measured/expected {f['bright']:.3f} and {f['dim']:.3f}")
+          f"light (configured lamps); measured signal ratio {measured:.2f}×; measured/expected {f['bright']:.3f}"
+          f" and {f['dim']:.3f}")
     s = fm.measure_shadows(steady)
     print(f"- shadows: floor in shadow gets {s['e_shadow'] / s['e_sunny']:.2f}× the lit floor's light (expected); "
           f"measured/expected shadow {s['shadow']:.3f}, lit {s['sunny']:.3f}; measured/unshadowed expected "

@@ -105,6 +105,18 @@ def test_person_drawn_where_they_walk():
     s = np.linspace(0, t[0] + 0.5, 20000)
     inside = person.distance(o + s[:, None] * d, np.full(len(s), 5.0)) < 0
     assert abs(s[np.argmax(inside)] - t[0]) < 1e-3 and part[0] == 2
+    # the numba intersection against the numpy reference, rays at one time and at their own times
+    from dataclasses import replace
+
+    rng = np.random.default_rng(0)
+    dirs = d + rng.normal(0, 0.03, (20000, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    for times in (5.0, rng.uniform(4.9, 5.1, len(dirs))):
+        a, b = person.intersect(o, dirs, times), replace(person, kernel=False).intersect(o, dirs, times)
+        hit = np.isfinite(b[0])
+        assert hit.sum() > 1000 and np.array_equal(np.isfinite(a[0]), hit) and np.array_equal(a[2], b[2])
+        np.testing.assert_allclose(a[0][hit], b[0][hit], atol=1e-9)
+        np.testing.assert_allclose(a[1][hit], b[1][hit], atol=1e-9)
 
 
 def test_sensor_kernel_matches_numpy_reference():
