@@ -42,7 +42,7 @@ class Person:
     stop_x: float = -15.2
     stride_m: float = 1.4
     swing_deg: float = 24.0
-    kernel: bool = True  # intersect with warp_kernels.capsules_hit (False: the numpy reference, _capsule)
+    kernel: bool = True  # intersect with person_kernels.capsules_hit (False: the numpy reference, _capsule)
 
     def position(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, walked distance) at times t (s since the recording start)."""
@@ -111,7 +111,7 @@ class Person:
             sa, sb, radius = self.capsules(tt[near])  # (M, 7, 3)
         on, dn = o[near], d[near]
         if self.kernel:
-            from .warp_kernels import capsules_hit
+            from .person_kernels import capsules_hit
 
             best[near], part[near], normal[near] = capsules_hit(on, dn, sa, sb, np.asarray(radius, np.float64))
             return best, normal, part
