@@ -69,7 +69,8 @@ def decode_inputs(shared_data: Path | None) -> list[tuple[str, str, np.ndarray, 
 
 def bench_decode(shared_data: Path | None, repeats: int = 5) -> list[BenchRow]:
     """Our scan assembly (numba and numpy backends) vs velodyne-decoder's StreamDecoder on the same
-    packets in the same process, then the numba kernels' start-up cost."""
+    packets in the same process, the numba kernels' start-up cost, and what the live view (which
+    decodes one rotation a second) costs per second of recording."""
     import velodyne_decoder as vd
 
     vd_models = {"VLP-16": vd.Model.VLP16, "HDL-32E": vd.Model.HDL32E, "Puck Hi-Res": vd.Model.PuckHiRes}
@@ -78,7 +79,116 @@ def bench_decode(shared_data: Path | None, repeats: int = 5) -> list[BenchRow]:
         rows += _decode_rows(label, model_name, raw, stamps, vd_models[model_name], repeats)
     if numba_error() is None:
         rows += jit_rows()
+    rows += live_view_rows(repeats)
     return rows
+
+
+LIVE_RATE = 3016.0  # packets/s: twice the VLP-16's dual-return rate, the recorder benchmark's load
+LIVE_CAMERAS = 4
+
+
+def _second_of_frames(rate: float, cameras: int) -> list[tuple[int, dict, bytes]]:
+    """The frames the recorder sends the live view in one second at `rate` packets/s with `cameras`
+    1280×720 test-pattern cameras: one packet window, a thumbnail per camera, plots and diagnostics."""
+    from calib.rig import CameraConfig
+    from recorder.liveview import protocol as p
+    from recorder.record.cameras import PatternCamera
+
+    n = int(p.SCAN_WINDOW_S * rate)
+    raw, _ = synthetic_puck(n / 754.0 + 0.01)
+    raw = raw[:n]
+    t0 = time.time_ns()
+    stamps = t0 + (np.arange(n) * 1e9 / rate).astype(np.int64)
+    names = [f"cam{i}" for i in range(cameras)]
+    frames = [(p.PACKETS, {"n": n}, stamps.astype("<i8").tobytes() + raw.tobytes())]
+    for name in names:
+        jpeg, stamp = PatternCamera(CameraConfig(name, f"testpattern:{name}", 1280, 720, 30.0), {}).read()
+        frames.append((p.IMAGE, {"camera": name, "stamp_ns": stamp}, jpeg))
+    frames.append((p.STATS, {p.STATS_TIME: t0 * 1e-9, p.PLOT_PACKETS: rate, p.PLOT_LOST: 0,
+                             p.PLOT_FPS: dict.fromkeys(names, 30.0), p.PLOT_DROPPED: dict.fromkeys(names, 0),
+                             p.PLOT_DISK_FREE: 50.0, p.PLOT_WRITE: 7.4}, b""))
+    status = [["litmap recorder: lidar", 0, "ok"], ["litmap recorder: position", 0, "ok"],
+              *([f"litmap recorder: camera {c}", 0, "recording"] for c in names), ["litmap recorder: writer", 0, "ok"]]
+    frames.append((p.DIAGNOSTICS, {"stamp_ns": t0, "status": status}, b""))
+    return frames
+
+
+def live_view_rows(repeats: int = 5, rate: float = LIVE_RATE, cameras: int = LIVE_CAMERAS) -> list[BenchRow]:
+    """The live view's CPU per second of recording: the view process decoding the rotation it shows and
+    logging it, the thumbnails, plots and log (encoded, then thrown away: serving them is Rerun's server's work, in
+    `tests/bench/bench_recorder.py --live-view`), and the recorder's side (the feed, 3 s in real time)."""
+    import rerun as rr
+
+    from recorder.liveview.view import LiveView, warm_up
+
+    frames = _second_of_frames(rate, cameras)
+    import os
+
+    stream = rr.RecordingStream("litmap_live_bench")
+    stream.save(os.devnull)  # encoded as for the server, then thrown away
+    view = LiveView(stream, "Puck Hi-Res", [f"cam{i}" for i in range(cameras)])
+    warm_up()
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.process_time()
+        for frame in frames:
+            view.handle(*frame)
+        stream.flush()
+        best = min(best, time.process_time() - start)
+    stream.disconnect()
+    feed = feed_cost(rate, cameras)
+    label = f"{rate:.0f} packets/s, {cameras} × 1280×720 cameras"
+    return [BenchRow(f"live view process: CPU per second of recording ({label})", best * 1000, "ms/s"),
+            BenchRow(f"live view feed in the recorder: CPU per second of recording ({label})", feed * 1000, "ms/s")]
+
+
+def feed_cost(rate: float, cameras: int, seconds: float = 3.0) -> float:
+    """CPU seconds per second of the recorder's side of the view: the writer's slices, every camera frame
+    and the plots offered to the feed in real time, and its sender thread writing them to a pipe that a
+    process other than this one reads (each thread's own CPU time)."""
+    import sys
+    import threading
+
+    from recorder.liveview.feed import LiveFeed, LiveViewOptions
+    from recorder.liveview.protocol import READY, STATS
+    from recorder.record.writer import SCAN_SLICE_NS
+    from recorder.recording import DiagnosticStatus
+
+    names = [f"cam{i}" for i in range(cameras)]
+    per_slice = int(rate * SCAN_SLICE_NS * 1e-9)
+    raw, _ = synthetic_puck(per_slice / 754.0 + 0.01)
+    raw = raw[:per_slice]
+    jpeg = bytes(90_000)
+    feed = LiveFeed(LiveViewOptions(), "Puck Hi-Res", names)
+    feed.start([sys.executable, "-c", f"import sys; print({READY!r}, flush=True); "
+                "[None for _ in iter(lambda: sys.stdin.buffer.read(1 << 20), b'')]"])
+    while feed.state == "starting":
+        time.sleep(0.01)
+    plots = next(meta for kind, meta, _ in _second_of_frames(rate, cameras) if kind == STATS)
+    statuses = [DiagnosticStatus(f"litmap recorder: camera {name}", 0, "recording", name) for name in names]
+    sender = next(t for t in threading.enumerate() if t.name == "live-view-sender")
+    sender_clock = time.pthread_getcpuclockid(sender.ident)  # the sender thread's own CPU time
+    sender0, calls, t0 = time.clock_gettime(sender_clock), 0.0, time.monotonic()
+    frame, slice_ns, second = 0, 0, 0
+    while (elapsed := time.monotonic() - t0) < seconds:
+        stamps = time.time_ns() + (np.arange(per_slice) * 1e9 / rate).astype(np.int64)
+        c0 = time.thread_time()  # the calls the capture threads make, not this loop's own work
+        if elapsed >= second:  # the status loop's plots and diagnostics
+            feed.stats(plots)
+            feed.diagnostics(time.time_ns(), statuses)
+            second += 1
+        while frame < elapsed * 30:  # each camera's frames, as the camera threads hand them over
+            for name in names:
+                feed.image(name, jpeg, time.time_ns())
+            frame += 1
+        while slice_ns < elapsed * 1e9:  # the writer's 0.1 s slices
+            feed.lidar(raw, stamps)
+            slice_ns += SCAN_SLICE_NS
+        calls += time.thread_time() - c0
+        time.sleep(0.01)
+    cpu = calls + time.clock_gettime(sender_clock) - sender0
+    feed.close()
+    return cpu / seconds
 
 
 def _decode_rows(label: str, model_name: str, raw: np.ndarray, stamps: np.ndarray, vd_model, repeats: int):
@@ -320,5 +430,145 @@ def bench_fusion(shared_data: Path | None, repeats: int = 5) -> list[BenchRow]:
     return rows
 
 
+REPLAY_TARGETS = {"LIGHT": 3.0, "DARK": 1.0}  # × real time on this 2-core machine (DESIGN.md)
+REPLAY_SECONDS = 4.0
+MEMORY_MINUTES = 5.0
+
+
+def loop_recording(src: Path, dst: Path, seconds: float) -> Path:
+    """`src` played again and again for `seconds`: every stamp (log times, message headers, the packets'
+    receive stamps and their own sensor clock) moved on by the loop's length, so that it reads as one long
+    recording of a rig standing in the same place. For measuring memory over long replays."""
+    import struct
+
+    from recorder.recording import RecordingWriter
+    from recorder.recording.schemas import VELODYNE_SCAN, decode_velodyne_scan, encode_velodyne_scan
+
+    with RecordingReader(src) as reader:
+        messages = [(m.topic, m.schema_name, m.log_time_ns, m.publish_time_ns, bytes(m.data))
+                    for m in reader.messages()]
+        metadata = reader.metadata()
+    first, last = min(m[2] for m in messages), max(m[2] for m in messages)
+    loop_ns = last - first + 100_000_000
+    with RecordingWriter(dst) as writer:
+        for name, data in metadata.items():
+            writer.add_metadata(name, data)
+        for k in range(max(1, int(np.ceil(seconds * 1e9 / loop_ns)))):
+            shift = k * loop_ns
+            for topic, schema, log_ns, pub_ns, data in messages:
+                if schema == VELODYNE_SCAN:
+                    packets, stamps, header, frame = decode_velodyne_scan(data)
+                    packets = packets.copy()
+                    sensor_us = packets[:, 1200:1204].copy().view("<u4")[:, 0].astype(np.int64)
+                    packets[:, 1200:1204] = ((sensor_us + shift // 1000) % 3_600_000_000).astype("<u4") \
+                        .view(np.uint8).reshape(-1, 4)
+                    data = encode_velodyne_scan(packets, stamps + shift, header + shift, frame)
+                elif k and len(data) >= 12 and data[:2] == b"\x00\x01":  # CDR: every message starts with a header
+                    sec, nsec = struct.unpack_from("<iI", data, 4)
+                    total = sec * 1_000_000_000 + nsec + shift
+                    data = data[:4] + struct.pack("<iI", total // 1_000_000_000, total % 1_000_000_000) + data[12:]
+                if k and topic.endswith("/camera_info"):
+                    continue
+                writer.write_raw(topic, schema, data, log_ns + shift, pub_ns + shift)
+    return dst
+
+
+def _peak_rss_mb(args: list[str]) -> tuple[float, float]:
+    """Peak resident memory (MB) and wall time of `litmap ARGS` in a fresh process."""
+    import resource
+    import subprocess
+    import sys
+
+    start = time.perf_counter()
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    subprocess.run([sys.executable, "-m", "replay.cli", *args], check=True, capture_output=True, text=True)
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return max(peak, before) / 1024.0, time.perf_counter() - start
+
+
+def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
+    """The whole replay (decode → sync → colour → map → review .rrd) on simulated LIGHT and DARK recordings
+    against the real-time targets, with the time per stage; then the peak memory of a replay of a
+    recording 1 and 5 minutes long (memory must not grow with the length)."""
+    import tempfile
+
+    from calib.rig import save_rig
+    from recorder.sim import default_rig, simulate
+    from replay.run import replay_recording
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        rig = default_rig(3).rig
+        rig_path = save_rig(rig, tmp / "rig.yaml")
+        for label, lux in (("LIGHT", 480.0), ("DARK", 0.5)):
+            path = tmp / f"{label}.mcap"
+            simulate(path, "eval", lux=lux, duration=REPLAY_SECONDS, seed=3)
+            best = None
+            for _ in range(max(1, repeats)):
+                summary = replay_recording([path], tmp / f"{label}.rrd", rig=rig)
+                best = summary if best is None or summary.realtime > best.realtime else best
+            target = REPLAY_TARGETS[label]
+            rows.append(BenchRow(f"replay {label} ({lux:g} lx, {best.rotations} rotations, 4 cameras)",
+                                 best.realtime, "× real time", f">= {target:g}", best.realtime >= target))
+            per = max(best.rotations, 1)
+            for stage, ms in best.stage_ms.items():
+                rows.append(BenchRow(f"  {label}: {stage}", ms / per, "ms / rotation"))
+            rows.append(BenchRow(f"  {label}: review .rrd", best.rrd_bytes / 1e6 / (best.recording_s / 60.0),
+                                 "MB / min", "<= 50", best.rrd_bytes / 1e6 / (best.recording_s / 60.0) <= 50))
+        for minutes in (1.0, MEMORY_MINUTES):
+            long = loop_recording(tmp / "LIGHT.mcap", tmp / f"long{minutes:g}.mcap", 60.0 * minutes)
+            peak, wall = _peak_rss_mb(["replay", str(long), "--rig", str(rig_path), "-o", str(tmp / "long.rrd"),
+                                       "--force"])
+            rows.append(BenchRow(f"replay of a {minutes:g}-minute recording: peak memory", peak, "MB"))
+            rows.append(BenchRow(f"replay of a {minutes:g}-minute recording: × real time", 60.0 * minutes / wall,
+                                 "× real time"))
+            long.unlink()
+    return rows
+
+
+ENHANCE_TARGET_FPS = 40.0  # 1280×720 on 2 cores (DESIGN.md)
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return float(line.split()[1]) / 1024.0
+    return 0.0
+
+
+def bench_enhance(shared_data: Path | None, repeats: int = 3) -> list[BenchRow]:
+    """Frames per second of the enhancement model at 1280×720 on this machine's cores, one stream and
+    four (one batch per rotation, as the replay runs it), beside the baselines; the memory it takes."""
+    import cv2
+
+    from fusion.enhance import Enhancer
+    from fusion.enhance.baselines import clahe, gamma_denoised, gamma_to
+    from recorder.sim.pairs import HELD_OUT, load_pairs
+
+    pairs = load_pairs(HELD_OUT)
+    frames = [d for d in pairs.dark if d.shape == (720, 1280, 3)][:4]
+    before = _rss_mb()
+    enhancer = Enhancer()
+    enhancer(frames[0])
+    memory = _rss_mb() - before
+    one = best_rate(lambda: enhancer(frames[0]), 1, repeats, 1.0)[0]
+    four = best_rate(lambda: enhancer(frames), 4, repeats, 1.0)[0]
+    rows = [BenchRow("LitNet, one stream (1280×720)", one, "frames/s", f">= {ENHANCE_TARGET_FPS:g}",
+                     one >= ENHANCE_TARGET_FPS),
+            BenchRow("LitNet, four streams (a batch of 4 per call)", four, "frames/s", f">= {ENHANCE_TARGET_FPS:g}",
+                     four >= ENHANCE_TARGET_FPS),
+            BenchRow("LitNet: memory in use (session and buffers)", memory, "MB")]
+    target = 0.45
+    for name, fn in (("gamma to the target brightness", lambda f: gamma_to(f, target)),
+                     ("CLAHE", clahe), ("gamma + fastNlMeansDenoisingColored", lambda f: gamma_denoised(f, target))):
+        cv2.setNumThreads(0)
+        rate = best_rate(lambda fn=fn: fn(frames[0]), 1, repeats, 1.0 if "Nl" not in name else 0.1)[0]
+        rows.append(BenchRow(f"baseline: {name}", rate, "frames/s"))
+    return rows
+
+
 BENCHES: dict[str, Callable[..., list[BenchRow]]] = {"decode": bench_decode, "recording": bench_recording,
-                                                     "live": bench_live, "fusion": bench_fusion}
+                                                     "live": bench_live, "fusion": bench_fusion,
+                                                     "enhance": bench_enhance, "replay": bench_replay}

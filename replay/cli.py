@@ -20,6 +20,7 @@ USER_ERRORS = (
     "recorder.velodyne.calibration.CalibrationError",
     "calib.lidar_models.UnknownModelError",
     "replay.source.SourceError",
+    "fusion.enhance.runtime.EnhancerError",
 )
 
 
@@ -230,6 +231,146 @@ def review(recording: Path, out: Path, model: str | None, every: int, force: boo
     click.echo(f"{out}: {report.scans} scans ({report.points} points, {report.model}), {images} camera frames")
 
 
+@main.command("replay")
+@click.argument("recordings", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("-o", "--out", "out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="The .rrd file to write.")
+@click.option("--rig", "rig_path", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="Rig file (default: the one the recording carries).")
+@click.option("--model", default=None, help=MODEL_HELP)
+@click.option("--export", "exports", multiple=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Also write the map (map.ply, map.las, map.laz) or the trajectory (traj.csv, TUM format); "
+                   "repeat for several.")
+@click.option("--start", "start_s", type=float, default=None, help="Seconds after the first rotation to start at.")
+@click.option("--end", "end_s", type=float, default=None, help="Seconds after the first rotation to stop at.")
+@click.option("--enhance", type=click.Choice(["auto", "on", "off"]), default="auto", show_default=True,
+              help="Low-light enhancement: auto enhances frames darker than the rig's dark_threshold.")
+@click.option("--full", is_flag=True, help="Every scan and frame in the file (large), not a review file.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.option("--force", is_flag=True, help=FORCE_HELP)
+def replay_cmd(recordings: tuple[Path, ...], out: Path, rig_path: Path | None, model: str | None,
+               exports: tuple[Path, ...], start_s: float | None, end_s: float | None, enhance: str, full: bool,
+               as_json: bool, force: bool) -> None:
+    """Colour and map a recording (or the numbered files of a split recording, in order): a coloured
+    KISS-ICP map, a ready-to-review .rrd, and the map as PLY/LAS for survey software."""
+    import math
+
+    from calib.rig import load_rig
+    from recorder.recording.output import check_output, replacing
+    from replay.export import MAP_SUFFIXES, TRAJECTORY_SUFFIXES
+    from replay.run import replay_recording
+
+    for name, value in (("--start", start_s), ("--end", end_s)):
+        if value is not None and (not math.isfinite(value) or value < 0):
+            raise click.BadParameter(f"must be a finite number of seconds ≥ 0, got {value}", param_hint=name)
+    if start_s is not None and end_s is not None and end_s <= start_s:
+        raise click.BadParameter(f"must be after --start ({start_s} s), got {end_s} s", param_hint="--end")
+    check_output(out, recordings, force=force)
+    for path in exports:
+        if path.suffix.lower() not in MAP_SUFFIXES + TRAJECTORY_SUFFIXES:
+            raise click.BadParameter(f"{path}: the map is written as {', '.join(MAP_SUFFIXES)}, the trajectory as "
+                                     f"{', '.join(TRAJECTORY_SUFFIXES)}", param_hint="--export")
+        check_output(path, recordings, force=force, option="--export")
+    rig = load_rig(rig_path) if rig_path else None
+    with _progress(None, "replay", "s") as bar, replacing(out) as partial:
+        def progress(done_s: float, wall_s: float, total_s: float) -> None:
+            bar.total = round(total_s, 1) or None
+            bar.set_postfix_str(f"{done_s / max(wall_s, 1e-9):.2f}× real time")
+            bar.update(round(done_s, 1) - bar.n)
+
+        summary = replay_recording(list(recordings), partial, rig=rig, model=model, start_s=start_s, end_s=end_s,
+                                   full=full, exports=list(exports), enhance=enhance, progress=progress)
+    summary.rrd_bytes = out.stat().st_size
+    _warn(summary.warnings)
+    if as_json:
+        click.echo(json.dumps(summary.as_dict(), indent=2))
+        return
+    click.echo(f"{out}: {summary.rotations} rotations")
+    click.echo(summary.table())
+    for path in summary.exports:
+        click.echo(f"  wrote {path}")
+
+
+@main.command("enhance")
+@click.argument("source", type=click.Path(exists=True, path_type=Path))
+@click.option("-o", "--out", "out", required=True, type=click.Path(path_type=Path),
+              help="An image (for one image), else a folder.")
+@click.option("--mode", type=click.Choice(["auto", "on"]), default="auto", show_default=True,
+              help="auto: only frames darker than --dark-threshold; on: every frame.")
+@click.option("--dark-threshold", type=click.FloatRange(0.0, 1.0), default=0.12, show_default=True,
+              help="Mean brightness (0..1) below which a frame counts as dark.")
+@click.option("--frames", "as_frames", is_flag=True, help="For a recording: JPEG frames per camera, not MP4 videos.")
+@click.option("--force", is_flag=True, help=FORCE_HELP)
+def enhance_cmd(source: Path, out: Path, mode: str, dark_threshold: float, as_frames: bool, force: bool) -> None:
+    """Low-light enhancement with litmap's model: an image, a folder of images, or a recording's camera
+    frames (an MP4 per camera, smoothed over time as in the replay)."""
+    from fusion.enhance import Enhancer
+    from recorder.recording import MAGIC
+    from recorder.recording.output import check_output
+    from replay.enhance import IMAGE_SUFFIXES, enhance_images, enhance_recording
+
+    check_output(out, [source], force=force)
+    enhancer = Enhancer()
+    if source.is_dir():
+        inputs = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not inputs:
+            raise click.UsageError(f"{source}: no images ({', '.join(IMAGE_SUFFIXES)}) in this folder")
+        total = len(inputs)
+    elif _head(source, len(MAGIC)) == MAGIC:
+        inputs, total = None, None
+    elif source.suffix.lower() in IMAGE_SUFFIXES:
+        inputs, total = [source], 1
+    else:
+        raise click.UsageError(f"{source}: neither an image ({', '.join(IMAGE_SUFFIXES)}) nor a litmap recording")
+    with _progress(total, "enhance", "frame") as bar:
+        if inputs is None:
+            report = enhance_recording(source, out, mode, dark_threshold, enhancer, as_frames, bar.update)
+        else:
+            report = enhance_images(inputs, out, mode, dark_threshold, enhancer, bar.update)
+    _warn(report.skipped)
+    click.echo(f"{out}: {report.enhanced} of {report.frames} frames enhanced, {len(report.written)} files written")
+
+
+@main.command()
+@click.argument("rrd", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--web", is_flag=True, help="Serve Rerun's web viewer on --bind for a browser instead of opening "
+                                          "the native viewer.")
+@click.option("--port", type=click.IntRange(1, 65535), default=9090, show_default=True,
+              help="Web viewer port (the recording is served on the next port).")
+@click.option("--bind", default="127.0.0.1", show_default=True,
+              help="Address the web viewer listens on (another than 127.0.0.1 only when asked).")
+def view(rrd: Path, web: bool, port: int, bind: str) -> None:
+    """Open a .rrd in the Rerun viewer (native), or serve it to a browser with --web."""
+    import shutil
+    import socket
+    import subprocess
+    from urllib.parse import quote
+
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    args = [exe, str(rrd)]
+    if web:
+        grpc = port + 1 if port < 65535 else port - 1
+        for p in (port, grpc):
+            with socket.socket() as probe:
+                try:
+                    probe.bind((bind, p))
+                except OSError as err:
+                    raise click.UsageError(f"cannot listen on {bind}:{p} ({err.strerror}); choose another --port") \
+                        from None
+        args += ["--serve-web", "--bind", bind, "--web-viewer-port", str(port), "--port", str(grpc)]
+        url = f"http://{bind}:{port}/?url=" + quote(f"rerun+http://{bind}:{grpc}/proxy", safe="")
+        click.echo(f"serving {rrd}: open {url}  (Ctrl-C stops)", err=True)
+    try:
+        raise SystemExit(subprocess.call(args, stderr=subprocess.DEVNULL if web else None))
+    except KeyboardInterrupt:
+        raise SystemExit(0) from None
+
+
+def _head(path: Path, n: int) -> bytes:
+    with open(path, "rb") as f:
+        return f.read(n)
+
+
 def _image_option(values: tuple[str, ...]) -> dict[str, Path]:
     images = {}
     for value in values:
@@ -272,7 +413,8 @@ def colourise(scan: Path, images: tuple[str, ...], rig_path: Path, out: Path) ->
 
 
 @main.command()
-@click.argument("which", type=click.Choice(["decode", "recording", "live", "fusion", "all"]), default="all")
+@click.argument("which", type=click.Choice(["decode", "recording", "live", "fusion", "enhance", "replay", "all"]),
+                default="all")
 @click.option("--shared-data", type=click.Path(path_type=Path), default=None,
               help="Folder with the real recordings (default: ../shared/data next to the checkout).")
 @click.option("--repeats", default=5, show_default=True, help="Runs per measurement; the best is kept.")

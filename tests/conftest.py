@@ -25,6 +25,33 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+CHROMIUM = "/usr/bin/chromium"
+# Debian's chromium, headless, with software WebGL (SwiftShader), and no calls home (the network is closed)
+CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--headless", "--no-sandbox",
+                 "--disable-gpu", "--no-first-run", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync"]
+
+
+@pytest.fixture(scope="session")
+def chromium():
+    """Headless Chromium driven by playwright (`make test` installs both); missing, it fails under
+    CI=true and skips (with the reason) elsewhere."""
+    missing = [] if os.path.exists(CHROMIUM) else [f"{CHROMIUM} (Debian package chromium)"]
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        missing.append("playwright (pip install -e '.[dev]')")
+    if missing:
+        reason = f"browser tests need {' and '.join(missing)}"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(reason)
+        pytest.skip(reason)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield browser
+        browser.close()
+
+
 @pytest.fixture(scope="session")
 def sim_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("sim")
@@ -88,3 +115,52 @@ def clock_lidar(sim_dir: Path):
 
     return _simulate(sim_dir / "clock.mcap", "eval", duration=4.0, seed=4, cameras=(),
                      clock=LidarClock(0.37, 40.0, 1e-3))
+
+
+# ---------------------------------------------------------------------------------------- field profile
+
+
+def _field(**parts):
+    from recorder.sim.profile import FIELD, with_changes
+
+    return with_changes(FIELD, **parts) if parts else FIELD
+
+
+@pytest.fixture(scope="session")
+def field_light(sim_dir: Path):
+    """Half a second of the field profile's evaluation at 480 lx, four webcams (mains flicker on)."""
+    return _simulate(sim_dir / "field_light.mcap", "eval", lux=480, duration=0.5, seed=3, profile=_field())
+
+
+@pytest.fixture(scope="session")
+def field_dark(sim_dir: Path):
+    """A second at 0.5 lx: long enough for a few frames at the webcams' slowest frame rates."""
+    return _simulate(sim_dir / "field_dark.mcap", "eval", lux=0.5, duration=1.0, seed=3, profile=_field())
+
+
+@pytest.fixture(scope="session")
+def field_steady(sim_dir: Path):
+    """Steady lamps (no mains flicker), two webcams, for the photometric checks."""
+    return _simulate(sim_dir / "field_steady.mcap", "eval", lux=480, duration=0.2, seed=3,
+                     cameras=("cam_front", "cam_back"), profile=_field(light={"mains_hz": 0.0}))
+
+
+@pytest.fixture(scope="session")
+def field_timing(sim_dir: Path):
+    """Three seconds of one webcam with raised drop and repeat rates, for stamp statistics."""
+    return _simulate(sim_dir / "field_timing.mcap", "eval", lux=480, duration=3.0, seed=4, cameras=("cam_right",),
+                     profile=_field(camera={"drop_rate": 0.06, "dup_rate": 0.04}))
+
+
+@pytest.fixture(scope="session")
+def field_lidar_flat(sim_dir: Path):
+    """The field LiDAR in a tunnel with flat walls (box profile, no relief), LiDAR only."""
+    return _simulate(sim_dir / "field_lidar_flat.mcap", "eval", duration=0.5, seed=3, cameras=(),
+                     profile=_field(scene={"tunnel": "box", "relief_m": 0.0, "floor_relief_m": 0.0}))
+
+
+@pytest.fixture(scope="session")
+def field_walk_lidar(sim_dir: Path):
+    """The field walk's LiDAR (a person walking towards the trolley), LiDAR only."""
+    return _simulate(sim_dir / "field_walk_lidar.mcap", "walk", duration=1.0, seed=1, cameras=(),
+                     profile=_field())
