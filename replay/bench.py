@@ -569,6 +569,14 @@ def bench_enhance(shared_data: Path | None, repeats: int = 3) -> list[BenchRow]:
     return rows
 
 
+def bench_calib(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
+    """Calibration accuracy and run times (`replay.bench_calib`)."""
+    from .bench_calib import bench_calib as run
+
+    return run(shared_data, repeats)
+
+
 BENCHES: dict[str, Callable[..., list[BenchRow]]] = {"decode": bench_decode, "recording": bench_recording,
                                                      "live": bench_live, "fusion": bench_fusion,
-                                                     "enhance": bench_enhance, "replay": bench_replay}
+                                                     "enhance": bench_enhance, "replay": bench_replay,
+                                                     "calib": bench_calib}

@@ -413,7 +413,8 @@ def colourise(scan: Path, images: tuple[str, ...], rig_path: Path, out: Path) ->
 
 
 @main.command()
-@click.argument("which", type=click.Choice(["decode", "recording", "live", "fusion", "enhance", "replay", "all"]),
+@click.argument("which", type=click.Choice(["decode", "recording", "live", "fusion", "enhance", "replay", "calib",
+                                                    "all"]),
                 default="all")
 @click.option("--shared-data", type=click.Path(path_type=Path), default=None,
               help="Folder with the real recordings (default: ../shared/data next to the checkout).")
