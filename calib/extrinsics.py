@@ -42,7 +42,6 @@ from .surfaces import Plane, StillView, align_similarity, anchor
 from .types import Scan
 
 MIN_HOLDS = 3
-DARK_LEVEL = 0.12  # mean brightness below this (the dark threshold) and SIFT finds too little
 MIN_REGISTERED = 2  # images of a camera the SfM must register
 MAX_REPROJECTION_PX = 1.0
 MIN_ANCHORED = 40  # points seen by a camera that lie on LiDAR surfaces
@@ -159,21 +158,24 @@ def check_capture(capture: Capture) -> None:
     if not seen:
         raise ExtrinsicError("no camera frames during the holds: the recording holds no images of the rig's "
                              "cameras while the rig stood still")
-    dark = {}
-    for cam in capture.cameras:
-        levels = [brightness(h.images[cam.name]) for h in capture.holds if cam.name in h.images]
-        if levels and max(levels) < DARK_LEVEL:
-            dark[cam.name] = max(levels)
-    if dark and len(dark) == len(seen):
-        detail = ", ".join(f"{n} {v:.2f}" for n, v in dark.items())
-        raise ExtrinsicError(f"every camera's frames are dark (mean brightness {detail}, below {DARK_LEVEL}): "
-                             f"image features cannot be matched; record the calibration capture with the lights on")
+    check_dark({cam.name: [brightness(h.images[cam.name]) for h in capture.holds if cam.name in h.images]
+                for cam in capture.cameras if cam.name in seen}, capture.rig.fusion.dark_threshold)
     if len(capture.holds) < MIN_HOLDS:
         what = "the rig did not move" if len(capture.holds) <= 1 and capture.moving_s < 0.5 else \
             f"the rig stood still at only {len(capture.holds)} distinct pose{'s' if len(capture.holds) != 1 else ''}"
         raise ExtrinsicError(f"{what}: calibration needs at least {MIN_HOLDS}; record it still for a few seconds, "
                              f"then move it 10–30 cm and turn it 5–15° (tilting it too), holding each pose 1 s or "
                              f"more, 4–6 times")
+
+
+def check_dark(levels: dict[str, list[float]], threshold: float) -> None:
+    """Refuse when every camera's frames (mean brightness, per camera) are below the rig's dark threshold:
+    the level below which fusion enhances a frame is also where SIFT finds too little to match."""
+    dark = {name: max(v) for name, v in levels.items() if v and max(v) < threshold}
+    if dark and len(dark) == len([v for v in levels.values() if v]):
+        detail = ", ".join(f"{n} {v:.2f}" for n, v in dark.items())
+        raise ExtrinsicError(f"every camera's frames are dark (mean brightness {detail}, below {threshold}): "
+                             f"image features cannot be matched; record the calibration capture with the lights on")
 
 
 # ------------------------------------------------------------------------------------------ calibration

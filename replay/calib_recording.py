@@ -16,8 +16,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from calib.extrinsics import Capture, HoldCapture
-from calib.lidar_motion import distinct, find_holds, hold_points, odometry, refine_hold_poses, scan_steps
+from calib.camera import brightness
+from calib.extrinsics import Capture, HoldCapture, check_dark
+from calib.lidar_motion import MIN_HOLD_S, distinct, find_holds, hold_points, odometry, refine_hold_poses, scan_steps
 from calib.rig import CameraConfig, Rig
 from calib.surfaces import floor_and_ceiling, still_view
 from calib.types import Scan
@@ -44,6 +45,27 @@ def camera_frames(path: Path, camera: str) -> Iterator[tuple[float, bytes, float
         exposures = {m.stamp_ns: m.exposure_s * (m.gain or 1.0) for m in reader.exposures(camera)}
         for m in reader.images(camera):
             yield m.stamp_ns * 1e-9, m.data, exposures.get(m.stamp_ns)
+
+
+def sampled_brightness(path: Path, cameras: list[str], every: int = 30, per_camera: int = 20
+                       ) -> dict[str, list[float]]:
+    """Mean brightness of every `every`-th frame of each camera (about one a second), at most `per_camera`."""
+    from recorder.recording import RecordingReader
+
+    out: dict[str, list[float]] = {c: [] for c in cameras}
+    seen = dict.fromkeys(cameras, -1)
+    with RecordingReader(path) as reader:
+        for m in reader.images():
+            levels = out.get(m.camera)
+            if levels is None:
+                continue
+            seen[m.camera] += 1
+            if len(levels) >= per_camera or seen[m.camera] % every:
+                continue
+            img = cv2.imdecode(np.frombuffer(m.data, np.uint8), cv2.IMREAD_REDUCED_COLOR_4)
+            if img is not None:
+                levels.append(brightness(img))
+    return out
 
 
 def hold_images(path: Path, holds, cameras: list[str]) -> list[HoldCapture]:
@@ -87,6 +109,8 @@ def read_capture(path: Path, rig: Rig | None = None, progress: Callable[[str], N
     if len(scans) < 3:
         raise ValueError(f"{path}: only {len(scans)} LiDAR rotations; a calibration capture needs the rig still, "
                          f"then moved between holds, for 10–20 s")
+    names = [c.name for c in rig.cameras if c.K is not None and c.D is not None]
+    check_dark(sampled_brightness(path, names), rig.fusion.dark_threshold)  # refused before the odometry
     t0 = time.perf_counter()
     say(f"LiDAR odometry over {len(scans)} rotations (KISS-ICP, then point-to-plane)")
     guess = odometry(scans)
@@ -96,9 +120,13 @@ def read_capture(path: Path, rig: Rig | None = None, progress: Callable[[str], N
     holds = distinct(all_holds)
     moving = float(stamps[-1] - stamps[0]) - sum(h.duration for h in all_holds)
     seconds["odometry"] = time.perf_counter() - t0
+    span = float(stamps[-1] - stamps[0])
+    if not holds and span < 2 * MIN_HOLD_S:
+        raise ValueError(f"{path}: only {span:.1f} s of LiDAR rotations; a calibration capture needs the rig "
+                         f"still for a few seconds, then moved between holds, for 10–20 s")
     if not holds:
-        raise ValueError(f"{path}: the rig never stood still for 0.5 s; hold it still for a few seconds at the "
-                         f"start and 1 s after each move")
+        raise ValueError(f"{path}: the rig never stood still for {MIN_HOLD_S} s; hold it still for a few seconds "
+                         f"at the start and 1 s after each move")
     t0 = time.perf_counter()
     xyz, ring, az, _i = hold_points(scans, holds[0])
     still = still_view(xyz, ring, az)
@@ -106,7 +134,6 @@ def read_capture(path: Path, rig: Rig | None = None, progress: Callable[[str], N
     refine_hold_poses(scans, holds, still.surfaces)
     seconds["lidar_map"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    names = [c.name for c in rig.cameras if c.K is not None and c.D is not None]
     say(f"{len(holds)} holds; averaging their frames")
     captured = hold_images(path, holds, names)
     seconds["frames"] = time.perf_counter() - t0

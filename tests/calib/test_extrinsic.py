@@ -41,6 +41,8 @@ def test_short_capture_back_to_the_truth(capture7, tmp_path, start):
         assert mm <= 10.0 and deg <= 0.2, (name, mm, deg)
     cams = {c["camera"]: c for c in summary["cameras"]}
     assert set(cams) == set(CAMERAS)
+    if start == "perturbed":  # it really started 5° / 10 cm off
+        assert all(c["moved_from_start_deg"] > 4.0 and c["moved_from_start_mm"] > 80 for c in cams.values())
     for c in cams.values():
         assert c["passed"] and c["reprojection_px"] < 1.0 and c["anchored_points"] >= 40
         assert c["image_check"]["moved_deg"] <= 0.3
