@@ -39,7 +39,8 @@ def _litmap(*args: object) -> tuple[dict, float]:
     return json.loads(done.stdout), seconds
 
 
-def _perturbed(t: np.ndarray, deg: float, metres: float, rng: np.random.Generator) -> np.ndarray:
+def perturbed(t: np.ndarray, deg: float, metres: float, rng: np.random.Generator) -> np.ndarray:
+    """T moved by exactly `deg` about a random axis and `metres` along a random direction (in T's frame)."""
     from calib.camera import rotation
 
     axis, shift = rng.normal(size=3), rng.normal(size=3)
@@ -47,6 +48,25 @@ def _perturbed(t: np.ndarray, deg: float, metres: float, rng: np.random.Generato
     move[:3, :3] = rotation(np.radians(deg) * axis / np.linalg.norm(axis))
     move[:3, 3] = metres * shift / np.linalg.norm(shift)
     return move @ t
+
+
+PJLAB = {"ours_2": "calib.jpg", "ours_3": "calib.png"}
+
+
+def pjlab_rig(folder: Path, t_cam_lidar: np.ndarray | None = None) -> tuple[dict, np.ndarray]:
+    """A one-camera rig (as a dict) from a PJLab frame's `calib.txt` (K, D, T row-major), with `t_cam_lidar` in
+    place of the published T when given; and the published T."""
+    import cv2
+
+    fields = dict(line.split(":", 1) for line in (folder / "calib.txt").read_text().strip().splitlines())
+    t = np.vstack([np.array(fields["T"].split(), float).reshape(3, 4), [0, 0, 0, 1]])
+    h, w = cv2.imread(str(folder / PJLAB[folder.name])).shape[:2]
+    rig = {"lidar": {"model": "HDL-32E"}, "cameras": [
+        {"name": "front", "width": w, "height": h, "fps": 10,
+         "K": np.array(fields["K"].split(), float).reshape(3, 3).tolist(),
+         "D": [float(v) for v in fields["D"].split()], "T_cam_lidar": (t if t_cam_lidar is None else t_cam_lidar)
+         .tolist()}]}
+    return rig, t
 
 
 def _extrinsic_rows(tmp: Path) -> list[BenchRow]:
@@ -62,7 +82,7 @@ def _extrinsic_rows(tmp: Path) -> list[BenchRow]:
     truth = rig_from_dict(yaml.safe_load(sim.truth_yaml.read_text())["rig"])
     nominal = load_rig(sim.rig_yaml)
     rng = np.random.default_rng(5)
-    perturbed = replace(nominal, cameras=tuple(replace(c, T_cam_lidar=_perturbed(c.T_cam_lidar, 5.0, 0.10, rng))
+    perturbed = replace(nominal, cameras=tuple(replace(c, T_cam_lidar=perturbed(c.T_cam_lidar, 5.0, 0.10, rng))
                                                for c in nominal.cameras))
     starts = {"nominal": (sim.rig_yaml, tmp / "from-nominal.yaml"),
               "5°/10 cm": (save_rig(perturbed, tmp / "perturbed.yaml"), tmp / "from-perturbed.yaml")}
@@ -95,11 +115,7 @@ def _extrinsic_rows(tmp: Path) -> list[BenchRow]:
     return rows
 
 
-PJLAB = {"ours_2": "calib.jpg", "ours_3": "calib.png"}
-
-
 def _refine_rows(shared_data: Path, tmp: Path) -> list[BenchRow]:
-    import cv2
     import yaml
 
     from calib.camera import transform_error
@@ -108,14 +124,8 @@ def _refine_rows(shared_data: Path, tmp: Path) -> list[BenchRow]:
     rows = []
     for name, image in PJLAB.items():
         folder = shared_data / "lidar_camera_pjlab" / name
-        fields = dict(line.split(":", 1) for line in (folder / "calib.txt").read_text().strip().splitlines())
-        t = np.vstack([np.array(fields["T"].split(), float).reshape(3, 4), [0, 0, 0, 1]])
-        h, w = cv2.imread(str(folder / image)).shape[:2]
-        start = _perturbed(t, 1.0, 0.05, np.random.default_rng(3))
-        rig = {"lidar": {"model": "HDL-32E"}, "cameras": [
-            {"name": "front", "width": w, "height": h, "fps": 10,
-             "K": np.array(fields["K"].split(), float).reshape(3, 3).tolist(),
-             "D": [float(v) for v in fields["D"].split()], "T_cam_lidar": start.tolist()}]}
+        _rig, t = pjlab_rig(folder)
+        rig, _t = pjlab_rig(folder, perturbed(t, 1.0, 0.05, np.random.default_rng(3)))
         (tmp / f"{name}.yaml").write_text(yaml.safe_dump(rig))
         out = tmp / f"{name}.out.yaml"
         summary, seconds = _litmap("calib", "refine", folder / "calib.pcd", "--image", f"front={folder / image}",

@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from calib.figures import depth_overlay
 from calib.rig import Rig
 from calib.types import CameraFrame, ColouredScan
 from fusion.colourise import ColourStats, camera_view, colourise, options_for_scan
@@ -79,18 +80,7 @@ def colourise_files(scan_path: Path, images: dict[str, Path], rig: Rig, out: Pat
 
 def overlay(image: np.ndarray, u: np.ndarray, v: np.ndarray, rng: np.ndarray, visible: np.ndarray) -> np.ndarray:
     """The photo with each visible point as a dot coloured by range (turbo colour map, near = blue)."""
-    canvas = image.copy() if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-    idx = np.flatnonzero(visible)
-    if len(idx) == 0:
-        return canvas
-    r = rng[idx]
-    lo, hi = np.percentile(r, [2, 98])
-    level = np.clip((r - lo) / max(hi - lo, 1e-6) * 255, 0, 255).astype(np.uint8)
-    colours = cv2.applyColorMap(level.reshape(-1, 1), cv2.COLORMAP_TURBO).reshape(-1, 3)
-    radius = max(1, round(image.shape[1] / 900))
-    for (x, y), c in zip(np.column_stack([u[idx], v[idx]]).astype(int), colours):  # a few 10k dots
-        cv2.circle(canvas, (int(x), int(y)), radius, (int(c[0]), int(c[1]), int(c[2])), -1, cv2.LINE_AA)
-    return canvas
+    return depth_overlay(image, np.column_stack([u, v]), rng, visible)
 
 
 def write_coloured_ply(scan: ColouredScan, path: Path) -> None:

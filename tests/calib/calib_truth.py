@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from calib.camera import rotation, transform_error
+from calib.camera import transform_error
 from calib.rig import Rig, rig_from_dict, save_rig
+from replay.bench_calib import perturbed as bench_perturbed
 
 
 def true_rig(truth_yaml: Path) -> Rig:
@@ -18,12 +19,7 @@ def true_rig(truth_yaml: Path) -> Rig:
 
 def perturbed(t_cam_lidar: np.ndarray, deg: float, metres: float, seed: int) -> np.ndarray:
     """T moved by exactly `deg` about a random axis and `metres` along a random direction (camera frame)."""
-    rng = np.random.default_rng(seed)
-    axis, shift = rng.normal(size=3), rng.normal(size=3)
-    move = np.eye(4)
-    move[:3, :3] = rotation(np.radians(deg) * axis / np.linalg.norm(axis))
-    move[:3, 3] = metres * shift / np.linalg.norm(shift)
-    out = move @ t_cam_lidar
+    out = bench_perturbed(t_cam_lidar, deg, metres, np.random.default_rng(seed))
     assert np.allclose(transform_error(out, t_cam_lidar), (metres, deg), atol=1e-9)
     return out
 

@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import json
 
-import cv2
-import numpy as np
 import yaml
 from calib_truth import errors, perturbed, true_rig, write_perturbed
 from litmap_cli import litmap
 
 from calib.camera import transform_error
 from calib.rig import load_rig
+from replay.bench_calib import pjlab_rig
 
 
 def test_light_rotation_back_to_the_truth(light, tmp_path):
@@ -34,16 +33,11 @@ def test_light_rotation_back_to_the_truth(light, tmp_path):
     assert load_rig(start).camera("cam_left").T_cam_lidar is not None  # the input rig is untouched
 
 
-def _pjlab(shared_data, tmp_path, name: str, image_name: str, t_cam_lidar: np.ndarray | None = None):
+def _pjlab(shared_data, tmp_path, name: str, start=None):
+    """The frame's folder, a rig file with `start(published T)` (the published T itself when None), that T."""
     folder = shared_data / "lidar_camera_pjlab" / name
-    fields = dict(line.split(":", 1) for line in (folder / "calib.txt").read_text().strip().splitlines())
-    k = np.array(fields["K"].split(), float).reshape(3, 3)
-    t = np.vstack([np.array(fields["T"].split(), float).reshape(3, 4), [0, 0, 0, 1]])
-    image = cv2.imread(str(folder / image_name))
-    rig = {"lidar": {"model": "HDL-32E"}, "cameras": [
-        {"name": "front", "width": image.shape[1], "height": image.shape[0], "fps": 10, "K": k.tolist(),
-         "D": [float(v) for v in fields["D"].split()], "T_cam_lidar": (t if t_cam_lidar is None else t_cam_lidar(t))
-         .tolist()}]}
+    _rig, t = pjlab_rig(folder)
+    rig, _t = pjlab_rig(folder, None if start is None else start(t))
     path = tmp_path / f"{name}.yaml"
     path.write_text(yaml.safe_dump(rig))
     return folder, path, t
@@ -52,8 +46,7 @@ def _pjlab(shared_data, tmp_path, name: str, image_name: str, t_cam_lidar: np.nd
 def test_real_street_frame_back_to_the_published_calibration(shared_data, tmp_path):
     """ours_3: a 64-beam scan and a 1920×1200 photo. (ours_2, the other frame, ends 0.70° / 22 mm from its
     published T from the same start and is reported by `litmap bench calib`, not asserted here.)"""
-    folder, start, published = _pjlab(shared_data, tmp_path, "ours_3", "calib.png",
-                                      lambda t: perturbed(t, 1.0, 0.05, seed=3))
+    folder, start, published = _pjlab(shared_data, tmp_path, "ours_3", lambda t: perturbed(t, 1.0, 0.05, seed=3))
     out = tmp_path / "refined.yaml"
     result = litmap("calib", "refine", folder / "calib.pcd", "--image", f"front={folder / 'calib.png'}",
                     "--rig", start, "-o", out)
@@ -64,7 +57,7 @@ def test_real_street_frame_back_to_the_published_calibration(shared_data, tmp_pa
 
 
 def test_refine_refusals_name_the_cause(shared_data, tmp_path, light):
-    folder, rig, _t = _pjlab(shared_data, tmp_path, "ours_3", "calib.png")
+    folder, rig, _t = _pjlab(shared_data, tmp_path, "ours_3")
     cases = [
         (["refine", folder / "calib.pcd", "--rig", rig, "-o", tmp_path / "a.yaml"], "needs its photos"),
         (["refine", folder / "calib.pcd", "--image", f"front={shared_data / 'checkerboard_opencv' / 'left01.jpg'}",
