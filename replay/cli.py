@@ -48,7 +48,7 @@ class LitmapGroup(click.Group):
         "replay-udp": ("recorder.record.command:replay_udp",
                        "Send recorded Velodyne packets over UDP with their original timing."),
         "sim": ("recorder.sim.command:sim", "The simulated rig: recordings, checkerboards, colour charts."),
-        "calib": ("calib.commands:calib",
+        "calib": ("replay.calib_commands:calib",
                   "Calibrate the rig: intrinsics, colour, extrinsic (targetless), refine, coverage, check."),
     }
 
@@ -103,10 +103,11 @@ class LitmapGroup(click.Group):
             ctx.exit(2)
 
 
-def _progress(total: int | None, desc: str, unit: str):
+def _progress(total: int | None, desc: str, unit: str, leave: bool = True):
+    """A progress bar on stderr, shown on a terminal (or with LITMAP_PROGRESS set), else silent."""
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True,
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=leave,
                 disable=not sys.stderr.isatty() and not os.environ.get("LITMAP_PROGRESS"))
 
 

@@ -1,5 +1,5 @@
-"""`litmap calib …`: the calibration commands. Command-line glue only: everything that reads a recording or
-draws on fusion is imported when a command runs (`replay.calib_recording`), so `calib` stays free of them.
+"""`litmap calib …`: the calibration commands. Command-line glue only: the calibrations are `calib`'s (which
+never opens a recording), the reading is `calib_recording`'s; each is imported when its command runs.
 
 Every command that calibrates updates the rig file given with `--rig` in place, or writes a new one with
 `-o`; prints a summary (`--json`: the same as JSON); and writes a report folder of PNGs and `report.json`
@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -20,7 +19,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .rig import CameraConfig, Rig, RigError, dump_rig, load_rig
+from calib.rig import CameraConfig, Rig, RigError, dump_rig, load_rig
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 RECORDING_SUFFIXES = (".mcap",)
@@ -31,10 +30,9 @@ class CalibCommandError(ValueError):
 
 
 def _progress(total: int | None, desc: str, unit: str):
-    from tqdm import tqdm
+    from .cli import _progress as bar
 
-    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=False,
-                disable=not sys.stderr.isatty() and not os.environ.get("LITMAP_PROGRESS"))
+    return bar(total, desc, unit, leave=False)
 
 
 def _plain(value):
@@ -75,8 +73,8 @@ def _images_in(inputs: tuple[Path, ...]) -> list[Path]:
 
 
 def _recording_rig(recording: Path) -> Rig:
-    from replay.source import open_lidar
-    from replay.streams import recording_rig
+    from .source import open_lidar
+    from .streams import recording_rig
 
     return recording_rig(open_lidar(recording))
 
@@ -141,7 +139,7 @@ def _finish(summary: dict, lines: list[str], report: Path, as_json: bool, starte
 
 def _camera_from(rig: Rig | None, name: str, width: int, height: int, fps: float) -> tuple[Rig, CameraConfig]:
     """The rig camera `name`, or a new one of this image size (a rig of its own when there is none)."""
-    from .rig import LidarConfig
+    from calib.rig import LidarConfig
 
     if rig is None:
         rig = Rig(LidarConfig(), ())
@@ -220,10 +218,10 @@ def intrinsics_cmd(camera: str, inputs: tuple[Path, ...], board: str, square: fl
     """Camera intrinsics from checkerboard photos or a recording (IMAGES... | DIR | RECORDING.mcap): sub-pixel
     corners, outlier views left out with the reason, RMS and per-view errors, the principal point's
     uncertainty, PNGs of corner coverage and residuals, and ROS camera_info YAML."""
-    from .board import parse_board
-    from .camera_info import write_camera_info
-    from .figures import intrinsics_coverage, intrinsics_residuals
-    from .intrinsics import calibrate, choose_diverse, find_views, scan_frames
+    from calib.board import parse_board
+    from calib.camera_info import write_camera_info
+    from calib.figures import intrinsics_coverage, intrinsics_residuals
+    from calib.intrinsics import calibrate, choose_diverse, find_views, scan_frames
 
     started = time.perf_counter()
     b = parse_board(board, square)
@@ -234,7 +232,7 @@ def intrinsics_cmd(camera: str, inputs: tuple[Path, ...], board: str, square: fl
 
     skipped: dict[str, int] = {}
     if recording is not None:
-        from replay.calib_recording import camera_frames
+        from .calib_recording import camera_frames
 
         frames = ((f"{recording.name}@{stamp:.3f}", jpeg) for stamp, jpeg, _e in camera_frames(recording, camera))
         with _progress(None, f"boards in {camera}", "frame") as bar:
@@ -343,8 +341,8 @@ def colour_cmd(camera: str, inputs: tuple[Path, ...], reference: str, matrix: bo
     per channel (and a 3×3 matrix with --matrix), R² per channel, CIEDE2000 per patch before and after."""
     import cv2
 
-    from .colour import ColourError, find_chart, fit_colour, parse_corners
-    from .figures import chart_overlay, colour_regressions, colour_swatches
+    from calib.colour import ColourError, find_chart, fit_colour, parse_corners
+    from calib.figures import chart_overlay, colour_regressions, colour_swatches
 
     started = time.perf_counter()
     pts = parse_corners(corners) if corners else None
@@ -353,7 +351,7 @@ def colour_cmd(camera: str, inputs: tuple[Path, ...], reference: str, matrix: bo
     target = _rig_target(rig_path, out, list(inputs), force)
     views, images, missing = [], {}, []
     if recording is not None:
-        from replay.calib_recording import camera_frames
+        from .calib_recording import camera_frames
 
         with _progress(None, f"chart in {camera}", "frame") as bar:
             for k, (stamp, jpeg, exposure) in enumerate(camera_frames(recording, camera)):
@@ -441,9 +439,9 @@ def extrinsic_cmd(recording: Path, keep_intrinsics: bool, no_image_check: bool, 
     them, saying why and what to record differently."""
     import tempfile
 
-    from replay.calib_recording import read_capture, visibility
+    from calib.extrinsics import ExtrinsicError, calibrate_extrinsics
 
-    from .extrinsics import ExtrinsicError, calibrate_extrinsics
+    from .calib_recording import read_capture, visibility
 
     started = time.perf_counter()
     rig = _load_start_rig(rig_path, recording)
@@ -492,8 +490,8 @@ def extrinsic_cmd(recording: Path, keep_intrinsics: bool, no_image_check: bool, 
 def _extrinsic_figures(capture, result, folder: Path) -> None:
     import cv2
 
-    from .edges import project_points
-    from .figures import depth_overlay, extrinsic_top_view, side_by_side
+    from calib.edges import project_points
+    from calib.figures import depth_overlay, extrinsic_top_view, side_by_side
 
     h0 = capture.holds[0]
     scan = capture.scans[h0.hold.scans[len(h0.hold.scans) // 2]]
@@ -537,8 +535,8 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
     """Re-align cameras that moved a little since calibration (RECORDING.mcap | SCAN --image CAMERA=IMAGE ...):
     LiDAR intensity and depth edges aligned with each camera's image, from the rig's values; reports how far
     each camera moved and whether the result scores better; the rig is updated only where it does."""
-    from .edges import View, align, image_levels, lidar_points
-    from .figures import depth_overlay, side_by_side
+    from calib.edges import View, align, image_levels, lidar_points
+    from calib.figures import depth_overlay, side_by_side
 
     started = time.perf_counter()
     if rig_path is None:
@@ -551,7 +549,7 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
         if w not in pairs:
             raise CalibCommandError(f"no data for camera {w!r} (have {', '.join(pairs) or 'none'})")
     folder = _report_dir(report, target, "refine", [source])
-    from replay.calib_recording import visibility
+    from .calib_recording import visibility
 
     results, lines = {}, []
     new_rig = rig
@@ -579,7 +577,7 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
             scan, img = pairs[name][0]
             xyz = scan.xyz.astype(np.float64)
             panels = []
-            from .edges import project_points
+            from calib.edges import project_points
 
             for t in (cam.T_cam_lidar, res.t_cam_lidar):
                 uv, inside = project_points(xyz, t, cam)
@@ -611,7 +609,7 @@ def _refine_data(source: Path, images: tuple[str, ...], rig: Rig, rotations: int
     if _is_recording(source):
         if images:
             raise CalibCommandError("--image goes with a scan file, not a recording")
-        from replay.streams import RecordingStreams
+        from .streams import RecordingStreams
 
         streams = RecordingStreams(source, rig=rig)
         n = sum(1 for _ in streams.source.scans(streams.model)) if rotations > 1 else 1
@@ -624,8 +622,8 @@ def _refine_data(source: Path, images: tuple[str, ...], rig: Rig, rotations: int
             raise CalibCommandError(f"{source}: no rotation has a sharp frame of a calibrated camera within the sync "
                                     f"window")
         return out
-    from replay.colourise import load_image
-    from replay.pointclouds import read_scan
+    from .colourise import load_image
+    from .pointclouds import read_scan
 
     if not images:
         raise CalibCommandError("a scan file needs its photos: --image CAMERA=IMAGE (repeat per camera)")
@@ -660,8 +658,8 @@ def coverage_cmd(rig_file: Path, report: Path | None, as_json: bool) -> None:
     """Where the rig's cameras see all 360° (DESIGN.md Eq. 1): per neighbouring pair the radius where their
     inner FOV edges meet and the angle they overlap (or leave blind), the radius beyond which every azimuth
     is seen, and a top-view PNG like the paper's Figure 2 (whose rig gives 1.31 m)."""
-    from .coverage import blind_radius, pair_coverage
-    from .figures import coverage_top_view
+    from calib.coverage import blind_radius, pair_coverage
+    from calib.figures import coverage_top_view
 
     started = time.perf_counter()
     rig = load_rig(rig_file)
@@ -702,11 +700,11 @@ def check_cmd(recording: Path, rig_path: Path | None, rotation: int | None, repo
     far red), as PNGs a person can judge; and how far aligning intensity and edges would move each camera."""
     import cv2
 
-    from replay.calib_recording import visibility
-    from replay.streams import RecordingStreams
+    from calib.edges import View, align, image_levels, lidar_points, project_points
+    from calib.figures import depth_overlay
 
-    from .edges import View, align, image_levels, lidar_points, project_points
-    from .figures import depth_overlay
+    from .calib_recording import visibility
+    from .streams import RecordingStreams
 
     started = time.perf_counter()
     rig = load_rig(rig_path) if rig_path is not None else _recording_rig(recording)
