@@ -105,13 +105,17 @@ def _extrinsic_rows(tmp: Path) -> list[BenchRow]:
                              all(c["passed"] for c in summary["cameras"])))
     calibrated = starts["nominal"][1]
     if calibrated.exists():
-        summary, seconds = _litmap("calib", "check", sim.mcap, "--rig", calibrated, "--report", tmp / "check")
-        rows.append(BenchRow("check (4 cameras, one rotation): run time", seconds, "s"))
-        summary, seconds = _litmap("calib", "refine", sim.mcap, "--rig", calibrated, "-o", tmp / "refined.yaml",
-                                   "--rotations", "1")
-        rows.append(BenchRow("refine recording (4 cameras, 1 rotation): run time", seconds, "s"))
-        moved = max((c["moved_deg"] for c in summary.get("cameras", {}).values()), default=np.nan)
-        rows.append(BenchRow("refine from the calibrated rig: largest move", moved, "°"))
+        runs = {"check (4 cameras, one rotation)": ("check", sim.mcap, "--rig", calibrated, "--report", tmp / "check"),
+                "refine recording from the calibrated rig (4 cameras, 1 rotation)":
+                    ("refine", sim.mcap, "--rig", calibrated, "-o", tmp / "refined.yaml", "--rotations", "1")}
+        for label, args in runs.items():
+            summary, seconds = _litmap("calib", *args)
+            rows.append(BenchRow(f"{label}: run time", seconds, "s"))
+            if "error" in summary:
+                rows.append(BenchRow(f"{label}: {summary['error'][:90]}", 0.0, "", "runs", False))
+                continue
+            moved = max((c.get("moved_deg", np.nan) for c in summary["cameras"].values()), default=np.nan)
+            rows.append(BenchRow(f"{label}: largest move of a camera", moved, "°"))
     return rows
 
 

@@ -600,6 +600,19 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
              "rig": str(target) if improved else None}, lines, folder, as_json, started)
 
 
+def _streams(recording: Path, rig: Rig, unscored: bool = False):
+    """The recording's rotations with their synced frames; `unscored`: the nearest frames without the blur test
+    (said on stderr), for when no frame passed it (webcams whose ISP smooths every frame below the threshold)."""
+    from .streams import RecordingStreams
+
+    streams = RecordingStreams(recording, rig=rig)
+    if unscored:
+        click.echo(f"litmap: note: no frame passed the blur test (fusion.blur_threshold "
+                   f"{rig.fusion.blur_threshold:g}); taking each rotation's nearest frames unscored", err=True)
+        streams.still = True
+    return streams
+
+
 def _refine_data(source: Path, images: tuple[str, ...], rig: Rig, rotations: int):
     """camera → [(scan, image)] from a recording (`rotations` spread over it, each with its synced frames)
     or from one scan file and photos."""
@@ -609,19 +622,17 @@ def _refine_data(source: Path, images: tuple[str, ...], rig: Rig, rotations: int
     if _is_recording(source):
         if images:
             raise CalibCommandError("--image goes with a scan file, not a recording")
-        from .streams import RecordingStreams
-
-        streams = RecordingStreams(source, rig=rig)
-        n = sum(1 for _ in streams.source.scans(streams.model)) if rotations > 1 else 1
-        picks = set(np.linspace(0, max(n - 1, 0), min(rotations, max(n, 1))).round().astype(int).tolist())
-        for k, rot in enumerate(streams.rotations()):
-            if k in picks:
-                for name, frame in rot.frames.items():
-                    out.setdefault(name, []).append((rot.scan, frame.image))
-        if not out:
-            raise CalibCommandError(f"{source}: no rotation has a sharp frame of a calibrated camera within the sync "
-                                    f"window")
-        return out
+        for unscored in (False, True):
+            streams = _streams(source, rig, unscored)
+            n = sum(1 for _ in streams.source.scans(streams.model)) if rotations > 1 else 1
+            picks = set(np.linspace(0, max(n - 1, 0), min(rotations, max(n, 1))).round().astype(int).tolist())
+            for k, rot in enumerate(streams.rotations()):
+                if k in picks:
+                    for name, frame in rot.frames.items():
+                        out.setdefault(name, []).append((rot.scan, frame.image))
+            if out:
+                return out
+        raise CalibCommandError(f"{source}: no rotation has a frame of a calibrated camera within the sync window")
     from .colourise import load_image
     from .pointclouds import read_scan
 
@@ -704,14 +715,13 @@ def check_cmd(recording: Path, rig_path: Path | None, rotation: int | None, repo
     from calib.figures import depth_overlay
 
     from .calib_recording import visibility
-    from .streams import RecordingStreams
 
     started = time.perf_counter()
     rig = load_rig(rig_path) if rig_path is not None else _recording_rig(recording)
-    streams = RecordingStreams(recording, rig=rig)
-    rots = [r for r in streams.rotations() if r.frames]
+    rots = [r for r in _streams(recording, rig).rotations() if r.frames] or \
+        [r for r in _streams(recording, rig, unscored=True).rotations() if r.frames]
     if not rots:
-        raise CalibCommandError(f"{recording}: no rotation has a sharp frame of a calibrated camera")
+        raise CalibCommandError(f"{recording}: no rotation has a frame of a calibrated camera within the sync window")
     k = len(rots) // 2 if rotation is None else rotation
     if k >= len(rots):
         raise CalibCommandError(f"--rotation {k}: the recording has {len(rots)} rotations with frames")

@@ -26,23 +26,22 @@ def capture7(sim_dir):
     return simulate(sim_dir / "calib7.mcap", "calib", duration=7.0, seed=2, cameras=CAMERAS)
 
 
-@pytest.mark.parametrize("start", ["nominal", "perturbed"])
-def test_short_capture_back_to_the_truth(capture7, tmp_path, start):
+def test_short_capture_back_to_the_truth(capture7, tmp_path):
+    """From every camera 5° / 10 cm off (the nominal start, a fraction of a degree off, is `litmap bench
+    calib`'s, on the field profile)."""
     truth = true_rig(capture7.truth_yaml)
-    rig = capture7.rig_yaml if start == "nominal" else write_perturbed(
-        load_rig(capture7.rig_yaml), tmp_path / "start.yaml", 5.0, 0.10, seed=5)
+    rig = write_perturbed(load_rig(capture7.rig_yaml), tmp_path / "start.yaml", 5.0, 0.10, seed=5)
     out = tmp_path / "calibrated.yaml"
     result = litmap("calib", "extrinsic", capture7.mcap, "--rig", rig, "-o", out, "--json", timeout=600)
     summary = json.loads(result.stdout)
     assert summary["passed"] and summary["holds"] >= 3
     assert summary["sfm"]["registered"] == summary["sfm"]["images"]
     for name, (mm, deg) in errors(load_rig(out), truth).items():
-        print(f"extrinsic 7 s from {start}: {name} {mm:.1f} mm / {deg:.3f}°")
+        print(f"extrinsic 7 s from 5° / 10 cm: {name} {mm:.1f} mm / {deg:.3f}°")
         assert mm <= 10.0 and deg <= 0.2, (name, mm, deg)
     cams = {c["camera"]: c for c in summary["cameras"]}
     assert set(cams) == set(CAMERAS)
-    if start == "perturbed":  # it really started 5° / 10 cm off
-        assert all(c["moved_from_start_deg"] > 4.0 and c["moved_from_start_mm"] > 80 for c in cams.values())
+    assert all(c["moved_from_start_deg"] > 4.0 and c["moved_from_start_mm"] > 80 for c in cams.values())
     for c in cams.values():
         assert c["passed"] and c["reprojection_px"] < 1.0 and c["anchored_points"] >= 40
         assert c["image_check"]["moved_deg"] <= 0.3
