@@ -104,7 +104,7 @@ def run_sfm(images: Mapping[tuple[str, int], np.ndarray], cameras: Mapping[str, 
     import pycolmap
 
     if not os.environ.get("LITMAP_DEBUG"):
-        pycolmap.logging.minloglevel = 2  # COLMAP's INFO and WARNING lines are not for users; errors stay
+        pycolmap.logging.minloglevel = 3  # COLMAP's own log is not for users: litmap says what failed
     threads = threads or os.cpu_count() or 1
     work = Path(workdir)
     image_dir = work / "images"
