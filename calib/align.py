@@ -44,6 +44,14 @@ def average_rotation(rs: list[np.ndarray]) -> np.ndarray:
     return r if np.linalg.det(r) > 0 else u @ np.diag([1, 1, -1]) @ vt
 
 
+def mean_transform(transforms: list[np.ndarray]) -> np.ndarray:
+    """The mean of 4×4 rigid transforms: their rotations averaged (`average_rotation`), translations meaned."""
+    m = np.eye(4)
+    m[:3, :3] = average_rotation([x[:3, :3] for x in transforms])
+    m[:3, 3] = np.mean([x[:3, 3] for x in transforms], axis=0)
+    return m
+
+
 def sfm_rig_motions(model: SfmModel, holds: list[int]) -> dict[int, np.ndarray]:
     """D'_k (SfM world) for every hold k seen with the first hold by the same camera: sfm_from_cam(k) ·
     cam_from_sfm(first), averaged over cameras (the rig is rigid, so all cameras moved alike)."""
@@ -57,10 +65,7 @@ def sfm_rig_motions(model: SfmModel, holds: list[int]) -> dict[int, np.ndarray]:
                 continue
             moves.append(np.linalg.inv(model.cam_from_world[b]) @ model.cam_from_world[a])
         if moves:
-            m = np.eye(4)
-            m[:3, :3] = average_rotation([x[:3, :3] for x in moves])
-            m[:3, 3] = np.mean([x[:3, 3] for x in moves], axis=0)
-            out[k] = m
+            out[k] = mean_transform(moves)
     return out
 
 
@@ -155,10 +160,4 @@ def rig_poses(poses: np.ndarray, keys: list[tuple[str, int]], cam_from_lidar: Ma
     for (cam, hold), pose in zip(keys, poses):
         if cam in cam_from_lidar:
             by_hold.setdefault(hold, []).append(np.linalg.inv(cam_from_lidar[cam]) @ pose)
-    out = {}
-    for hold, ms in by_hold.items():
-        m = np.eye(4)
-        m[:3, :3] = average_rotation([x[:3, :3] for x in ms])
-        m[:3, 3] = np.mean([x[:3, 3] for x in ms], axis=0)
-        out[hold] = m
-    return out
+    return {hold: mean_transform(ms) for hold, ms in by_hold.items()}

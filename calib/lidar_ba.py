@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .camera import project, rotation
+from .camera import project
 from .rig import CameraConfig
-from .surfaces import SurfaceMap, anchor
+from .surfaces import SurfaceMap, anchor, small_transform
 
 PIXEL_SIGMA = 0.5
 SURFACE_SIGMA_M = 0.01
@@ -60,13 +60,6 @@ class BAResult:
     anchored: int  # points tied to a LiDAR surface in the last round
     surface_rms_m: float
     rounds: list[dict] = field(default_factory=list)
-
-
-def _se3(x: np.ndarray) -> np.ndarray:
-    t = np.eye(4)
-    t[:3, :3] = rotation(x[:3])
-    t[:3, 3] = x[3:6]
-    return t
 
 
 def _intrinsic_vector(cam: CameraConfig) -> np.ndarray:
@@ -126,8 +119,8 @@ class _State:
 
     def unpack(self, g: np.ndarray):
         lay = self.lay
-        cams = [_se3(g[6 * i:6 * i + 6]) @ self.base_cam[c] for i, c in enumerate(lay.cams)]
-        holds = [_se3(g[lay.hold0 + 6 * i:lay.hold0 + 6 * i + 6]) @ self.base_hold[h]
+        cams = [small_transform(g[6 * i:6 * i + 6]) @ self.base_cam[c] for i, c in enumerate(lay.cams)]
+        holds = [small_transform(g[lay.hold0 + 6 * i:lay.hold0 + 6 * i + 6]) @ self.base_hold[h]
                  for i, h in enumerate(lay.holds)]
         intr = [g[lay.intr0 + lay.n_i * i: lay.intr0 + lay.n_i * (i + 1)] if lay.n_i else self.base_intr[c]
                 for i, c in enumerate(lay.cams)]

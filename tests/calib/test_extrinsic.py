@@ -73,3 +73,9 @@ def test_images_sfm_cannot_register_are_refused(capture7, tmp_path):
             hold.images[name] = np.clip(128 + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
     with pytest.raises(ExtrinsicError, match="SfM registered too few images: cam_front: SfM registered 0 of its"):
         calibrate_extrinsics(capture, tmp_path, check_images=False)
+
+
+def test_a_capture_too_short_is_refused(vlp16, tmp_path):
+    result = litmap("calib", "extrinsic", vlp16.mcap, "--rig", vlp16.rig_yaml, "-o", tmp_path / "out.yaml", ok=False)
+    assert result.stderr.startswith("litmap: error: ") and result.stderr.count("\n") == 1, result.stderr
+    assert "s of LiDAR rotations; a calibration capture needs" in result.stderr and "10–20 s" in result.stderr
