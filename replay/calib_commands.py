@@ -613,6 +613,14 @@ def _streams(recording: Path, rig: Rig, unscored: bool = False):
     return streams
 
 
+def _rotation_from(streams, k: int):
+    """(index, rotation) of the first rotation from the k-th on that has a frame; None when none has."""
+    for i, rot in enumerate(streams.rotations()):
+        if i >= k and rot.frames:
+            return i, rot
+    return None
+
+
 def _refine_data(source: Path, images: tuple[str, ...], rig: Rig, rotations: int):
     """camera → [(scan, image)] from a recording (`rotations` spread over it, each with its synced frames)
     or from one scan file and photos."""
@@ -718,18 +726,22 @@ def check_cmd(recording: Path, rig_path: Path | None, rotation: int | None, repo
 
     started = time.perf_counter()
     rig = load_rig(rig_path) if rig_path is not None else _recording_rig(recording)
-    rots = [r for r in _streams(recording, rig).rotations() if r.frames] or \
-        [r for r in _streams(recording, rig, unscored=True).rotations() if r.frames]
-    if not rots:
-        raise CalibCommandError(f"{recording}: no rotation has a frame of a calibrated camera within the sync window")
-    k = len(rots) // 2 if rotation is None else rotation
-    if k >= len(rots):
-        raise CalibCommandError(f"--rotation {k}: the recording has {len(rots)} rotations with frames")
-    rot = rots[k]
+    streams = _streams(recording, rig)
+    n = sum(1 for _ in streams.source.scans(streams.model))
+    k = n // 2 if rotation is None else rotation
+    if k >= n:
+        raise CalibCommandError(f"--rotation {k}: the recording has {n} rotations")
+    found = _rotation_from(streams, k) or _rotation_from(_streams(recording, rig, unscored=True), k)
+    if found is None:
+        raise CalibCommandError(f"{recording}: no rotation from {k} on has a frame of a calibrated camera within "
+                                f"the sync window")
+    k, rot = found
     folder = _report_dir(report, rig_path, "check", [recording])
-    lines, cams = [f"{recording.name}: rotation {k} of {len(rots)} ({len(rot.scan)} points)"], {}
+    lines, cams = [f"{recording.name}: rotation {k} of {n} ({len(rot.scan)} points)"], {}
     xyz = rot.scan.xyz.astype(np.float64)
+    bar = _progress(len(rot.frames), "check", "camera")
     for name, frame in rot.frames.items():
+        bar.update(1)
         cam = _rig_camera(rig, name)
         vis = visibility(cam, rot.scan)
         uv, inside = project_points(xyz, cam.T_cam_lidar, cam)
@@ -745,7 +757,8 @@ def check_cmd(recording: Path, rig_path: Path | None, rotation: int | None, repo
         except ValueError as err:
             cams[name] = {"points_drawn": int((inside & vis).sum()), "alignment": str(err)}
             lines.append(f"  {name}: {int((inside & vis).sum())} points drawn; {err}")
-    missing = [f"{n} ({why})" for n, why in rot.missing.items()]
+    bar.close()
+    missing = [f"{name} ({why})" for name, why in rot.missing.items()]
     if missing:
         lines.append("  no frame: " + ", ".join(missing))
     _finish({"command": "check", "rotation": k, "cameras": cams, "missing": rot.missing}, lines, folder, as_json,
