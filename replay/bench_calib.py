@@ -35,7 +35,8 @@ def _litmap(*args: object) -> tuple[dict, float]:
                           text=True, cwd=ROOT)
     seconds = time.perf_counter() - start
     if done.returncode != 0:
-        return {"error": done.stderr.strip().splitlines()[-1] if done.stderr.strip() else "failed"}, seconds
+        said = [line for line in done.stderr.splitlines() if line.startswith("litmap: ")]
+        return {"error": said[0] if said else (done.stderr.strip().splitlines() or ["failed"])[-1]}, seconds
     return json.loads(done.stdout), seconds
 
 
@@ -82,10 +83,10 @@ def _extrinsic_rows(tmp: Path) -> list[BenchRow]:
     truth = rig_from_dict(yaml.safe_load(sim.truth_yaml.read_text())["rig"])
     nominal = load_rig(sim.rig_yaml)
     rng = np.random.default_rng(5)
-    perturbed = replace(nominal, cameras=tuple(replace(c, T_cam_lidar=perturbed(c.T_cam_lidar, 5.0, 0.10, rng))
-                                               for c in nominal.cameras))
+    moved = replace(nominal, cameras=tuple(replace(c, T_cam_lidar=perturbed(c.T_cam_lidar, 5.0, 0.10, rng))
+                                           for c in nominal.cameras))
     starts = {"nominal": (sim.rig_yaml, tmp / "from-nominal.yaml"),
-              "5°/10 cm": (save_rig(perturbed, tmp / "perturbed.yaml"), tmp / "from-perturbed.yaml")}
+              "5°/10 cm": (save_rig(moved, tmp / "perturbed.yaml"), tmp / "from-perturbed.yaml")}
     for label, (rig_path, out) in starts.items():
         summary, seconds = _litmap("calib", "extrinsic", sim.mcap, "--rig", rig_path, "-o", out)
         rows.append(BenchRow(f"extrinsic from {label}: run time", seconds, "s"))
