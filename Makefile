@@ -37,19 +37,15 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	@touch $@
 
-# The main job: a short recording of the simulated rig (a Puck Hi-Res and four cameras at the corridor
-# crossing), summarised, exported and written as a Rerun file; then the same on the public VLP-16 capture.
+# The main job: `litmap demo --quick` simulates the paper's experiment (LIGHT and DARK evaluations and a
+# walk, field profile), replays each into a coloured map and a review .rrd and prints the table of figures
+# against the truth; then the public VLP-16 capture is imported and mapped (LiDAR only).
 demo: $(STAMP)
 	@mkdir -p $(OUT)
-	$(BIN)/litmap sim $(OUT)/demo.mcap --scenario eval --duration 3 --seed 0
-	$(BIN)/litmap info $(OUT)/demo.mcap
-	$(BIN)/litmap export $(OUT)/demo.mcap -o $(OUT)/demo-frames --format ply
-	$(BIN)/litmap review $(OUT)/demo.mcap -o $(OUT)/demo.rrd
-	$(BIN)/litmap import $(SHARED)/velodyne/vlp-16-test-90deg-1-50-frames.pcap -o $(OUT)/vlp16.mcap --model VLP-16
-	$(BIN)/litmap info $(OUT)/vlp16.mcap
-	$(BIN)/litmap export $(OUT)/vlp16.mcap -o $(OUT)/vlp16-frames --format ply
-	$(BIN)/litmap review $(OUT)/vlp16.mcap -o $(OUT)/vlp16.rrd
-	@echo "demo done: open $(OUT)/demo.rrd or $(OUT)/vlp16.rrd with '$(BIN)/rerun FILE'"
+	$(BIN)/litmap demo --out $(OUT)/demo --quick
+	$(BIN)/litmap import $(SHARED)/velodyne/vlp-16-test-90deg-1-50-frames.pcap -o $(OUT)/vlp16.mcap --model VLP-16 --force
+	$(BIN)/litmap replay $(OUT)/vlp16.mcap -o $(OUT)/vlp16.rrd --export $(OUT)/vlp16-map.ply --force
+	@echo "demo done: open $(OUT)/demo/light.rrd, $(OUT)/demo/dark_on.rrd or $(OUT)/vlp16.rrd with '$(BIN)/litmap view FILE'"
 
 test: $(STAMP)
 	@$(MAKE) --no-print-directory testdeps

@@ -358,10 +358,17 @@ def view(rrd: Path, web: bool, port: int, bind: str) -> None:
         args += ["--serve-web", "--bind", bind, "--web-viewer-port", str(port), "--port", str(grpc)]
         url = f"http://{bind}:{port}/?url=" + quote(f"rerun+http://{bind}:{grpc}/proxy", safe="")
         click.echo(f"serving {rrd}: open {url}  (Ctrl-C stops)", err=True)
+    import signal
+
+    proc = subprocess.Popen(args, stderr=subprocess.DEVNULL if web else None)
+    # the viewer (and its server) goes when litmap is stopped, by Ctrl-C or by a kill
+    signal.signal(signal.SIGTERM, lambda signum, frame: proc.terminate())
     try:
-        raise SystemExit(subprocess.call(args, stderr=subprocess.DEVNULL if web else None))
+        code = proc.wait()
     except KeyboardInterrupt:
-        raise SystemExit(0) from None
+        proc.terminate()
+        code = proc.wait()
+    raise SystemExit(max(code, 0))
 
 
 def _head(path: Path, n: int) -> bytes:
@@ -411,13 +418,37 @@ def colourise(scan: Path, images: tuple[str, ...], rig_path: Path, out: Path) ->
 
 
 @main.command()
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("out/demo"),
+              show_default=True, help="Folder for the recordings, .rrd files and maps.")
+@click.option("--quick", is_flag=True, help="Recordings of a few seconds (3 s evaluations, a 4 s walk) instead of "
+                                            "the paper's 25 s evaluations and a 10 s walk.")
+@click.option("--profile", type=click.Choice(["field", "ideal"]), default="field", show_default=True,
+              help="The simulator's profile.")
+@click.option("--seed", type=int, default=0, show_default=True)
+def demo(out_dir: Path, quick: bool, profile: str, seed: int) -> None:
+    """The paper's experiment on the simulated rig: LIGHT and DARK evaluations and a walk, replayed and
+    scored against the simulator's truth (map colour error, coloured share, ATE, real-time factor)."""
+    from replay.demo import DemoPlan, run_demo
+
+    report = run_demo(out_dir, DemoPlan.of(quick, profile, seed), echo=lambda line: click.echo(line, err=True))
+    click.echo(report.table())
+    click.echo(f"files in {out_dir} ({report.seconds:.0f} s); open one with `litmap view {out_dir}/light.rrd`")
+    if quick:
+        click.echo("the full experiment (25 s evaluations): litmap demo --out DIR")
+
+
+@main.command()
 @click.argument("which", type=click.Choice(["decode", "recording", "live", "fusion", "enhance", "replay", "all"]),
                 default="all")
 @click.option("--shared-data", type=click.Path(path_type=Path), default=None,
               help="Folder with the real recordings (default: ../shared/data next to the checkout).")
 @click.option("--repeats", default=5, show_default=True, help="Runs per measurement; the best is kept.")
-def bench(which: str, shared_data: Path | None, repeats: int) -> None:
+@click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON (with the load average).")
+def bench(which: str, shared_data: Path | None, repeats: int, as_json: bool) -> None:
     """Throughput benchmarks against DESIGN.md's targets, each with its anchor run in the same process."""
+    import os
+    from dataclasses import asdict
+
     from replay.bench import BENCHES, SHARED_DATA, format_rows
 
     data = shared_data or SHARED_DATA
@@ -425,11 +456,17 @@ def bench(which: str, shared_data: Path | None, repeats: int) -> None:
         click.echo(f"litmap: note: {data} not found; benchmarking synthetic data only", err=True)
         data = None
     failed = False
+    figures: dict[str, list[dict]] = {}
     for name, fn in BENCHES.items():
         if which in (name, "all"):
             rows = fn(data, repeats=repeats)
-            click.echo(format_rows(f"== {name} ==", rows))
+            if as_json:
+                figures[name] = [asdict(r) for r in rows]
+            else:
+                click.echo(format_rows(f"== {name} ==", rows))
             failed |= any(r.ok is False for r in rows)
+    if as_json:
+        click.echo(json.dumps({"load_average": os.getloadavg(), "benches": figures}, indent=2))
     sys.exit(1 if failed else 0)
 
 

@@ -2,8 +2,14 @@
 
 The ONNX graph takes and returns whole frames as the camera gives them: (N, H, W, 3) uint8 BGR in, the
 same out; conversion to float, channel order for the convolutions, and the rounding back happen inside
-the graph, so the wrapper does no per-pixel work of its own. H and W must be multiples of the network's
-`block` (its metadata); other sizes are padded by reflection here and cropped back, never resized.
+the graph. H and W must be multiples of the network's `block` (its metadata); other sizes are padded by
+reflection here and cropped back, never resized.
+
+The one step outside the graph is the exposure, as a camera's auto-exposure would set it: the frames the
+model learnt from were all exposed by the webcams' auto-exposure to about the same mean level, which the
+network sees too little of the frame to know (its view is local). The model's metadata carries that level
+(`output_level`, the training targets' mean brightness); each enhanced frame is scaled towards it by one
+lookup table, by at most ±25 % (`LEVEL_RANGE`), so a saturated or a black frame stays what it is.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ import numpy as np
 from calib.camera import brightness
 
 MODEL_PATH = Path(__file__).with_name("litnet.onnx")
+LEVEL_RANGE = (0.8, 1.25)  # the exposure step's smallest and largest gain
 
 
 class EnhancerError(RuntimeError):
@@ -44,6 +51,7 @@ class Enhancer:
         if self.metadata.get("litmap_model") != "litnet":
             raise EnhancerError(f"{self.path}: not a litmap enhancement model (no litmap_model=litnet metadata)")
         self.block = int(self.metadata.get("block", "16"))
+        self.level = float(self.metadata.get("output_level", "0"))  # 0: no exposure step
         self.input = self.session.get_inputs()[0].name
 
     def __call__(self, frames: np.ndarray | list[np.ndarray]) -> np.ndarray | list[np.ndarray]:
@@ -60,7 +68,17 @@ class Enhancer:
         if ph or pw:
             x = np.pad(x, ((0, 0), (0, ph), (0, pw), (0, 0)), mode="reflect")
         y = self.session.run(None, {self.input: x})[0][:, :h, :w]
+        if self.level:
+            y = [self._exposed(f) for f in y]
         return y[0] if single else list(y)
+
+    def _exposed(self, frame: np.ndarray) -> np.ndarray:
+        import cv2
+
+        mean = float(frame[::4, ::4].mean())
+        gain = float(np.clip(self.level * 255.0 / max(mean, 1e-3), *LEVEL_RANGE))
+        lut = np.clip(np.arange(256) * gain + 0.5, 0, 255).astype(np.uint8)
+        return cv2.LUT(frame, lut)
 
 
 def is_dark(image: np.ndarray, threshold: float) -> bool:

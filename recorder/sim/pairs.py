@@ -1,8 +1,11 @@
 """DARK/LIGHT training pairs for the low-light model: the same camera, scene and pose at 0.5 lx and 480 lx.
 
 Each pair is one sharp render of the scene (a pose taken along a scenario's trajectory), exposed twice
-through the camera's whole chain (auto-exposure, sensor noise at its gain, response, JPEG) at the two
-light levels, so the only difference is the light. A `PairSpec` names the seeds (scenes and rigs), poses
+through the camera's whole chain at the two light levels, so the only difference is the light. On the
+field profile (the default) that chain is the webcam's: settled auto-exposure and gain, shot, read, dark and
+fixed-pattern noise on the Bayer mosaic, grey-world white balance, the ISP's denoising and sharpening, JPEG;
+the scene is lit by the tunnel's
+lamps with their shadows and falloff. A `PairSpec` names the seeds (scenes and rigs), poses
 and cameras; `TRAINING` and `HELD_OUT` never share a seed, so the held-out figures are measured on scenes
 and rigs the model never saw. Made pairs are cached (`LITMAP_CACHE`, default ~/.cache/litmap).
 """
@@ -19,13 +22,15 @@ import cv2
 import numpy as np
 
 from .camera import CameraSim
+from .profile import get_profile
 from .rig import default_rig
 from .scene import build_scene
 from .trajectory import make_trajectory
+from .uvc import UvcCamera
 
 DARK_LUX = 0.5
 LIGHT_LUX = 480.0
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -36,7 +41,7 @@ class PairSpec:
     cameras: tuple[str, ...] = ("cam_front", "cam_left", "cam_back", "cam_right")
     dark_lux: float = DARK_LUX
     light_lux: float = LIGHT_LUX
-    profile: str = "ideal"
+    profile: str = "field"
 
     def describe(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
@@ -45,7 +50,7 @@ class PairSpec:
         return hashlib.sha1(f"{CACHE_VERSION}:{self.describe()}".encode()).hexdigest()[:12]
 
 
-TRAINING = PairSpec(seeds=tuple(range(10, 20)))
+TRAINING = PairSpec(seeds=tuple(range(10, 18)), poses=2)
 HELD_OUT = PairSpec(seeds=(100, 101), scenarios=("walk", "eval"), poses=1)  # 16 pairs: quick enough for a test
 
 
@@ -71,20 +76,25 @@ def _exposed(sim: CameraSim, linear: np.ndarray, lux: float, rng: np.random.Gene
 
 def make_pairs(spec: PairSpec) -> PairSet:
     out = PairSet()
+    profile = get_profile(spec.profile)
     for seed in spec.seeds:
-        rig = default_rig(seed)
-        scene = build_scene(seed)
+        rig = default_rig(seed, profile=profile)
+        scene = build_scene(seed, profile)
         rng = np.random.default_rng(seed)
         for scenario in spec.scenarios:
             traj = make_trajectory(scenario)
             times = np.linspace(0.1, traj.duration - 0.1, spec.poses + 2)[1:-1]
             for k, t in enumerate(times):
                 pose = traj.poses(float(t))
-                for name in spec.cameras:
+                for index, name in enumerate(spec.cameras):
                     sim = CameraSim(rig.camera(name), scene)
-                    linear = sim.render(pose, ids=False).linear
-                    out.dark.append(_exposed(sim, linear, spec.dark_lux, rng))
-                    out.light.append(_exposed(sim, linear, spec.light_lux, rng))
+                    r = sim.render(pose, ids=False, t=float(t))
+                    for lux, frames in ((spec.dark_lux, out.dark), (spec.light_lux, out.light)):
+                        if profile.ideal:
+                            frames.append(_exposed(sim, r.linear, lux, rng))
+                        else:
+                            cam = UvcCamera(sim, index, seed, lux, 0)
+                            frames.append(cam.still_frame(r.linear, r.share, float(t), rng))
                     out.labels.append(f"{seed}/{scenario}/{k}/{name}")
     return out
 

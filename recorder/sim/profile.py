@@ -141,3 +141,11 @@ def get_profile(profile: str | Profile) -> Profile:
 def with_changes(profile: Profile, **parts: dict) -> Profile:
     """`profile` with fields of its parts replaced: with_changes(FIELD, scene={"relief_m": 0})."""
     return replace(profile, **{k: replace(getattr(profile, k), **v) for k, v in parts.items()})
+
+
+def profile_of(truth: dict) -> Profile:
+    """The profile a recording was made with (its truth records every knob; ideal truths record none)."""
+    if "profile" not in truth:
+        return IDEAL
+    return with_changes(get_profile(truth["profile"]["name"]),
+                        **{k: v for k, v in truth["profile"].items() if k != "name"})

@@ -45,12 +45,13 @@ class ColourScorer:
     """Scores coloured scans of a simulated recording against its truth (see the module docstring)."""
 
     def __init__(self, recording: str | Path) -> None:
+        from .profile import profile_of
         from .record import load_truth
         from .scene import build_scene
         from .trajectory import make_trajectory
 
         self.doc, self.arrays = load_truth(recording)
-        self.scene = build_scene(self.doc["scene"]["seed"])
+        self.scene = build_scene(self.doc["scene"]["seed"], profile_of(self.doc))
         self.trajectory = make_trajectory(self.doc["scenario"], self.doc["duration_s"])
         self.epoch_s = self.doc["epoch_ns"] * 1e-9
         self.lux = float(self.doc["lux"])
@@ -97,3 +98,21 @@ def _camera_truth(entry: dict) -> CameraTruth:
     placeholder = CameraConfig(entry["name"], None, 1, 1, 1.0)
     return CameraTruth(placeholder, ColourResponse(tuple(r["gain"]), tuple(r["offset"]), tuple(r["gamma"])),
                        sensor, float(entry["phase_s"]))
+
+
+def map_colour_error(recording: str | Path, xyz: np.ndarray, rgb: np.ndarray, first_t: float) -> np.ndarray:
+    """CIEDE2000 of every coloured voxel of a replayed map (map frame = the LiDAR's at host time `first_t`,
+    the trajectory's first pose) against the true colour where it lies; the map's colour is scored as
+    it is, so colour correction and enhancement are part of the error (unlike `ColourScorer`)."""
+    from .profile import profile_of
+    from .record import load_truth
+    from .scene import build_scene
+
+    doc, arrays = load_truth(recording)
+    truth_t = doc["epoch_ns"] * 1e-9 + arrays["trajectory_t"]
+    poses = arrays["trajectory_world_T_lidar"]
+    start = poses[int(np.clip(np.searchsorted(truth_t, first_t), 0, len(truth_t) - 1))]
+    world = np.asarray(xyz, np.float64) @ start[:3, :3].T + start[:3, 3]
+    coloured = np.asarray(rgb).any(1)
+    truth = build_scene(doc["scene"]["seed"], profile_of(doc)).true_colour(world[coloured])
+    return ciede2000(np.asarray(rgb)[coloured] / 255.0, truth)

@@ -89,15 +89,14 @@ def test_walk_is_coloured_and_counted(walk, walk_replay):
     assert summary["coloured"] / summary["points"] > 0.6  # some rotations lack a sharp, synchronised frame
     assert summary["frames_used"] > 2 * walk.rotations
     assert summary["skipped_messages"] == 0
-    assert not [w for w in summary["warnings"] if "enhancement model" not in w]
+    assert not summary["warnings"]
     assert set(summary["stage_ms"]) >= {"read_sync", "odometry", "decode_sync", "fusion", "map", "log"}
     assert summary["rrd_bytes"] == (Path(summary["exports"][0]).parent / "out.rrd").stat().st_size
 
 
 def test_map_colours_against_the_truth(light, tmp_path):
     """The still LIGHT recording: every voxel's colour against the surface's true colour where it lies."""
-    from recorder.sim import build_scene
-    from recorder.sim.scoring import ciede2000
+    from recorder.sim.scoring import map_colour_error
 
     rig = _true_rig(3, tmp_path / "true.rig.yaml")
     summary, _ = _replay(light.mcap, tmp_path, "--export", tmp_path / "map.ply", "--export", tmp_path / "traj.txt",
@@ -108,14 +107,10 @@ def test_map_colours_against_the_truth(light, tmp_path):
     xyz = cloud.point["positions"].numpy().astype(np.float64)
     rgb = cloud.point["colors"].numpy()
     times, _ = read_tum(tmp_path / "traj.txt")
-    truth_t, truth_poses = _truth(light.mcap)
-    start = truth_poses[np.searchsorted(truth_t, times[0]).clip(0, len(truth_t) - 1)]
-    world = xyz @ start[:3, :3].T + start[:3, 3]  # the map frame is the LiDAR's at the first rotation
-    doc, _ = load_truth(light.mcap)
-    truth = build_scene(doc["scene"]["seed"]).true_colour(world)
     coloured = rgb.any(1)
-    err = ciede2000(rgb[coloured] / 255.0, truth[coloured])
+    err = map_colour_error(light.mcap, xyz, rgb, times[0])
     print(f"map of LIGHT: {len(xyz)} voxels, {coloured.mean():.1%} coloured, median ΔE00 {np.median(err):.2f}")
+    assert np.median(err) < 7.0
     assert len(xyz) == summary["map_points"]
     assert coloured.mean() > 0.95
 
@@ -314,6 +309,9 @@ def test_view_web_serves_the_replay_to_a_browser(walk_replay, chromium, tmp_path
         proc.terminate()
         proc.wait(10)
     assert three_d > 0.05 and cameras > 0.03, (three_d, cameras, shot)  # the points, the four camera images
+    time.sleep(1)
+    left = subprocess.run(["pgrep", "-f", f"{out / 'out.rrd'} --serve-web"], capture_output=True, text=True)
+    assert not left.stdout.strip(), "the Rerun server outlived `litmap view`"
 
 
 def _drawn(image: np.ndarray) -> float:

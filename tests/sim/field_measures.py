@@ -20,21 +20,13 @@ from recorder.recording import RecordingReader
 from recorder.sim import CameraSim, build_scene, load_truth, make_trajectory
 from recorder.sim.isp import vignetting_map
 from recorder.sim.lidar import LidarSim, channel_azimuths
-from recorder.sim.profile import FIELD, get_profile, with_changes
+from recorder.sim.profile import FIELD, profile_of
 from recorder.sim.record import EPOCH_US
 from recorder.sim.rig import default_rig
 from recorder.sim.uvc import UvcCamera
 from recorder.velodyne import beam_geometry, decode_packets, get_model
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
-
-
-def profile_of(truth: dict):
-    """The profile a recording was made with (its truth records every knob; ideal truths record none)."""
-    if "profile" not in truth:
-        return get_profile("ideal")
-    prof = get_profile(truth["profile"]["name"])
-    return with_changes(prof, **{k: v for k, v in truth["profile"].items() if k != "name"})
 
 
 def images(path, camera):

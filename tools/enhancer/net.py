@@ -1,45 +1,35 @@
-"""LitNet: a small U-Net with channel and spatial attention, shaped for speed on a CPU.
+"""LitNet: a small U-Net with channel and spatial attention that steers fixed full-resolution filters.
 
-The paper enhances with a U-Net with attention on a GPU. Here a frame is first folded 4 × 4 into channels
-(1280×720×3 → 48 × 320×180, no information lost), and the network works on the folded frame only: every
-convolution runs on a sixteenth of the pixels or fewer (levels 1/4, 1/8 and 1/16 of the resolution), with
-squeeze-and-excitation channel attention and a spatial attention map at the coarse levels. Its answer is a
-gain per colour on the 1/16 grid (the brightening and the colour shift: smooth, so it cannot amplify
-noise), interpolated and applied to the folded input, plus a residual for every folded value (the
-denoising and the detail, at full resolution once unfolded). Skips are added, not concatenated, to keep
-the decoder cheap: about 1.5 GMAC per 1280×720 frame. In the exported graph the fold is a 4 × 4, stride-4
-convolution with fixed one-hot weights (onnxruntime's convolution is far faster than its 6-D transpose)
-and the unfold a depth-to-space on the uint8 result.
+The paper enhances with a U-Net with attention on a GPU; on two CPU cores every full-resolution convolution
+is too dear, so here the network never convolves at full resolution. Its first layer is an 8 × 8, stride-8
+convolution (a 1 × 1 convolution of the frame folded into 8 × 8 blocks), and it works at 1/8, 1/16 and 1/32
+of the resolution, with squeeze-and-excitation channel attention and spatial attention maps. Its answer, at
+1/8, is per pixel block:
+- a gain per colour (the brightening and the colour shift; smooth, so it cannot amplify noise by itself),
+- weights over three versions of the frame: as it is, and its 4 × 4 and 8 × 8 block means interpolated
+  (the denoising: flat areas take the smooth versions, edges keep the frame),
+- and a residual for every pixel (the detail and what the two above miss), unfolded from the block.
+Gains and weights are combined at 1/8 and interpolated once (a softmax or a slice at full resolution costs
+more in onnxruntime than the whole network); the only full-resolution work is three interpolations and
+a few multiply-adds. About 0.4 GMAC per 1280×720 frame.
 """
 
 from __future__ import annotations
+
+import copy
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-FOLD = 4
-BLOCK = FOLD * 4  # H and W must be multiples of this: two halvings after the fold
+FOLD = 8
+SCALES = 3  # the frame, its box blur, its block means
 
 
-def fold(x: torch.Tensor) -> torch.Tensor:
-    """(N, 3, H, W) → (N, 48, H/4, W/4), channel = colour × 16 + row × 4 + column (pixel unshuffle)."""
-    return F.pixel_unshuffle(x, FOLD)
-
-
-def unfold(folded: torch.Tensor) -> torch.Tensor:
-    """The inverse of `fold` (pixel shuffle)."""
-    return F.pixel_shuffle(folded, FOLD)
-
-
-def fold_weights(scale: float = 1.0) -> torch.Tensor:
-    """Weights of a stride-4 convolution that computes `fold(x) × scale`."""
-    w = torch.zeros(3 * FOLD * FOLD, 3, FOLD, FOLD)
-    for c in range(3):
-        for i in range(FOLD):
-            for j in range(FOLD):
-                w[c * FOLD * FOLD + i * FOLD + j, c, i, j] = scale
-    return w
+def block(fold: int = FOLD) -> int:
+    """H and W must be multiples of this (the fold; the halvings after it round up and the decoder
+    interpolates to its skips' sizes, so 1280×720 needs no padding)."""
+    return fold
 
 
 class ChannelAttention(nn.Module):
@@ -67,44 +57,61 @@ def _act() -> nn.Module:
 
 
 class LitNet(nn.Module):
-    def __init__(self, c1: int = 24, c2: int = 48, c3: int = 64) -> None:
+    def __init__(self, fold: int = FOLD, c1: int = 24, c2: int = 32, c3: int = 48) -> None:
         super().__init__()
-        cf = 3 * FOLD * FOLD
-        self.inp = nn.Sequential(nn.Conv2d(cf, c1, 1), _act(), nn.Conv2d(c1, c1, 3, 1, 1), _act())
+        self.fold = fold
+        self.inp = nn.Sequential(nn.Conv2d(3, c1, fold, fold), _act(), nn.Conv2d(c1, c1, 3, 1, 1), _act())
         self.enc2 = nn.Sequential(nn.Conv2d(c1, c2, 3, 2, 1), _act(), nn.Conv2d(c2, c2, 3, 1, 1), _act(),
                                   ChannelAttention(c2))
         self.enc3 = nn.Sequential(nn.Conv2d(c2, c3, 3, 2, 1), _act(), nn.Conv2d(c3, c3, 3, 1, 1), _act(),
                                   ChannelAttention(c3), SpatialAttention())
-        self.gain = nn.Conv2d(c3, 3, 1)  # log gain per colour at 1/16
         self.up3 = nn.Conv2d(c3, c2, 1)
         self.dec2 = nn.Sequential(nn.Conv2d(c2, c2, 3, 1, 1), _act(), SpatialAttention())
         self.up2 = nn.Conv2d(c2, c1, 1)
         self.dec1 = nn.Sequential(nn.Conv2d(c1, c1, 3, 1, 1), _act())
-        self.out = nn.Conv2d(c1, cf, 1)
+        self.steer = nn.Conv2d(c1, 3 + SCALES, 1)  # log gain per colour, scale logits
+        self.residual = nn.Conv2d(c1, 3 * fold * fold, 1)
+        with torch.no_grad():  # start as "brighten a little, keep the frame"
+            self.residual.weight.mul_(0.1)
+            self.steer.bias.zero_()
+            self.steer.bias[:3] = 1.0
 
-    def forward(self, f: torch.Tensor) -> torch.Tensor:
-        """Folded frames in 0..1 (N, 48, h, w) → folded enhanced frames in 0..1."""
-        e1 = self.inp(f)
+    def forward(self, x: torch.Tensor, top: float = 1.0, offset: float = 0.0) -> torch.Tensor:
+        """Frames in 0..1 (N, 3, H, W), H and W multiples of `block(fold)` → enhanced frames in 0..1 (see
+        `Uint8Frames` for `top` and `offset`)."""
+        n, _, h, w = x.shape
+        e1 = self.inp(x)
         e2 = self.enc2(e1)
         e3 = self.enc3(e2)
         d2 = self.dec2(e2 + F.interpolate(self.up3(e3), size=e2.shape[2:], mode="bilinear", align_corners=False))
         d1 = self.dec1(e1 + F.interpolate(self.up2(d2), size=e1.shape[2:], mode="bilinear", align_corners=False))
-        gain = torch.exp(self.gain(e3).clamp(-3.0, 5.0))
-        gain = F.interpolate(gain, size=f.shape[2:], mode="bilinear", align_corners=False)
-        n, cf, h, w = f.shape
-        lifted = (f.reshape(n, 3, cf // 3, h, w) * gain.reshape(n, 3, 1, h, w)).reshape(n, cf, h, w)
-        return (lifted + self.out(d1)).clamp(0.0, 1.0)
+        steer = self.steer(d1)  # everything per block is decided at 1/8, then interpolated once
+        gain = torch.exp(steer[:, :3].clamp(-3.0, 5.0))
+        weights = torch.softmax(steer[:, 3:], 1)
+        half = F.avg_pool2d(x, self.fold // 2)  # block means at 1/4 and 1/8: the smooth versions
+        means = F.avg_pool2d(half, 2)
+
+        def up(t: torch.Tensor, size=(h, w)) -> torch.Tensor:
+            return F.interpolate(t, size=size, mode="bilinear", align_corners=False)
+
+        out = (up(gain * weights[:, 0:1]) * x + up(up(gain * weights[:, 1:2], half.shape[2:]) * half)
+               + up(gain * weights[:, 2:3] * means + offset))
+        return (out + F.pixel_shuffle(self.residual(d1), self.fold)).clamp(0.0, top)
 
 
 class Uint8Frames(nn.Module):
-    """The exported graph: (N, H, W, 3) uint8 BGR in and out (see fusion/enhance/runtime.py)."""
+    """The exported graph: (N, H, W, 3) uint8 BGR in and out (see fusion/enhance/runtime.py). The network
+    works on 0..255 here (the first layer's weights divided by 255, the residual's multiplied), and rounding
+    is a half added to the smooth term before the cast truncates: two full-resolution passes fewer."""
 
     def __init__(self, net: LitNet) -> None:
         super().__init__()
-        self.net = net
-        self.register_buffer("fold", fold_weights(1.0 / 255.0))
+        self.net = copy.deepcopy(net)
+        with torch.no_grad():
+            self.net.inp[0].weight.div_(255.0)
+            self.net.residual.weight.mul_(255.0)
+            self.net.residual.bias.mul_(255.0)
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        f = F.conv2d(frames.permute(0, 3, 1, 2).float(), self.fold, stride=FOLD)
-        y = torch.round(self.net(f) * 255.0).to(torch.uint8)
-        return unfold(y).permute(0, 2, 3, 1)
+        y = self.net(frames.permute(0, 3, 1, 2).float(), top=255.49, offset=0.5)
+        return y.to(torch.uint8).permute(0, 2, 3, 1)

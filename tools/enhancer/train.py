@@ -77,18 +77,19 @@ def _ssim_loss(x, y):
 def train(steps: int, pairs: PairSet, log_every: int = 100):
     import torch
 
-    from .net import LitNet, fold, unfold
+    from .net import LitNet
 
     torch.manual_seed(SEED)
     torch.set_num_threads(2)
     rng = np.random.default_rng(SEED)
-    net = LitNet()
+    net = LitNet().to(memory_format=torch.channels_last)  # faster convolutions on a CPU
     opt = torch.optim.Adam(net.parameters(), lr=2e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps, eta_min=2e-5)
     start = time.perf_counter()
     for step in range(1, steps + 1):
         x, y = _batch(pairs, rng)
-        out = unfold(net(fold(x)))
+        x = x.contiguous(memory_format=torch.channels_last)
+        out = net(x)
         loss = (out - y).abs().mean() + 0.25 * _ssim_loss(out, y)
         opt.zero_grad()
         loss.backward()
@@ -103,7 +104,7 @@ def export(net, path: Path, metadata: dict[str, str]) -> Path:
     import onnx
     import torch
 
-    from .net import BLOCK, Uint8Frames
+    from .net import Uint8Frames, block
 
     net.eval()
     graph = Uint8Frames(net)
@@ -113,13 +114,19 @@ def export(net, path: Path, metadata: dict[str, str]) -> Path:
                       dynamic_axes={"frames": {0: "n", 1: "h", 2: "w"}, "enhanced": {0: "n", 1: "h", 2: "w"}},
                       opset_version=17, dynamo=False)
     model = onnx.load(str(tmp))
-    meta = {"litmap_model": "litnet", "version": MODEL_VERSION, "block": str(BLOCK), **metadata}
+    meta = {"litmap_model": "litnet", "version": MODEL_VERSION, "block": str(block(net.fold)), **metadata}
     for key, value in meta.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
     onnx.save(model, str(path))
     tmp.unlink()
     return path
+
+
+def output_level(pairs: PairSet) -> float:
+    """The mean brightness (0..1) of the training targets: where the webcams' auto-exposure put the LIGHT
+    frames, and where the runtime's exposure step puts enhanced ones (see fusion/enhance/runtime.py)."""
+    return float(np.mean([light[::4, ::4].mean() for light in pairs.light]) / 255.0)
 
 
 def evaluate(path: Path, pairs: PairSet) -> dict[str, float]:
@@ -146,12 +153,14 @@ def main() -> None:
     made = time.perf_counter() - t0
     print(f"{len(training)} training pairs, {len(held_out)} held out ({made:.0f} s to make or load)")
     net, seconds = train(args.steps, training)
+    level = output_level(training)
     settings = {"steps": args.steps, "batch": BATCH, "crop": CROP, "seed": SEED, "loss": "L1 + 0.25 (1 - SSIM)",
                 "lr": "2e-3 cosine to 2e-5", "training": TRAINING.describe(), "held_out": HELD_OUT.describe(),
                 "train_seconds": round(seconds)}
-    path = export(net, args.out, {"training": json.dumps(settings)})
+    meta = {"training": json.dumps(settings), "output_level": f"{level:.4f}"}
+    path = export(net, args.out, meta)
     figures = evaluate(path, held_out)
-    export(net, args.out, {"training": json.dumps(settings), "held_out_figures": json.dumps(figures)})
+    export(net, args.out, {**meta, "held_out_figures": json.dumps(figures)})
     print(f"{path}: {path.stat().st_size / 1e6:.2f} MB, held out PSNR {figures['psnr_db']:.2f} dB, "
           f"SSIM {figures['ssim']:.3f}; training took {seconds / 60:.1f} min")
 
