@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -538,6 +539,14 @@ def _rss_mb() -> float:
     return 0.0
 
 
+def _cpu_seconds(fn: Callable[[], object], n: int) -> float:
+    """Process CPU seconds for `n` calls of `fn` (what the work costs, whatever else the machine runs)."""
+    start = time.process_time()
+    for _ in range(n):
+        fn()
+    return time.process_time() - start
+
+
 def bench_enhance(shared_data: Path | None, repeats: int = 3) -> list[BenchRow]:
     """Frames per second of the enhancement model at 1280×720 on this machine's cores, one stream and
     four (one batch per rotation, as the replay runs it), beside the baselines; the memory it takes."""
@@ -555,10 +564,15 @@ def bench_enhance(shared_data: Path | None, repeats: int = 3) -> list[BenchRow]:
     memory = _rss_mb() - before
     one = best_rate(lambda: enhancer(frames[0]), 1, repeats, 1.0)[0]
     four = best_rate(lambda: enhancer(frames), 4, repeats, 1.0)[0]
+    cpu = min(_cpu_seconds(lambda: enhancer(frames[0]), 4) for _ in range(repeats)) / 4
+    cores = os.cpu_count() or 1
     rows = [BenchRow("LitNet, one stream (1280×720)", one, "frames/s", f">= {ENHANCE_TARGET_FPS:g}",
                      one >= ENHANCE_TARGET_FPS),
             BenchRow("LitNet, four streams (a batch of 4 per call)", four, "frames/s", f">= {ENHANCE_TARGET_FPS:g}",
                      four >= ENHANCE_TARGET_FPS),
+            BenchRow("LitNet: CPU per frame (one core)", 1000 * cpu, "ms"),
+            BenchRow(f"LitNet: frames/s its CPU cost allows on {cores} idle cores", cores / cpu, "frames/s",
+                     f">= {ENHANCE_TARGET_FPS:g}", cores / cpu >= ENHANCE_TARGET_FPS),
             BenchRow("LitNet: memory in use (session and buffers)", memory, "MB")]
     target = 0.45
     for name, fn in (("gamma to the target brightness", lambda f: gamma_to(f, target)),

@@ -360,14 +360,23 @@ def view(rrd: Path, web: bool, port: int, bind: str) -> None:
         click.echo(f"serving {rrd}: open {url}  (Ctrl-C stops)", err=True)
     import signal
 
-    proc = subprocess.Popen(args, stderr=subprocess.DEVNULL if web else None)
-    # the viewer (and its server) goes when litmap is stopped, by Ctrl-C or by a kill
-    signal.signal(signal.SIGTERM, lambda signum, frame: proc.terminate())
+    # `rerun` is a Python wrapper that runs the viewer binary as its child: both go in a process group of
+    # their own, and the whole group goes when litmap is stopped, by Ctrl-C or by a kill
+    proc = subprocess.Popen(args, stderr=subprocess.DEVNULL if web else None, start_new_session=True)
+
+    def stop(*_: object) -> None:
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+
+    signal.signal(signal.SIGTERM, stop)
     try:
         code = proc.wait()
     except KeyboardInterrupt:
-        proc.terminate()
+        stop()
         code = proc.wait()
+    stop()  # the viewer binary may outlive its wrapper
     raise SystemExit(max(code, 0))
 
 

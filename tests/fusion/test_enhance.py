@@ -65,12 +65,13 @@ def test_bright_frames_are_left_alone_in_auto_mode(enhancer, held_out):
     from calib.types import CameraFrame
 
     stage = EnhanceStage(enhancer, "auto", 0.12)
-    frames = {"bright": CameraFrame("bright", 0.0, held_out.light[0]),
-              "dark": CameraFrame("dark", 0.0, held_out.dark[0])}
+    k = int(np.argmin([brightness(d) for d in held_out.dark]))  # some 0.5 lx frames read 0.13: gain at its limit
+    frames = {"bright": CameraFrame("bright", 0.0, held_out.light[k]),
+              "dark": CameraFrame("dark", 0.0, held_out.dark[k])}
     out, names = stage.enhance(frames)
     assert names == ("dark",)
-    assert out["bright"].image is held_out.light[0]
-    assert not np.array_equal(out["dark"].image, held_out.dark[0])
+    assert out["bright"].image is held_out.light[k]
+    assert not np.array_equal(out["dark"].image, held_out.dark[k])
 
 
 @pytest.mark.parametrize("value", [0, 255])
@@ -110,7 +111,8 @@ def test_model_file_is_small_and_says_how_it_was_trained(enhancer):
 
 def test_smoothing_steadies_the_model_on_a_still_dark_field_recording(enhancer, field_dark):
     """The model's own flicker on a still 0.5 lx field recording (every camera's frames, in order): the
-    frame-to-frame change of mean brightness varies less with the smoothing, and its level stays."""
+    frame-to-frame change of brightness, cell by cell, varies less with the smoothing, and its level stays
+    (the frame's mean is already steady: the exposure step sets it)."""
     import cv2
 
     from fusion.enhance import TemporalSmoother
@@ -124,14 +126,23 @@ def test_smoothing_steadies_the_model_on_a_still_dark_field_recording(enhancer, 
     plain_steps, smooth_steps, levels = [], [], []
     for frames in by_camera.values():
         smoother = TemporalSmoother()
-        plain = [brightness(enhancer(f)) for f in frames]
-        smooth = [brightness(smoother(f, enhancer(f))) for f in frames]
-        plain_steps += list(np.diff(plain))
-        smooth_steps += list(np.diff(smooth))
-        levels.append(abs(np.mean(smooth) - np.mean(plain)))
-    var_plain, var_smooth = np.var(plain_steps), np.var(smooth_steps)
-    print(f"{sum(map(len, by_camera.values()))} frames: frame-to-frame brightness variance {var_plain:.2e} plain, "
-          f"{var_smooth:.2e} smoothed")
-    assert len(plain_steps) >= 8
-    assert var_smooth < 0.8 * var_plain
-    assert max(levels) < 0.01
+        plain = np.array([_cells(enhancer(f)) for f in frames])
+        smooth = np.array([_cells(smoother(f, enhancer(f))) for f in frames])
+        plain_steps.append(np.diff(plain, axis=0).ravel())
+        smooth_steps.append(np.diff(smooth, axis=0).ravel())
+        levels.append(abs(smooth.mean() - plain.mean()))
+    var_plain, var_smooth = np.var(np.concatenate(plain_steps)), np.var(np.concatenate(smooth_steps))
+    print(f"{sum(map(len, by_camera.values()))} frames: frame-to-frame variance of the 16×9 cells' brightness "
+          f"{var_plain:.2f} plain, {var_smooth:.2f} smoothed (grey levels²)")
+    assert sum(len(s) for s in plain_steps) >= 8 * 144
+    assert var_smooth < 0.6 * var_plain
+    assert max(levels) < 1.0
+
+
+def _cells(image: np.ndarray) -> np.ndarray:
+    import cv2
+
+    from fusion.enhance.smoothing import GRID
+
+    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    return cv2.resize(grey, GRID, interpolation=cv2.INTER_AREA)
