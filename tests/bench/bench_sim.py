@@ -97,6 +97,13 @@ def _brightness(path: Path, camera: str) -> tuple[float, float]:
     return float(np.mean(values)), float(np.std(values))
 
 
+def _print_dropouts(d: dict) -> None:
+    for lo, hi, share, predicted, n in d["by_range"]:
+        print(f"- range {lo}-{hi} m: dropout {share:.3f} (model {predicted:.3f}, {n} firings)")
+    for lo, hi, share, predicted, n in d["by_reflectivity"]:
+        print(f"- reflectivity {lo}-{hi} at 4-12 m: dropout {share:.3f} (model {predicted:.3f}, {n} firings)")
+
+
 def figures(src: Path) -> None:
     import field_measures as fm
 
@@ -159,16 +166,29 @@ def figures(src: Path) -> None:
               f"rig {m['edge_hit_nominal']:.2f})")
     print(f"- nominal rig error: {truth['nominal_error']}")
     print("\n## LiDAR (field LIGHT, first 5 rotations)")
-    d = fm.measure_dropouts(light)
-    for lo, hi, share, predicted, n in d["by_range"]:
-        print(f"- range {lo}-{hi} m: dropout {share:.3f} (model {predicted:.3f}, {n} firings)")
-    for lo, hi, share, predicted, n in d["by_reflectivity"]:
-        print(f"- reflectivity {lo}-{hi} at 4-12 m: dropout {share:.3f} (model {predicted:.3f}, {n} firings)")
+    _print_dropouts(fm.measure_dropouts(light))
     o = fm.measure_laser_offsets(light)
     err = np.abs(o["recovered"] - o["true"])
     print(f"- per-laser range offsets (relief walls, mesh truth): true {o['true'].min() * 100:.1f} to "
           f"{o['true'].max() * 100:.1f} cm, recovered to {err.max() * 1000:.2f} mm at worst")
     print(f"- per-laser median intensity {o['intensity'].min():.0f}-{o['intensity'].max():.0f}")
+    flat = src / "flat.mcap"
+    if not flat.exists():
+        from recorder.sim import simulate
+        from recorder.sim.profile import FIELD, with_changes
+
+        # the tests' flat-wall LiDAR (box tunnel, no relief), LiDAR only
+        simulate(flat, "eval", duration=0.5, seed=3, cameras=(),
+                 profile=with_changes(FIELD, scene={"tunnel": "box", "relief_m": 0.0, "floor_relief_m": 0.0}))
+    print("\n## LiDAR (field, flat walls: box tunnel without relief, 0.5 s, as tests/sim/test_field_lidar.py)")
+    _print_dropouts(fm.measure_dropouts(flat))
+    o = fm.measure_laser_offsets(flat)
+    err = np.abs(o["recovered"] - o["true"])
+    print(f"- per-laser range offsets: true {o['true'].min() * 100:.1f} to {o['true'].max() * 100:.1f} cm "
+          f"(spread {np.ptp(o['true']) * 100:.1f} cm), recovered to {err.max() * 1000:.2f} mm at worst "
+          f"(median error {np.median(err) * 1000:.2f} mm, ≥ {o['points'].min()} wall points per laser)")
+    print(f"- per-laser median intensity {o['intensity'].min():.0f}-{o['intensity'].max():.0f}, correlation with "
+          f"the truth's gains {np.corrcoef(o['gains'], o['intensity'] / np.median(o['intensity']))[0, 1]:.2f}")
     ideal = src / "ideal_eval_light.mcap"
     if ideal.exists():
         oi = fm.measure_laser_offsets(ideal)
