@@ -5,8 +5,8 @@ so point times and camera stamps share one time line. Camera frames are read alo
 held only around the rotation being coloured. Only the frames within the sync window of a camera's sweep
 are decoded, on a small thread pool (OpenCV decodes without holding Python's lock, so the decoding runs
 beside the odometry), and blur-scored from that decode; while the rig stands still (`still`, set from the
-odometry) nothing can be motion-blurred and the nearest frame within `STILL_WINDOW_S` is taken unscored.
-Memory stays bounded however long the recording.
+odometry) nothing can be motion-blurred and the nearest frame is taken unscored. Memory stays bounded
+however long the recording.
 """
 
 from __future__ import annotations
@@ -42,8 +42,7 @@ DECODE_THREADS = 2
 READ_AHEAD_S = 0.5  # frames are read this far past the rotation (their log time trails their capture)
 KEEP_BEHIND_S = 1.0
 SLOW_FPS = 20.0  # below this frame rate a camera's sync window is half its frame interval
-STILL_WINDOW_S = 0.25  # the sync window while the rig stands still: a webcam at 7.5 fps in the dark has a
-# frame every 133 ms, so the 16 ms window would miss most rotations, and a still rig's frame needs no sync
+MAX_WINDOW_S = 0.25  # the widest sync window a slow camera gets
 
 
 def recording_rig(source: LidarSource) -> Rig | None:
@@ -76,7 +75,7 @@ def _camera_window(buffer: deque[FrameRecord], window: float) -> float:
     """The sync window for one camera: the rig's (made for 30 fps: half its frame interval), or, for a camera
     running below `SLOW_FPS`, half its frame interval (a webcam in the dark at 7.5 fps has a frame every
     133 ms: a 16 ms window finds one for a rotation in four; the motion-aware projection makes up for the
-    time between sweep and frame), at most `STILL_WINDOW_S`."""
+    time between sweep and frame), at most `MAX_WINDOW_S`."""
     if len(buffer) < 3:
         return window
     stamps = np.fromiter((r.stamp for r in buffer), np.float64, len(buffer))
@@ -84,7 +83,7 @@ def _camera_window(buffer: deque[FrameRecord], window: float) -> float:
     steps = steps[steps > 1e-4]  # a repeated frame
     if not len(steps) or np.median(steps) <= 1.0 / SLOW_FPS:
         return window
-    return float(min(max(window, 0.5 * np.median(steps) + 1e-3), max(window, STILL_WINDOW_S)))
+    return float(min(max(window, 0.5 * np.median(steps) + 1e-3), max(window, MAX_WINDOW_S)))
 
 
 @dataclass
@@ -288,10 +287,8 @@ class RecordingStreams:
     def _rotation(self, scan: Scan, frames: CameraFrames, window: float, pool: ThreadPoolExecutor | None) -> Rotation:
         times = {c.name: sweep_time(scan, c) for c in self.rig.cameras if c.calibrated}
         still = self.still
-        if still:
-            window = max(window, STILL_WINDOW_S)
         if times:
-            frames.advance(max(times.values()) + window + READ_AHEAD_S)
+            frames.advance(max(times.values()) + max(window, MAX_WINDOW_S) + READ_AHEAD_S)
             frames.drop_before(min(times.values()) - KEEP_BEHIND_S)
         rotation = Rotation(scan, {})
         pending: list[tuple[str, float, list[FrameRecord]]] = []
@@ -306,8 +303,8 @@ class RecordingStreams:
             buffer = frames.buffers[cam.name]
             reach = _camera_window(buffer, window)
             near = sorted((r for r in buffer if abs(r.stamp - t) <= reach), key=lambda r: r.stamp)
-            if still and near:  # nothing can be motion-blurred: the nearest frame, unscored
-                near = [min(near, key=lambda r: abs(r.stamp - t))]
+            if still and near:  # nothing can be motion-blurred: the nearest frame, unscored (and the next
+                near = sorted(near, key=lambda r: abs(r.stamp - t))[:2]  # nearest, should it not decode)
             for r in near:
                 if r.decoded is None:
                     r.decoded = pool.submit(_decode, r.jpeg, not still)
