@@ -108,8 +108,8 @@ def _second_of_frames(rate: float, cameras: int) -> list[tuple[int, dict, bytes]
     frames.append((p.STATS, {p.STATS_TIME: t0 * 1e-9, p.PLOT_PACKETS: rate, p.PLOT_LOST: 0,
                              p.PLOT_FPS: dict.fromkeys(names, 30.0), p.PLOT_DROPPED: dict.fromkeys(names, 0),
                              p.PLOT_DISK_FREE: 50.0, p.PLOT_WRITE: 7.4}, b""))
-    status = [["litmap recorder: lidar", 0, "ok"], ["litmap recorder: position", 0, "ok"],
-              *([f"litmap recorder: camera {c}", 0, "recording"] for c in names), ["litmap recorder: writer", 0, "ok"]]
+    status = [["litmap record: lidar", 0, "ok"], ["litmap record: position", 0, "ok"],
+              *([f"litmap record: camera {c}", 0, "recording"] for c in names), ["litmap record: writer", 0, "ok"]]
     frames.append((p.DIAGNOSTICS, {"stamp_ns": t0, "status": status}, b""))
     return frames
 
@@ -166,7 +166,7 @@ def feed_cost(rate: float, cameras: int, seconds: float = 3.0) -> float:
     while feed.state == "starting":
         time.sleep(0.01)
     plots = next(meta for kind, meta, _ in _second_of_frames(rate, cameras) if kind == STATS)
-    statuses = [DiagnosticStatus(f"litmap recorder: camera {name}", 0, "recording", name) for name in names]
+    statuses = [DiagnosticStatus(f"litmap record: camera {name}", 0, "recording", name) for name in names]
     sender = next(t for t in threading.enumerate() if t.name == "live-view-sender")
     sender_clock = time.pthread_getcpuclockid(sender.ident)  # the sender thread's own CPU time
     sender0, calls, t0 = time.clock_gettime(sender_clock), 0.0, time.monotonic()

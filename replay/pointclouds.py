@@ -58,7 +58,7 @@ def _in_firing_order(azimuth: np.ndarray, ring: np.ndarray) -> bool:
 def _scan(xyz: np.ndarray, intensity: np.ndarray | None, ring: np.ndarray | None, time: np.ndarray | None,
           stamp: float = 0.0) -> Scan:
     xyz = np.asarray(xyz, np.float32).reshape(-1, 3)
-    keep = np.isfinite(xyz).all(1) & (np.abs(xyz).sum(1) > 0)  # drop NaN and (0, 0, 0) placeholders
+    keep = np.isfinite(xyz).all(1) & (np.abs(xyz).sum(1) > 0)  # drop NaN and (0, 0, 0): points without a return
     xyz = xyz[keep]
     n = len(xyz)
     ring = estimate_rings(xyz) if ring is None else np.asarray(ring).reshape(-1)[keep].astype(np.uint16)

@@ -120,7 +120,7 @@ class Recorder:
 
     def _camera_event(self, camera: str, level: int, message: str) -> None:
         self.console(("litmap: warning: " if level else "litmap: note: ") + message)
-        status = DiagnosticStatus(f"litmap recorder: camera {camera}", level, message, camera)
+        status = DiagnosticStatus(f"litmap record: camera {camera}", level, message, camera)
         stamp = time.time_ns()
         self.q.put((DIAGNOSTICS, stamp, [status]))
         if self.live is not None:

@@ -137,7 +137,7 @@ class Monitor:
         lid, w = self.lidar, self.writer
         lost = lid.kernel_drops + w.lost_by_gaps
         out = [DiagnosticStatus(
-            "litmap recorder: lidar", WARN if lost or lid.errors else OK,
+            "litmap record: lidar", WARN if lost or lid.errors else OK,
             f"{lost} packets lost" if lost else ("no packets" if not lid.received else "ok"), "velodyne",
             {"packets_per_s": f"{s.packets_per_s:.1f}", "packets": str(lid.received),
              "valid_packets": str(w.packets), "invalid_packets": str(w.invalid),
@@ -147,26 +147,26 @@ class Monitor:
              "socket_errors": str(lid.errors), "last_error": lid.last_error, "rcvbuf": str(lid.rcvbuf)})]
         pos = self.position
         out.append(DiagnosticStatus(
-            "litmap recorder: position", WARN if pos.kernel_drops or pos.errors else OK, "ok", "velodyne",
+            "litmap record: position", WARN if pos.kernel_drops or pos.errors else OK, "ok", "velodyne",
             {"packets_per_s": f"{s.position_per_s:.1f}", "packets": str(pos.received),
              "kernel_drops": str(pos.kernel_drops), "foreign_packets": str(pos.foreign),
              "wrong_size": str(pos.wrong_size)}))
         for name, c in self.cameras.items():
             level = OK if c.state == "recording" else (WARN if c.state in ("starting", "ended") else ERROR)
             out.append(DiagnosticStatus(
-                f"litmap recorder: camera {name}", level, c.message or c.state, name,
+                f"litmap record: camera {name}", level, c.message or c.state, name,
                 {"state": c.state, "fps": f"{s.fps.get(name, 0.0):.2f}", "frames": str(c.frames),
                  "failures": str(c.failures), "queue_drops": str(c.queue_drops),
                  "mjpeg_passthrough": str(c.passthrough).lower()}))
         out.append(DiagnosticStatus(
-            "litmap recorder: writer", WARN if w.errors or self.disk_low() else OK,
+            "litmap record: writer", WARN if w.errors or self.disk_low() else OK,
             w.last_error or "ok", "",
             {"file": w.files[-1] if w.files else "", "files": str(len(w.files)), "mb_written": f"{s.mb_written:.1f}",
              "disk_free_mb": f"{s.disk_free_mb:.0f}", "errors": str(w.errors)}))
         if self.live is not None:
             v = self.live
             out.append(DiagnosticStatus(
-                "litmap recorder: live view", WARN if v.state == "stopped" else OK,
+                "litmap record: live view", WARN if v.state == "stopped" else OK,
                 f"stopped: {v.why}" if v.state == "stopped" else v.state, "",
                 {"state": v.state, "updates_sent": str(v.sent), "dropped": str(v.dropped)}))
         return out

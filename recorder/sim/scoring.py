@@ -47,15 +47,18 @@ class ColourScorer:
     def __init__(self, recording: str | Path) -> None:
         from .profile import profile_of
         from .record import load_truth
+        from .rig import default_rig
         from .scene import build_scene
         from .trajectory import make_trajectory
 
         self.doc, self.arrays = load_truth(recording)
-        self.scene = build_scene(self.doc["scene"]["seed"], profile_of(self.doc))
+        profile = profile_of(self.doc)
+        self.scene = build_scene(self.doc["scene"]["seed"], profile)
         self.trajectory = make_trajectory(self.doc["scenario"], self.doc["duration_s"])
         self.epoch_s = self.doc["epoch_ns"] * 1e-9
         self.lux = float(self.doc["lux"])
-        self.cameras = {c["name"]: _camera_truth(c) for c in self.doc["cameras"]}
+        rig = default_rig(self.doc["seed"], profile=profile)  # the truth is the seed's rig
+        self.cameras = {c["name"]: rig.camera(c["name"]) for c in self.doc["cameras"]}
 
     def world(self, scan: Scan) -> np.ndarray:
         """The scan's points in the world frame, each placed with the rig's pose at its own time."""
@@ -85,19 +88,6 @@ class ColourScorer:
                 exposure, gain = self.frame(name, stamps[name])
                 out[sel] = undo_response(rgb[sel], self.cameras[name], exposure, gain, self.lux)
         return out
-
-
-def _camera_truth(entry: dict) -> CameraTruth:
-    from calib.rig import CameraConfig
-
-    from .rig import ColourResponse, SensorSpec
-
-    r = entry["response"]
-    known = set(SensorSpec.__dataclass_fields__)
-    sensor = SensorSpec(**{k: v for k, v in entry["sensor"].items() if k in known})
-    placeholder = CameraConfig(entry["name"], None, 1, 1, 1.0)
-    return CameraTruth(placeholder, ColourResponse(tuple(r["gain"]), tuple(r["offset"]), tuple(r["gamma"])),
-                       sensor, float(entry["phase_s"]))
 
 
 def map_colour_error(recording: str | Path, xyz: np.ndarray, rgb: np.ndarray, first_t: float) -> np.ndarray:

@@ -106,7 +106,7 @@ def test_client_gets_scan_thumbnails_and_plots_and_nothing_is_lost(tmp_path):
     assert all(v[0] > 0 for v in column(got[_plot(PLOT_DISK_FREE)], "Scalars:scalars"))
     assert max(v[0] for v in column(got[_plot(PLOT_WRITE)], "Scalars:scalars")) > 1.0  # MB/s
     log = [t[0] for t in column(got["/" + DIAGNOSTICS], "TextLog:text")]
-    assert "litmap recorder: lidar: ok" in log and "litmap recorder: camera cam3: recording" in log, log
+    assert "litmap record: lidar: ok" in log and "litmap record: camera cam3: recording" in log, log
     assert "/viewport" in got["blueprint"]  # the default layout came with the data
 
 
@@ -139,7 +139,7 @@ def test_view_frozen_then_killed_costs_the_recording_nothing(tmp_path):
             stamps = np.array([im.stamp_ns for im in reader.images(cam)]) * 1e-9
             assert stream_stats(stamps)["estimated_dropped"] == 0
         diag = b"".join(bytes(m.data) for m in reader.messages(["/diagnostics"]))
-    assert b"litmap recorder: live view" in diag and b"stopped: killed by SIGKILL" in diag
+    assert b"litmap record: live view" in diag and b"stopped: killed by SIGKILL" in diag
     assert topic_counts(files)["/cam0/image_raw/compressed"] >= 30 * 8
 
 

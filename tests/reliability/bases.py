@@ -85,7 +85,7 @@ def recorder_layout(sim_mcap: Path, pcap: Path, out: Path) -> Path:
             elif kind == 2:
                 w.write_position_packet(what, t)
             else:
-                w.write_diagnostics(t, [DiagnosticStatus("litmap recorder: lidar", 0, "ok", "velodyne",
+                w.write_diagnostics(t, [DiagnosticStatus("litmap record: lidar", 0, "ok", "velodyne",
                                                          {"packets": str(what)})])
     return path
 
