@@ -16,11 +16,18 @@ translation), and past the last one extrapolated with the last motion.
 
 from __future__ import annotations
 
+import bisect
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from calib.types import Scan
+from calib.rig import CameraConfig
+from calib.types import CameraFrame, Scan
+
+from .degeneracy import Constraints, scan_constraints
+from .lie import exp_rotation, log_rotation, se3_exp, se3_log
+from .visual import VisualConfig, VisualMotion, VisualOdometry
 
 
 @dataclass(frozen=True)
@@ -31,6 +38,9 @@ class OdometryConfig:
     max_points_per_voxel: int = 5
     deskew: bool = True
     max_threads: int = 1  # the other core decodes the frames meanwhile (0: all cores)
+    cameras: bool = True  # the cameras' motion where the scan is degenerate (when frames are given)
+    visual: VisualConfig = field(default_factory=VisualConfig)
+    max_visual_sigma_m: float = 0.01  # the cameras' motion is taken when this sure along the open direction
 
     def kiss(self):
         from kiss_icp.config import KISSConfig
@@ -41,31 +51,6 @@ class OdometryConfig:
             mapping=MappingConfig(voxel_size=self.voxel_size_m, max_points_per_voxel=self.max_points_per_voxel),
             registration=RegistrationConfig(max_num_threads=self.max_threads),
         )
-
-
-def _log_rotation(r: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) → axis × angle (..., 3)."""
-    cos = np.clip((np.trace(r, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    angle = np.arccos(cos)
-    w = np.stack([r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1)
-    sin = np.sin(angle)
-    scale = np.where(sin > 1e-9, angle / (2.0 * np.where(sin > 1e-9, sin, 1.0)), 0.5)
-    return w * scale[..., None]
-
-
-def _exp_rotation(v: np.ndarray) -> np.ndarray:
-    """Axis × angle (..., 3) → rotation matrices (..., 3, 3) (Rodrigues)."""
-    angle = np.linalg.norm(v, axis=-1)
-    safe = np.where(angle > 1e-12, angle, 1.0)
-    k = v / safe[..., None]
-    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
-    zero = np.zeros_like(kx)
-    cross = np.stack([np.stack([zero, -kz, ky], -1), np.stack([kz, zero, -kx], -1),
-                      np.stack([-ky, kx, zero], -1)], -2)
-    s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
-    eye = np.broadcast_to(np.eye(3), cross.shape)
-    out = eye + s * cross + (1 - c) * (cross @ cross)
-    return np.where((angle > 1e-12)[..., None, None], out, eye)
 
 
 @dataclass
@@ -89,15 +74,19 @@ class Trajectory:
             return np.broadcast_to(np.eye(4), (len(t), 4, 4)).copy()
         if len(self.times) == 1:
             return np.broadcast_to(self.poses[0], (len(t), 4, 4)).copy()
-        times = np.asarray(self.times)
-        poses = np.stack(self.poses)
+        # only the span of poses `t` falls in is stacked: an hour's trajectory is asked about its last seconds
+        lo = max(bisect.bisect_left(self.times, float(t.min())) - 1, 0)
+        hi = min(max(bisect.bisect_left(self.times, float(t.max())) + 1, lo + 2), len(self.times))
+        lo = min(lo, hi - 2)
+        times = np.asarray(self.times[lo:hi])
+        poses = np.stack(self.poses[lo:hi])
         i = np.clip(np.searchsorted(times, t) - 1, 0, len(times) - 2)  # segment [i, i+1], extrapolated at ends
         t0, t1 = times[i], times[i + 1]
         a = (t - t0) / np.maximum(t1 - t0, 1e-9)
         p0, p1 = poses[i], poses[i + 1]
         rel = np.linalg.inv(p0) @ p1
         out = np.empty((len(t), 4, 4))
-        out[:, :3, :3] = p0[:, :3, :3] @ _exp_rotation(_log_rotation(rel[:, :3, :3]) * a[:, None])
+        out[:, :3, :3] = p0[:, :3, :3] @ exp_rotation(log_rotation(rel[:, :3, :3]) * a[:, None])
         out[:, :3, 3] = p0[:, :3, 3] + a[:, None] * (p1[:, :3, 3] - p0[:, :3, 3])
         out[:, 3] = (0, 0, 0, 1)
         return out
@@ -112,15 +101,15 @@ class Trajectory:
             pose = self.poses[-1] if self.poses else np.eye(4)
             return p @ pose[:3, :3].T + pose[:3, 3]
         t = np.asarray(times, np.float64)
-        times_all = np.asarray(self.times)
-        i = np.clip(np.searchsorted(times_all, t) - 1, 0, len(times_all) - 2)
-        if i.min() != i.max():  # points spread over several segments: per-point poses
-            poses = self(t)
+        last = len(self.times) - 2
+        first_seg = min(max(bisect.bisect_left(self.times, float(t.min())) - 1, 0), last)
+        if min(max(bisect.bisect_left(self.times, float(t.max())) - 1, 0), last) != first_seg:
+            poses = self(t)  # points spread over several segments: per-point poses
             return np.einsum("nij,nj->ni", poses[:, :3, :3], p) + poses[:, :3, 3]
-        k = int(i[0])
+        k = first_seg
         p0, p1 = self.poses[k], self.poses[k + 1]
         a = (t - self.times[k]) / max(self.times[k + 1] - self.times[k], 1e-9)
-        omega = _log_rotation((np.linalg.inv(p0) @ p1)[:3, :3])
+        omega = log_rotation((np.linalg.inv(p0) @ p1)[:3, :3])
         wp = np.cross(omega, p)
         local = p + a[:, None] * wp + (0.5 * a * a)[:, None] * np.cross(omega, wp)
         return local @ p0[:3, :3].T + p0[:3, 3] + a[:, None] * (p1[:3, 3] - p0[:3, 3])
@@ -131,7 +120,7 @@ class Trajectory:
             return 0.0, 0.0
         dt = max(self.times[-1] - self.times[-2], 1e-6)
         rel = np.linalg.inv(self.poses[-2]) @ self.poses[-1]
-        return float(np.linalg.norm(_log_rotation(rel[:3, :3]))) / dt, float(np.linalg.norm(rel[:3, 3])) / dt
+        return float(np.linalg.norm(log_rotation(rel[:3, :3]))) / dt, float(np.linalg.norm(rel[:3, 3])) / dt
 
     def length_m(self) -> float:
         if len(self.poses) < 2:
@@ -140,28 +129,109 @@ class Trajectory:
         return float(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum())
 
 
-class Odometry:
-    """KISS-ICP over rotations, keeping the trajectory; `register` reads top to bottom as the algorithm."""
+@dataclass(frozen=True)
+class OdometryStep:
+    """How one rotation's pose was found: what the scan constrains, whether the cameras stepped in (and
+    if not, why), and how far they moved the LiDAR's answer."""
 
-    def __init__(self, config: OdometryConfig = OdometryConfig()) -> None:
+    constraints: Constraints
+    source: str  # "lidar" or "lidar+cameras"
+    tracks: int = 0
+    reason: str = ""  # why the cameras did not step in
+    correction_m: float = 0.0
+
+    def line(self) -> str:
+        if self.source == "lidar":
+            return f"LiDAR alone: {self.reason}" if self.reason else "LiDAR alone"
+        return (f"LiDAR + cameras ({self.tracks} tracks): {self.constraints.describe()}, "
+                f"moved {self.correction_m * 1e3:.1f} mm")
+
+
+class Odometry:
+    """KISS-ICP over rotations, and where a scan leaves a direction unconstrained (a corridor's axis), the
+    cameras' motion in that direction; the trajectory keeps the result. `register` reads top to bottom as
+    the algorithm: KISS-ICP's own steps, with the fused pose (not the LiDAR's) going into its map and its
+    motion model, so that the map stays consistent with the trajectory and the next guess starts right."""
+
+    def __init__(self, config: OdometryConfig = OdometryConfig(), cameras: Sequence[CameraConfig] = ()) -> None:
         from kiss_icp.kiss_icp import KissICP
 
         self.config = config
         self.icp = KissICP(config.kiss())
         self.trajectory = Trajectory()
+        usable = {c.name: c for c in cameras if c.calibrated}
+        self.visual = VisualOdometry(usable, config.visual) if config.cameras and usable else None
+        self.step: OdometryStep | None = None  # the last rotation's
+        self.tally: dict[str, int] = {}  # rotations per source ("lidar", "lidar+cameras")
+        self._last_motion: VisualMotion | None = None  # the cameras' motion of the last rotation, if any
 
-    def register(self, scan: Scan) -> np.ndarray:
-        """The LiDAR's pose (world_T_lidar) at the rotation's last point; the trajectory grows by it."""
+    def register(self, scan: Scan, frames: Callable[[], Mapping[str, CameraFrame]] | None = None) -> np.ndarray:
+        """The LiDAR's pose (world_T_lidar) at the rotation's last point; the trajectory grows by it.
+        `frames` gives the rotation's camera frames once the LiDAR's registration is done (so that they
+        can decode meanwhile)."""
+        icp = self.icp
         if len(scan) == 0:
             pose = self.trajectory.poses[-1] if len(self.trajectory) else np.eye(4)
             self.trajectory.append(scan.stamp, pose)
+            self._done(OdometryStep(Constraints(np.zeros(3), np.eye(3), 0), "lidar", reason="empty scan"))
             return pose
-        times = scan.time
+        times = np.ascontiguousarray(scan.time, np.float64)
         # KISS-ICP copies a C-ordered float64 array in one go, anything else point by point (10 ms a rotation)
-        self.icp.register_frame(np.ascontiguousarray(scan.xyz, np.float64), np.ascontiguousarray(times, np.float64))
-        pose = np.array(self.icp.last_pose, np.float64)
+        deskewed = icp.preprocessor.preprocess(np.ascontiguousarray(scan.xyz, np.float64), times, icp.last_delta)
+        source, downsampled = icp.voxelize(deskewed)
+        sigma = icp.adaptive_threshold.get_threshold()
+        guess = icp.last_pose @ icp.last_delta
+        lidar_pose = icp.registration.align_points_to_map(points=source, voxel_map=icp.local_map,
+                                                         initial_guess=guess, max_correspondance_distance=3 * sigma,
+                                                         kernel=sigma)
+        constraints = scan_constraints(source)
+        seen = frames() if frames is not None and self.visual is not None else {}
+        pose, step = self._with_cameras(lidar_pose, constraints, seen, float(times.max()))
+        icp.adaptive_threshold.update_model_deviation(np.linalg.inv(guess) @ pose)
+        icp.local_map.update(downsampled, pose)
+        icp.last_delta = np.linalg.inv(icp.last_pose) @ pose
+        icp.last_pose = pose
         self.trajectory.append(float(times.max()), pose)
+        self._done(step)
+        if seen:
+            self.visual.remember(seen, lambda t: self.trajectory(np.array([t]))[0], self.world_points(scan))
         return pose
+
+    def _done(self, step: OdometryStep) -> None:
+        self.step = step
+        self.tally[step.source] = self.tally.get(step.source, 0) + 1
+
+    def _with_cameras(self, lidar_pose: np.ndarray, constraints: Constraints, frames: Mapping[str, CameraFrame],
+                      t: float) -> tuple[np.ndarray, OdometryStep]:
+        """The LiDAR's pose, with the cameras' motion taken along the directions the scan leaves open."""
+        if self.visual is None:
+            return lidar_pose, OdometryStep(constraints, "lidar", reason="no cameras")
+        if not len(self.trajectory):
+            return lidar_pose, OdometryStep(constraints, "lidar", reason="first rotation")
+        previous = self.trajectory.poses[-1]
+        t0 = self.trajectory.times[-1]
+        dt = max(t - t0, 1e-3)
+        lidar_delta = np.linalg.inv(previous) @ lidar_pose
+        motion, found = self.visual.motion(frames, se3_log(lidar_delta) / dt)
+        last, self._last_motion = self._last_motion, motion
+        if motion is None:
+            return lidar_pose, OdometryStep(constraints, "lidar", found, f"{found} tracks, too few")
+        open_ = constraints.degenerate
+        if open_.shape[1] == 0:
+            return lidar_pose, OdometryStep(constraints, "lidar", motion.tracks, "the scan constrains every direction")
+        sigma = max(motion.translation_sigma(open_[:, i], dt) for i in range(open_.shape[1]))
+        if sigma > self.config.max_visual_sigma_m:
+            return lidar_pose, OdometryStep(constraints, "lidar", motion.tracks,
+                                            f"camera motion uncertain ({sigma * 1e3:.1f} mm)")
+        twist = motion.given_rotation(se3_log(lidar_delta)[3:] / dt)  # the scan holds the rotation well
+        visual_t = se3_exp(twist * dt)[:3, 3]
+        if last is not None:  # the frames' intervals lie before the rotation's: add the speed-up since over the lag
+            visual_t += (motion.twist[:3] - last.twist[:3]) * (0.5 * (t0 + t) - motion.time)
+        shift = open_ @ (open_.T @ (visual_t - lidar_delta[:3, 3]))
+        fused = lidar_delta.copy()
+        fused[:3, 3] += shift
+        return previous @ fused, OdometryStep(constraints, "lidar+cameras", motion.tracks,
+                                              correction_m=float(np.linalg.norm(shift)))
 
     def world_points(self, scan: Scan) -> np.ndarray:
         """The scan's points in the world frame, each moved with the pose at its own time (deskewed)."""

@@ -590,7 +590,14 @@ def bench_calib(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
     return run(shared_data, repeats)
 
 
+def bench_odometry(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
+    """Corridor odometry against KISS-ICP alone per scenario (`replay.bench_odometry`)."""
+    from .bench_odometry import bench_odometry as run
+
+    return run(shared_data, repeats)
+
+
 BENCHES: dict[str, Callable[..., list[BenchRow]]] = {"decode": bench_decode, "recording": bench_recording,
                                                      "live": bench_live, "fusion": bench_fusion,
                                                      "enhance": bench_enhance, "replay": bench_replay,
-                                                     "calib": bench_calib}
+                                                     "calib": bench_calib, "odometry": bench_odometry}

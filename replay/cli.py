@@ -451,7 +451,7 @@ def demo(out_dir: Path, quick: bool, profile: str, seed: int) -> None:
 
 @main.command()
 @click.argument("which", type=click.Choice(["decode", "recording", "live", "fusion", "enhance", "replay", "calib",
-                                                    "all"]),
+                                                    "odometry", "all"]),
                 default="all")
 @click.option("--shared-data", type=click.Path(path_type=Path), default=None,
               help="Folder with the real recordings (default: ../shared/data next to the checkout).")

@@ -1,8 +1,9 @@
 """The one place that drives every stage, one line per stage, like KISS-ICP's `register_frame`.
 
 read (rotations on the host clock, frames per camera: `streams`) → odometry (the rotation's pose: fusion
-needs the motion; the candidate frames decode meanwhile) → sync (the sharp frame nearest each camera's
-sweep; unscored while the odometry says the rig is still) → colour correction and
+needs the motion; the candidate frames decode meanwhile, then help where the scan is degenerate) → sync
+(the sharp frame nearest each camera's sweep; unscored while the odometry says the rig is still) →
+colour correction and
 exposure normalisation → enhancement (dark frames through our model) → temporal smoothing (per camera) →
 fusion (occlusion-aware colouring) → map → log/export (`run.py`). An enhanced frame looks as if lit like
 the frames the camera's colour was calibrated on, so it takes the calibration without the exposure step.
@@ -24,7 +25,7 @@ from fusion.colourise import ColouriseOptions, ColourStats, colourise, options_f
 from fusion.enhance.stage import EnhanceStage
 from fusion.sync import STILL_BLUR_PX, expected_blur_px
 from mapping.colour_map import ColourMap
-from mapping.odometry import Odometry, OdometryConfig
+from mapping.odometry import Odometry, OdometryConfig, OdometryStep
 
 from .streams import RecordingStreams, Rotation
 
@@ -41,6 +42,7 @@ class Coloured:
     frames: dict[str, CameraFrame]  # the frames fusion used (enhanced where they were)
     enhanced: tuple[str, ...] = ()  # cameras whose frame was enhanced
     stage_ms: dict[str, float] = field(default_factory=dict)
+    odometry: OdometryStep | None = None  # how the pose was found
 
 
 @dataclass
@@ -71,7 +73,7 @@ class Pipeline:
                     raise
                 streams.problems.append(f"{err}: dark frames are not enhanced")
         if mapping:
-            kw.setdefault("odometry", Odometry(OdometryConfig()))
+            kw.setdefault("odometry", Odometry(OdometryConfig(), streams.rig.cameras))
             kw.setdefault("colour_map", ColourMap(voxel_m))
         return Pipeline(streams, **kw)
 
@@ -113,7 +115,7 @@ class Pipeline:
         rig, scan = self.rig, rotation.scan
         if self.options is None:  # the beam spacing as this recording's LiDAR spun
             self.options = options_for_scan(scan)
-        pose = self.odometry.register(scan) if self.odometry else np.eye(4)
+        pose = self.odometry.register(scan, lambda: rotation.resolve().frames) if self.odometry else np.eye(4)
         clock.lap("odometry")
         rotation.resolve()
         self.streams.still = self.still(rotation.frames)
@@ -133,7 +135,8 @@ class Pipeline:
             world = self.odometry.world_points(scan) if self.odometry else scan.xyz
             self.colour_map.update(world, coloured.rgb, coloured.coloured, coloured.camera, coloured.score)
             clock.lap("map")
-        return Coloured(coloured, stats, rotation, pose, frames, enhanced, clock.ms)
+        return Coloured(coloured, stats, rotation, pose, frames, enhanced, clock.ms,
+                        self.odometry.step if self.odometry else None)
 
     def run(self) -> Iterator[Coloured]:
         clock = _Clock()

@@ -8,7 +8,8 @@ Entities (the LiDAR frame is the rig frame; `world` is the map frame, z up):
   (intensity colours, `--full` only, hidden by default) and one entity per camera with its mounting
   (`Transform3D`), its `Pinhole` and its `image` (the JPEG as recorded) and `enhanced` frames;
 - `plots/…`: coloured / occluded share, brightness before and after enhancement and the blur score per
-  camera, time per stage.
+  camera, time per stage, and the odometry: what each scan constrains, the cameras' tracks and how far
+  they moved the pose (with a `log` line whenever the odometry falls back to the LiDAR alone or back).
 Timelines: `sensor_time` (the host clock) and `rotation`.
 
 Review files stay small enough to mail (`ReviewSizes`): camera frames at a reduced rate, scans decimated,
@@ -25,6 +26,7 @@ import numpy as np
 from calib.rig import Rig
 from calib.types import ColouredScan
 from mapping.colour_map import MapPoints
+from mapping.odometry import OdometryStep
 
 CAMERA_COLOURS = np.array([[230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48], [145, 30, 180],
                            [70, 240, 240], [240, 50, 230], [210, 245, 60]], np.uint8)
@@ -68,6 +70,7 @@ def blueprint(rig: Rig):
         rrb.TimeSeriesView(origin="/plots/brightness", name="brightness"),
         rrb.TimeSeriesView(origin="/plots/blur", name="blur score"),
         rrb.TimeSeriesView(origin="/plots/time", name="time per stage (ms)"),
+        rrb.TimeSeriesView(origin="/plots/odometry", name="odometry"),
     )
     right = rrb.Vertical(rrb.Grid(*views_2d) if views_2d else rrb.TextLogView(origin="/log"), plots,
                          row_shares=[3, 2])
@@ -88,6 +91,7 @@ class ReplayLog:
         self.stream = rr.RecordingStream("litmap", recording_id=recording_id)
         self.stream.save(str(path), default_blueprint=blueprint(rig))
         self._last_image: dict[str, float] = {}
+        self._odometry_mode = ""
         self._last_map = -np.inf
         self._trajectory: list[np.ndarray] = []
         s = self.stream
@@ -105,7 +109,8 @@ class ReplayLog:
 
     def rotation(self, index: int, stamp: float, pose: np.ndarray, coloured: ColouredScan,
                  jpegs: dict[str, bytes], stats: dict[str, float], brightness: dict[str, tuple[float, float]],
-                 blur: dict[str, float], stage_ms: dict[str, float], enhanced: dict[str, np.ndarray]) -> None:
+                 blur: dict[str, float], stage_ms: dict[str, float], enhanced: dict[str, np.ndarray],
+                 odometry: OdometryStep | None = None) -> None:
         rr, s, sz = self.rr, self.stream, self.sizes
         s.set_time("rotation", sequence=index)
         s.set_time("sensor_time", timestamp=stamp)
@@ -142,6 +147,20 @@ class ReplayLog:
             s.log(f"plots/blur/{name}", rr.Scalars(score))
         for stage, ms in stage_ms.items():
             s.log(f"plots/time/{stage}", rr.Scalars(ms))
+        if odometry is not None:
+            self._odometry(odometry)
+
+    def _odometry(self, step: OdometryStep) -> None:
+        """What the scan constrains (the translation eigenvalues' shares), the cameras' tracks and how far
+        they moved the pose; a log line whenever the odometry changes how it works."""
+        rr, s = self.rr, self.stream
+        for name, share in zip(("weakest", "middle", "strongest"), step.constraints.shares):
+            s.log(f"plots/odometry/share/{name}", rr.Scalars(float(share)))
+        s.log("plots/odometry/tracks", rr.Scalars(float(step.tracks)))
+        s.log("plots/odometry/camera_correction_mm", rr.Scalars(1e3 * step.correction_m))
+        if step.source != self._odometry_mode:
+            self._odometry_mode = step.source
+            s.log("log", rr.TextLog(f"odometry: {step.line()}"))
 
     def _log_trajectory(self) -> None:
         """The path so far, thinned to at most `TRAJECTORY_POINTS` (the file must not grow with its square)."""

@@ -32,6 +32,7 @@ class ReplaySummary:
     skipped_messages: int = 0
     map_points: int = 0
     trajectory_m: float = 0.0
+    rotations_with_cameras: int = 0  # rotations whose pose the cameras helped find (degenerate scans)
     recording_s: float = 0.0
     wall_s: float = 0.0
     stage_ms: dict[str, float] = field(default_factory=dict)  # total per stage
@@ -66,6 +67,7 @@ class ReplaySummary:
             ("damaged messages skipped", f"{self.skipped_messages}"),
             ("map points (voxels)", f"{self.map_points:,}"),
             ("trajectory", f"{self.trajectory_m:.2f} m"),
+            ("odometry: LiDAR + cameras", f"{self.rotations_with_cameras} of {self.rotations} rotations"),
             ("recording / replay time", f"{self.recording_s:.1f} s / {self.wall_s:.1f} s"),
             ("real-time factor", f"{self.realtime:.2f}×"),
             (".rrd size", f"{self.rrd_bytes / 1e6:.1f} MB ({mb_min:.1f} MB per minute of recording)"),
@@ -112,6 +114,7 @@ def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None
             summary.frames_blurred += r.blurred
             summary.frames_enhanced += len(step.enhanced)
             summary.frames_missing += sum(1 for why in r.missing.values() if why != "blurred")
+            summary.rotations_with_cameras += step.odometry is not None and step.odometry.source == "lidar+cameras"
             for name in r.frames:
                 used[name] = used.get(name, 0) + 1
             why_not.update(r.missing)
@@ -127,7 +130,7 @@ def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None
             blur = {n: f.sharpness for n, f in r.frames.items() if f.sharpness is not None}
             share = {"coloured": 100 * step.stats.share("coloured"), "occluded": 100 * step.stats.share("occluded")}
             log.rotation(r.scan.index, r.scan.stamp, step.pose, step.scan, jpegs, share, bright, blur,
-                         step.stage_ms, {n: step.frames[n].image for n in step.enhanced})
+                         step.stage_ms, {n: step.frames[n].image for n in step.enhanced}, step.odometry)
             if pipeline.colour_map is not None and log.map_due(r.scan.stamp):
                 log.map(r.scan.stamp, pipeline.colour_map.points())
             summary.stage_ms["log"] = summary.stage_ms.get("log", 0.0) + (time.perf_counter() - t0) * 1e3

@@ -79,6 +79,19 @@ def walk_lidar(sim_dir: Path):
 
 
 @pytest.fixture(scope="session")
+def walk_to_crossing_lidar(sim_dir: Path):
+    """The walk's first 20 s, LiDAR only: 8 s of straight corridor, then the crossing and the turn."""
+    return _simulate(sim_dir / "walk20_lidar.mcap", "walk", duration=20.0, seed=1, cameras=())
+
+
+@pytest.fixture(scope="session")
+def corridor_walk(sim_dir: Path):
+    """The walk's first 10 s (8.3 m straight down the west corridor) at 480 lx with the two side cameras,
+    which see the walls go by."""
+    return _simulate(sim_dir / "corridor_walk.mcap", "walk", duration=10.0, seed=1, cameras=("cam_left", "cam_right"))
+
+
+@pytest.fixture(scope="session")
 def dual_lidar(sim_dir: Path):
     return _simulate(sim_dir / "dual.mcap", "walk", duration=0.5, seed=2, dual=True, cameras=())
 

@@ -6,12 +6,13 @@ from __future__ import annotations
 import numpy as np
 
 from mapping.evaluation import trajectory_error
-from mapping.odometry import Trajectory, _exp_rotation
+from mapping.lie import exp_rotation, se3_exp, se3_log
+from mapping.odometry import Trajectory
 
 
 def _pose(angle_z: float, t: tuple[float, float, float]) -> np.ndarray:
     p = np.eye(4)
-    p[:3, :3] = _exp_rotation(np.array([0.0, 0.0, angle_z]))
+    p[:3, :3] = exp_rotation(np.array([0.0, 0.0, angle_z]))
     p[:3, 3] = t
     return p
 
@@ -48,3 +49,25 @@ def test_trajectory_error_of_a_drift_along_x():
     assert abs(err.distance_m - 8.0) < 1e-9
     assert abs(err.final_m - 0.4) < 1e-9 and abs(err.drift_pct - 5.0) < 1e-6
     assert err.axis_rms_m[1] < 1e-12 and err.axis_rms_m[2] < 1e-12
+
+
+def test_se3_log_inverts_exp():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        xi = np.concatenate([rng.normal(0, 0.5, 3), rng.normal(0, 0.4, 3)])
+        np.testing.assert_allclose(se3_log(se3_exp(xi)), xi, atol=1e-9)
+    steady = se3_exp(np.array([1.0, 0.0, 0.0, 0.0, 0.0, np.pi / 2]))  # quarter circle at unit speed
+    np.testing.assert_allclose(steady[:3, 3], [2 / np.pi, 2 / np.pi, 0.0], atol=1e-12)
+
+
+def test_interpolation_over_a_long_trajectory_matches_the_whole_one():
+    rng = np.random.default_rng(2)
+    traj = Trajectory()
+    for k in range(200):
+        traj.append(0.1 * k, _pose(0.01 * k + 0.002 * rng.normal(), (0.09 * k, 0.01 * rng.normal(), 0.0)))
+    t = np.array([-0.05, 0.0, 3.33, 7.0, 12.01, 19.9, 20.3])
+    times, poses = np.asarray(traj.times), np.stack(traj.poses)
+    for k, tk in enumerate(t):  # each time alone against the pair of poses around it
+        i = int(np.clip(np.searchsorted(times, tk) - 1, 0, len(times) - 2))
+        pair = Trajectory([times[i], times[i + 1]], [poses[i], poses[i + 1]])
+        np.testing.assert_allclose(traj(t)[k], pair(np.array([tk]))[0], atol=1e-12)

@@ -1,0 +1,85 @@
+"""Which motions a scan pins down, read from the point-to-plane ICP problem itself.
+
+A point-to-plane residual n·(R p + t − q) constrains translation along its surface normal n only, so the
+translation block of the ICP's normal matrix, Σ n nᵀ over the matched points, says how well each direction
+is held: in a corridor the walls, floor and ceiling give normals across it and almost none along it, and
+that direction's eigenvalue falls towards zero however many points the scan has. Eigenvalues are taken
+per point (the matrix over the point count, so they sum to one), and a direction holding less than
+`DEGENERATE_RATIO` of the strongest one's share is one the LiDAR does not measure. Normals come from each
+point's neighbours in the scan (PCA); neighbourhoods that are a line rather than a surface (one ring on a
+far floor) give no normal and are left out.
+
+Measured on the simulated walk (Puck Hi-Res, 2.4 m corridor): along the corridor 0.25–0.32 of the
+walls' share on straight sections, 0.63–0.92 at the crossing; vertical 0.02–0.05 everywhere, since a
+±10° sensor 1.05 m up meets the floor only beyond 6 m, at a grazing angle, in rings too far apart to give
+normals: the scan alone does not hold its height either.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+DEGENERATE_RATIO = 0.45
+NEIGHBOURS = 10
+MAX_NEIGHBOUR_M = 0.6
+MIN_PLANARITY = 0.25  # the middle eigenvalue over the largest: below this the neighbourhood is a line
+MAX_POINTS = 4000
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """The translation block's eigenvalues (shares of the normals, ascending) and their directions (columns,
+    in the scan's frame), and how many points had a normal."""
+
+    shares: np.ndarray  # (3,)
+    directions: np.ndarray  # (3, 3), column i goes with shares[i]
+    points: int
+
+    @property
+    def degenerate(self) -> np.ndarray:
+        """The directions (columns) the scan does not constrain: (3, k), k = 0 when it holds every one."""
+        return self.directions[:, self.shares < DEGENERATE_RATIO * max(float(self.shares[-1]), 1e-12)]
+
+    def describe(self) -> str:
+        weak = self.degenerate
+        if weak.shape[1] == 0:
+            return "constrained in every direction"
+        axes = ", ".join(_axis_name(weak[:, i]) for i in range(weak.shape[1]))
+        return f"degenerate along {axes}"
+
+
+def _axis_name(d: np.ndarray) -> str:
+    i = int(np.argmax(np.abs(d)))
+    return f"{'xyz'[i]} ({abs(d[i]):.2f})"
+
+
+def surface_normals(xyz: np.ndarray, k: int = NEIGHBOURS, max_m: float = MAX_NEIGHBOUR_M,
+                    min_planarity: float = MIN_PLANARITY) -> tuple[np.ndarray, np.ndarray]:
+    """(normals (M, 3), index into `xyz` of each) for the points whose neighbourhood is a surface."""
+    p = np.asarray(xyz, np.float64)
+    if len(p) < k:
+        return np.zeros((0, 3)), np.zeros(0, np.int64)
+    dist, idx = cKDTree(p).query(p, k=k, distance_upper_bound=max_m)
+    full = np.isfinite(dist).all(1)
+    nb = p[idx[full]]  # (M, k, 3)
+    centred = nb - nb.mean(1, keepdims=True)
+    cov = np.einsum("mki,mkj->mij", centred, centred) / k
+    w, v = np.linalg.eigh(cov)  # ascending
+    planar = w[:, 1] > min_planarity * np.maximum(w[:, 2], 1e-12)
+    return v[planar, :, 0], np.flatnonzero(full)[planar]
+
+
+def scan_constraints(xyz: np.ndarray, rng: np.random.Generator | None = None) -> Constraints:
+    """How well the scan's surfaces (points in any frame) hold each direction of translation."""
+    p = np.asarray(xyz, np.float64)
+    if len(p) > MAX_POINTS:  # a subsample holds the same shares
+        rng = rng or np.random.default_rng(0)
+        p = p[rng.choice(len(p), MAX_POINTS, replace=False)]
+    normals, _ = surface_normals(p)
+    if len(normals) < 3:
+        return Constraints(np.zeros(3), np.eye(3), len(normals))
+    w, v = np.linalg.eigh(normals.T @ normals / len(normals))
+    return Constraints(np.clip(w, 0.0, 1.0), v, len(normals))

@@ -1,0 +1,323 @@
+"""The rig's motion from its cameras: corners tracked between consecutive frames of each camera, lifted to
+metric 3-D with the LiDAR's depth where they were seen, and one velocity solved for the whole rig.
+
+Per camera and frame, corners are found where the LiDAR's band crosses the image (a 16-beam sensor sees
+±10°, a small part of a 96° camera); each corner takes its depth from the plane through the nearest
+projected LiDAR points (a wall between two rings is still a wall), and corners whose neighbourhood is not
+one surface (an edge, a thin object before a wall) get none. The next frame of the same camera finds them
+again by pyramidal Lucas–Kanade, checked forwards and backwards. The rig moves at one velocity over a
+rotation, so all four cameras' tracks, each over its own frame interval, constrain one twist (v, ω) of the
+LiDAR frame; it is solved by Gauss–Newton from the LiDAR's own estimate with a Huber loss and a cut of the
+worst residuals (moving people, reflections). Metric from the start, no scale to recover. (Solving for the
+rotation's end pose instead, each frame at its place between the last pose and this one, extrapolates by
+up to 5× from frames in the middle of the rotation and oscillates: a velocity does not feed errors back.)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from calib.camera import undistort
+from calib.rig import CameraConfig
+from calib.types import CameraFrame
+
+from .lie import se3_exp
+
+MASK_POINTS = 3000
+
+
+@dataclass(frozen=True)
+class VisualConfig:
+    scale: float = 0.5  # tracking resolution (of the camera's)
+    max_corners: int = 160  # per camera and frame
+    corner_quality: float = 0.005
+    corner_spacing_px: int = 9  # at tracking resolution
+    lk_window_px: int = 15
+    lk_levels: int = 3
+    max_round_trip_px: float = 0.4  # forwards then backwards must come back this close
+    depth_neighbours: int = 32
+    min_neighbours: int = 12
+    depth_radius_px: float = 40.0  # at full resolution: reaches the rings above and below
+    max_plane_rms_m: float = 0.03  # the LiDAR's range noise, not an edge
+    min_spread_m: float = 0.008
+    max_gap_s: float = 0.25  # frames further apart than this are not tracked between
+    huber_px: float = 1.0
+    reject_px: float = 3.0
+    min_tracks: int = 40  # over all cameras; fewer and the motion is the LiDAR's alone
+
+
+@dataclass
+class Landmarks:
+    """One camera's last frame: its grey image at tracking resolution, the corners found in it and their
+    3-D points in that camera's frame at the frame's time."""
+
+    stamp: float
+    grey: np.ndarray
+    pixels: np.ndarray  # (N, 2) float32, tracking resolution
+    points: np.ndarray  # (N, 3) camera frame
+
+
+@dataclass
+class Tracks:
+    """One camera's corners found again in its next frame."""
+
+    camera: CameraConfig
+    start: float  # the first frame's time
+    dt: float  # seconds from the first frame to the second
+    points: np.ndarray  # (N, 3) in the camera's frame at the first
+    seen: np.ndarray  # (N, 2) normalised undistorted coordinates in the second
+
+
+@dataclass(frozen=True)
+class VisualMotion:
+    """The rig's twist (v m/s, ω rad/s, LiDAR frame) and its information (6×6, per (m/s)² and (rad/s)²,
+    from the reprojection residuals in pixels), with the tracks it stands on and the time it holds at (the
+    middle of the frame intervals, which lies before the middle of the rotation)."""
+
+    twist: np.ndarray
+    information: np.ndarray
+    time: float
+    tracks: int
+    cameras: int
+    rms_px: float
+
+    def given_rotation(self, omega: np.ndarray) -> np.ndarray:
+        """The twist with its angular rate set to `omega` and the velocity moved as the residuals want it then
+        (a camera cannot tell a small pitch from a small rise at a distance: the two are correlated)."""
+        h = self.information
+        v = self.twist[:3] - np.linalg.solve(h[:3, :3], h[:3, 3:] @ (np.asarray(omega) - self.twist[3:]))
+        return np.concatenate([v, omega])
+
+    def translation_sigma(self, direction: np.ndarray, dt: float) -> float:
+        """Standard deviation (m) of the motion over `dt` along a unit direction."""
+        try:
+            cov = np.linalg.inv(self.information)
+        except np.linalg.LinAlgError:
+            return float("inf")
+        d = np.asarray(direction, np.float64)
+        return float(np.sqrt(max(d @ cov[:3, :3] @ d, 0.0))) * dt
+
+
+def grey_for_tracking(frame: CameraFrame, scale: float) -> np.ndarray:
+    grey = cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY) if frame.image.ndim == 3 else frame.image
+    if scale != 1.0:
+        grey = cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    return grey
+
+
+def _to_full(pixels: np.ndarray, scale: float) -> np.ndarray:
+    """Tracking-resolution pixel centres → full-resolution pixel coordinates."""
+    return (pixels.astype(np.float64) + 0.5) / scale - 0.5
+
+
+def lidar_mask(uv: np.ndarray, shape: tuple[int, int], cell: int = 16) -> np.ndarray:
+    """Where the projected LiDAR points (pixels at the mask's resolution) cover the image, as an 8-bit
+    mask for corner detection: cells holding a point, grown by one cell."""
+    h, w = shape
+    gh, gw = -(-h // cell), -(-w // cell)
+    grid = np.zeros((gh, gw), np.uint8)
+    ij = (uv // cell).astype(np.int64)
+    ok = (ij[:, 0] >= 0) & (ij[:, 0] < gw) & (ij[:, 1] >= 0) & (ij[:, 1] < gh)
+    grid[ij[ok, 1], ij[ok, 0]] = 255
+    grid = cv2.dilate(grid, np.ones((3, 3), np.uint8))
+    return cv2.resize(grid, (gw * cell, gh * cell), interpolation=cv2.INTER_NEAREST)[:h, :w]
+
+
+def plane_depths(rays: np.ndarray, points: np.ndarray, cfg: VisualConfig, focal: float) -> np.ndarray:
+    """Depth (z, m) of each ray (N, 2 normalised coordinates) on the plane through its nearest camera-frame
+    points (M, 3); NaN where the neighbourhood is no single surface, is one ring's line, or is seen edge-on.
+    The plane averages the LiDAR's range noise (1–2 cm a point) over its neighbours."""
+    out = np.full(len(rays), np.nan)
+    pts = points[points[:, 2] > 0.1]
+    if len(pts) < cfg.min_neighbours or len(rays) == 0:
+        return out
+    norm = pts[:, :2] / pts[:, 2:3]
+    dist, idx = cKDTree(norm).query(rays, k=cfg.depth_neighbours, distance_upper_bound=cfg.depth_radius_px / focal)
+    near = np.isfinite(dist)  # (F, k)
+    count = near.sum(1)
+    enough = count >= cfg.min_neighbours
+    if not enough.any():
+        return out
+    m = near[enough].astype(np.float64)[:, :, None]
+    nb = pts[np.where(near[enough], idx[enough], 0)]  # (F, k, 3), unused slots weighted 0
+    n = count[enough][:, None].astype(np.float64)
+    centre = (nb * m).sum(1) / n
+    c = (nb - centre[:, None]) * m
+    w, v = np.linalg.eigh(np.einsum("fki,fkj->fij", c, c) / n[:, :, None])
+    normal = v[:, :, 0]
+    ray = np.column_stack([rays[enough], np.ones(int(enough.sum()))])
+    along = np.einsum("fi,fi->f", normal, ray)
+    z = np.einsum("fi,fi->f", normal, centre) / np.where(np.abs(along) > 1e-6, along, np.nan)
+    near_z = np.where(near[enough], nb[:, :, 2], np.nan)
+    ok = ((np.sqrt(np.maximum(w[:, 0], 0.0)) < cfg.max_plane_rms_m)
+          & (np.sqrt(np.maximum(w[:, 1], 0.0)) > cfg.min_spread_m)  # two rings or more, not one ring's line
+          & (np.abs(along) / np.linalg.norm(ray, axis=1) > 0.15)  # not a surface seen edge-on
+          & (z > 0.9 * np.nanmin(near_z, 1)) & (z < 1.1 * np.nanmax(near_z, 1)))
+    out[np.flatnonzero(enough)[ok]] = z[ok]
+    return out
+
+
+def view_bounds(camera: CameraConfig) -> tuple[float, float]:
+    """The largest |x/z| and |y/z| a camera sees (from its image border, a tenth more): the LiDAR points
+    worth projecting."""
+    key = (camera.K.tobytes(), None if camera.D is None else np.asarray(camera.D).tobytes(), camera.width)
+    hit = _BOUNDS.get(key)
+    if hit is None:
+        w, h = camera.width, camera.height
+        u = np.linspace(0, w - 1, 33)
+        v = np.linspace(0, h - 1, 19)
+        border = np.vstack([np.column_stack([u, np.zeros_like(u)]), np.column_stack([u, np.full_like(u, h - 1)]),
+                            np.column_stack([np.zeros_like(v), v]), np.column_stack([np.full_like(v, w - 1), v])])
+        d = np.zeros(5) if camera.D is None else np.asarray(camera.D, np.float64)
+        xy = np.abs(undistort(border, camera.K, d, camera.model))
+        hit = _BOUNDS[key] = (1.1 * float(xy[:, 0].max()), 1.1 * float(xy[:, 1].max()))
+    return hit
+
+
+_BOUNDS: dict[tuple, tuple[float, float]] = {}
+
+
+def detect(frame: CameraFrame, camera: CameraConfig, points_cam: np.ndarray, cfg: VisualConfig,
+           grey: np.ndarray | None = None) -> Landmarks:
+    """Corners of a frame where the LiDAR sees (its points in the camera's frame at the frame's time), with
+    their 3-D points in that frame."""
+    grey = grey_for_tracking(frame, cfg.scale) if grey is None else grey
+    empty = Landmarks(frame.stamp, grey, np.zeros((0, 2), np.float32), np.zeros((0, 3)))
+    z = points_cam[:, 2]
+    bx, by = view_bounds(camera)
+    front = points_cam[(z > 0.1) & (np.abs(points_cam[:, 0]) < bx * z) & (np.abs(points_cam[:, 1]) < by * z)]
+    if len(front) < cfg.min_neighbours:
+        return empty
+    k, d = camera.K, np.zeros(5) if camera.D is None else np.asarray(camera.D, np.float64)
+    sparse = front[:: max(1, len(front) // MASK_POINTS)].reshape(-1, 1, 3)  # the mask is coarse
+    uv_full = (cv2.fisheye.projectPoints(sparse, np.zeros(3), np.zeros(3), k, d[:4]) if camera.model == "fisheye"
+               else cv2.projectPoints(sparse, np.zeros(3), np.zeros(3), k, d))[0].reshape(-1, 2)
+    mask = lidar_mask((uv_full + 0.5) * cfg.scale - 0.5, grey.shape)
+    corners = cv2.goodFeaturesToTrack(grey, cfg.max_corners, cfg.corner_quality, cfg.corner_spacing_px, mask=mask,
+                                      blockSize=5)
+    if corners is None:
+        return empty
+    pixels = corners.reshape(-1, 2).astype(np.float32)
+    rays = undistort(_to_full(pixels, cfg.scale), k, d, camera.model)
+    z = plane_depths(rays, front, cfg, float(k[0, 0]))
+    ok = np.isfinite(z)
+    return Landmarks(frame.stamp, grey, pixels[ok], np.column_stack([rays[ok] * z[ok, None], z[ok]]))
+
+
+def track(previous: Landmarks, frame: CameraFrame, camera: CameraConfig, cfg: VisualConfig,
+          grey: np.ndarray) -> Tracks | None:
+    """The previous frame's corners found in this one (LK forwards and back), or None when too far apart."""
+    if len(previous.pixels) == 0 or not 0 < frame.stamp - previous.stamp <= cfg.max_gap_s:
+        return None
+    lk = dict(winSize=(cfg.lk_window_px, cfg.lk_window_px), maxLevel=cfg.lk_levels,
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+    p0 = previous.pixels.reshape(-1, 1, 2)
+    p1, ok1, _ = cv2.calcOpticalFlowPyrLK(previous.grey, grey, p0, None, **lk)
+    back, ok2, _ = cv2.calcOpticalFlowPyrLK(grey, previous.grey, p1, None, **lk)
+    h, w = grey.shape
+    p1 = p1.reshape(-1, 2)
+    good = ((ok1.ravel() == 1) & (ok2.ravel() == 1)
+            & (np.linalg.norm(back.reshape(-1, 2) - previous.pixels, axis=1) < cfg.max_round_trip_px)
+            & (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1))
+    if not good.any():
+        return None
+    d = np.zeros(5) if camera.D is None else np.asarray(camera.D, np.float64)
+    seen = undistort(_to_full(p1[good], cfg.scale), camera.K, d, camera.model)
+    return Tracks(camera, previous.stamp, frame.stamp - previous.stamp, previous.points[good], seen)
+
+
+def _residuals(twist: np.ndarray, tracks: Sequence[Tracks], lidar_T_cam: Sequence[np.ndarray]) -> np.ndarray:
+    """Reprojection residuals (pixels, 2 per track) of every camera's tracks under one twist."""
+    out = []
+    for tr, l_c in zip(tracks, lidar_T_cam):
+        motion = tr.camera.T_cam_lidar @ se3_exp(-twist * tr.dt) @ l_c  # camera at the first frame → second
+        p = tr.points @ motion[:3, :3].T + motion[:3, 3]
+        z = np.where(p[:, 2] > 1e-3, p[:, 2], 1e-3)
+        out.append(((p[:, :2] / z[:, None] - tr.seen) * tr.camera.K[0, 0]).ravel())
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def solve_twist(tracks: Sequence[Tracks], guess: np.ndarray, cfg: VisualConfig = VisualConfig(),
+                iterations: int = 6) -> VisualMotion | None:
+    """The rig's twist that best explains every camera's tracks, from `guess` (e.g. the LiDAR's), with a
+    Huber loss and, once settled, the worst residuals cut."""
+    tracks = [t for t in tracks if len(t.points)]
+    n = sum(len(t.points) for t in tracks)
+    if n < cfg.min_tracks:
+        return None
+    l_c = [np.linalg.inv(t.camera.T_cam_lidar) for t in tracks]
+    xi = np.asarray(guess, np.float64).copy()
+    keep = np.ones(2 * n, bool)
+    steps = np.array([1e-4] * 3 + [1e-5] * 3)
+    h = np.eye(6)
+    for it in range(iterations):
+        r = _residuals(xi, tracks, l_c)
+        if it == iterations // 2:
+            keep = np.repeat(np.hypot(r[0::2], r[1::2]) < cfg.reject_px, 2)
+            if keep.sum() < 2 * cfg.min_tracks:
+                return None
+        jac = np.stack([(_residuals(xi + np.eye(6)[j] * steps[j], tracks, l_c) - r) / steps[j] for j in range(6)], 1)
+        a = np.abs(r)
+        w = np.where(a <= cfg.huber_px, 1.0, cfg.huber_px / np.maximum(a, 1e-12)) * keep
+        h = jac.T @ (jac * w[:, None])
+        try:
+            delta = -np.linalg.solve(h + 1e-9 * np.eye(6), jac.T @ (w * r))
+        except np.linalg.LinAlgError:
+            return None
+        xi = xi + delta
+        if np.abs(delta[:3]).max() < 1e-6 and np.abs(delta[3:]).max() < 1e-7 and it > iterations // 2:
+            break
+    r = _residuals(xi, tracks, l_c)[keep]
+    sigma2 = max(float(np.mean(r ** 2)), 0.05 ** 2)
+    counts = np.array([len(t.points) for t in tracks], np.float64)
+    middle = float(np.average([t.start + 0.5 * t.dt for t in tracks], weights=counts))
+    return VisualMotion(xi, h / sigma2, middle, int(keep.sum() // 2), len(tracks), float(np.sqrt(np.mean(r ** 2))))
+
+
+@dataclass
+class VisualOdometry:
+    """Per camera, the last frame's landmarks; `motion` tracks them into new frames and solves the pose,
+    `remember` lifts the new frames' corners for the next time."""
+
+    cameras: Mapping[str, CameraConfig]
+    config: VisualConfig = VisualConfig()
+
+    def __post_init__(self) -> None:
+        self.landmarks: dict[str, Landmarks] = {}
+        self._grey: dict[str, np.ndarray] = {}
+
+    def motion(self, frames: Mapping[str, CameraFrame], guess: np.ndarray) -> tuple[VisualMotion | None, int]:
+        """(the rig's twist from these frames, or None with too few tracks; the number of tracks found)."""
+        tracks = []
+        self._grey = {}
+        for name, frame in frames.items():
+            camera = self.cameras.get(name)
+            if camera is None or frame.image is None:
+                continue
+            grey = self._grey[name] = grey_for_tracking(frame, self.config.scale)
+            last = self.landmarks.get(name)
+            if last is not None:
+                t = track(last, frame, camera, self.config, grey)
+                if t is not None:
+                    tracks.append(t)
+        found = sum(len(t.points) for t in tracks)
+        return solve_twist(tracks, guess, self.config), found
+
+    def remember(self, frames: Mapping[str, CameraFrame], world_T_lidar_at, world_points: np.ndarray) -> None:
+        """Corners of these frames lifted with `world_points` (M, 3) seen from the rig's pose at each frame's
+        time (`world_T_lidar_at(t)` → 4×4); frames of cameras not given keep their old landmarks out."""
+        for name, frame in frames.items():
+            camera = self.cameras.get(name)
+            if camera is None or frame.image is None:
+                continue
+            cam_T_world = camera.T_cam_lidar @ np.linalg.inv(world_T_lidar_at(frame.stamp))
+            pts = world_points @ cam_T_world[:3, :3].T + cam_T_world[:3, 3]
+            self.landmarks[name] = detect(frame, camera, pts, self.config, self._grey.get(name))
+        for name in list(self.landmarks):
+            if name not in frames:
+                del self.landmarks[name]  # a gap: the next frame of this camera starts afresh

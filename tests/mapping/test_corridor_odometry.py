@@ -1,0 +1,118 @@
+"""The corridor odometry end to end: KISS-ICP with the cameras' motion where the scan is degenerate, against
+the simulator's true trajectory and against KISS-ICP alone with the same settings, and the degeneracy
+measure on simulated and real scans.
+
+The rig is the simulator's true one (a calibrated rig: `litmap calib extrinsic` reaches ≤ 5 mm / 0.03° on
+the field profile); the full-length figures (field profile, DARK, the crossing with four cameras) are
+`litmap bench odometry`'s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mapping.evaluation import _truth_at
+from recorder.sim import default_rig
+from recorder.sim.record import load_truth
+from replay.bench_odometry import odometry_over
+
+
+def _true_rig(*names: str):
+    rig = default_rig(1).rig
+    return replace(rig, cameras=tuple(c for c in rig.cameras if c.name in names))
+
+
+def _truth(mcap: Path, times) -> np.ndarray:
+    doc, arrays = load_truth(mcap)
+    return _truth_at(np.asarray(times), doc["epoch_ns"] * 1e-9 + arrays["trajectory_t"],
+                     arrays["trajectory_world_T_lidar"])
+
+
+@pytest.fixture(scope="module")
+def corridor_runs(corridor_walk):
+    rig = _true_rig("cam_left", "cam_right")
+    return odometry_over(corridor_walk.mcap, rig, True), odometry_over(corridor_walk.mcap, rig, False)
+
+
+def test_cameras_hold_the_corridor_where_kiss_icp_drifts(corridor_walk, corridor_runs):
+    ours, kiss = corridor_runs
+    e_ours, e_kiss = ours.error(corridor_walk.mcap), kiss.error(corridor_walk.mcap)
+    print(f"\nLiDAR + cameras: {e_ours.line()}, {ours.ms_per_scan:.0f} ms per scan\n"
+          f"KISS-ICP alone:  {e_kiss.line()}, {kiss.ms_per_scan:.0f} ms per scan")
+    assert e_kiss.distance_m > 8.0
+    assert e_ours.ate_m <= 0.05 and e_ours.drift_pct <= 1.0
+    assert e_kiss.drift_pct >= 3.0  # measured 4.1 %, all of it along the corridor
+    assert e_kiss.axis_rms_m[0] > 10 * e_ours.axis_rms_m[0]
+    assert e_ours.axis_rms_m[1] < 0.01  # across the corridor the LiDAR's own answer stays
+    assert ours.share("lidar+cameras") > 0.9
+
+
+def test_starts_from_rest_without_going_backwards(corridor_walk, corridor_runs):
+    """The constant-velocity model knows nothing at the start; the cameras see the rig pull away."""
+    ours, _ = corridor_runs
+    poses = np.stack(ours.poses[:20])  # the first 2 s: the 1.5 s ramp from rest
+    truth = _truth(corridor_walk.mcap, ours.times[:20])
+    along = (np.linalg.inv(poses[0]) @ poses)[:, 0, 3]
+    true_along = (np.linalg.inv(truth[0]) @ truth)[:, 0, 3]
+    assert np.diff(along).min() > -0.002
+    assert np.abs(along - true_along).max() < 0.01
+
+
+def test_degeneracy_flags_the_corridor_axis_not_the_crossing(walk_to_crossing_lidar):
+    run = odometry_over(walk_to_crossing_lidar.mcap, default_rig(1).rig, cameras=False)
+    truth = _truth(walk_to_crossing_lidar.mcap, run.times)
+    xy = truth[:, :2, 3]
+    straight = np.flatnonzero(xy[:, 0] < -3.0)  # the west corridor, 1.8 m or more before the crossing
+    crossing = np.flatnonzero((np.abs(xy[:, 0]) < 1.2) & (np.abs(xy[:, 1]) < 1.2))
+    assert len(straight) > 80 and len(crossing) > 10
+
+    def flags_axis(k: int) -> bool:
+        axis = truth[k, :3, :3].T @ np.array([1.0, 0.0, 0.0])  # the corridor's axis in the LiDAR's frame
+        weak = run.constraints[k].degenerate
+        return bool(weak.shape[1] and np.abs(axis @ weak).max() > 0.9)
+
+    def horizontal_flagged(k: int) -> bool:
+        weak = run.constraints[k].degenerate
+        return bool(weak.shape[1] and (np.abs(weak[2]) < 0.8).any())
+
+    assert np.mean([flags_axis(k) for k in straight]) > 0.95
+    assert not any(horizontal_flagged(k) for k in crossing)
+    # the vertical: a ±10° Puck 1.05 m up sees the floor only beyond 6 m, the scan alone does not hold it
+    assert np.mean([(np.abs(run.constraints[k].degenerate[2]) > 0.9).any() for k in crossing]) > 0.9
+
+
+def test_dark_falls_back_to_the_lidar_and_says_why(dark_walk):
+    rig = _true_rig("cam_front", "cam_left")
+    ours, kiss = odometry_over(dark_walk.mcap, rig, True), odometry_over(dark_walk.mcap, rig, False)
+    e_ours, e_kiss = ours.error(dark_walk.mcap), kiss.error(dark_walk.mcap)
+    print(f"\n0.5 lx, LiDAR + cameras: {e_ours.line()} (cameras in {100 * ours.share('lidar+cameras'):.0f} % "
+          f"of rotations)\n0.5 lx, KISS-ICP alone: {e_kiss.line()}")
+    fallbacks = [r for s, r in zip(ours.sources, ours.reasons) if s == "lidar"]
+    assert len(fallbacks) >= len(ours.sources) // 3  # long exposures blur the frames once the rig moves
+    assert all(fallbacks)  # each says why
+    assert any("too few" in r for r in fallbacks)
+    assert e_ours.final_m <= e_kiss.final_m + 0.005
+
+
+def test_degeneracy_on_a_real_vlp16_names_the_direction_kiss_icp_wanders_along(shared_data):
+    """A real VLP-16 standing still (VeloView's test capture): KISS-ICP's positions scatter along the one
+    horizontal direction the measure flags, and hardly across it."""
+    run = odometry_over(shared_data / "velodyne" / "vlp-16-test-90deg-1-50-frames.pcap", None, cameras=False,
+                        model="VLP-16")  # (its factory byte says HDL-32E)
+    full = [k for k, c in enumerate(run.constraints) if c.points > 1000][:45]
+    weak = [run.constraints[k].degenerate for k in full]
+    horizontal = [w[:, np.abs(w[2]) < 0.8] for w in weak]
+    assert all(h.shape[1] == 1 for h in horizontal)
+    axis = np.mean([h[:, 0] * np.sign(h[0, 0]) for h in horizontal], 0)
+    axis /= np.linalg.norm(axis)
+    across = np.cross([0.0, 0.0, 1.0], axis)
+    xyz = np.stack(run.poses)[full, :3, 3]
+    xyz -= xyz.mean(0)
+    along_rms, across_rms = np.sqrt(np.mean((xyz @ axis) ** 2)), np.sqrt(np.mean((xyz @ across) ** 2))
+    print(f"\nreal VLP-16, still: flagged {np.round(axis, 2)}, scatter along {along_rms * 1e3:.1f} mm, "
+          f"across {across_rms * 1e3:.1f} mm")
+    assert along_rms > 3 * across_rms

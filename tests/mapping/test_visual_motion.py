@@ -1,0 +1,83 @@
+"""The cameras' motion constraint on synthetic views with a known answer: depth from the LiDAR's rings,
+and one twist from several cameras' tracks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapping.lie import se3_exp
+from mapping.visual import Tracks, VisualConfig, plane_depths, solve_twist
+from recorder.sim import default_rig
+
+RING_STEP_DEG = 1.33  # the Puck Hi-Res's spacing
+CFG = VisualConfig()
+
+
+def _rings_on_wall(distance: float, noise_m: float, rng: np.random.Generator, rings: int = 16) -> np.ndarray:
+    """A wall `distance` m ahead (camera frame, z forward) swept by rings every 1.33° and 0.2°, with range
+    noise: the points a camera-mounted Puck would give."""
+    elev = np.radians((np.arange(rings) - rings / 2 + 0.5) * RING_STEP_DEG)
+    az = np.radians(np.arange(-40.0, 40.0, 0.2))
+    e, a = np.meshgrid(elev, az, indexing="ij")
+    rays = np.stack([np.tan(a.ravel()), np.tan(e.ravel()) / np.cos(a.ravel()), np.ones(e.size)], 1)
+    pts = rays * distance
+    r = np.linalg.norm(pts, axis=1, keepdims=True)
+    return pts * (1 + rng.normal(0, noise_m, (len(pts), 1)) / r)
+
+
+def test_depth_between_rings_is_the_wall_s():
+    rng = np.random.default_rng(0)
+    pts = _rings_on_wall(1.2, 0.015, rng)
+    rays = rng.uniform([-0.6, -0.1], [0.6, 0.1], (300, 2))
+    z = plane_depths(rays, pts, CFG, focal=576.0)
+    ok = np.isfinite(z)
+    assert ok.mean() > 0.9
+    assert np.median(np.abs(z[ok] - 1.2)) < 0.004  # 1.5 cm range noise averaged over the plane
+    assert np.abs(z[ok] - 1.2).max() < 0.02
+
+
+def test_no_depth_from_one_ring_or_across_an_edge():
+    rng = np.random.default_rng(1)
+    one_ring = _rings_on_wall(1.2, 0.0, rng, rings=1)
+    assert np.isnan(plane_depths(np.array([[0.0, 0.03]]), one_ring, CFG, 576.0)).all()  # a line, not a plane
+    near, far = _rings_on_wall(1.2, 0.0, rng), _rings_on_wall(3.0, 0.0, rng)
+    edge = np.vstack([near[near[:, 0] < 0], far[far[:, 0] >= 0]])  # a pillar's edge before a far wall
+    z = plane_depths(np.array([[0.0, 0.0], [-0.3, 0.0], [0.4, 0.0]]), edge, CFG, 576.0)
+    assert np.isnan(z[0]) and abs(z[1] - 1.2) < 0.01 and abs(z[2] - 3.0) < 0.02
+
+
+def _tracks(twist: np.ndarray, rng: np.random.Generator, noise_px: float, outliers: float) -> list[Tracks]:
+    cams = [c for c in default_rig(1).rig.cameras]
+    out = []
+    for k, cam in enumerate(cams):
+        dt = 0.1 + 0.003 * k  # every camera's frames their own interval apart
+        z = rng.uniform(1.0, 8.0, 200)
+        pts = np.column_stack([rng.uniform(-0.8, 0.8, 200) * z, rng.uniform(-0.3, 0.3, 200) * z, z])
+        motion = cam.T_cam_lidar @ se3_exp(-twist * dt) @ np.linalg.inv(cam.T_cam_lidar)
+        moved = pts @ motion[:3, :3].T + motion[:3, 3]
+        seen = moved[:, :2] / moved[:, 2:3] + rng.normal(0, noise_px / cam.K[0, 0], (200, 2))
+        bad = rng.random(200) < outliers
+        seen[bad] += rng.uniform(-0.05, 0.05, (int(bad.sum()), 2))  # a moving person, a mismatch
+        out.append(Tracks(cam, 10.0 + k * 0.01, dt, pts, seen))
+    return out
+
+
+@pytest.mark.parametrize("outliers", [0.0, 0.2])
+def test_one_twist_from_four_cameras(outliers: float):
+    rng = np.random.default_rng(2)
+    truth = np.array([0.9, 0.02, -0.01, np.radians(0.5), np.radians(-1.0), np.radians(8.0)])  # walking, turning
+    motion = solve_twist(_tracks(truth, rng, 0.3, outliers), np.zeros(6))
+    assert motion is not None and motion.cameras == 4
+    assert np.abs(motion.twist[:3] - truth[:3]).max() < 0.004  # m/s: under half a mm per rotation
+    assert np.degrees(np.abs(motion.twist[3:] - truth[3:]).max()) < 0.05  # °/s: 0.005° a rotation
+    assert motion.rms_px < 0.6
+    sigma = motion.translation_sigma(np.array([1.0, 0.0, 0.0]), 0.1)
+    assert 1e-5 < sigma < 1e-3  # the solver knows it is sure to a fraction of a millimetre
+
+
+def test_too_few_tracks_give_no_motion():
+    rng = np.random.default_rng(3)
+    tracks = _tracks(np.zeros(6), rng, 0.3, 0.0)
+    few = [Tracks(t.camera, t.start, t.dt, t.points[:8], t.seen[:8]) for t in tracks]  # 32 < 40
+    assert solve_twist(few, np.zeros(6)) is None
