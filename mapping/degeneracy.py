@@ -12,12 +12,14 @@ far floor) give no normal and are left out.
 Measured on the simulated walk (Puck Hi-Res, 2.4 m corridor): along the corridor 0.25–0.32 of the
 walls' share on straight sections, 0.63–0.92 at the crossing; vertical 0.02–0.05 everywhere, since a
 ±10° sensor 1.05 m up meets the floor only beyond 6 m, at a grazing angle, in rings too far apart to give
-normals: the scan alone does not hold its height either.
+normals: the scan alone does not hold its height either. The rotation block (the points' moments p × n)
+holds the heading 25–100× better than pitch and roll everywhere: walls far along the corridor give a turn
+about the vertical a long lever, while pitch and roll rest on the ±10° band and the far floor.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -31,24 +33,41 @@ MAX_POINTS = 4000
 
 @dataclass(frozen=True)
 class Constraints:
-    """The translation block's eigenvalues (shares of the normals, ascending) and their directions (columns,
-    in the scan's frame), and how many points had a normal."""
+    """The normal matrix's translation block (eigenvalues as shares of the normals, ascending, and their
+    directions as columns, in the scan's frame), its rotation block the same way (turning about each
+    axis: the points' moments p × n), and how many points had a normal."""
 
     shares: np.ndarray  # (3,)
     directions: np.ndarray  # (3, 3), column i goes with shares[i]
     points: int
+    rotation_shares: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    rotation_directions: np.ndarray = field(default_factory=lambda: np.eye(3))
 
     @property
     def degenerate(self) -> np.ndarray:
-        """The directions (columns) the scan does not constrain: (3, k), k = 0 when it holds every one."""
-        return self.directions[:, self.shares < DEGENERATE_RATIO * max(float(self.shares[-1]), 1e-12)]
+        """The directions of translation (columns) the scan does not constrain: (3, k), k = 0 when it holds
+        every one."""
+        return _weak(self.shares, self.directions)
+
+    @property
+    def degenerate_rotation(self) -> np.ndarray:
+        """The axes of rotation (columns) the scan does not constrain."""
+        return _weak(self.rotation_shares, self.rotation_directions)
 
     def describe(self) -> str:
-        weak = self.degenerate
-        if weak.shape[1] == 0:
+        weak, turn = self.degenerate, self.degenerate_rotation
+        if weak.shape[1] == 0 and turn.shape[1] == 0:
             return "constrained in every direction"
-        axes = ", ".join(_axis_name(weak[:, i]) for i in range(weak.shape[1]))
-        return f"degenerate along {axes}"
+        parts = []
+        if weak.shape[1]:
+            parts.append("degenerate along " + ", ".join(_axis_name(weak[:, i]) for i in range(weak.shape[1])))
+        if turn.shape[1]:
+            parts.append("about " + ", ".join(_axis_name(turn[:, i]) for i in range(turn.shape[1])))
+        return "; ".join(parts)
+
+
+def _weak(shares: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    return directions[:, shares < DEGENERATE_RATIO * max(float(shares[-1]), 1e-12)]
 
 
 def _axis_name(d: np.ndarray) -> str:
@@ -78,8 +97,11 @@ def scan_constraints(xyz: np.ndarray, rng: np.random.Generator | None = None) ->
     if len(p) > MAX_POINTS:  # a subsample holds the same shares
         rng = rng or np.random.default_rng(0)
         p = p[rng.choice(len(p), MAX_POINTS, replace=False)]
-    normals, _ = surface_normals(p)
+    normals, index = surface_normals(p)
     if len(normals) < 3:
         return Constraints(np.zeros(3), np.eye(3), len(normals))
     w, v = np.linalg.eigh(normals.T @ normals / len(normals))
-    return Constraints(np.clip(w, 0.0, 1.0), v, len(normals))
+    moments = np.cross(p[index], normals)  # a turn about ω moves a point by ω × p: along n by ω · (p × n)
+    m = moments.T @ moments
+    wr, vr = np.linalg.eigh(m / max(float(np.trace(m)), 1e-12))
+    return Constraints(np.clip(w, 0.0, 1.0), v, len(normals), np.clip(wr, 0.0, 1.0), vr)

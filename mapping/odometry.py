@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import bisect
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -41,6 +41,7 @@ class OdometryConfig:
     cameras: bool = True  # the cameras' motion where the scan is degenerate (when frames are given)
     visual: VisualConfig = field(default_factory=VisualConfig)
     max_visual_sigma_m: float = 0.01  # the cameras' motion is taken when this sure along the open direction
+    max_turn_rate_rad_s: float = 0.26  # turning faster (15°/s), pitch and roll stay the LiDAR's
 
     def kiss(self):
         from kiss_icp.config import KISSConfig
@@ -139,12 +140,13 @@ class OdometryStep:
     tracks: int = 0
     reason: str = ""  # why the cameras did not step in
     correction_m: float = 0.0
+    correction_rad: float = 0.0
 
     def line(self) -> str:
         if self.source == "lidar":
             return f"LiDAR alone: {self.reason}" if self.reason else "LiDAR alone"
         return (f"LiDAR + cameras ({self.tracks} tracks): {self.constraints.describe()}, "
-                f"moved {self.correction_m * 1e3:.1f} mm")
+                f"moved {self.correction_m * 1e3:.1f} mm and {np.degrees(self.correction_rad):.2f}°")
 
 
 class Odometry:
@@ -216,22 +218,27 @@ class Odometry:
         last, self._last_motion = self._last_motion, motion
         if motion is None:
             return lidar_pose, OdometryStep(constraints, "lidar", found, f"{found} tracks, too few")
-        open_ = constraints.degenerate
-        if open_.shape[1] == 0:
+        open_, turn = constraints.degenerate, constraints.degenerate_rotation
+        if open_.shape[1] == 0 and turn.shape[1] == 0:
             return lidar_pose, OdometryStep(constraints, "lidar", motion.tracks, "the scan constrains every direction")
-        sigma = max(motion.translation_sigma(open_[:, i], dt) for i in range(open_.shape[1]))
+        sigma = max((motion.translation_sigma(open_[:, i], dt) for i in range(open_.shape[1])), default=0.0)
         if sigma > self.config.max_visual_sigma_m:
             return lidar_pose, OdometryStep(constraints, "lidar", motion.tracks,
                                             f"camera motion uncertain ({sigma * 1e3:.1f} mm)")
-        twist = motion.given_rotation(se3_log(lidar_delta)[3:] / dt)  # the scan holds the rotation well
-        visual_t = se3_exp(twist * dt)[:3, 3]
-        if last is not None:  # the frames' intervals lie before the rotation's: add the speed-up since over the lag
-            visual_t += (motion.twist[:3] - last.twist[:3]) * (0.5 * (t0 + t) - motion.time)
+        if last is not None:  # the frames' intervals lie before the rotation's: on with the change since, over the lag
+            motion = replace(motion, twist=motion.twist + (motion.twist - last.twist) * ((0.5 * (t0 + t) - motion.time) / dt))
+        lidar_turn = log_rotation(lidar_delta[:3, :3])
+        turned = lidar_turn.copy()
+        if np.linalg.norm(lidar_turn) / dt < self.config.max_turn_rate_rad_s:
+            turned += turn @ (turn.T @ (motion.twist[3:] * dt - lidar_turn))
+        visual_t = se3_exp(motion.given_rotation(turned / dt) * dt)[:3, 3]  # the cameras' move had it turned so
         shift = open_ @ (open_.T @ (visual_t - lidar_delta[:3, 3]))
-        fused = lidar_delta.copy()
-        fused[:3, 3] += shift
+        fused = np.eye(4)
+        fused[:3, :3] = exp_rotation(turned)
+        fused[:3, 3] = lidar_delta[:3, 3] + shift
         return previous @ fused, OdometryStep(constraints, "lidar+cameras", motion.tracks,
-                                              correction_m=float(np.linalg.norm(shift)))
+                                              correction_m=float(np.linalg.norm(shift)),
+                                              correction_rad=float(np.linalg.norm(turned - lidar_turn)))
 
     def world_points(self, scan: Scan) -> np.ndarray:
         """The scan's points in the world frame, each moved with the pose at its own time (deskewed)."""

@@ -5,7 +5,9 @@ Scenarios (seed 1, the simulator's true rig standing in for a calibrated one):
 - straight 480 lx: the walk's first 10 s, 8.3 m along the west corridor (ideal profile): target ATE ≤ 50 mm and
   drift ≤ 1 %, where KISS-ICP alone drifts;
 - straight field 480 lx: the same on the field profile (rough walls, lamps, webcams with their own timing);
-- straight 0.5 lx: the same in the dark, where frames blur and the odometry falls back to the LiDAR;
+- straight 0.5 lx: the same in the dark (30 ms exposures: frames too blurred to colour, not to track);
+- straight field 0.5 lx: the field profile's webcams in the dark, where tracks are too few and the odometry
+  falls back to the LiDAR: no worse than KISS-ICP alone;
 - crossing 480 lx: the first 20 s, through the crossing with a left turn: no worse than KISS-ICP alone.
 """
 
@@ -67,7 +69,7 @@ def odometry_over(path: Path, rig: Rig | None, cameras: bool = True, end_s: floa
     run = OdometryRun([], [])
     start = time.perf_counter()
     for rotation in streams.rotations(resolved=False):
-        odometry.register(rotation.scan, (lambda r=rotation: r.resolve().frames) if cameras else None)
+        odometry.register(rotation.scan, (lambda r=rotation: r.resolve().motion_frames) if cameras else None)
         step = odometry.step
         run.sources.append(step.source)
         run.reasons.append(step.reason)
@@ -81,6 +83,7 @@ SCENARIOS = {  # name: (lux, duration s, profile, the targets apply)
     "straight 480 lx": (480.0, 10.0, "ideal", True),
     "straight field 480 lx": (480.0, 10.0, "field", False),
     "straight 0.5 lx": (0.5, 10.0, "ideal", False),
+    "straight field 0.5 lx": (0.5, 10.0, "field", False),
     "crossing 480 lx": (480.0, 20.0, "ideal", False),
 }
 

@@ -115,7 +115,7 @@ class Pipeline:
         rig, scan = self.rig, rotation.scan
         if self.options is None:  # the beam spacing as this recording's LiDAR spun
             self.options = options_for_scan(scan)
-        pose = self.odometry.register(scan, lambda: rotation.resolve().frames) if self.odometry else np.eye(4)
+        pose = self.odometry.register(scan, lambda: rotation.resolve().motion_frames) if self.odometry else np.eye(4)
         clock.lap("odometry")
         rotation.resolve()
         self.streams.still = self.still(rotation.frames)

@@ -115,7 +115,14 @@ class Rotation:
     missing: dict[str, str] = field(default_factory=dict)
     blurred: int = 0  # candidate frames skipped as blurred
     jpegs: dict[str, bytes] = field(default_factory=dict)  # the chosen frames as recorded
+    nearest: dict[str, CameraFrame] = field(default_factory=dict)  # per camera the nearest decodable frame,
+    # blurred or not: the odometry tracks corners through motion blur that colouring must not take
     resolver: Callable[[], None] | None = field(default=None, repr=False)
+
+    @property
+    def motion_frames(self) -> dict[str, CameraFrame]:
+        """The frames the odometry tracks: the chosen (sharp) one per camera, else the nearest decodable."""
+        return {**self.nearest, **self.frames}
 
     def resolve(self) -> Rotation:
         """Wait for the candidate frames' decoding and choose each camera's frame (once)."""
@@ -333,6 +340,10 @@ class RecordingStreams:
                 r.decoded = None  # the image lives on in the rotation only (a candidate again is decoded again)
             chosen = nearest_sharp(candidates, t, window)
             decodable = [c for c in candidates if images[id(c.key)] is not None]
+            if decodable:
+                near: FrameRecord = min(decodable, key=lambda c: abs(c.stamp - t)).key
+                rotation.nearest[name] = CameraFrame(name, near.stamp, images[id(near)], near.exposure_s, near.gain,
+                                                     near.score)
             rotation.blurred += sum(not c.sharp for c in decodable)
             if chosen is None:
                 rotation.missing[name] = ("blurred" if decodable else "undecodable frame") if candidates \

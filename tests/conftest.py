@@ -166,6 +166,13 @@ def field_timing(sim_dir: Path):
 
 
 @pytest.fixture(scope="session")
+def field_dark_walk(sim_dir: Path):
+    """The walk's first 2 s at 0.5 lx on the field profile, the two side webcams: noisy, slow, blurred."""
+    return _simulate(sim_dir / "field_dark_walk.mcap", "walk", lux=0.5, duration=2.0, seed=1,
+                     cameras=("cam_left", "cam_right"), profile=_field())
+
+
+@pytest.fixture(scope="session")
 def field_lidar_flat(sim_dir: Path):
     """The field LiDAR in a tunnel with flat walls (box profile, no relief), LiDAR only."""
     return _simulate(sim_dir / "field_lidar_flat.mcap", "eval", duration=0.5, seed=3, cameras=(),

@@ -85,16 +85,29 @@ def test_degeneracy_flags_the_corridor_axis_not_the_crossing(walk_to_crossing_li
     assert np.mean([(np.abs(run.constraints[k].degenerate[2]) > 0.9).any() for k in crossing]) > 0.9
 
 
-def test_dark_falls_back_to_the_lidar_and_says_why(dark_walk):
+def test_dark_frames_still_carry_the_motion(dark_walk):
+    """0.5 lx on the ideal profile: 30 ms exposures blur the frames once the rig moves, too much for colouring
+    but not for tracking corners (the odometry takes the nearest frame, blurred or not)."""
     rig = _true_rig("cam_front", "cam_left")
     ours, kiss = odometry_over(dark_walk.mcap, rig, True), odometry_over(dark_walk.mcap, rig, False)
     e_ours, e_kiss = ours.error(dark_walk.mcap), kiss.error(dark_walk.mcap)
-    print(f"\n0.5 lx, LiDAR + cameras: {e_ours.line()} (cameras in {100 * ours.share('lidar+cameras'):.0f} % "
-          f"of rotations)\n0.5 lx, KISS-ICP alone: {e_kiss.line()}")
+    print(f"\n0.5 lx ideal, LiDAR + cameras: {e_ours.line()} (cameras in {100 * ours.share('lidar+cameras'):.0f} % "
+          f"of rotations)\n0.5 lx ideal, KISS-ICP alone: {e_kiss.line()}")
+    assert ours.share("lidar+cameras") > 0.8
+    assert e_ours.final_m < 0.02 < 0.1 < e_kiss.final_m  # from rest: the constant-velocity model lags the start
+
+
+def test_dark_webcams_fall_back_to_the_lidar_and_say_why(field_dark_walk):
+    """0.5 lx on the field profile: the webcams' frames give too few tracks, so every pose is the LiDAR's, and
+    each rotation says why; the trajectory is KISS-ICP's own."""
+    rig = default_rig(1, profile="field").rig
+    rig = replace(rig, cameras=tuple(c for c in rig.cameras if c.name in ("cam_left", "cam_right")))
+    ours, kiss = odometry_over(field_dark_walk.mcap, rig, True), odometry_over(field_dark_walk.mcap, rig, False)
+    e_ours, e_kiss = ours.error(field_dark_walk.mcap), kiss.error(field_dark_walk.mcap)
+    print(f"\n0.5 lx field, LiDAR + cameras: {e_ours.line()}\n0.5 lx field, KISS-ICP alone: {e_kiss.line()}")
     fallbacks = [r for s, r in zip(ours.sources, ours.reasons) if s == "lidar"]
-    assert len(fallbacks) >= len(ours.sources) // 3  # long exposures blur the frames once the rig moves
-    assert all(fallbacks)  # each says why
-    assert any("too few" in r for r in fallbacks)
+    assert len(fallbacks) >= 0.9 * len(ours.sources)
+    assert all(fallbacks) and sum("tracks, too few" in r for r in fallbacks) >= len(fallbacks) - 1
     assert e_ours.final_m <= e_kiss.final_m + 0.005
 
 
