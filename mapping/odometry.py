@@ -6,8 +6,18 @@ from the maximum range (1 m for 100 m), far too coarse for corridor walls 1.2 m 
 along the corridor; a 0.15 m voxel with ranges 0.3–30 m (the rig itself and the far corridor ends out)
 drifts 8.1 %; at most 5 points per voxel (KISS-ICP keeps 20, made for 1 m voxels) drifts less again
 (4.1 % against 6.0 % on a 10 s walk) at half the cost per rotation, since each correspondence search scans
-27 voxels' points. A corridor constrains every motion but the one along it, so some drift along the axis is
-left either way: a corridor-proof odometry is its own stage.
+27 voxels' points. A corridor constrains every motion but the one along it, so drift along the axis is left
+either way (4.1 % on the 10 s walk, all of it along the corridor).
+
+So the cameras step in where the scan is degenerate (`degeneracy`): each rotation, after KISS-ICP's own
+registration, the rig's motion from the four cameras' tracks (`visual`) replaces the LiDAR's along the
+translation directions and about the rotation axes the scan does not hold (the corridor's axis and the
+vertical; pitch and roll, while the heading stays the LiDAR's). The fused pose, not the LiDAR's, then goes
+into KISS-ICP's map, its motion model and its adaptive threshold, so the map stays consistent with the
+trajectory and the next rotation's guess (and deskewing) starts from the right motion, from rest too.
+With too few tracks (dark, blurred or missing frames) the pose is the LiDAR's alone, and the step says so.
+While turning faster than 15°/s pitch and roll stay the LiDAR's: motion blur, rolling shutter and the
+frames' lag behind the rotation make the cameras' angular rates least sure exactly then.
 
 KISS-ICP deskews each rotation to its last point, so a pose is the LiDAR's at the rotation's last point
 time; between two rotations the trajectory is interpolated on SE(3) (slerp of the rotation, linear
@@ -42,6 +52,7 @@ class OdometryConfig:
     visual: VisualConfig = field(default_factory=VisualConfig)
     max_visual_sigma_m: float = 0.01  # the cameras' motion is taken when this sure along the open direction
     max_turn_rate_rad_s: float = 0.26  # turning faster (15°/s), pitch and roll stay the LiDAR's
+    max_acceleration_m_s2: float = 3.0  # a pushed trolley: bumps reach 0.6 m/s², starting and stopping less
 
     def kiss(self):
         from kiss_icp.config import KISSConfig
@@ -215,9 +226,16 @@ class Odometry:
         dt = max(t - t0, 1e-3)
         lidar_delta = np.linalg.inv(previous) @ lidar_pose
         motion, found = self.visual.motion(frames, se3_log(lidar_delta) / dt)
-        last, self._last_motion = self._last_motion, motion
+        last, self._last_motion = self._last_motion, None
         if motion is None:
             return lidar_pose, OdometryStep(constraints, "lidar", found, f"{found} tracks, too few")
+        if len(self.trajectory) >= 2:  # a trolley does not jump; a garbled frame's motion would
+            speed = self.icp.last_delta[:3, 3] / max(t0 - self.trajectory.times[-2], 1e-3)
+            jump = float(np.linalg.norm(motion.twist[:3] - speed))
+            if jump > self.config.max_acceleration_m_s2 * dt:
+                return lidar_pose, OdometryStep(constraints, "lidar", motion.tracks,
+                                                f"camera motion implausible (speed changed {jump:.2f} m/s)")
+        self._last_motion = motion
         open_, turn = constraints.degenerate, constraints.degenerate_rotation
         if open_.shape[1] == 0 and turn.shape[1] == 0:
             return lidar_pose, OdometryStep(constraints, "lidar", motion.tracks, "the scan constrains every direction")
@@ -226,7 +244,8 @@ class Odometry:
             return lidar_pose, OdometryStep(constraints, "lidar", motion.tracks,
                                             f"camera motion uncertain ({sigma * 1e3:.1f} mm)")
         if last is not None:  # the frames' intervals lie before the rotation's: on with the change since, over the lag
-            motion = replace(motion, twist=motion.twist + (motion.twist - last.twist) * ((0.5 * (t0 + t) - motion.time) / dt))
+            lag = 0.5 * (t0 + t) - motion.time
+            motion = replace(motion, twist=motion.twist + (motion.twist - last.twist) * (lag / dt))
         lidar_turn = log_rotation(lidar_delta[:3, :3])
         turned = lidar_turn.copy()
         if np.linalg.norm(lidar_turn) / dt < self.config.max_turn_rate_rad_s:

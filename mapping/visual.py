@@ -29,6 +29,7 @@ from calib.types import CameraFrame
 from .lie import se3_exp
 
 MASK_POINTS = 3000
+REPEAT_GREY_LEVELS = 0.2  # mean absolute difference at tracking resolution
 
 
 @dataclass(frozen=True)
@@ -231,6 +232,14 @@ def track(previous: Landmarks, frame: CameraFrame, camera: CameraConfig, cfg: Vi
     return Tracks(camera, previous.stamp, frame.stamp - previous.stamp, previous.points[good], seen)
 
 
+def repeated(previous: np.ndarray, grey: np.ndarray) -> bool:
+    """Whether a frame is its camera's previous picture again (UVC cameras resend one when a frame is late):
+    sensor noise alone keeps two real frames further apart than `REPEAT_GREY_LEVELS`, even of a still scene."""
+    if previous.shape != grey.shape:
+        return False
+    return float(cv2.absdiff(previous, grey).mean()) < REPEAT_GREY_LEVELS
+
+
 def _residuals(twist: np.ndarray, tracks: Sequence[Tracks], lidar_T_cam: Sequence[np.ndarray]) -> np.ndarray:
     """Reprojection residuals (pixels, 2 per track) of every camera's tracks under one twist."""
     out = []
@@ -290,34 +299,48 @@ class VisualOdometry:
     def __post_init__(self) -> None:
         self.landmarks: dict[str, Landmarks] = {}
         self._grey: dict[str, np.ndarray] = {}
+        self._repeats: set[str] = set()
 
     def motion(self, frames: Mapping[str, CameraFrame], guess: np.ndarray) -> tuple[VisualMotion | None, int]:
         """(the rig's twist from these frames, or None with too few tracks; the number of tracks found)."""
-        tracks = []
-        self._grey = {}
-        for name, frame in frames.items():
-            camera = self.cameras.get(name)
-            if camera is None or frame.image is None:
-                continue
+        self._grey, self._repeats = {}, set()
+        work = [(name, frame, self.cameras[name]) for name, frame in frames.items()
+                if name in self.cameras and frame.image is not None]
+
+        def one(item) -> Tracks | None:
+            name, frame, camera = item
             grey = self._grey[name] = grey_for_tracking(frame, self.config.scale)
             last = self.landmarks.get(name)
-            if last is not None:
-                t = track(last, frame, camera, self.config, grey)
-                if t is not None:
-                    tracks.append(t)
+            if last is None:
+                return None
+            if repeated(last.grey, grey):
+                self._repeats.add(name)  # the camera sent its last picture again: it says nothing of motion
+                return None
+            return track(last, frame, camera, self.config, grey)
+
+        tracks = [t for t in self._map(one, work) if t is not None]
         found = sum(len(t.points) for t in tracks)
         return solve_twist(tracks, guess, self.config), found
 
     def remember(self, frames: Mapping[str, CameraFrame], world_T_lidar_at, world_points: np.ndarray) -> None:
         """Corners of these frames lifted with `world_points` (M, 3) seen from the rig's pose at each frame's
-        time (`world_T_lidar_at(t)` → 4×4); frames of cameras not given keep their old landmarks out."""
-        for name, frame in frames.items():
-            camera = self.cameras.get(name)
-            if camera is None or frame.image is None:
-                continue
-            cam_T_world = camera.T_cam_lidar @ np.linalg.inv(world_T_lidar_at(frame.stamp))
+        time (`world_T_lidar_at(t)` → 4×4); frames of cameras not given keep their old landmarks out, and a
+        repeated frame keeps the landmarks of the picture it repeats (and their time)."""
+        work = [(name, frame, self.cameras[name], world_T_lidar_at(frame.stamp)) for name, frame in frames.items()
+                if name in self.cameras and frame.image is not None and name not in self._repeats]
+
+        def one(item) -> tuple[str, Landmarks]:
+            name, frame, camera, pose = item
+            cam_T_world = camera.T_cam_lidar @ np.linalg.inv(pose)
             pts = world_points @ cam_T_world[:3, :3].T + cam_T_world[:3, 3]
-            self.landmarks[name] = detect(frame, camera, pts, self.config, self._grey.get(name))
+            return name, detect(frame, camera, pts, self.config, self._grey.get(name))
+
+        self.landmarks.update(self._map(one, work))
         for name in list(self.landmarks):
             if name not in frames:
                 del self.landmarks[name]  # a gap: the next frame of this camera starts afresh
+
+    @staticmethod
+    def _map(fn, items: list) -> list:
+        """Per camera, in turn (two threads measured no faster: decoding has the other core)."""
+        return [fn(i) for i in items]
