@@ -79,7 +79,8 @@ def test_walk_trajectory_against_the_truth(walk, walk_replay):
     assert ours.distance_m > 0.25  # the rig walked (from a standstill)
     assert ours.ate_m <= plain.ate_m + 0.005
     assert ours.axis_rms_m[1] < 0.05 and ours.axis_rms_m[2] < 0.05  # across the corridor and up: constrained
-    assert ours.ate_m < 0.35  # along it KISS-ICP drifts (a corridor-proof odometry is its own issue)
+    assert ours.ate_m < 0.05 < plain.ate_m  # along it KISS-ICP drifts from rest; the cameras see the walls go by
+    assert summary["rotations_with_cameras"] >= summary["rotations"] - 2
 
 
 def test_walk_is_coloured_and_counted(walk, walk_replay):
