@@ -175,7 +175,7 @@ class Odometry:
         usable = {c.name: c for c in cameras if c.calibrated}
         self.visual = VisualOdometry(usable, config.visual) if config.cameras and usable else None
         self.step: OdometryStep | None = None  # the last rotation's
-        self.tally: dict[str, int] = {}  # rotations per source ("lidar", "lidar+cameras")
+        self._world: tuple[Scan, np.ndarray] | None = None  # the last scan's world points (the map wants them too)
         self._last_motion: VisualMotion | None = None  # the cameras' motion of the last rotation, if any
 
     def register(self, scan: Scan, frames: Callable[[], Mapping[str, CameraFrame]] | None = None) -> np.ndarray:
@@ -186,7 +186,7 @@ class Odometry:
         if len(scan) == 0:
             pose = self.trajectory.poses[-1] if len(self.trajectory) else np.eye(4)
             self.trajectory.append(scan.stamp, pose)
-            self._done(OdometryStep(Constraints(np.zeros(3), np.eye(3), 0), "lidar", reason="empty scan"))
+            self.step = OdometryStep(Constraints(np.zeros(3), np.eye(3), 0), "lidar", reason="empty scan")
             return pose
         times = np.ascontiguousarray(scan.time, np.float64)
         # KISS-ICP copies a C-ordered float64 array in one go, anything else point by point (10 ms a rotation)
@@ -205,14 +205,10 @@ class Odometry:
         icp.last_delta = np.linalg.inv(icp.last_pose) @ pose
         icp.last_pose = pose
         self.trajectory.append(float(times.max()), pose)
-        self._done(step)
+        self.step = step
         if seen:
             self.visual.remember(seen, lambda t: self.trajectory(np.array([t]))[0], self.world_points(scan))
         return pose
-
-    def _done(self, step: OdometryStep) -> None:
-        self.step = step
-        self.tally[step.source] = self.tally.get(step.source, 0) + 1
 
     def _with_cameras(self, lidar_pose: np.ndarray, constraints: Constraints, frames: Mapping[str, CameraFrame],
                       t: float) -> tuple[np.ndarray, OdometryStep]:
@@ -260,5 +256,10 @@ class Odometry:
                                               correction_rad=float(np.linalg.norm(turned - lidar_turn)))
 
     def world_points(self, scan: Scan) -> np.ndarray:
-        """The scan's points in the world frame, each moved with the pose at its own time (deskewed)."""
-        return self.trajectory.transform(scan.xyz, scan.time if self.config.deskew else None)
+        """The scan's points in the world frame, each moved with the pose at its own time (deskewed); the
+        last registered scan's are kept (the cameras' landmarks and then the map take them)."""
+        if self._world is not None and self._world[0] is scan:
+            return self._world[1]
+        world = self.trajectory.transform(scan.xyz, scan.time if self.config.deskew else None)
+        self._world = (scan, world)
+        return world

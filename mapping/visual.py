@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from calib.camera import undistort
+from calib.camera import project, undistort
 from calib.rig import CameraConfig
 from calib.types import CameraFrame
 
@@ -166,7 +166,7 @@ def plane_depths(rays: np.ndarray, points: np.ndarray, cfg: VisualConfig, focal:
 def view_bounds(camera: CameraConfig) -> tuple[float, float]:
     """The largest |x/z| and |y/z| a camera sees (from its image border, a tenth more): the LiDAR points
     worth projecting."""
-    key = (camera.K.tobytes(), None if camera.D is None else np.asarray(camera.D).tobytes(), camera.width)
+    key = (camera.K.tobytes(), np.asarray(camera.D).tobytes(), camera.model, camera.width, camera.height)
     hit = _BOUNDS.get(key)
     if hit is None:
         w, h = camera.width, camera.height
@@ -174,8 +174,7 @@ def view_bounds(camera: CameraConfig) -> tuple[float, float]:
         v = np.linspace(0, h - 1, 19)
         border = np.vstack([np.column_stack([u, np.zeros_like(u)]), np.column_stack([u, np.full_like(u, h - 1)]),
                             np.column_stack([np.zeros_like(v), v]), np.column_stack([np.full_like(v, w - 1), v])])
-        d = np.zeros(5) if camera.D is None else np.asarray(camera.D, np.float64)
-        xy = np.abs(undistort(border, camera.K, d, camera.model))
+        xy = np.abs(undistort(border, camera.K, camera.D, camera.model))
         hit = _BOUNDS[key] = (1.1 * float(xy[:, 0].max()), 1.1 * float(xy[:, 1].max()))
     return hit
 
@@ -194,10 +193,8 @@ def detect(frame: CameraFrame, camera: CameraConfig, points_cam: np.ndarray, cfg
     front = points_cam[(z > 0.1) & (np.abs(points_cam[:, 0]) < bx * z) & (np.abs(points_cam[:, 1]) < by * z)]
     if len(front) < cfg.min_neighbours:
         return empty
-    k, d = camera.K, np.zeros(5) if camera.D is None else np.asarray(camera.D, np.float64)
-    sparse = front[:: max(1, len(front) // MASK_POINTS)].reshape(-1, 1, 3)  # the mask is coarse
-    uv_full = (cv2.fisheye.projectPoints(sparse, np.zeros(3), np.zeros(3), k, d[:4]) if camera.model == "fisheye"
-               else cv2.projectPoints(sparse, np.zeros(3), np.zeros(3), k, d))[0].reshape(-1, 2)
+    k, d = camera.K, camera.D
+    uv_full = project(front[:: max(1, len(front) // MASK_POINTS)], k, d, camera.model)  # the mask is coarse
     mask = lidar_mask((uv_full + 0.5) * cfg.scale - 0.5, grey.shape)
     corners = cv2.goodFeaturesToTrack(grey, cfg.max_corners, cfg.corner_quality, cfg.corner_spacing_px, mask=mask,
                                       blockSize=5)
@@ -227,8 +224,7 @@ def track(previous: Landmarks, frame: CameraFrame, camera: CameraConfig, cfg: Vi
             & (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1))
     if not good.any():
         return None
-    d = np.zeros(5) if camera.D is None else np.asarray(camera.D, np.float64)
-    seen = undistort(_to_full(p1[good], cfg.scale), camera.K, d, camera.model)
+    seen = undistort(_to_full(p1[good], cfg.scale), camera.K, camera.D, camera.model)
     return Tracks(camera, previous.stamp, frame.stamp - previous.stamp, previous.points[good], seen)
 
 
@@ -290,7 +286,7 @@ def solve_twist(tracks: Sequence[Tracks], guess: np.ndarray, cfg: VisualConfig =
 
 @dataclass
 class VisualOdometry:
-    """Per camera, the last frame's landmarks; `motion` tracks them into new frames and solves the pose,
+    """Per calibrated camera (intrinsics, distortion and mounting known), the last frame's landmarks; `motion` tracks them into new frames and solves the pose,
     `remember` lifts the new frames' corners for the next time."""
 
     cameras: Mapping[str, CameraConfig]
