@@ -286,8 +286,9 @@ def solve_twist(tracks: Sequence[Tracks], guess: np.ndarray, cfg: VisualConfig =
 
 @dataclass
 class VisualOdometry:
-    """Per calibrated camera (intrinsics, distortion and mounting known), the last frame's landmarks; `motion` tracks them into new frames and solves the pose,
-    `remember` lifts the new frames' corners for the next time."""
+    """Per calibrated camera (intrinsics, distortion and mounting known), the last frame's landmarks;
+    `motion` tracks them into new frames and solves the rig's twist, `remember` lifts the new frames'
+    corners for the next time."""
 
     cameras: Mapping[str, CameraConfig]
     config: VisualConfig = VisualConfig()
