@@ -47,11 +47,9 @@ class OdometryRun:
         return 1e3 * self.seconds / max(len(self.times), 1)
 
     def error(self, truth_mcap: Path) -> TrajectoryError:
-        from recorder.sim.record import load_truth
+        from recorder.sim.record import true_trajectory
 
-        doc, arrays = load_truth(truth_mcap)
-        return trajectory_error(self.times, self.poses, doc["epoch_ns"] * 1e-9 + arrays["trajectory_t"],
-                                arrays["trajectory_world_T_lidar"])
+        return trajectory_error(self.times, self.poses, *true_trajectory(truth_mcap))
 
     def share(self, source: str) -> float:
         return self.sources.count(source) / max(len(self.sources), 1)

@@ -78,13 +78,10 @@ def _map_error(mcap: Path, ply: Path, traj: Path) -> float:
 
 def _walk_ate(mcap: Path, traj: Path) -> float:
     from mapping.evaluation import trajectory_error
-    from recorder.sim.record import load_truth
+    from recorder.sim.record import true_trajectory
     from replay.export import read_tum
 
-    doc, arrays = load_truth(mcap)
-    times, poses = read_tum(traj)
-    return trajectory_error(times, poses, doc["epoch_ns"] * 1e-9 + arrays["trajectory_t"],
-                            arrays["trajectory_world_T_lidar"]).ate_m
+    return trajectory_error(*read_tum(traj), *true_trajectory(mcap)).ate_m
 
 
 def run_demo(out: Path, plan: DemoPlan, echo: Callable[[str], None] = print) -> DemoReport:

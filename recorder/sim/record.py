@@ -539,3 +539,10 @@ def load_truth(out_mcap_or_truth: str | Path) -> tuple[dict[str, Any], dict[str,
     with np.load(z) as data:
         arrays = {k: data[k] for k in data.files}
     return yaml.safe_load(y.read_text()), arrays
+
+
+def true_trajectory(recording: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(times on the recording's clock in s, world_T_lidar (N, 4, 4)) of a simulated recording: what an
+    estimated trajectory is scored against."""
+    doc, arrays = load_truth(recording)
+    return doc["epoch_ns"] * 1e-9 + arrays["trajectory_t"], arrays["trajectory_world_T_lidar"]

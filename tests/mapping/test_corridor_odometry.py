@@ -17,7 +17,7 @@ import pytest
 
 from mapping.evaluation import _truth_at
 from recorder.sim import default_rig
-from recorder.sim.record import load_truth
+from recorder.sim.record import true_trajectory
 from replay.bench_odometry import odometry_over
 
 
@@ -27,9 +27,7 @@ def _true_rig(*names: str):
 
 
 def _truth(mcap: Path, times) -> np.ndarray:
-    doc, arrays = load_truth(mcap)
-    return _truth_at(np.asarray(times), doc["epoch_ns"] * 1e-9 + arrays["trajectory_t"],
-                     arrays["trajectory_world_T_lidar"])
+    return _truth_at(np.asarray(times), *true_trajectory(mcap))
 
 
 @pytest.fixture(scope="module")

@@ -16,16 +16,11 @@ import pytest
 from calib.rig import load_rig, save_rig
 from mapping.evaluation import trajectory_error
 from recorder.sim import default_rig
-from recorder.sim.record import load_truth
+from recorder.sim.record import true_trajectory
 from replay.export import read_tum
 from tests.litmap_cli import litmap
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
-
-
-def _truth(mcap: Path) -> tuple[np.ndarray, np.ndarray]:
-    doc, arrays = load_truth(mcap)
-    return doc["epoch_ns"] * 1e-9 + arrays["trajectory_t"], arrays["trajectory_world_T_lidar"]
 
 
 def _replay(mcap: Path, out_dir: Path, *extra: object, rig: Path | None = None, ok: bool | None = True):
@@ -72,7 +67,7 @@ def test_walk_trajectory_against_the_truth(walk, walk_replay):
     summary, out, _ = walk_replay
     times, poses = read_tum(out / "traj.csv")
     assert len(times) == summary["rotations"] == walk.rotations
-    truth_t, truth_poses = _truth(walk.mcap)
+    truth_t, truth_poses = true_trajectory(walk.mcap)
     ours = trajectory_error(times, poses, truth_t, truth_poses)
     plain = trajectory_error(*_plain_kiss_icp(walk.mcap), truth_t, truth_poses)
     print(f"walk {summary['recording_s']:.1f} s: ours {ours.line()}; plain KISS-ICP {plain.line()}")
