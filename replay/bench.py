@@ -123,8 +123,6 @@ def live_view_rows(repeats: int = 5, rate: float = LIVE_RATE, cameras: int = LIV
     from recorder.liveview.view import LiveView, warm_up
 
     frames = _second_of_frames(rate, cameras)
-    import os
-
     stream = rr.RecordingStream("litmap_live_bench")
     stream.save(os.devnull)  # encoded as for the server, then thrown away
     view = LiveView(stream, "Puck Hi-Res", [f"cam{i}" for i in range(cameras)])

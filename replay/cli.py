@@ -459,7 +459,6 @@ def demo(out_dir: Path, quick: bool, profile: str, seed: int) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON (with the load average).")
 def bench(which: str, shared_data: Path | None, repeats: int, as_json: bool) -> None:
     """Throughput benchmarks against DESIGN.md's targets, each with its anchor run in the same process."""
-    import os
     from dataclasses import asdict
 
     from replay.bench import BENCHES, SHARED_DATA, format_rows

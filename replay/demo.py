@@ -47,7 +47,6 @@ class DemoRow:
 class DemoReport:
     rig: str
     rows: list[DemoRow] = field(default_factory=list)
-    files: list[Path] = field(default_factory=list)
     seconds: float = 0.0
 
     def table(self) -> str:
@@ -106,7 +105,6 @@ def run_demo(out: Path, plan: DemoPlan, echo: Callable[[str], None] = print) -> 
         res = simulate(out / f"{name}.mcap", scenario, lux=lux, duration=duration, seed=plan.seed,
                        profile=plan.profile)
         made[name] = res.mcap
-        report.files.append(res.mcap)
     runs = (("LIGHT 480 lx", "light", "auto"), ("DARK 0.5 lx, raw", "dark", "off"),
             ("DARK 0.5 lx, enhanced", "dark", "on"), ("walk 480 lx", "walk", "auto"))
     for label, name, enhance in runs:
@@ -116,15 +114,12 @@ def run_demo(out: Path, plan: DemoPlan, echo: Callable[[str], None] = print) -> 
             path.unlink(missing_ok=True)
         echo(f"replaying {label}")
         summary = replay_recording([made[name]], rrd, rig=rig, enhance=enhance, exports=[ply, traj])
-        summary.rrd_bytes = rrd.stat().st_size
         for warning in summary.warnings:
             echo(f"  warning: {warning}")
-        d = summary.as_dict()
         walk = name == "walk"
         report.rows.append(DemoRow(
             label, summary.recording_s, 100.0 * summary.coloured / max(summary.points, 1),
             None if walk else _map_error(made[name], ply, traj), _walk_ate(made[name], traj) if walk else None,
-            summary.realtime, summary.frames_enhanced, d["rrd_mb_per_min"]))
-        report.files += [rrd, ply]
+            summary.realtime, summary.frames_enhanced, summary.rrd_mb_per_min))
     report.seconds = time.perf_counter() - start
     return report

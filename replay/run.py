@@ -41,6 +41,10 @@ class ReplaySummary:
     warnings: list[str] = field(default_factory=list)
 
     @property
+    def rrd_mb_per_min(self) -> float:
+        return self.rrd_bytes / 1e6 / max(self.recording_s / 60.0, 1e-9)
+
+    @property
     def realtime(self) -> float:
         return self.recording_s / self.wall_s if self.wall_s else 0.0
 
@@ -51,12 +55,12 @@ class ReplaySummary:
         d = asdict(self)
         d["exports"] = [str(p) for p in self.exports]
         d["realtime"] = self.realtime
-        d["rrd_mb_per_min"] = self.rrd_bytes / 1e6 / max(self.recording_s / 60.0, 1e-9)
+        d["rrd_mb_per_min"] = self.rrd_mb_per_min
         return d
 
     def table(self) -> str:
         per = max(self.rotations, 1)
-        mb_min = self.rrd_bytes / 1e6 / max(self.recording_s / 60.0, 1e-9)
+        mb_min = self.rrd_mb_per_min
         rows = [
             ("rotations", f"{self.rotations}"),
             ("points", f"{self.points:,}"),

@@ -81,9 +81,10 @@ def _camera_window(buffer: deque[FrameRecord], window: float) -> float:
     stamps = np.fromiter((r.stamp for r in buffer), np.float64, len(buffer))
     steps = np.diff(np.sort(stamps))
     steps = steps[steps > 1e-4]  # a repeated frame
-    if not len(steps) or np.median(steps) <= 1.0 / SLOW_FPS:
+    interval = float(np.median(steps)) if len(steps) else 0.0
+    if interval <= 1.0 / SLOW_FPS:
         return window
-    return float(min(max(window, 0.5 * np.median(steps) + 1e-3), max(window, MAX_WINDOW_S)))
+    return float(min(max(window, 0.5 * interval + 1e-3), max(window, MAX_WINDOW_S)))
 
 
 @dataclass
@@ -101,6 +102,10 @@ class FrameRecord:
     decoded: Future | None = None  # (BGR image or None when undecodable, blur score or None)
 
 
+def _camera_frame(name: str, record: FrameRecord, image: np.ndarray) -> CameraFrame:
+    return CameraFrame(name, record.stamp, image, record.exposure_s, record.gain, record.score)
+
+
 def _decode(jpeg: bytes, score: bool) -> tuple[np.ndarray | None, float | None]:
     image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
     return image, (blur_score(image) if score and image is not None else None)
@@ -115,8 +120,8 @@ class Rotation:
     missing: dict[str, str] = field(default_factory=dict)
     blurred: int = 0  # candidate frames skipped as blurred
     jpegs: dict[str, bytes] = field(default_factory=dict)  # the chosen frames as recorded
-    nearest: dict[str, CameraFrame] = field(default_factory=dict)  # per camera the nearest decodable frame,
-    # blurred or not: the odometry tracks corners through motion blur that colouring must not take
+    nearest: dict[str, CameraFrame] = field(default_factory=dict)  # per camera without a chosen frame, the
+    # nearest decodable one, blurred: the odometry tracks corners through motion blur that colouring must not take
     resolver: Callable[[], None] | None = field(default=None, repr=False)
 
     @property
@@ -298,7 +303,7 @@ class RecordingStreams:
             frames.advance(max(times.values()) + max(window, MAX_WINDOW_S) + READ_AHEAD_S)
             frames.drop_before(min(times.values()) - KEEP_BEHIND_S)
         rotation = Rotation(scan, {})
-        pending: list[tuple[str, float, list[FrameRecord]]] = []
+        pending: list[tuple[str, float, list[FrameRecord], float]] = []
         for cam in self.rig.cameras:
             if cam.name not in times:
                 rotation.missing[cam.name] = "no intrinsics or mounting in the rig"
@@ -340,18 +345,16 @@ class RecordingStreams:
                 r.decoded = None  # the image lives on in the rotation only (a candidate again is decoded again)
             chosen = nearest_sharp(candidates, t, window)
             decodable = [c for c in candidates if images[id(c.key)] is not None]
-            if decodable:
-                near: FrameRecord = min(decodable, key=lambda c: abs(c.stamp - t)).key
-                rotation.nearest[name] = CameraFrame(name, near.stamp, images[id(near)], near.exposure_s, near.gain,
-                                                     near.score)
             rotation.blurred += sum(not c.sharp for c in decodable)
             if chosen is None:
                 rotation.missing[name] = ("blurred" if decodable else "undecodable frame") if candidates \
                     else f"no frame within {window * 1e3:.0f} ms"
+                if decodable:
+                    nearest: FrameRecord = min(decodable, key=lambda c: abs(c.stamp - t)).key
+                    rotation.nearest[name] = _camera_frame(name, nearest, images[id(nearest)])
                 continue
             record: FrameRecord = chosen.key
-            rotation.frames[name] = CameraFrame(name, record.stamp, images[id(record)], record.exposure_s,
-                                                record.gain, record.score)
+            rotation.frames[name] = _camera_frame(name, record, images[id(record)])
             rotation.jpegs[name] = record.jpeg
 
     def _problem(self, line: str) -> None:

@@ -65,7 +65,6 @@ class Enhancer:
         batch = [frames] if single else list(frames)
         if not batch:
             return []
-        h, w = batch[0].shape[:2]
         if any(f.shape != batch[0].shape or f.dtype != np.uint8 or f.ndim != 3 for f in batch):
             raise ValueError("frames must be uint8 BGR images of one size")
         if len(batch) > 1 and self.threads > 1:

@@ -544,5 +544,9 @@ def load_truth(out_mcap_or_truth: str | Path) -> tuple[dict[str, Any], dict[str,
 def true_trajectory(recording: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(times on the recording's clock in s, world_T_lidar (N, 4, 4)) of a simulated recording: what an
     estimated trajectory is scored against."""
-    doc, arrays = load_truth(recording)
+    return trajectory_of(*load_truth(recording))
+
+
+def trajectory_of(doc: dict[str, Any], arrays: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """`true_trajectory` from a truth already loaded (`load_truth`)."""
     return doc["epoch_ns"] * 1e-9 + arrays["trajectory_t"], arrays["trajectory_world_T_lidar"]

@@ -95,11 +95,11 @@ def map_colour_error(recording: str | Path, xyz: np.ndarray, rgb: np.ndarray, fi
     the trajectory's first pose) against the true colour where it lies; the map's colour is scored as
     it is, so colour correction and enhancement are part of the error (unlike `ColourScorer`)."""
     from .profile import profile_of
-    from .record import load_truth, true_trajectory
+    from .record import load_truth, trajectory_of
     from .scene import build_scene
 
-    doc, _ = load_truth(recording)
-    truth_t, poses = true_trajectory(recording)
+    doc, arrays = load_truth(recording)
+    truth_t, poses = trajectory_of(doc, arrays)
     start = poses[int(np.clip(np.searchsorted(truth_t, first_t), 0, len(truth_t) - 1))]
     world = np.asarray(xyz, np.float64) @ start[:3, :3].T + start[:3, 3]
     coloured = np.asarray(rgb).any(1)

@@ -14,6 +14,7 @@ from calib.camera import brightness
 from fusion.enhance import MODEL_PATH, Enhancer
 from fusion.enhance.baselines import gamma_to
 from fusion.enhance.quality import psnr, ssim
+from fusion.enhance.smoothing import _cells  # the smoother's own cells
 from fusion.enhance.stage import EnhanceStage
 
 PAPER_PSNR, PAPER_SSIM = 26.6, 0.79
@@ -126,8 +127,9 @@ def test_smoothing_steadies_the_model_on_a_still_dark_field_recording(enhancer, 
     plain_steps, smooth_steps, levels = [], [], []
     for frames in by_camera.values():
         smoother = TemporalSmoother()
-        plain = np.array([_cells(enhancer(f)) for f in frames])
-        smooth = np.array([_cells(smoother(f, enhancer(f))) for f in frames])
+        enhanced = [enhancer(f) for f in frames]
+        plain = np.array([_cells(e) for e in enhanced])
+        smooth = np.array([_cells(smoother(f, e)) for f, e in zip(frames, enhanced)])
         plain_steps.append(np.diff(plain, axis=0).ravel())
         smooth_steps.append(np.diff(smooth, axis=0).ravel())
         levels.append(abs(smooth.mean() - plain.mean()))
@@ -138,11 +140,3 @@ def test_smoothing_steadies_the_model_on_a_still_dark_field_recording(enhancer, 
     assert var_smooth < 0.6 * var_plain
     assert max(levels) < 1.0
 
-
-def _cells(image: np.ndarray) -> np.ndarray:
-    import cv2
-
-    from fusion.enhance.smoothing import GRID
-
-    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
-    return cv2.resize(grey, GRID, interpolation=cv2.INTER_AREA)

@@ -22,14 +22,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-FOLD = 8
+FOLD = 8  # H and W must be multiples of this (the halvings after it round up and the decoder interpolates
+# to its skips' sizes, so 1280×720 needs no padding)
 SCALES = 3  # the frame, its box blur, its block means
-
-
-def block(fold: int = FOLD) -> int:
-    """H and W must be multiples of this (the fold; the halvings after it round up and the decoder
-    interpolates to its skips' sizes, so 1280×720 needs no padding)."""
-    return fold
 
 
 class ChannelAttention(nn.Module):
@@ -77,7 +72,7 @@ class LitNet(nn.Module):
             self.steer.bias[:3] = 1.0
 
     def forward(self, x: torch.Tensor, top: float = 1.0, offset: float = 0.0) -> torch.Tensor:
-        """Frames in 0..1 (N, 3, H, W), H and W multiples of `block(fold)` → enhanced frames in 0..1 (see
+        """Frames in 0..1 (N, 3, H, W), H and W multiples of `fold` → enhanced frames in 0..1 (see
         `Uint8Frames` for `top` and `offset`)."""
         n, _, h, w = x.shape
         e1 = self.inp(x)

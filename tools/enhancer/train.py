@@ -104,7 +104,7 @@ def export(net, path: Path, metadata: dict[str, str]) -> Path:
     import onnx
     import torch
 
-    from .net import Uint8Frames, block
+    from .net import Uint8Frames
 
     net.eval()
     graph = Uint8Frames(net)
@@ -114,7 +114,7 @@ def export(net, path: Path, metadata: dict[str, str]) -> Path:
                       dynamic_axes={"frames": {0: "n", 1: "h", 2: "w"}, "enhanced": {0: "n", 1: "h", 2: "w"}},
                       opset_version=17, dynamo=False)
     model = onnx.load(str(tmp))
-    meta = {"litmap_model": "litnet", "version": MODEL_VERSION, "block": str(block(net.fold)), **metadata}
+    meta = {"litmap_model": "litnet", "version": MODEL_VERSION, "block": str(net.fold), **metadata}
     for key, value in meta.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
