@@ -81,20 +81,23 @@ def make_pairs(spec: PairSpec) -> PairSet:
         rig = default_rig(seed, profile=profile)
         scene = build_scene(seed, profile)
         rng = np.random.default_rng(seed)
+        sims = {name: CameraSim(rig.camera(name), scene) for name in spec.cameras}
+        webcams = {} if profile.ideal else {  # built once: each draws its fixed-pattern maps and noise bank
+            (name, lux): UvcCamera(sims[name], index, seed, lux, 0)
+            for index, name in enumerate(spec.cameras) for lux in (spec.dark_lux, spec.light_lux)}
         for scenario in spec.scenarios:
             traj = make_trajectory(scenario)
             times = np.linspace(0.1, traj.duration - 0.1, spec.poses + 2)[1:-1]
             for k, t in enumerate(times):
                 pose = traj.poses(float(t))
-                for index, name in enumerate(spec.cameras):
-                    sim = CameraSim(rig.camera(name), scene)
+                for name in spec.cameras:
+                    sim = sims[name]
                     r = sim.render(pose, ids=False, t=float(t))
                     for lux, frames in ((spec.dark_lux, out.dark), (spec.light_lux, out.light)):
                         if profile.ideal:
                             frames.append(_exposed(sim, r.linear, lux, rng))
                         else:
-                            cam = UvcCamera(sim, index, seed, lux, 0)
-                            frames.append(cam.still_frame(r.linear, r.share, float(t), rng))
+                            frames.append(webcams[name, lux].still_frame(r.linear, r.share, float(t), rng))
                     out.labels.append(f"{seed}/{scenario}/{k}/{name}")
     return out
 
