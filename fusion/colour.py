@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -25,6 +26,7 @@ LUT_SIZE = 4096
 DECODE_LUT = srgb_decode(np.linspace(0.0, 1.0, LUT_SIZE)).astype(np.float64)
 ENCODE_LUT = np.rint(srgb_encode(np.linspace(0.0, 1.0, LUT_SIZE) ** 2) * 255).astype(np.float64)  # by √linear
 _IDENTITY = np.hstack([np.eye(3), np.zeros((3, 1))])
+TABLE_STEPS = 2  # a per-channel correction is tabulated every half level of a pixel mean, and interpolated
 
 
 @dataclass(frozen=True)
@@ -40,10 +42,37 @@ class FrameColour:
         """True when the correction changes nothing (the pixel values are the colours)."""
         return self.exposure_scale == 1.0 and bool(np.array_equal(self.affine, _IDENTITY))
 
+    @property
+    def per_channel(self) -> bool:
+        """True when each output channel depends on its own input only (gains and offsets, no 3×3 mixing):
+        the whole correction is then one table per channel (`tables`)."""
+        m = np.asarray(self.affine)[:, :3]
+        return bool(np.array_equal(m, np.diag(np.diag(m))))
+
+    @cached_property
+    def tables(self) -> np.ndarray:
+        """(3, 255 × TABLE_STEPS + 2) float32: the corrected value (0..255, before rounding) of a pixel mean
+        m at [ch, m × TABLE_STEPS], linearly interpolated in between, for `per_channel` corrections: the
+        3×3 path's chain (`correct_means`) evaluated exactly rather than through its lookup tables."""
+        m = np.arange(255 * TABLE_STEPS + 2) / (255.0 * TABLE_STEPS)
+        a = np.asarray(self.affine, np.float64)
+        e = np.clip(np.diag(a[:, :3])[:, None] * m + a[:, 3:], 0.0, 1.0)
+        return (srgb_encode(np.clip(srgb_decode(e) * self.exposure_scale, 0.0, 1.0)) * 255.0).astype(np.float32)
+
     @staticmethod
     def for_camera(camera: CameraConfig, exposure_scale: float = 1.0) -> FrameColour:
         m = camera.colour_matrix if camera.colour_matrix is not None else np.diag(camera.colour_gains)
         return FrameColour(np.hstack([m, np.asarray(camera.colour_offsets).reshape(3, 1)]), float(exposure_scale))
+
+
+def correct_means(mean: np.ndarray, affine: np.ndarray, exposure: float) -> np.ndarray:
+    """(N, 3) pixel means (0..255, RGB) → corrected uint8 colours: `affine` in sRGB-encoded 0..1 units, then
+    linear light × `exposure`, encoded again through the lookup tables."""
+    c = np.asarray(mean, np.float64) / 255.0
+    e = np.clip(c @ affine[:, :3].T + affine[:, 3], 0.0, 1.0)
+    n = LUT_SIZE - 1
+    lin = np.clip(DECODE_LUT[(e * n + 0.5).astype(int)] * exposure, 0.0, 1.0)
+    return ENCODE_LUT[(np.sqrt(lin) * n + 0.5).astype(int)].astype(np.uint8)
 
 
 def exposure_product(frame: CameraFrame) -> float | None:

@@ -82,8 +82,9 @@ def splat_min_range(u, v, rng, scale, widen, ok, cell, half_w, half_h, buf):
     """Scatter-min of each point's range over the depth-buffer cells its footprint covers: the point stands
     for the surface around it, half a beam spacing each way (times the lens's magnification there), and
     `widen` times that along its ring (wider at an object's silhouette, whose true edge lies up to a step
-    beyond the last return on it)."""
-    gh, gw = buf.shape
+    beyond the last return on it). `buf` is (columns, rows): a footprint is a few cells wide and many tall
+    (the rings are far apart), so its cells lie along the contiguous axis."""
+    gw, gh = buf.shape
     for i in range(u.shape[0]):
         if not ok[i]:
             continue
@@ -94,21 +95,22 @@ def splat_min_range(u, v, rng, scale, widen, ok, cell, half_w, half_h, buf):
         y0 = max(int(math.floor((v[i] - hh) / cell)), 0)
         y1 = min(int(math.floor((v[i] + hh) / cell)), gh - 1)
         r = rng[i]
-        for gy in range(y0, y1 + 1):
-            for gx in range(x0, x1 + 1):
-                if r < buf[gy, gx]:
-                    buf[gy, gx] = r
+        for gx in range(x0, x1 + 1):
+            column = buf[gx]
+            for gy in range(y0, y1 + 1):
+                column[gy] = min(column[gy], r)
 
 
 @njit(**_KERNEL)
 def visible(u, v, rng, slack, ok, cell, buf, abs_tol, rel_tol, vis_out):
     """In view and not behind a nearer surface: range within a tolerance of the nearest range in the point's
-    own depth-buffer cell; the tolerance grows with range and with `slack`, how much the surface's own depth
-    changes across a footprint there (a wall seen edge-on must not hide itself)."""
+    own depth-buffer cell (`buf` as `splat_min_range` fills it); the tolerance grows with range and with
+    `slack`, how much the surface's own depth changes across a footprint there (a wall seen edge-on must not
+    hide itself)."""
     for i in range(u.shape[0]):
         vis_out[i] = False
         if ok[i]:
-            near = buf[int(math.floor(v[i] / cell)), int(math.floor(u[i] / cell))]
+            near = buf[int(math.floor(u[i] / cell)), int(math.floor(v[i] / cell))]
             vis_out[i] = rng[i] <= near + abs_tol + rel_tol * rng[i] + slack[i]
 
 
@@ -129,19 +131,29 @@ def compete(u, vis, v, cx, cy, half_w, half_h, weight, camera, best_score, best_
                 best_camera[i] = camera
 
 
+SAMPLE_PLAIN, SAMPLE_TABLES, SAMPLE_AFFINE = 0, 1, 2  # how `sample` turns a pixel mean into a colour
+
+
 @njit(**_KERNEL)
-def sample(image, u, v, idx, taps, affine, exposure, decode_lut, encode_lut, plain, rgb_out):
+def _lerp(table, x):
+    i = int(x)
+    return table[i] + (x - i) * (table[i + 1] - table[i])
+
+
+@njit(**_KERNEL)
+def sample(image, u, v, idx, taps, mode, tables, steps, affine, exposure, decode_lut, encode_lut, rgb_out):
     """Colour of points `idx`: the mean of the 3×3 pixel box centred on the exact (sub-pixel) projection, so
-    a 4×4 neighbourhood with weights (1 − f, 1, 1, f) per axis (edges clamped), BGR → RGB. With `taps`
-    (pixel offsets, e.g. −5, 0, 5), the chroma comes from the mean over that wider grid and only the luma
-    (BT.601) from the box. Unless `plain`, the colour is then corrected in sRGB-encoded space by `affine`
-    (3×4: matrix | offset, 0..1 units), turned to linear light, scaled by `exposure`, and encoded again
-    (`encode_lut` is indexed by √linear)."""
+    a 4×4 neighbourhood with weights (1 − f, 1, 1, f) per axis (edges clamped), BGR → RGB: per row
+    p0 + p1 + p2 + f·(p3 − p0), and the same over the rows. With `taps` (pixel offsets, e.g. −5, 0, 5), the
+    chroma comes from the mean over that wider grid and only the luma (BT.601) from the box. The mean then
+    becomes a colour by `mode`: SAMPLE_PLAIN rounds it; SAMPLE_TABLES looks it up, quantised to 1/`steps`
+    of a level, in one table per channel (`tables`, the whole correction of a per-channel calibration
+    baked in); SAMPLE_AFFINE corrects it in sRGB-encoded space by `affine` (3×4: matrix | offset, 0..1
+    units), turns it to linear light, scales it by `exposure`, and encodes it again (`encode_lut` is indexed
+    by √linear). Colour of point idx[j] goes to rgb_out[idx[j]]."""
     h, w = image.shape[0], image.shape[1]
     n_lut = decode_lut.shape[0] - 1
     n_taps = taps.shape[0]
-    wy = np.empty(4)
-    wx = np.empty(4)
     for j in range(idx.shape[0]):
         i = idx[j]
         fu = math.floor(u[i])
@@ -150,28 +162,41 @@ def sample(image, u, v, idx, taps, affine, exposure, decode_lut, encode_lut, pla
         ay = v[i] - fv
         iu = int(fu)
         iv = int(fv)
-        wx[0], wx[1], wx[2], wx[3] = 1.0 - ax, 1.0, 1.0, ax
-        wy[0], wy[1], wy[2], wy[3] = 1.0 - ay, 1.0, 1.0, ay
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
         interior = iu >= 1 and iv >= 1 and iu + 2 < w and iv + 2 < h
+        x0 = iu - 1 if interior else min(max(iu - 1, 0), w - 1)
+        x1 = iu if interior else min(max(iu, 0), w - 1)
+        x2 = iu + 1 if interior else min(max(iu + 1, 0), w - 1)
+        x3 = iu + 2 if interior else min(max(iu + 2, 0), w - 1)
+        t0 = 0.0
+        t1 = 0.0
+        t2 = 0.0
+        f0 = 0.0
+        f1 = 0.0
+        f2 = 0.0
+        l0 = 0.0
+        l1 = 0.0
+        l2 = 0.0
         for dy in range(4):
             y = iv - 1 + dy if interior else min(max(iv - 1 + dy, 0), h - 1)
-            r0 = 0.0
-            r1 = 0.0
-            r2 = 0.0
-            for dx in range(4):
-                x = iu - 1 + dx if interior else min(max(iu - 1 + dx, 0), w - 1)
-                r0 += wx[dx] * image[y, x, 2]  # R
-                r1 += wx[dx] * image[y, x, 1]  # G
-                r2 += wx[dx] * image[y, x, 0]  # B
-            s0 += wy[dy] * r0
-            s1 += wy[dy] * r1
-            s2 += wy[dy] * r2
-        m0 = s0 / 9.0
-        m1 = s1 / 9.0
-        m2 = s2 / 9.0
+            row = image[y]
+            # BGR in the image; R, G, B out
+            a0 = np.int32(row[x0, 2])
+            a1 = np.int32(row[x0, 1])
+            a2 = np.int32(row[x0, 0])
+            r0 = a0 + np.int32(row[x1, 2]) + np.int32(row[x2, 2]) + ax * (np.int32(row[x3, 2]) - a0)
+            r1 = a1 + np.int32(row[x1, 1]) + np.int32(row[x2, 1]) + ax * (np.int32(row[x3, 1]) - a1)
+            r2 = a2 + np.int32(row[x1, 0]) + np.int32(row[x2, 0]) + ax * (np.int32(row[x3, 0]) - a2)
+            if dy == 0:
+                f0, f1, f2 = r0, r1, r2
+            elif dy == 3:
+                l0, l1, l2 = r0, r1, r2
+            if dy < 3:
+                t0 += r0
+                t1 += r1
+                t2 += r2
+        m0 = (t0 + ay * (l0 - f0)) / 9.0
+        m1 = (t1 + ay * (l1 - f1)) / 9.0
+        m2 = (t2 + ay * (l2 - f2)) / 9.0
         if n_taps > 0:
             ru = int(math.floor(u[i] + 0.5))
             rv = int(math.floor(v[i] + 0.5))
@@ -193,15 +218,19 @@ def sample(image, u, v, idx, taps, affine, exposure, decode_lut, encode_lut, pla
             m0 = min(max(w0 + dl, 0.0), 255.0)
             m1 = min(max(w1 + dl, 0.0), 255.0)
             m2 = min(max(w2 + dl, 0.0), 255.0)
-        if plain:
-            rgb_out[j, 0] = np.uint8(math.floor(m0 + 0.5))
-            rgb_out[j, 1] = np.uint8(math.floor(m1 + 0.5))
-            rgb_out[j, 2] = np.uint8(math.floor(m2 + 0.5))
-            continue
-        c0, c1, c2 = m0 / 255.0, m1 / 255.0, m2 / 255.0
-        for ch in range(3):
-            e = affine[ch, 0] * c0 + affine[ch, 1] * c1 + affine[ch, 2] * c2 + affine[ch, 3]
-            e = min(max(e, 0.0), 1.0)
-            lin = decode_lut[int(e * n_lut + 0.5)] * exposure
-            lin = min(max(lin, 0.0), 1.0)
-            rgb_out[j, ch] = np.uint8(encode_lut[int(math.sqrt(lin) * n_lut + 0.5)])
+        if mode == SAMPLE_PLAIN:
+            rgb_out[i, 0] = np.uint8(math.floor(m0 + 0.5))
+            rgb_out[i, 1] = np.uint8(math.floor(m1 + 0.5))
+            rgb_out[i, 2] = np.uint8(math.floor(m2 + 0.5))
+        elif mode == SAMPLE_TABLES:
+            rgb_out[i, 0] = np.uint8(math.floor(_lerp(tables[0], m0 * steps) + 0.5))
+            rgb_out[i, 1] = np.uint8(math.floor(_lerp(tables[1], m1 * steps) + 0.5))
+            rgb_out[i, 2] = np.uint8(math.floor(_lerp(tables[2], m2 * steps) + 0.5))
+        else:
+            c0, c1, c2 = m0 / 255.0, m1 / 255.0, m2 / 255.0
+            for ch in range(3):
+                e = affine[ch, 0] * c0 + affine[ch, 1] * c1 + affine[ch, 2] * c2 + affine[ch, 3]
+                e = min(max(e, 0.0), 1.0)
+                lin = decode_lut[int(e * n_lut + 0.5)] * exposure
+                lin = min(max(lin, 0.0), 1.0)
+                rgb_out[i, ch] = np.uint8(encode_lut[int(math.sqrt(lin) * n_lut + 0.5)])

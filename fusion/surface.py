@@ -79,14 +79,14 @@ def ring_geometry(xyz: np.ndarray, ring: np.ndarray, azimuth: np.ndarray, *, sna
         return RingGeometry(snapped, range_steps_numpy(snapped, ring), vertical_steps_numpy(snapped, ring, azimuth),
                             depth_edges_numpy(snapped, ring))
     if sorted_starts is not None:
-        order_, starts = np.arange(n, dtype=np.int64), sorted_starts
+        order_, starts = None, sorted_starts
         p = np.ascontiguousarray(xyz, np.float32)
-        az = _unwrapped_azimuth(azimuth, order_, starts)
+        az = np.ascontiguousarray(azimuth)
     else:
         order_, starts = order if order is not None else ring_order(ring)
         p = np.ascontiguousarray(np.asarray(xyz, np.float32)[order_])
-        az = _unwrapped_azimuth(azimuth, order_, starts)
-    geometry = RingGeometry(p.copy(), np.zeros(n, np.float32), np.zeros(n, np.float32), np.zeros(n, np.bool_))
+        az = np.ascontiguousarray(azimuth[order_])
+    geometry = RingGeometry(p.copy(), np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.bool_))
     if n:
         _ring_kernel(p, starts, az, int(half_window), float(max_residual) ** 2, bool(snap), ACROSS_GAP_CDEG,
                      geometry.snapped, geometry.along, geometry.across, geometry.edge)
@@ -99,10 +99,18 @@ def ring_geometry(xyz: np.ndarray, ring: np.ndarray, azimuth: np.ndarray, *, sna
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _ring_kernel(p, starts, az, k, max_residual2, snap, max_gap, snapped, along, across, edge):
-    """All of `ring_geometry` over points already in ring order (`p`, `az`), writing in that order."""
+def _ring_kernel(p, starts, azimuth, k, max_residual2, snap, max_gap, snapped, along, across, edge):
+    """All of `ring_geometry` over points already in ring order (`p`, `azimuth` in 0.01°), writing in that
+    order."""
     n_rings = starts.shape[0] - 1
     n_win = 2 * k + 1
+    az = np.empty(p.shape[0])  # as `_unwrapped_azimuth`: increasing along each ring across the wrap
+    for r in range(n_rings):
+        turns = 0.0
+        for i in range(starts[r], starts[r + 1]):
+            if i > starts[r] and float(azimuth[i]) - float(azimuth[i - 1]) < -18000.0:
+                turns += 36000.0
+            az[i] = float(azimuth[i]) + turns
     if snap:
         for r in range(n_rings):
             _snap_ring(p, starts[r], starts[r + 1], k, n_win, max_residual2, snapped)

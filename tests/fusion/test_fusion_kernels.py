@@ -17,7 +17,6 @@ from fusion.colourise import (
     colourise,
     compete_numpy,
     project_numpy,
-    sample_numpy,
     splat_min_range_numpy,
     visible_numpy,
 )
@@ -73,7 +72,7 @@ def test_depth_buffer_visibility_and_competition_kernels(scan):
     opts = ColouriseOptions()
     view = camera_view(scan, cam, opts)
     assert view.in_view.sum() > 5000 and view.visible.sum() < view.in_view.sum() + 1
-    shape = (360, 640)
+    shape = (640, 360)  # (columns, rows) of 2 px cells
     buf = np.full(shape, np.inf, np.float32)
     scale = np.random.default_rng(2).uniform(0.7, 1.0, len(scan)).astype(np.float32)
     widen = np.where(np.arange(len(scan)) % 7 == 0, 2.0, 1.0).astype(np.float32)
@@ -97,28 +96,43 @@ def test_depth_buffer_visibility_and_competition_kernels(scan):
 
 
 @pytest.mark.parametrize("taps", [(), (-5, 0, 5)])
-@pytest.mark.parametrize("plain", [True, False])
-def test_sampling_kernel(taps, plain):
+@pytest.mark.parametrize("mode", ["plain", "per channel", "3x3"])
+def test_sampling_kernel(taps, mode):
+    from fusion.colour import FrameColour
+    from fusion.colourise import _sample
+
     rng = np.random.default_rng(7)
     image = rng.integers(0, 256, (90, 120, 3), dtype=np.uint8)
     u = rng.uniform(-0.49, 119.49, 3000).astype(np.float32)
     v = rng.uniform(-0.49, 89.49, 3000).astype(np.float32)
     idx = np.sort(rng.choice(3000, 2000, replace=False)).astype(np.int64)
-    affine = np.hstack([np.array([[1.05, 0.02, -0.01], [0.0, 0.95, 0.03], [0.01, 0.0, 1.1]]),
-                        [[0.01], [-0.02], [0.0]]])
-    from fusion.colour import DECODE_LUT, ENCODE_LUT
-
-    out = np.empty((len(idx), 3), np.uint8)
+    matrix = {"plain": np.eye(3), "per channel": np.diag([1.05, 0.95, 1.1]),
+              "3x3": np.array([[1.05, 0.02, -0.01], [0.0, 0.95, 0.03], [0.01, 0.0, 1.1]])}[mode]
+    offsets = [[0.0]] * 3 if mode == "plain" else [[0.01], [-0.02], [0.0]]
+    fc = FrameColour(np.hstack([matrix, offsets]), 1.0 if mode == "plain" else 1.7)
+    assert fc.plain == (mode == "plain") and fc.per_channel == (mode != "3x3")
     t = np.asarray(taps, np.int64)
-    kernels.sample(image, u, v, idx, t, affine, 1.7, DECODE_LUT, ENCODE_LUT, plain, out)
-    ref = sample_numpy(image, u, v, idx, t, affine, 1.7, plain)
+    out, ref = np.zeros((3000, 3), np.uint8), np.zeros((3000, 3), np.uint8)
+    _sample(image, u, v, idx, t, fc, "numba", out)
+    _sample(image, u, v, idx, t, fc, "numpy", ref)
+    assert not out[np.setdiff1d(np.arange(3000), idx)].any()  # only the rows asked for are written
+    out, ref = out[idx], ref[idx]
     assert (np.abs(out.astype(int) - ref.astype(int)) > 1).sum() == 0  # float order may move a rounding
     assert (out != ref).any(1).mean() < 0.002
-    if plain and not taps:  # the 3×3 box at an integer position is the plain mean of the 9 pixels
+    if mode == "per channel":  # the tables are the 3×3 path's chain evaluated exactly, not through its
+        # 4096-entry lookup tables (≈ 0.1 level apart here): at most a level apart, rarely
+        from fusion.colour import DECODE_LUT, ENCODE_LUT
+
+        full = np.zeros((3000, 3), np.uint8)
+        kernels.sample(image, u, v, idx, t, kernels.SAMPLE_AFFINE, fc.tables, 2, fc.affine, fc.exposure_scale,
+                       DECODE_LUT, ENCODE_LUT, full)
+        full = full[idx]
+        assert np.abs(out.astype(int) - full.astype(int)).max() <= 1 and (out != full).any(1).mean() < 0.10
+    if mode == "plain" and not taps:  # the 3×3 box at an integer position is the plain mean of the 9 pixels
         iu, iv = int(u[idx[5]]), int(v[idx[5]])
-        u2, v2 = np.array([iu], np.float32), np.array([iv], np.float32)
-        one = np.empty((1, 3), np.uint8)
-        kernels.sample(image, u2, v2, np.zeros(1, np.int64), t, affine, 1.0, DECODE_LUT, ENCODE_LUT, True, one)
+        one = np.zeros((1, 3), np.uint8)
+        _sample(image, np.array([iu], np.float32), np.array([iv], np.float32), np.zeros(1, np.int64), t, fc, "numba",
+                one)
         ys, xs = slice(max(iv - 1, 0), iv + 2), slice(max(iu - 1, 0), iu + 2)
         if 1 <= iu < 119 and 1 <= iv < 89:
             np.testing.assert_array_equal(one[0], np.floor(image[ys, xs, ::-1].reshape(-1, 3).mean(0) + 0.5))

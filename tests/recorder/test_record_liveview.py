@@ -208,4 +208,5 @@ def test_view_and_its_server_die_with_a_killed_recorder(tmp_path):
     (server,) = children(view)
     rec.kill9()
     wait_for(lambda: not alive(view) and not alive(server), 10, "the view and its server to follow the recorder")
-    assert listening(web) == [] and listening(web + 1) == []
+    # a process whose main thread is a zombie may still have threads holding its sockets for a moment
+    wait_for(lambda: listening(web) == [] and listening(web + 1) == [], 5, "the view's ports to close")
