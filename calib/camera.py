@@ -80,12 +80,23 @@ def _normalised_distorted(pixels: np.ndarray, k: np.ndarray) -> np.ndarray:
                      (pixels[:, 1] - k[1, 2]) / fy], 1)
 
 
+KERNEL_MIN_POINTS = 4096  # fewer points than this are not worth importing numba for
+
+
 def undistort(pixels: np.ndarray, k: np.ndarray, d: np.ndarray, model: str = "pinhole",
-              newton_steps: int = 4) -> np.ndarray:
-    """Pixels (N, 2) → normalised undistorted coordinates (N, 2) with project(undistort(p)) == p."""
+              newton_steps: int = 4, backend: str = "numba") -> np.ndarray:
+    """Pixels (N, 2) → normalised undistorted coordinates (N, 2) with project(undistort(p)) == p. Large
+    pinhole inputs go through `camera_kernels.undistort_pinhole`; `backend="numpy"` is its reference."""
     pixels = np.asarray(pixels, np.float64).reshape(-1, 2)
     if model == "fisheye":
         return _fisheye_undistort(pixels, k, d)
+    if backend == "numba" and len(pixels) >= KERNEL_MIN_POINTS:
+        from .camera_kernels import undistort_pinhole
+
+        out = np.empty_like(pixels)
+        undistort_pinhole(np.ascontiguousarray(_normalised_distorted(pixels, k)),
+                          np.array(_pinhole_coefficients(d)), newton_steps, out)
+        return out
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
     xy = cv2.undistortPoints(pixels.reshape(-1, 1, 2), k, d, None, None, None, crit).reshape(-1, 2)
     target = _normalised_distorted(pixels, k)

@@ -62,6 +62,19 @@ def test_undistort_inverts_project(model: str, d: np.ndarray) -> None:
     assert np.abs(back - pixels).max() < 1e-6
 
 
+@pytest.mark.parametrize("n", sorted(PINHOLE_D))
+def test_undistort_kernel_matches_its_reference(n: int) -> None:
+    """Whole images go through the numba kernel; the vectorised cv2 + Newton path is its reference."""
+    u, v = np.meshgrid(np.arange(0, 1280, 3.3), np.arange(0, 720, 2.7))
+    pixels = np.column_stack([u.ravel(), v.ravel()])
+    assert len(pixels) >= 4096  # the size from which the kernel is used
+    ours = undistort(pixels, K_SKEW, PINHOLE_D[n])
+    ref = undistort(pixels, K_SKEW, PINHOLE_D[n], backend="numpy")
+    np.testing.assert_allclose(ours, ref, atol=1e-12)
+    back = project(np.column_stack([ours, np.ones(len(ours))]), K_SKEW, PINHOLE_D[n])
+    assert np.abs(back - pixels).max() < 1e-9
+
+
 def test_pixel_rays_pass_through_pixel_centres() -> None:
     rays = pixel_rays(64, 48, np.array([[50.0, 0, 31.5], [0, 50, 23.5], [0, 0, 1]]), PINHOLE_D[5])
     assert rays.shape == (48, 64, 3)
