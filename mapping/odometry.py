@@ -47,7 +47,10 @@ class OdometryConfig:
     max_range_m: float = 30.0
     max_points_per_voxel: int = 5
     deskew: bool = True
-    max_threads: int = 1  # the other core decodes the frames meanwhile (0: all cores)
+    # KISS-ICP's threads: 0 = all cores. It holds the interpreter lock while it registers, so a second core
+    # would mostly idle beside it; frames decode meanwhile in OpenCV, which does not hold it (151 → 115 ms
+    # per scan on two cores, the whole replay of a walk 0.45× → 0.59× real time)
+    max_threads: int = 0
     cameras: bool = True  # the cameras' motion where the scan is degenerate (when frames are given)
     visual: VisualConfig = field(default_factory=VisualConfig)
     max_visual_sigma_m: float = 0.01  # the cameras' motion is taken when this sure along the open direction

@@ -50,6 +50,11 @@ class VisualConfig:
     huber_px: float = 1.0
     reject_px: float = 3.0
     min_tracks: int = 40  # over all cameras; fewer and the motion is the LiDAR's alone
+    # while the rig travels faster than this, cameras looking within acos(max_axis_cos) of the direction of
+    # travel sit out: their corners barely move with it (a camera facing down a corridor sees its axis as a
+    # slow expansion about the vanishing point), so they add cost and noise, not constraint
+    min_travel_m_s: float = 0.1
+    max_axis_cos: float = 0.7
 
 
 @dataclass
@@ -297,12 +302,26 @@ class VisualOdometry:
         self.landmarks: dict[str, Landmarks] = {}
         self._grey: dict[str, np.ndarray] = {}
         self._repeats: set[str] = set()
+        self._axes = {n: np.linalg.inv(c.T_cam_lidar)[:3, 2] for n, c in self.cameras.items()}  # in the LiDAR frame
+        self.chosen: tuple[str, ...] = tuple(self.cameras)
+
+    def choose(self, twist: np.ndarray) -> tuple[str, ...]:
+        """The cameras whose tracks say most about a motion `twist` (v, ω): those looking across the
+        direction of travel while the rig travels (all of them when that leaves fewer than two), else all."""
+        v = np.asarray(twist, np.float64)[:3]
+        speed = float(np.linalg.norm(v))
+        if speed < self.config.min_travel_m_s:
+            return tuple(self.cameras)
+        across = tuple(n for n, a in self._axes.items() if abs(float(a @ v)) / speed <= self.config.max_axis_cos)
+        return across if len(across) >= 2 else tuple(self.cameras)
 
     def motion(self, frames: Mapping[str, CameraFrame], guess: np.ndarray) -> tuple[VisualMotion | None, int]:
-        """(the rig's twist from these frames, or None with too few tracks; the number of tracks found)."""
+        """(the rig's twist from these frames, or None with too few tracks; the number of tracks found),
+        from the cameras `choose` picks for the LiDAR's estimate `guess`."""
         self._grey, self._repeats = {}, set()
+        self.chosen = self.choose(guess)
         work = [(name, frame, self.cameras[name]) for name, frame in frames.items()
-                if name in self.cameras and frame.image is not None]
+                if name in self.chosen and frame.image is not None]
 
         def one(item) -> Tracks | None:
             name, frame, camera = item
@@ -321,10 +340,11 @@ class VisualOdometry:
 
     def remember(self, frames: Mapping[str, CameraFrame], world_T_lidar_at, world_points: np.ndarray) -> None:
         """Corners of these frames lifted with `world_points` (M, 3) seen from the rig's pose at each frame's
-        time (`world_T_lidar_at(t)` → 4×4); frames of cameras not given keep their old landmarks out, and a
-        repeated frame keeps the landmarks of the picture it repeats (and their time)."""
+        time (`world_T_lidar_at(t)` → 4×4), for the cameras chosen last; frames of cameras not given (or not
+        chosen) keep their old landmarks out, and a repeated frame keeps the landmarks of the picture it
+        repeats (and their time)."""
         work = [(name, frame, self.cameras[name], world_T_lidar_at(frame.stamp)) for name, frame in frames.items()
-                if name in self.cameras and frame.image is not None and name not in self._repeats]
+                if name in self.chosen and frame.image is not None and name not in self._repeats]
 
         def one(item) -> tuple[str, Landmarks]:
             name, frame, camera, pose = item
@@ -334,7 +354,7 @@ class VisualOdometry:
 
         self.landmarks.update(self._map(one, work))
         for name in list(self.landmarks):
-            if name not in frames:
+            if name not in frames or name not in self.chosen:
                 del self.landmarks[name]  # a gap: the next frame of this camera starts afresh
 
     @staticmethod
