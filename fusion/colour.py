@@ -4,8 +4,9 @@ Each camera's colour calibration (`reference = gain × measured + offset` per ch
 offset) maps its sRGB-encoded values onto the chart's reference. Auto-exposure then makes the same wall
 brighter in one frame or camera than in another, so the corrected colour is turned into linear light and
 scaled by `reference exposure / (exposure time × gain)` of the frame, then encoded again: one surface gets
-one colour whichever camera sees it, at whatever exposure. Applied only at the sampled points, as lookup
-tables (`DECODE_LUT`, `ENCODE_LUT`), never over whole images.
+one colour whichever camera sees it, at whatever exposure. Applied only at the sampled points, never over
+whole images: a per-channel calibration as one interpolated table per channel and frame
+(`FrameColour.tables`), a 3×3 one through lookup tables of the sRGB curve (`DECODE_LUT`, `ENCODE_LUT`).
 
 Cameras that report no exposure are balanced from the points two cameras both see (`overlap_gains`).
 """

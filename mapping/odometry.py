@@ -227,7 +227,8 @@ class Odometry:
         motion, found = self.visual.motion(frames, se3_log(lidar_delta) / dt)
         last, self._last_motion = self._last_motion, None
         if motion is None:
-            return lidar_pose, OdometryStep(constraints, "lidar", found, f"{found} tracks, too few")
+            few = "too few" if found < self.visual.config.min_tracks else "too few agreeing on one motion"
+            return lidar_pose, OdometryStep(constraints, "lidar", found, f"{found} tracks, {few}")
         if len(self.trajectory) >= 2:  # a trolley does not jump; a garbled frame's motion would
             speed = self.icp.last_delta[:3, 3] / max(t0 - self.trajectory.times[-2], 1e-3)
             jump = float(np.linalg.norm(motion.twist[:3] - speed))

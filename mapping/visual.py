@@ -50,6 +50,10 @@ class VisualConfig:
     huber_px: float = 1.0
     reject_px: float = 3.0
     min_tracks: int = 40  # over all cameras; fewer and the motion is the LiDAR's alone
+    # and at least this share of them must agree with the solved motion (within reject_px): lit frames keep
+    # 0.93–1.0 of their tracks (0.8 with a fifth on moving people), noisy dark webcam frames whose motion
+    # misled the odometry 0.6
+    min_inlier_share: float = 0.7
     # while the rig travels faster than this, cameras looking within acos(max_axis_cos) of the direction of
     # travel sit out: their corners barely move with it (a camera facing down a corridor sees its axis as a
     # slow expansion about the vanishing point), so they add cost and noise, not constraint
@@ -269,7 +273,7 @@ def solve_twist(tracks: Sequence[Tracks], guess: np.ndarray, cfg: VisualConfig =
         r = _residuals(xi, tracks, l_c)
         if it == iterations // 2:
             keep = np.repeat(np.hypot(r[0::2], r[1::2]) < cfg.reject_px, 2)
-            if keep.sum() < 2 * cfg.min_tracks:
+            if keep.sum() < 2 * max(cfg.min_tracks, cfg.min_inlier_share * n):
                 return None
         jac = np.stack([(_residuals(xi + np.eye(6)[j] * steps[j], tracks, l_c) - r) / steps[j] for j in range(6)], 1)
         a = np.abs(r)
