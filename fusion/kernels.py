@@ -146,9 +146,9 @@ def sample(image, u, v, idx, taps, mode, tables, steps, affine, exposure, decode
     a 4×4 neighbourhood with weights (1 − f, 1, 1, f) per axis (edges clamped), BGR → RGB: per row
     p0 + p1 + p2 + f·(p3 − p0), and the same over the rows. With `taps` (pixel offsets, e.g. −5, 0, 5), the
     chroma comes from the mean over that wider grid and only the luma (BT.601) from the box. The mean then
-    becomes a colour by `mode`: SAMPLE_PLAIN rounds it; SAMPLE_TABLES looks it up, quantised to 1/`steps`
-    of a level, in one table per channel (`tables`, the whole correction of a per-channel calibration
-    baked in); SAMPLE_AFFINE corrects it in sRGB-encoded space by `affine` (3×4: matrix | offset, 0..1
+    becomes a colour by `mode`: SAMPLE_PLAIN rounds it; SAMPLE_TABLES interpolates it in one table
+    per channel (`tables`, entries every 1/`steps` of a level: the whole correction of a per-channel
+    calibration baked in); SAMPLE_AFFINE corrects it in sRGB-encoded space by `affine` (3×4: matrix | offset, 0..1
     units), turns it to linear light, scales it by `exposure`, and encodes it again (`encode_lut` is indexed
     by √linear). Colour of point idx[j] goes to rgb_out[idx[j]]."""
     h, w = image.shape[0], image.shape[1]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mapping.lie import se3_exp
-from mapping.visual import Tracks, VisualConfig, plane_depths, solve_twist
+from mapping.visual import Tracks, VisualConfig, VisualOdometry, plane_depths, solve_twist
 from recorder.sim import default_rig
 
 RING_STEP_DEG = 1.33  # the Puck Hi-Res's spacing
@@ -74,6 +74,21 @@ def test_one_twist_from_four_cameras(outliers: float):
     assert motion.rms_px < 0.6
     sigma = motion.translation_sigma(np.array([1.0, 0.0, 0.0]), 0.1)
     assert 1e-5 < sigma < 1e-3  # the solver knows it is sure to a fraction of a millimetre
+
+
+def test_tracks_that_do_not_agree_give_no_motion():
+    """With 40 % of the tracks wild (dark, noisy frames) the motion of the rest is not trusted."""
+    rng = np.random.default_rng(2)
+    truth = np.array([0.9, 0.02, -0.01, 0.0, 0.0, 0.0])
+    assert solve_twist(_tracks(truth, rng, 0.3, 0.4), np.zeros(6)) is None
+
+
+def test_cameras_looking_along_the_travel_sit_out():
+    cameras = {c.name: c for c in default_rig(1).rig.cameras}
+    vo = VisualOdometry(cameras)
+    assert vo.choose(np.array([0.6, 0.0, 0.0, 0, 0, 0])) == ("cam_left", "cam_right")  # forward: the side ones
+    assert vo.choose(np.array([0.0, -0.6, 0.0, 0, 0, 0])) == ("cam_front", "cam_back")  # sideways
+    assert vo.choose(np.array([0.05, 0.0, 0.0, 0, 0, 0])) == tuple(cameras)  # at rest or creeping: all
 
 
 def test_too_few_tracks_give_no_motion():
