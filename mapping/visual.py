@@ -16,7 +16,7 @@ up to 5× from frames in the middle of the rotation and oscillates: a velocity d
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -30,6 +30,8 @@ from .lie import se3_exp
 
 MASK_POINTS = 3000
 REPEAT_GREY_LEVELS = 0.2  # mean absolute difference at tracking resolution
+REST_PX = 0.1  # median corner motion (tracking resolution) below which a camera saw nothing move
+REST_M_S = 0.005  # and the rig's speed from all cameras below which it stands still
 
 
 @dataclass(frozen=True)
@@ -81,6 +83,7 @@ class Tracks:
     dt: float  # seconds from the first frame to the second
     points: np.ndarray  # (N, 3) in the camera's frame at the first
     seen: np.ndarray  # (N, 2) normalised undistorted coordinates in the second
+    moved_px: float = 0.0  # median distance the corners moved (tracking resolution)
 
 
 @dataclass(frozen=True)
@@ -234,7 +237,8 @@ def track(previous: Landmarks, frame: CameraFrame, camera: CameraConfig, cfg: Vi
     if not good.any():
         return None
     seen = undistort(_to_full(p1[good], cfg.scale), camera.K, camera.D, camera.model)
-    return Tracks(camera, previous.stamp, frame.stamp - previous.stamp, previous.points[good], seen)
+    moved = float(np.median(np.linalg.norm(p1[good] - previous.pixels[good], axis=1)))
+    return Tracks(camera, previous.stamp, frame.stamp - previous.stamp, previous.points[good], seen, moved)
 
 
 def repeated(previous: np.ndarray, grey: np.ndarray) -> bool:
@@ -308,6 +312,7 @@ class VisualOdometry:
         self._repeats: set[str] = set()
         self._axes = {n: np.linalg.inv(c.T_cam_lidar)[:3, 2] for n, c in self.cameras.items()}  # in the LiDAR frame
         self.chosen: tuple[str, ...] = tuple(self.cameras)
+        self.at_rest = False  # the last motion: every chosen camera's corners stood still
 
     def choose(self, twist: np.ndarray) -> tuple[str, ...]:
         """The cameras whose tracks say most about a motion `twist` (v, ω): those looking across the
@@ -340,13 +345,21 @@ class VisualOdometry:
 
         tracks = [t for t in self._map(one, work) if t is not None]
         found = sum(len(t.points) for t in tracks)
-        return solve_twist(tracks, guess, self.config), found
+        motion = solve_twist(tracks, guess, self.config)
+        self.at_rest = (motion is not None and len(tracks) == len(work) and all(t.moved_px < REST_PX for t in tracks)
+                        and float(np.linalg.norm(motion.twist[:3])) < REST_M_S)
+        return motion, found
 
     def remember(self, frames: Mapping[str, CameraFrame], world_T_lidar_at, world_points: np.ndarray) -> None:
         """Corners of these frames lifted with `world_points` (M, 3) seen from the rig's pose at each frame's
         time (`world_T_lidar_at(t)` → 4×4), for the cameras chosen last; frames of cameras not given (or not
         chosen) keep their old landmarks out, and a repeated frame keeps the landmarks of the picture it
         repeats (and their time)."""
+        if self.at_rest:  # the same corners, where they were: carried on to these frames' time, not found again
+            for name, frame in frames.items():
+                if name in self.landmarks and name in self.chosen:
+                    self.landmarks[name] = replace(self.landmarks[name], stamp=frame.stamp)
+            return
         work = [(name, frame, self.cameras[name], world_T_lidar_at(frame.stamp)) for name, frame in frames.items()
                 if name in self.chosen and frame.image is not None and name not in self._repeats]
 

@@ -127,3 +127,22 @@ def test_degeneracy_on_a_real_vlp16_names_the_direction_kiss_icp_wanders_along(s
     print(f"\nreal VLP-16, still: flagged {np.round(axis, 2)}, scatter along {along_rms * 1e3:.1f} mm, "
           f"across {across_rms * 1e3:.1f} mm")
     assert along_rms > 3 * across_rms
+
+
+def test_a_still_rig_keeps_its_corners(light):
+    """Standing still, every camera's corners stay put: they are carried on to the next frames, not found again
+    (the corridor walks above start with 1.5 s at rest and keep their figures)."""
+    from mapping.odometry import Odometry, OdometryConfig
+    from replay.streams import RecordingStreams
+
+    streams = RecordingStreams(light.mcap, default_rig(3).rig)
+    odometry = Odometry(OdometryConfig(), streams.rig.cameras)
+    carried = 0
+    for rotation in streams.rotations(resolved=False):
+        before = odometry.visual.landmarks.get("cam_front") if odometry.visual.landmarks else None
+        odometry.register(rotation.scan, lambda r=rotation: r.resolve().motion_frames)
+        marks = odometry.visual.landmarks.get("cam_front")
+        if odometry.visual.at_rest and before is not None:
+            carried += 1
+            assert marks.pixels is before.pixels and marks.stamp >= before.stamp  # the same corners, on in time
+    assert carried >= 0.6 * len(odometry.trajectory.poses)
