@@ -10,7 +10,8 @@ drifts 8.1 %; at most 5 points per voxel (KISS-ICP keeps 20, made for 1 m voxels
 either way (4.1 % on the 10 s walk, all of it along the corridor).
 
 So the cameras step in where the scan is degenerate (`degeneracy`): each rotation, after KISS-ICP's own
-registration, the rig's motion from the four cameras' tracks (`visual`) replaces the LiDAR's along the
+registration, the rig's motion from the cameras' tracks (`visual`; while the rig travels, those looking
+across its direction of travel) replaces the LiDAR's along the
 translation directions and about the rotation axes the scan does not hold (the corridor's axis and the
 vertical; pitch and roll, while the heading stays the LiDAR's). The fused pose, not the LiDAR's, then goes
 into KISS-ICP's map, its motion model and its adaptive threshold, so the map stays consistent with the
