@@ -48,10 +48,10 @@ from .warp import WarpRenderer
 PSF_SIGMA_PX = 0.4
 BLUR_SAMPLE_SPACING_PX = 1.5  # motion-blur copies at most this far apart (each read bilinearly, then the PSF)
 # A field camera (a webcam, whose frames the ISP smooths and sharpens anyway) takes cheaper choices: canvas
-# samples read bilinearly, motion-blur copies up to 2 px apart with the lens blur applied after them (so it
+# samples read bilinearly, motion-blur copies up to 2.5 px apart with the lens blur applied after them (so it
 # also smooths the copies' comb), and a wider lens blur
 FIELD_PSF_SIGMA_PX = 0.55
-FIELD_BLUR_SPACING_PX = 2.0
+FIELD_BLUR_SPACING_PX = 2.5
 MAX_BLUR_ROUNDS = 7  # 128 copies: blur up to 190 px keeps that spacing
 PERSON_CELL_PX = 8  # the walking person is looked for on this coarse grid first
 _RAY_CACHE: dict[tuple, np.ndarray] = {}
@@ -213,17 +213,30 @@ class CameraSim:
 
     def image_motion(self, points_world: np.ndarray, pose_a: np.ndarray, pose_b: np.ndarray) -> np.ndarray:
         """Image displacement (..., 2) px of world points between rig poses a and b (0 where not in front)."""
+        return self.image_motions(points_world, [(pose_a, pose_b)])[0]
+
+    def image_motions(self, points_world: np.ndarray, pairs: list[tuple[np.ndarray, np.ndarray]]
+                      ) -> list[np.ndarray]:
+        """`image_motion` (float32) for several pairs of rig poses at once: one projection of every pose."""
         p = points_world.reshape(-1, 3)
-        uv = []
         ok = np.isfinite(p).all(1)
-        for pose in (pose_a, pose_b):
+        p = np.where(ok[:, None], p, 0)
+        poses = [pose for pair in pairs for pose in pair]
+        pcs = []
+        for pose in poses:
             inv = np.linalg.inv(self.world_T_cam(pose))
-            pc = np.where(ok[:, None], p, 0) @ inv[:3, :3].T + inv[:3, 3]
-            ok &= pc[:, 2] > 1e-2
-            pc[:, 2] = np.where(ok, pc[:, 2], 1.0)
-            uv.append(project(pc, self.camera.K, np.asarray(self.camera.D, np.float64), self.camera.model))
-        flow = np.where(ok[:, None], uv[1] - uv[0], 0.0)
-        return flow.reshape(points_world.shape[:-1] + (2,))
+            pcs.append(p @ inv[:3, :3].T + inv[:3, 3])
+        pc = np.stack(pcs)  # (poses, N, 3)
+        front = pc[..., 2] > 1e-2
+        pc[..., 2] = np.where(front, pc[..., 2], 1.0)
+        uv = project(pc.reshape(-1, 3), self.camera.K, np.asarray(self.camera.D, np.float64),
+                     self.camera.model).reshape(len(poses), -1, 2)
+        out = []
+        for k in range(len(pairs)):
+            both = ok & front[2 * k] & front[2 * k + 1]
+            flow = np.where(both[:, None], uv[2 * k + 1] - uv[2 * k], 0.0).astype(np.float32)
+            out.append(flow.reshape(points_world.shape[:-1] + (2,)))
+        return out
 
     def motion_blur(self, mid: Render, pose_start: np.ndarray, pose_end: np.ndarray,
                     rolling: tuple[np.ndarray, np.ndarray] | None = None,
@@ -276,42 +289,31 @@ class CameraSim:
                              rolling: tuple[np.ndarray, np.ndarray] | None,
                              moved: tuple[np.ndarray, np.ndarray] | None = None) -> Render:
         """`motion_blur` for field cameras: the image motion upsampled by a warp_kernels pass instead of
-        remaps, copies 2 px apart, the rolling shutter folded into the first round."""
-        from .warp_kernels import grid_bilinear
+        remaps, copies 2.5 px apart, the rolling shutter and the move since the render folded into the first
+        round, each round one kernel pass (`warp_kernels.motion_copies`, `motion_round`)."""
+        from .warp_kernels import grid_bilinear, motion_copies, motion_round
 
         h, wd = self.camera.height, self.camera.width
-        w = self.warp
-        flow = self.image_motion(mid.grid_points, pose_start, pose_end).astype(np.float32)
+        pairs = [(pose_start, pose_end)] + [p for p in (rolling, moved) if p is not None]
+        flows = self.image_motions(mid.grid_points, pairs)
+        flow = flows[0]
         length = float(np.percentile(np.hypot(flow[..., 0], flow[..., 1]), 99.5))
-        layers = [flow.transpose(2, 0, 1)]
-        if rolling is not None:
-            layers.append(self.image_motion(mid.grid_points, *rolling).astype(np.float32).transpose(2, 0, 1))
-        if moved is not None:
-            layers.append(self.image_motion(mid.grid_points, *moved).astype(np.float32).transpose(2, 0, 1))
-        up = grid_bilinear(np.ascontiguousarray(np.concatenate(layers, 0)), w.grid_cell, h, wd)
-        fx, fy = up[0], up[1]
-        base_x, base_y = w.pixel_x, w.pixel_y
-        if rolling is not None:
-            row = (np.arange(h, dtype=np.float32) / np.float32(h - 1) - np.float32(0.5))[:, None]
-            base_x = w.pixel_x - up[2] * row
-            base_y = w.pixel_y - up[3] * row
-        if moved is not None:
-            base_x, base_y = base_x - up[-2], base_y - up[-1]
+        up = grid_bilinear(np.ascontiguousarray(np.concatenate([f.transpose(2, 0, 1) for f in flows], 0)),
+                           self.warp.grid_cell, h, wd)
+        roll_at = 2 if rolling is not None else -1
+        moved_at = 2 * len(pairs) - 2 if moved is not None else -1
         img = mid.linear
         if length < self.blur_spacing:
             if rolling is not None or moved is not None:
-                img = cv2.remap(img, base_x, base_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                img = motion_copies(img, up, roll_at, moved_at, np.zeros(1, np.float32), np.empty_like(img))
             return Render(img, mid.depth, mid.object_id, 1, length, mid.grid_points, mid.share)
         rounds = int(np.clip(np.ceil(np.log2(length / self.blur_spacing)), 1, MAX_BLUR_ROUNDS))
         lead = sum(0.5 ** (k + 1) for k in range(2, rounds + 1))
-        copies = [cv2.remap(img, cv2.scaleAdd(fx, a, base_x), cv2.scaleAdd(fy, a, base_y), cv2.INTER_LINEAR,
-                            borderMode=cv2.BORDER_REPLICATE) for a in (-0.25 - lead, 0.25 - lead)]
-        img = cv2.addWeighted(copies[0], 0.5, copies[1], 0.5, 0.0)
+        img = motion_copies(img, up, roll_at, moved_at, np.array([-0.25 - lead, 0.25 - lead], np.float32),
+                            np.empty_like(img))
+        spare = np.empty_like(img)
         for k in range(2, rounds + 1):
-            a = 0.5 ** k
-            moved = cv2.remap(img, cv2.scaleAdd(fx, a, w.pixel_x), cv2.scaleAdd(fy, a, w.pixel_y),
-                              cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            img = cv2.addWeighted(img, 0.5, moved, 0.5, 0.0)
+            img, spare = motion_round(img, up, np.float32(0.5 ** k), spare), img
         return Render(img, mid.depth, mid.object_id, 2 ** rounds, length, mid.grid_points, mid.share)
 
     def render_exposure(self, traj: Trajectory, t_mid: float, exposure_s: float, mid: Render | None = None,

@@ -27,6 +27,8 @@ def sensor_kernel(linear, share, mixing, gain, dark_e, row_e, column_dn, bank, o
         re = row_e[y]
         by1 = (y + oy1) % hb
         by2 = (y + oy2) % hb
+        j1 = ox1 % wb  # the noise bank's columns, wrapped by counting (a modulo per photosite costs a third)
+        j2 = ox2 % wb
         for x in range(w):
             c = (y & 1) + (x & 1)  # RGGB: 0 R, 1 G, 2 B
             s = mixing[c, 0] * linear[y, x, 0] + mixing[c, 1] * linear[y, x, 1] + mixing[c, 2] * linear[y, x, 2]
@@ -38,7 +40,13 @@ def sensor_kernel(linear, share, mixing, gain, dark_e, row_e, column_dn, bank, o
             mean = e * cpe + black + column_dn[x]
             ep = e if e > zero else zero
             std = np.sqrt(ep + read2) * cpe
-            n = (bank[by1, (x + ox1) % wb] + bank[by2, (x + ox2) % wb]) * inv_sqrt2
+            n = (bank[by1, j1] + bank[by2, j2]) * inv_sqrt2
+            j1 += 1
+            if j1 == wb:
+                j1 = 0
+            j2 += 1
+            if j2 == wb:
+                j2 = 0
             v = np.rint(mean + std * n)
             if v < zero:
                 v = zero

@@ -36,8 +36,10 @@ from .trajectory import Trajectory
 DELIVERED, DROPPED, DUPLICATE = 1, 0, 2
 RECEIVE_S = (0.001, 0.003)  # host receive after the stamp (log time)
 # a moving camera's render serves the frames after it while the rig has moved and turned this little since
+# (at walking speed, 0.9 m/s, the two frames after it at 30 fps: 6 cm; see
+# `test_moved_render_stands_in_for_the_next_frames`)
 REUSE_RENDER_S = 0.1
-REUSE_MAX_M = 0.035
+REUSE_MAX_M = 0.065
 REUSE_MAX_DEG = 0.6
 
 

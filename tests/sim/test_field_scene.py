@@ -161,6 +161,35 @@ def test_upsampling_kernels_match_remap():
                                cv2.remap(blocks, *wr.block_maps, cv2.INTER_LINEAR), atol=1e-3, rtol=1e-5)
 
 
+def test_motion_blur_kernels_match_the_remap_chain():
+    """A field camera's motion-blur passes give what the ideal cameras' cv2.remap chain gives: copies at the
+    rolling-shutter and moved base, then rounds averaging the image with itself moved on (OpenCV rounds its
+    sample positions to 1/32 px, hence the tolerance on a smooth image)."""
+    from recorder.sim.warp_kernels import motion_copies, motion_round
+
+    h, w = 90, 160
+    rng = np.random.default_rng(4)
+    img = cv2.GaussianBlur(rng.random((h, w, 3)).astype(np.float32), (0, 0), 3.0) * 4
+    up = np.stack([np.full((h, w), 9.0), np.full((h, w), -3.0), rng.normal(0, 2, (h, w)), rng.normal(0, 2, (h, w)),
+                   np.full((h, w), 40.0), np.full((h, w), -2.5)]).astype(np.float32)  # flow, rolling, moved
+    px, py = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    row = (np.arange(h, dtype=np.float32) / np.float32(h - 1) - np.float32(0.5))[:, None]
+    bx, by = px - up[2] * row - up[4], py - up[3] * row - up[5]
+    coeffs = np.array([-0.4, 0.1], np.float32)
+
+    def remap(src, mx, my):
+        return cv2.remap(src, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    ref = np.mean([remap(img, bx + a * up[0], by + a * up[1]) for a in coeffs], axis=0)
+    ours = motion_copies(img, up, 2, 4, coeffs, np.empty_like(img))
+    np.testing.assert_allclose(ours, ref, atol=2e-3)
+    assert np.abs(ours - img).max() > 0.1  # it moved the image
+    ref2 = cv2.addWeighted(ref, 0.5, remap(ref, px + 0.25 * up[0], py + 0.25 * up[1]), 0.5, 0.0)
+    np.testing.assert_allclose(motion_round(ours, up, np.float32(0.25), np.empty_like(img)), ref2, atol=2e-3)
+    np.testing.assert_allclose(motion_copies(img, up, -1, -1, np.zeros(1, np.float32), np.empty_like(img)), img,
+                               atol=1e-6)  # no base, no motion: the image itself
+
+
 def test_texture_kernel_matches_opencv_lookup():
     """The field scenes' numba value noise gives the ideal scenes' OpenCV lookup, to a hair."""
     from recorder.sim.textures import NoiseTables
@@ -173,21 +202,37 @@ def test_texture_kernel_matches_opencv_lookup():
     np.testing.assert_allclose(fast.fbm(u, v, (0.9, 0.3, 0.1), 6), ref.fbm(u, v, (0.9, 0.3, 0.1), 6), atol=1e-4)
 
 
-def test_moved_render_stands_in_for_the_next_frame():
-    """A moving webcam's render at t, moved on by the image motion to t + 1/30 s, looks like the render at
-    t + 1/30 s itself (the frames between renders of a moving field camera)."""
+def test_moved_render_stands_in_for_the_next_frames():
+    """A moving webcam's render at t, moved on by the image motion to t + 2/30 s (the furthest a render serves:
+    `uvc.REUSE_MAX_M` at walking speed), looks like the render at that time itself, for a camera looking
+    sideways; for one looking along the travel (depth steps, where the coarse motion errs at the outlines) the
+    second frame adds little to the first one's error."""
+    from recorder.sim.uvc import REUSE_MAX_M
+
     scene, rig = build_scene(1, FIELD), default_rig(1, profile=FIELD)
     traj = make_trajectory("walk")
-    cam = CameraSim(rig.camera("cam_left"), scene)
-    t0, t1, e, ro = 5.0, 5.0 + 1 / 30, 0.01, rig.camera("cam_left").field.readout_s
-    moved = cam.render_exposure(traj, t1, e, cam.render_moving(traj.poses(t0), t0), ro, mid_t=t0).linear
-    fresh = cam.render_exposure(traj, t1, e, cam.render_moving(traj.poses(t1), t1), ro).linear
-    still = cam.render_exposure(traj, t1, e, cam.render_moving(traj.poses(t0), t0), ro).linear  # not moved on
+    t0, e = 5.0, 0.01
+    assert np.linalg.norm(traj.poses(t0 + 2 / 30)[:3, 3] - traj.poses(t0)[:3, 3]) <= REUSE_MAX_M
 
     def grey(x):
         return cv2.GaussianBlur(x.mean(2), (0, 0), 2)[40:-40, 40:-40]
-    err, lag = np.mean(np.abs(grey(moved) - grey(fresh))), np.mean(np.abs(grey(still) - grey(fresh)))
-    assert err < 0.3 * lag and err < 0.01 * np.mean(grey(fresh)) + 0.002, (err, lag)
+
+    for name in ("cam_left", "cam_front"):
+        cam, ro = CameraSim(rig.camera(name), scene), rig.camera(name).field.readout_s
+        mid = cam.render_moving(traj.poses(t0), t0)
+        errs = []
+        for t1 in (t0 + 1 / 30, t0 + 2 / 30):
+            moved = cam.render_exposure(traj, t1, e, mid, ro, mid_t=t0).linear
+            fresh = grey(cam.render_exposure(traj, t1, e, cam.render_moving(traj.poses(t1), t1), ro).linear)
+            errs.append(np.mean(np.abs(grey(moved) - fresh)))
+        lag = np.mean(np.abs(grey(cam.render_exposure(traj, t1, e, mid, ro).linear) - fresh))  # not moved on
+        print(f"{name}: moved on {errs[0]:.4f} after one frame, {errs[1]:.4f} after two; not moved {lag:.4f} "
+              f"(mean {np.mean(fresh):.3f})")
+        assert errs[1] < 0.3 * lag, (name, errs, lag)
+        if name == "cam_left":
+            assert errs[1] < 0.01 * np.mean(fresh) + 0.002, (name, errs)
+        else:
+            assert errs[1] < 1.5 * errs[0], (name, errs)
 
 
 def _payloads(path):
