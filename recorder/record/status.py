@@ -6,6 +6,7 @@ saw on site is what the reviewer finds in the file.
 
 from __future__ import annotations
 
+import os
 import shutil
 import signal
 import threading
@@ -192,6 +193,9 @@ class StopSignal:
 
     With `restore=False` (the `litmap record` process) the handlers stay after the session: an operator
     pressing Ctrl-C three times must not turn a clean exit 0 into death by SIGINT while the summary prints.
+    The handler itself takes no lock: it runs between any two bytecodes of the main thread, which may be
+    inside `Event.wait` holding the event's lock, or inside the handler of the previous Ctrl-C (measured: three
+    quick Ctrl-Cs deadlocked one run in four). It writes the signal to a pipe; a relay thread sets the event.
     """
 
     def __init__(self, restore: bool = True) -> None:
@@ -199,6 +203,7 @@ class StopSignal:
         self.reason = ""
         self.restore = restore
         self._old: dict[int, object] = {}
+        self._pipe: tuple[int, int] | None = None
 
     def set(self, reason: str) -> None:
         if not self.event.is_set():
@@ -207,11 +212,32 @@ class StopSignal:
 
     def __enter__(self) -> StopSignal:
         if threading.current_thread() is threading.main_thread():
+            self._pipe = os.pipe()
+            os.set_blocking(self._pipe[1], False)
+            threading.Thread(target=self._relay, args=(self._pipe[0],), name="stop-signal", daemon=True).start()
             for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.signal(sig, lambda n, _f: self.set(f"stopped by {signal.Signals(n).name}"))
+                self._old[sig] = signal.signal(sig, self._on_signal)
         return self
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        try:
+            os.write(self._pipe[1], bytes([signum]))  # type: ignore[index]
+        except OSError:  # the pipe full (the relay is behind) or closed: a stop is on its way or done
+            pass
+
+    def _relay(self, fd: int) -> None:
+        try:
+            while data := os.read(fd, 1):
+                self.set(f"stopped by {signal.Signals(data[0]).name}")
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
 
     def __exit__(self, *exc: object) -> None:
         if self.restore:
             for sig, old in self._old.items():
                 signal.signal(sig, old)
+            if self._pipe is not None:  # the relay reads end-of-file and ends
+                os.close(self._pipe[1])
+                self._pipe = None

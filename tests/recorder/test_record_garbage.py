@@ -6,13 +6,15 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
+import sys
 import threading
 import time
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from litmap_cli import litmap
+from litmap_cli import ROOT, litmap
 from record_harness import PacedSender, RecorderProcess, free_udp_ports, read_packets, recorded_files, rig_file
 
 from recorder.recording import INVALID_TOPIC, RecordingReader
@@ -172,6 +174,26 @@ def test_low_disk_is_said_once(tmp_path):
     result = litmap("record", "--rig", rig, "--out", tmp_path / "out", "--min-free", 1e12, "--duration", 10, ok=False)
     assert result.returncode == 2
     assert result.stderr.count("disk nearly full") == 1, result.stderr
+
+
+def test_a_ctrl_c_while_the_stop_event_is_busy_does_not_deadlock():
+    """The recorder's SIGINT handler runs between any two bytecodes of the main thread: while that thread holds
+    the stop event's lock (inside `Event.wait`, or inside the previous Ctrl-C's handler). Called there, it must
+    return at once and the stop still arrive (in a subprocess, so a deadlock fails instead of hanging)."""
+    code = (
+        "import signal, sys, time\n"
+        "from recorder.record.status import StopSignal\n"
+        "with StopSignal() as stop:\n"
+        "    with stop.event._cond:\n"  # the lock Event.wait and Event.set take
+        "        signal.raise_signal(signal.SIGINT)\n"
+        "        signal.raise_signal(signal.SIGINT)\n"
+        "    ok = stop.event.wait(5.0)\n"
+        "print(ok, stop.reason)\n"
+        "signal.raise_signal(signal.SIGINT)\n"  # handlers restored afterwards: the default one raises
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30, cwd=ROOT)
+    assert result.stdout.splitlines()[0] == "True stopped by SIGINT", (result.stdout, result.stderr)
+    assert "KeyboardInterrupt" in result.stderr
 
 
 def test_repeated_ctrl_c_still_exits_cleanly(tmp_path):
