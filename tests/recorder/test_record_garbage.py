@@ -181,19 +181,18 @@ def test_a_ctrl_c_while_the_stop_event_is_busy_does_not_deadlock():
     the stop event's lock (inside `Event.wait`, or inside the previous Ctrl-C's handler). Called there, it must
     return at once and the stop still arrive (in a subprocess, so a deadlock fails instead of hanging)."""
     code = (
-        "import signal, sys, time\n"
+        "import signal\n"
         "from recorder.record.status import StopSignal\n"
+        "before = signal.getsignal(signal.SIGINT)\n"
         "with StopSignal() as stop:\n"
         "    with stop.event._cond:\n"  # the lock Event.wait and Event.set take
         "        signal.raise_signal(signal.SIGINT)\n"
         "        signal.raise_signal(signal.SIGINT)\n"
         "    ok = stop.event.wait(5.0)\n"
-        "print(ok, stop.reason)\n"
-        "signal.raise_signal(signal.SIGINT)\n"  # handlers restored afterwards: the default one raises
+        "print(ok, stop.reason, signal.getsignal(signal.SIGINT) is before)\n"  # and the old handler is back
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30, cwd=ROOT)
-    assert result.stdout.splitlines()[0] == "True stopped by SIGINT", (result.stdout, result.stderr)
-    assert "KeyboardInterrupt" in result.stderr
+    assert result.stdout.splitlines() == ["True stopped by SIGINT True"], (result.stdout, result.stderr)
 
 
 def test_repeated_ctrl_c_still_exits_cleanly(tmp_path):
