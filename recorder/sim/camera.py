@@ -77,6 +77,7 @@ class Render:
     blur_px: float = 0.0  # longest image motion during the exposure (99.5th percentile over the image)
     grid_points: np.ndarray | None = None  # (gh, gw, 3) world points of the warping renderer's coarse rays
     share: np.ndarray | None = None  # (H, W) float32 share of the light that flickers (lit scenes only)
+    unfocused: np.ndarray | None = None  # field cameras: `linear` before the lens blur (`move_exposure` uses it)
 
 
 @dataclass(frozen=True)
@@ -338,8 +339,28 @@ class CameraSim:
         moved = (traj.poses(mid_t), traj.poses(t_mid)) if mid_t is not None and mid_t != t_mid else None
         out = self.motion_blur(mid, traj.poses(t0), traj.poses(t1), rolling, moved)
         if self.fast:
+            out.unfocused = out.linear
             out.linear = cv2.GaussianBlur(out.linear, (0, 0), self.psf_sigma)
         return out
+
+    def move_exposure(self, frame: Render, pose_from: np.ndarray, pose_to: np.ndarray) -> Render:
+        """A field camera's frame exposed like `frame` (rig pose `pose_from` at its middle) a moment later, at
+        `pose_to`: `frame`'s image before the lens blur moved on by the image motion between the poses (one
+        bicubic pass), then the lens blur. Its motion blur, rolling shutter and light are `frame`'s: right for
+        the next frames of a steady move, at a third of the cost of blurring the render again. The move's
+        interpolation softens along the move, which is along the motion blur."""
+        if frame.unfocused is None or frame.grid_points is None:
+            raise ValueError("move_exposure needs a field camera's moving frame from render_exposure")
+        from .warp_kernels import grid_bilinear
+
+        h, w = self.camera.height, self.camera.width
+        flow = self.image_motions(frame.grid_points, [(pose_from, pose_to)])[0]
+        up = grid_bilinear(np.ascontiguousarray(flow.transpose(2, 0, 1)), self.warp.grid_cell, h, w)
+        img = cv2.remap(frame.unfocused, self.warp.pixel_x - up[0], self.warp.pixel_y - up[1], cv2.INTER_CUBIC,
+                        borderMode=cv2.BORDER_REPLICATE)
+        np.maximum(img, 0.0, out=img)  # the bicubic kernel's lobes can undershoot a black edge
+        return Render(cv2.GaussianBlur(img, (0, 0), self.psf_sigma), frame.depth, frame.object_id, frame.subframes,
+                      frame.blur_px, frame.grid_points, frame.share, img)
 
     # ------------------------------------------------------------------ exposure and sensor
     def auto_exposure(self, linear: np.ndarray, lux: float) -> Exposure:

@@ -41,6 +41,10 @@ RECEIVE_S = (0.001, 0.003)  # host receive after the stamp (log time)
 REUSE_RENDER_S = 0.1
 REUSE_MAX_M = 0.065
 REUSE_MAX_DEG = 0.6
+# a frame's motion blur serves the next frames (moved on) while the rig's motion over their exposures differs from
+# its own by at most this much (about 1.5 px of blur length on these cameras)
+REUSE_BLUR_M = 0.002
+REUSE_BLUR_DEG = 0.1
 
 
 @dataclass
@@ -83,6 +87,9 @@ class UvcCamera:
         self._render: Render | None = None
         self._mid: Render | None = None
         self._mid_t = 0.0
+        self._exposed: Render | None = None  # the last frame blurred afresh, and its time and exposure
+        self._exposed_t = self._exposed_s = 0.0
+        self.frames_moved_on = 0  # frames made by moving an earlier frame on (`CameraSim.move_exposure`)
 
     # ------------------------------------------------------------------ control
     def _settled_product(self, linear: np.ndarray) -> float:
@@ -139,14 +146,35 @@ class UvcCamera:
             self._mid = None
         elif self._mid is not None and self._close_to_render(traj, t):
             # the render of a frame before, moved on by the image motion since (exact on surfaces, a few
-            # pixels off at depth steps, inside the motion blur)
+            # pixels off at depth steps, inside the motion blur): the last frame itself while the motion blur
+            # stays the same, else the render blurred afresh
+            if self._exposed is not None and self._steady(traj, t, exposure_s):
+                r = sim.move_exposure(self._exposed, traj.poses(self._exposed_t), traj.poses(t))
+                self.frames_moved_on += 1
+                self._pose_key, self._render = key, r
+                return r
             r = sim.render_exposure(traj, t, exposure_s, self._mid, readout_s=f.readout_s, mid_t=self._mid_t)
         else:
             mid = sim.render_moving(traj.poses(t), t)
             r = sim.render_exposure(traj, t, exposure_s, mid, readout_s=f.readout_s)
             self._mid, self._mid_t = mid, t
         self._pose_key, self._render = key, r
+        ok = self._mid is not None and r.unfocused is not None
+        self._exposed, self._exposed_t, self._exposed_s = (r, t, exposure_s) if ok else (None, 0.0, 0.0)
         return r
+
+    def _steady(self, traj: Trajectory, t: float, exposure_s: float) -> bool:
+        """Whether the rig moves over this frame's exposure as it did over the last frame blurred afresh."""
+        def motion(tc: float, e: float) -> np.ndarray:
+            a, b = traj.poses(tc - e / 2), traj.poses(tc + e / 2)
+            return np.linalg.inv(a) @ b
+
+        for e0, e1 in ((self._exposed_s, exposure_s), (self.f.readout_s, self.f.readout_s)):  # blur, rolling shutter
+            m0, m1 = motion(self._exposed_t, e0), motion(t, e1)
+            turn = np.degrees(np.arccos(np.clip((np.trace(m0[:3, :3].T @ m1[:3, :3]) - 1) / 2, -1, 1)))
+            if np.linalg.norm(m1[:3, 3] - m0[:3, 3]) > REUSE_BLUR_M or turn > REUSE_BLUR_DEG:
+                return False
+        return True
 
     def _close_to_render(self, traj: Trajectory, t: float) -> bool:
         """Whether the last render may stand in for the frame at t: the camera moved and turned little since."""

@@ -266,13 +266,15 @@ class WarpRenderer:
             if len(todo) == 0:
                 break
             o = old.world_T_cam[:3, 3]
-            denser = np.linalg.norm(pts[todo] - o, axis=1) <= REUSE_DISTANCE_RATIO * here
-            x, y, inside = self._to_canvas(old, pts[todo].astype(np.float64))
-            ok = inside & denser
+            denser = np.flatnonzero(np.linalg.norm(pts[todo] - o, axis=1) <= REUSE_DISTANCE_RATIO * here)
+            cand = todo[denser]  # only these are projected: most points a new key needs were seen from further
+            x, y, inside = self._to_canvas(old, pts[cand].astype(np.float64))
             yy = y + old.slot * h
             for dx, dy in ((-0.5, -0.5), (0.5, -0.5), (-0.5, 0.5), (0.5, 0.5)):
-                ok &= remap_points(self.atlas_plane, x + dx, yy + dy, cv2.INTER_NEAREST) == plane[todo]
-            albedo[todo[ok]] = remap_points(self.atlas_albedo, x[ok], yy[ok], cv2.INTER_LINEAR)
+                inside &= remap_points(self.atlas_plane, x + dx, yy + dy, cv2.INTER_NEAREST) == plane[cand]
+            albedo[cand[inside]] = remap_points(self.atlas_albedo, x[inside], yy[inside], cv2.INTER_LINEAR)
+            ok = np.zeros(len(todo), bool)
+            ok[denser[inside]] = True
             todo, here = todo[~ok], here[~ok]
             self.tiles_reused_px += int(ok.sum())
         if len(todo):

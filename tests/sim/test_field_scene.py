@@ -206,33 +206,67 @@ def test_moved_render_stands_in_for_the_next_frames():
     """A moving webcam's render at t, moved on by the image motion to t + 2/30 s (the furthest a render serves:
     `uvc.REUSE_MAX_M` at walking speed), looks like the render at that time itself, for a camera looking
     sideways; for one looking along the travel (depth steps, where the coarse motion errs at the outlines) the
-    second frame adds little to the first one's error."""
+    second frame adds little to the first one's error. Moving the frame at t itself on (its motion blur kept,
+    `move_exposure`: what the webcams do while the motion stays steady) errs as little and keeps the fresh
+    frame's sharpness (variance of the Laplacian) about as well."""
     from recorder.sim.uvc import REUSE_MAX_M
 
     scene, rig = build_scene(1, FIELD), default_rig(1, profile=FIELD)
     traj = make_trajectory("walk")
-    t0, e = 5.0, 0.01
+    t0, e = 5.0, 0.02
     assert np.linalg.norm(traj.poses(t0 + 2 / 30)[:3, 3] - traj.poses(t0)[:3, 3]) <= REUSE_MAX_M
 
     def grey(x):
         return cv2.GaussianBlur(x.mean(2), (0, 0), 2)[40:-40, 40:-40]
 
-    for name in ("cam_left", "cam_front"):
+    def sharpness(x):
+        return float(cv2.Laplacian(x.mean(2), cv2.CV_32F)[40:-40, 40:-40].var())
+
+    for name in ("cam_left", "cam_front", "cam_back"):
         cam, ro = CameraSim(rig.camera(name), scene), rig.camera(name).field.readout_s
         mid = cam.render_moving(traj.poses(t0), t0)
-        errs = []
+        first = cam.render_exposure(traj, t0, e, mid, ro)
+        errs, errs_on, sharp, sharp_on = [], [], [], []
         for t1 in (t0 + 1 / 30, t0 + 2 / 30):
             moved = cam.render_exposure(traj, t1, e, mid, ro, mid_t=t0).linear
-            fresh = grey(cam.render_exposure(traj, t1, e, cam.render_moving(traj.poses(t1), t1), ro).linear)
-            errs.append(np.mean(np.abs(grey(moved) - fresh)))
-        lag = np.mean(np.abs(grey(cam.render_exposure(traj, t1, e, mid, ro).linear) - fresh))  # not moved on
+            on = cam.move_exposure(first, traj.poses(t0), traj.poses(t1)).linear
+            fresh = cam.render_exposure(traj, t1, e, cam.render_moving(traj.poses(t1), t1), ro).linear
+            errs.append(np.mean(np.abs(grey(moved) - grey(fresh))))
+            errs_on.append(np.mean(np.abs(grey(on) - grey(fresh))))
+            sharp.append(sharpness(moved) / sharpness(fresh))
+            sharp_on.append(sharpness(on) / sharpness(fresh))
+        lag = np.mean(np.abs(grey(cam.render_exposure(traj, t1, e, mid, ro).linear) - grey(fresh)))  # not moved on
         print(f"{name}: moved on {errs[0]:.4f} after one frame, {errs[1]:.4f} after two; not moved {lag:.4f} "
-              f"(mean {np.mean(fresh):.3f})")
+              f"(mean {np.mean(grey(fresh)):.3f}); the frame moved on {errs_on[0]:.4f}, {errs_on[1]:.4f}; "
+              f"sharpness / fresh {sharp[0]:.2f}, {sharp[1]:.2f}; the frame moved on {sharp_on[0]:.2f}, "
+              f"{sharp_on[1]:.2f}")
         assert errs[1] < 0.3 * lag, (name, errs, lag)
-        if name == "cam_left":
-            assert errs[1] < 0.01 * np.mean(fresh) + 0.002, (name, errs)
-        else:
+        if name == "cam_front":
             assert errs[1] < 1.5 * errs[0], (name, errs)
+        else:
+            assert errs[1] < 0.01 * np.mean(grey(fresh)) + 0.002, (name, errs)
+        for k in range(2):
+            assert errs_on[k] < 1.15 * errs[k] + 0.0003, (name, k, errs, errs_on)
+            assert sharp_on[k] > 0.85 * sharp[k], (name, k, sharp, sharp_on)
+
+
+def test_a_webcam_moves_its_frame_on_only_while_the_motion_is_steady():
+    """`UvcCamera` moves its last frame on while the rig moves over the exposure as it did over that frame's
+    (walking straight: two frames in three), not when the exposure doubles or the turn starts."""
+    from recorder.sim.uvc import UvcCamera
+
+    scene, rig = build_scene(1, FIELD), default_rig(1, profile=FIELD)
+    traj = make_trajectory("walk")
+    cam = UvcCamera(CameraSim(rig.camera("cam_left"), scene), 1, 1, 480.0, 0)
+    cam.next_t = 5.0
+    frames = cam.frames_until(traj, 5.5)
+    assert len(frames) >= 14 and cam.frames_moved_on >= 0.6 * len(frames) - 1, (len(frames), cam.frames_moved_on)
+    cam._exposed_t, cam._exposed_s = 5.0, 0.02
+    assert cam._steady(traj, 5.0 + 1 / 30, 0.02)
+    assert not cam._steady(traj, 5.0 + 1 / 30, 0.04)
+    turn_starts = (14.0 - 0.8) / 0.9 + 0.75  # the arc begins at 13.2 m along the path (trajectory._walk)
+    cam._exposed_t = turn_starts - 1 / 30
+    assert not cam._steady(traj, turn_starts + 0.01, 0.02)
 
 
 def _payloads(path):
