@@ -37,9 +37,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	@touch $@
 
-# The main job: `litmap demo --quick` simulates the paper's experiment (LIGHT and DARK evaluations and a
-# walk, field profile), replays each into a coloured map and a review .rrd and prints the table of figures
-# against the truth; then the public VLP-16 capture is imported and mapped (LiDAR only).
+# The main job: `litmap demo --quick` simulates the paper's experiment (field profile): it calibrates the rig
+# from the nominal one (boards, chart, a calib recording), then replays LIGHT and DARK evaluations and a walk
+# with it into coloured maps and review .rrd files and prints the tables of figures against the truth; then
+# the public VLP-16 capture is imported and mapped (LiDAR only).
 demo: $(STAMP)
 	@mkdir -p $(OUT)
 	$(BIN)/litmap demo --out $(OUT)/demo --quick

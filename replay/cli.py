@@ -432,17 +432,23 @@ def colourise(scan: Path, images: tuple[str, ...], rig_path: Path, out: Path) ->
 @main.command()
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("out/demo"),
               show_default=True, help="Folder for the recordings, .rrd files and maps.")
-@click.option("--quick", is_flag=True, help="Recordings of a few seconds (3 s evaluations, a 4 s walk) instead of "
-                                            "the paper's 25 s evaluations and a 10 s walk.")
+@click.option("--quick", is_flag=True, help="Recordings of a few seconds (an 8 s calibration recording, 3 s "
+                                            "evaluations, a 4 s walk) instead of a 20 s calibration, the paper's 25 s "
+                                            "evaluations and a 10 s walk.")
 @click.option("--profile", type=click.Choice(["field", "ideal"]), default="field", show_default=True,
               help="The simulator's profile.")
 @click.option("--seed", type=int, default=0, show_default=True)
-def demo(out_dir: Path, quick: bool, profile: str, seed: int) -> None:
-    """The paper's experiment on the simulated rig: LIGHT and DARK evaluations and a walk, replayed and
-    scored against the simulator's truth (map colour error, coloured share, ATE, real-time factor)."""
+@click.option("--no-calib", is_flag=True, help="Replay with the simulator's true rig instead of calibrating one.")
+def demo(out_dir: Path, quick: bool, profile: str, seed: int, no_calib: bool) -> None:
+    """The paper's experiment on the simulated rig: the rig calibrated from the nominal one (boards, chart, a
+    calib recording), then LIGHT and DARK evaluations and a walk, replayed with it and scored against the
+    simulator's truth (calibration errors, map colour error, coloured share, ATE, real-time factor)."""
     from replay.demo import DemoPlan, run_demo
 
-    report = run_demo(out_dir, DemoPlan.of(quick, profile, seed), echo=lambda line: click.echo(line, err=True))
+    report = run_demo(out_dir, DemoPlan.of(quick, profile, seed, calibrate=not no_calib),
+                      echo=lambda line: click.echo(line, err=True))
+    if report.calibration:
+        click.echo(report.calibration_table())
     click.echo(report.table())
     click.echo(f"files in {out_dir} ({report.seconds:.0f} s); open one with `litmap view {out_dir}/light.rrd`")
     if quick:

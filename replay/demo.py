@@ -1,14 +1,21 @@
 """`litmap demo`: the paper's experiment end to end on the simulated rig, scored against the simulator's truth.
 
-The recordings are the field profile's (lamps, webcams, LiDAR dropouts): the two evaluation recordings at
-480 lx (LIGHT) and 0.5 lx (DARK) and a walk along the corridor. Each is replayed as a user would
-(`replay_recording`), DARK twice (enhancement off and on); the maps are scored against `Scene.true_colour`
-(median CIEDE2000 of the coloured voxels), the walk's trajectory against the true one (ATE), and every
-replay's real-time factor is kept. `--quick` makes every recording a few seconds long.
+First the rig is calibrated as a user would, starting from the hand-measured nominal rig the simulator
+writes: checkerboard photos (`calib intrinsics`) and a colour chart (`calib colour`) per camera, then a
+`calib` recording (`calib extrinsic`, every camera at once); each camera's result is scored against the
+true rig. The recordings are the field profile's (lamps, webcams, LiDAR dropouts): the two evaluation
+recordings at 480 lx (LIGHT) and 0.5 lx (DARK) and a walk along the corridor. Each is replayed with the
+calibrated rig (`replay_recording`), DARK twice (enhancement off and on); the maps are scored against
+`Scene.true_colour` (median CIEDE2000 of the coloured voxels), the walk's trajectory against the true one
+(ATE), and every replay's real-time factor is kept. `--quick` makes every recording a few seconds long.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
+import json
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -25,10 +32,27 @@ class DemoPlan:
     walk_s: float
     profile: str = "field"
     seed: int = 0
+    calib_s: float = 20.0  # the `calib` recording (0: replay with the simulator's true rig, no calibration)
+    boards: int = 20  # checkerboard photos per camera
 
     @classmethod
-    def of(cls, quick: bool, profile: str = "field", seed: int = 0) -> DemoPlan:
-        return cls(3.0, 4.0, profile, seed) if quick else cls(25.0, 10.0, profile, seed)
+    def of(cls, quick: bool, profile: str = "field", seed: int = 0, calibrate: bool = True) -> DemoPlan:
+        if quick:
+            return cls(3.0, 4.0, profile, seed, 8.0 if calibrate else 0.0, 10)
+        return cls(25.0, 10.0, profile, seed, 20.0 if calibrate else 0.0, 20)
+
+
+@dataclass
+class CalibrationRow:
+    camera: str
+    nominal_mm: float  # the nominal rig's T_cam_lidar from the truth
+    nominal_deg: float
+    mm: float | None  # the calibrated one's (None: extrinsic calibration refused)
+    deg: float | None
+    focal_pct: float  # intrinsics: the larger of |fx|, |fy| error, % of the truth
+    principal_px: float  # intrinsics: principal point error, px
+    delta_e_before: float  # colour: median CIEDE2000 of the chart's patches to the reference, before / after
+    delta_e_after: float
 
 
 @dataclass
@@ -48,6 +72,19 @@ class DemoReport:
     rig: str
     rows: list[DemoRow] = field(default_factory=list)
     seconds: float = 0.0
+    calibration: list[CalibrationRow] = field(default_factory=list)
+    calibration_s: float = 0.0
+
+    def calibration_table(self) -> str:
+        lines = ["| camera | nominal rig | calibrated | focal length | principal point | chart ΔE00 before → after |",
+                 "|---|---|---|---|---|---|"]
+        for c in self.calibration:
+            done = "refused" if c.mm is None else f"{c.mm:.1f} mm / {c.deg:.3f}°"
+            lines.append(f"| {c.camera} | {c.nominal_mm:.1f} mm / {c.nominal_deg:.2f}° | {done} | "
+                         f"{c.focal_pct:.2f} % | {c.principal_px:.2f} px | {c.delta_e_before:.2f} → "
+                         f"{c.delta_e_after:.2f} |")
+        took = f"calibration took {self.calibration_s:.0f} s"
+        return "\n".join(lines) + f"\n(errors from the simulator's true rig; {took})"
 
     def table(self) -> str:
         head = ("| run | recording | coloured | map ΔE00 (median) | ATE | real time | frames enhanced | .rrd MB/min |\n"
@@ -83,6 +120,64 @@ def _walk_ate(mcap: Path, traj: Path) -> float:
     return trajectory_error(*read_tum(traj), *true_trajectory(mcap)).ate_m
 
 
+def _calib_command(*args: object) -> dict:
+    """`litmap calib ARGS --json` in this process: its summary (a refusal raises its one-line error)."""
+    from replay.calib_commands import calib
+
+    said = io.StringIO()
+    with contextlib.redirect_stdout(said):
+        calib.main([str(a) for a in args] + ["--json"], standalone_mode=False)
+    return json.loads(said.getvalue())
+
+
+def _calibrate(out: Path, plan: DemoPlan, report: DemoReport, echo: Callable[[str], None]) -> Rig:
+    """The rig calibrated from simulated captures as a user would calibrate theirs (module docstring); the
+    per-camera errors from the truth go into `report`."""
+    from calib.camera import transform_error
+    from calib.rig import load_rig
+    from recorder.sim import default_rig, simulate_boards, simulate_chart
+    from recorder.sim.captures import BOARD_SQUARE_M, BOARD_SQUARES
+    from recorder.sim.record import simulate
+
+    start = time.perf_counter()
+    truth = default_rig(plan.seed, profile=plan.profile)
+    echo(f"simulating the calibration recording: calib, {plan.calib_s:g} s ({plan.profile} profile)")
+    capture = simulate(out / "calib.mcap", "calib", duration=plan.calib_s, seed=plan.seed, profile=plan.profile)
+    rig_path = out / "rig.yaml"
+    shutil.copyfile(capture.rig_yaml, rig_path)  # the hand-measured nominal rig: where a user starts
+    nominal = load_rig(rig_path)
+    charts: dict[str, dict] = {}
+    for index, cam in enumerate(truth.cameras):
+        boards, chart = out / "captures" / f"boards_{cam.name}", out / "captures" / f"chart_{cam.name}"
+        echo(f"calibrating {cam.name}: intrinsics from {plan.boards} board photos, colour from a chart")
+        simulate_boards(cam, boards, count=plan.boards, seed=plan.seed, index=index)
+        _calib_command("intrinsics", "--camera", cam.name, boards, "--board", "x".join(map(str, BOARD_SQUARES)),
+                       "--square", BOARD_SQUARE_M, "--rig", rig_path)
+        simulate_chart(cam, chart, seed=plan.seed, index=index)
+        charts[cam.name] = _calib_command("colour", "--camera", cam.name, chart, "--rig", rig_path)
+    echo("calibrating the extrinsics of every camera from the calib recording")
+    refused = None
+    try:
+        _calib_command("extrinsic", capture.mcap, "--rig", rig_path, "--keep-intrinsics")
+    except ValueError as err:
+        refused = str(err)
+        echo(f"  extrinsic calibration refused: {refused}; the replays use the nominal extrinsics")
+    calibrated = load_rig(rig_path)
+    for cam in calibrated.cameras:
+        true_cam = truth.rig.camera(cam.name)
+        m0, d0 = transform_error(nominal.camera(cam.name).T_cam_lidar, true_cam.T_cam_lidar)
+        m, d = transform_error(cam.T_cam_lidar, true_cam.T_cam_lidar)
+        k, kt = cam.K, true_cam.K
+        report.calibration.append(CalibrationRow(
+            cam.name, 1000 * m0, d0, None if refused else 1000 * m, None if refused else d,
+            100 * max(abs(k[0, 0] / kt[0, 0] - 1), abs(k[1, 1] / kt[1, 1] - 1)),
+            float(np.hypot(k[0, 2] - kt[0, 2], k[1, 2] - kt[1, 2])),
+            charts[cam.name]["delta_e_before_median"], charts[cam.name]["delta_e_after_median"]))
+    report.calibration_s = time.perf_counter() - start
+    report.rig = f"calibrated from the nominal rig ({rig_path}{'; extrinsics refused' if refused else ''})"
+    return calibrated
+
+
 def run_demo(out: Path, plan: DemoPlan, echo: Callable[[str], None] = print) -> DemoReport:
     from recorder.sim import default_rig
     from recorder.sim.record import simulate
@@ -90,10 +185,13 @@ def run_demo(out: Path, plan: DemoPlan, echo: Callable[[str], None] = print) -> 
 
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    rig: Rig = default_rig(plan.seed, profile=plan.profile).rig
-    rig_path = out / "rig.yaml"
-    save_rig(rig, rig_path)
-    report = DemoReport(rig=f"the simulator's true rig ({rig_path})")
+    report = DemoReport(rig="")
+    if plan.calib_s > 0:
+        rig = _calibrate(out, plan, report, echo)
+    else:
+        rig = default_rig(plan.seed, profile=plan.profile).rig
+        rig_path = save_rig(rig, out / "rig.yaml")
+        report.rig = f"the simulator's true rig ({rig_path})"
     recordings = {
         "light": ("eval", 480.0, plan.eval_s),
         "dark": ("eval", 0.5, plan.eval_s),

@@ -4,12 +4,13 @@ Targets are planes intersected analytically with the camera's exact lens rays, s
 are anti-aliased as optics would, then exposed through the same sensor and response as the recordings.
 Each capture writes PNGs (lossless, so intrinsic calibration is measured, not JPEG) and a YAML with the
 truth: intrinsics, board poses and corner pixels, or patch pixels, reference values and true correction.
+A field profile's camera is a webcam: its captures go through its whole chain once its exposure and white
+balance have settled (`UvcCamera.still_frame`: crosstalk, fixed-pattern noise, ISP, JPEG), as a user's would.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
@@ -19,7 +20,7 @@ from calib.chart import CHART_COLS, CHART_ROWS, chart_patches, reference_srgb
 from calib.rig import CameraConfig
 
 from . import textures
-from .camera import PSF_SIGMA_PX, CameraSim
+from .camera import CameraSim
 from .rig import CameraTruth, dump_yaml
 from .scene import build_scene
 
@@ -52,11 +53,18 @@ def _background(spec: CameraConfig, seed: int) -> np.ndarray:
     return np.repeat(g[..., None], 3, 2).astype(np.float32)
 
 
-def _expose(cam: CameraSim, albedo: np.ndarray, lux: float, rng: np.random.Generator) -> tuple[np.ndarray, Any]:
-    linear = cv2.GaussianBlur(albedo.astype(np.float32), (0, 0), PSF_SIGMA_PX)
+def _expose(cam: CameraSim, albedo: np.ndarray, lux: float, rng: np.random.Generator, index: int = 0,
+            seed: int = 0) -> tuple[np.ndarray, float, float]:
+    """The camera's image of a lit target (BGR uint8), with its exposure (s) and gain."""
+    linear = cv2.GaussianBlur(albedo.astype(np.float32), (0, 0), cam.psf_sigma)
+    if cam.truth.field is not None:
+        from .uvc import UvcCamera
+
+        webcam = UvcCamera(cam, index, seed, lux, 0)
+        exposure_s, gain = webcam.settled_controls(linear)
+        return webcam.still_frame(linear, None, 0.0, rng), exposure_s, gain
     exposure = cam.auto_exposure(linear, lux)
-    img = cam.expose(*cam.sensor_model(linear, exposure), rng)
-    return img, exposure
+    return cam.expose(*cam.sensor_model(linear, exposure), rng), exposure.exposure_s, exposure.gain
 
 
 def board_corners() -> np.ndarray:
@@ -95,9 +103,10 @@ def _board_pose(spec: CameraConfig, rng: np.random.Generator) -> tuple[np.ndarra
     raise RuntimeError(f"{spec.name}: no board pose fits the image")
 
 
-def simulate_boards(truth: CameraTruth, out_dir: str | Path, count: int = 20, seed: int = 0, lux: float = 480.0
-                    ) -> Path:
-    """`count` checkerboard images (10×7 squares, 40 mm) at varied poses; returns the truth YAML path."""
+def simulate_boards(truth: CameraTruth, out_dir: str | Path, count: int = 20, seed: int = 0, lux: float = 480.0,
+                    index: int = 0) -> Path:
+    """`count` checkerboard images (10×7 squares, 40 mm) at varied poses; returns the truth YAML path. `index`:
+    the camera's place in its rig (a webcam's fixed-pattern noise is drawn by it)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB0A2D]))
@@ -109,11 +118,12 @@ def simulate_boards(truth: CameraTruth, out_dir: str | Path, count: int = 20, se
     for k in range(count):
         r, t, uv = _board_pose(spec, rng)
         albedo = sum(_plane_albedo(rays, r, t, _checker, bg) for rays in subs) / len(subs)
-        img, exposure = _expose(cam, albedo, lux, np.random.default_rng(np.random.SeedSequence([seed, 0xB0A2D, k])))
+        noise = np.random.default_rng(np.random.SeedSequence([seed, 0xB0A2D, k]))
+        img, exposure_s, gain = _expose(cam, albedo, lux, noise, index, seed)
         name = f"board_{k:03d}.png"
         cv2.imwrite(str(out / name), img)
         views.append({"image": name, "rvec": cv2.Rodrigues(r)[0].ravel().tolist(), "tvec": t.tolist(),
-                      "exposure_s": exposure.exposure_s, "gain": exposure.gain,
+                      "exposure_s": exposure_s, "gain": gain,
                       "corners_px": np.round(uv, 4).tolist()})
     doc = {"camera": spec.name, "width": spec.width, "height": spec.height, "K": spec.K.tolist(),
            "D": np.asarray(spec.D).tolist(), "board": {"squares": list(BOARD_SQUARES),
@@ -127,8 +137,9 @@ def simulate_boards(truth: CameraTruth, out_dir: str | Path, count: int = 20, se
 
 
 def simulate_chart(truth: CameraTruth, out_dir: str | Path, count: int = 3, seed: int = 0, lux: float = 480.0,
-                   reference: str = "xrite2014") -> Path:
-    """`count` frames of a 24-patch chart filling the centre of the view, under one light."""
+                   reference: str = "xrite2014", index: int = 0) -> Path:
+    """`count` frames of a 24-patch chart filling the centre of the view, under one light (`index`: as for
+    `simulate_boards`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     patches = chart_patches(reference)
@@ -157,7 +168,8 @@ def simulate_chart(truth: CameraTruth, out_dir: str | Path, count: int = 3, seed
         dist = 0.42 + 0.04 * k
         t = np.array([0.0, 0.0, dist]) - r @ np.array([width_m / 2, height_m / 2, 0])
         albedo = sum(_plane_albedo(rays, r, t, paint, bg) for rays in subs) / len(subs)
-        img, exposure = _expose(cam, albedo, lux, np.random.default_rng(np.random.SeedSequence([seed, 0xC4A27, k])))
+        noise = np.random.default_rng(np.random.SeedSequence([seed, 0xC4A27, k]))
+        img, exposure_s, gain = _expose(cam, albedo, lux, noise, index, seed)
         name = f"chart_{k:03d}.png"
         cv2.imwrite(str(out / name), img)
         corners = []
@@ -165,8 +177,7 @@ def simulate_chart(truth: CameraTruth, out_dir: str | Path, count: int = 3, seed
             x0, y0 = (p.col - 1) * pitch, (p.row - 1) * pitch
             quad = np.array([[x0, y0, 0], [x0 + size, y0, 0], [x0 + size, y0 + size, 0], [x0, y0 + size, 0]])
             corners.append(np.round(project(quad @ r.T + t, spec.K, spec.D, spec.model), 3).tolist())
-        views.append({"image": name, "exposure_s": exposure.exposure_s, "gain": exposure.gain,
-                      "patch_corners_px": corners})
+        views.append({"image": name, "exposure_s": exposure_s, "gain": gain, "patch_corners_px": corners})
     gains, offsets = truth.response.correction()
     doc = {"camera": spec.name, "lux": lux,
            "reference": f"{reference}: X-Rite xyY (D50) as sRGB (D65, Bradford), via colour-science",

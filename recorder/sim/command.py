@@ -3,8 +3,8 @@
     litmap sim OUT.mcap --scenario eval|calib|walk [--profile ideal|field] [--lux 480] [--duration S] [--seed N]
                [--lidar ...] [--dual] [--cameras none|NAME,…] [--tunnel …] [--mains-hz …]
     litmap sim --live --port 2368 [--host 127.0.0.1] [--scenario ...] [--duration S] [--seed N] [--lidar ...] [--dual]
-    litmap sim boards --camera NAME OUT_DIR
-    litmap sim chart --camera NAME OUT_DIR
+    litmap sim boards --camera NAME OUT_DIR [--profile field]
+    litmap sim chart --camera NAME OUT_DIR [--profile field]
 """
 
 from __future__ import annotations
@@ -161,17 +161,30 @@ def _camera_option():
     return click.option("--camera", type=click.Choice(CAMERA_NAMES), required=True)
 
 
+def _capture_profile_option():
+    return click.option("--profile", type=click.Choice(list(PROFILES)), default="ideal", show_default=True,
+                        help="field: the images come through the webcam's whole chain (ISP, JPEG)")
+
+
+def _capture_camera(camera: str, seed: int, profile: str):
+    """(the camera's truth, its index in the rig) for a capture."""
+    rig = default_rig(seed, profile=profile)
+    return rig.camera(camera), [c.name for c in rig.cameras].index(camera)
+
+
 @sim.command("boards")
 @_camera_option()
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--count", type=int, default=20, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--lux", type=float, default=480.0, show_default=True)
-def boards(camera: str, out_dir: Path, count: int, seed: int, lux: float) -> None:
+@_capture_profile_option()
+def boards(camera: str, out_dir: Path, count: int, seed: int, lux: float, profile: str) -> None:
     """Checkerboard images (10×7 squares, 40 mm) at varied poses, with the true corners."""
     from .captures import simulate_boards
 
-    path = simulate_boards(default_rig(seed).camera(camera), out_dir, count=count, seed=seed, lux=lux)
+    truth, index = _capture_camera(camera, seed, profile)
+    path = simulate_boards(truth, out_dir, count=count, seed=seed, lux=lux, index=index)
     click.echo(f"{count} board images of {camera} in {out_dir}; truth {path}")
 
 
@@ -181,9 +194,11 @@ def boards(camera: str, out_dir: Path, count: int, seed: int, lux: float) -> Non
 @click.option("--count", type=int, default=3, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--lux", type=float, default=480.0, show_default=True)
-def chart(camera: str, out_dir: Path, count: int, seed: int, lux: float) -> None:
+@_capture_profile_option()
+def chart(camera: str, out_dir: Path, count: int, seed: int, lux: float, profile: str) -> None:
     """24-patch colour chart images under one light, with patch pixels and reference values."""
     from .captures import simulate_chart
 
-    path = simulate_chart(default_rig(seed).camera(camera), out_dir, count=count, seed=seed, lux=lux)
+    truth, index = _capture_camera(camera, seed, profile)
+    path = simulate_chart(truth, out_dir, count=count, seed=seed, lux=lux, index=index)
     click.echo(f"{count} chart images of {camera} in {out_dir}; truth {path}")

@@ -223,12 +223,17 @@ class UvcCamera:
         means = raw_channel_means(raw, s.black_level_dn, (1 << s.adc_bits) - 1)
         return np.array([means[1] / means[0], 1.0, means[1] / means[2]])
 
+    def settled_controls(self, linear: np.ndarray) -> tuple[float, float]:
+        """(exposure s, gain) once the exposure loop has settled on this still scene."""
+        self.product = self._settled_product(linear)
+        exposure, gain, _ = self._controls()
+        return exposure, gain
+
     def still_frame(self, linear: np.ndarray, share: np.ndarray | None, t: float, rng: np.random.Generator,
                     quality: int = 80) -> np.ndarray:
         """The decoded JPEG this camera gives of a still scene once its exposure and white balance loops have
         settled: the training pairs' frames (no motion, no drop, the same chain as a recording's frames)."""
-        self.product = self._settled_product(linear)
-        exposure, gain, _ = self._controls()
+        exposure, gain = self.settled_controls(linear)
         raw, _ = self.expose(linear, share, t, exposure, gain, rng)
         img = self.develop(raw, self.grey_world(raw), gain)
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])

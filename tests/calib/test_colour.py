@@ -15,6 +15,7 @@ from calib.rig import load_rig
 from recorder.sim import default_rig, simulate_chart
 
 CAMERAS = ("cam_front", "cam_left", "cam_back", "cam_right")
+WEBCAM_R2, WEBCAM_DELTA_E = 0.975, 2.5  # a webcam chart: measured R² ≥ 0.984, CIEDE2000 5.35 → 1.22
 
 
 @pytest.fixture(scope="module")
@@ -54,6 +55,20 @@ def test_cameras_agree_with_each_other_after_correction(charts):
     assert after < before
     print(f"median CIEDE2000 between cameras: {before:.2f} before, {after:.2f} after")
     assert after < 1.0 < before, (before, after)
+
+
+def test_a_webcam_chart_fits_through_its_whole_chain(tmp_path):
+    """A field profile's webcam: its chart frame comes through crosstalk, white balance, ISP and JPEG (`litmap sim
+    chart --profile field`), and the per-channel fit still brings the patches near the reference."""
+    chart = tmp_path / "chart"
+    litmap("sim", "chart", "--camera", "cam_left", "--count", "1", "--profile", "field", chart)
+    fit = json.loads(litmap("calib", "colour", "--camera", "cam_left", chart, "-o", tmp_path / "rig.yaml",
+                            "--json").stdout)
+    print(f"webcam chart: R² {fit['r2']}, CIEDE2000 {fit['delta_e_before_median']:.2f} before, "
+          f"{fit['delta_e_after_median']:.2f} after")
+    assert fit["patches_used"] >= 20
+    assert min(fit["r2"]) >= WEBCAM_R2
+    assert fit["delta_e_after_median"] < WEBCAM_DELTA_E < fit["delta_e_before_median"]
 
 
 def test_report_has_the_regression_figure(charts):

@@ -12,6 +12,7 @@ from litmap_cli import litmap
 
 from calib.rig import load_rig
 
+RMS_WEBCAM_PX = 0.35  # the paper's 0.35 px; measured 0.105 on webcam boards
 OPENCV = {"fx": 535.916, "cx": 342.283, "cy": 235.571, "rms": 0.393}  # left_intrinsics.yml
 
 
@@ -51,6 +52,25 @@ def test_simulated_boards_recover_the_true_intrinsics(tmp_path):
     assert "RMS" in human and "principal point" in human
     out = json.loads((tmp_path / "rig-report" / "intrinsics-cam_left" / "report.json").read_text())
     assert out["rms_px"] <= 0.35
+    for key, true in (("fx", k[0, 0]), ("fy", k[1, 1]), ("cx", k[0, 2]), ("cy", k[1, 2])):
+        assert abs(out[key] - true) / true < 0.005, (key, out[key], true)
+
+
+def test_webcam_boards_recover_the_true_intrinsics(tmp_path):
+    """A field profile's webcam (its ISP's denoise and sharpening, JPEG) still gives the intrinsics: what the
+    demo calibrates from."""
+    boards = tmp_path / "boards"
+    litmap("sim", "boards", "--camera", "cam_right", "--count", "10", "--profile", "field", boards)
+    truth = yaml.safe_load((boards / "boards.yaml").read_text())
+    ideal = tmp_path / "ideal"
+    litmap("sim", "boards", "--camera", "cam_right", "--count", "1", ideal)
+    assert (boards / "board_000.png").read_bytes() != (ideal / "board_000.png").read_bytes()
+    k = np.array(truth["K"])
+    out = json.loads(litmap("calib", "intrinsics", "--camera", "cam_right", boards, "--board", "10x7", "--square",
+                            "0.04", "-o", tmp_path / "rig.yaml", "--json").stdout)
+    print(f"webcam boards: RMS {out['rms_px']:.3f} px, fx {out['fx']:.2f} (true {k[0, 0]:.2f}), "
+          f"cx {out['cx']:.2f} ({k[0, 2]:.2f}), cy {out['cy']:.2f} ({k[1, 2]:.2f})")
+    assert out["rms_px"] <= RMS_WEBCAM_PX
     for key, true in (("fx", k[0, 0]), ("fy", k[1, 1]), ("cx", k[0, 2]), ("cy", k[1, 2])):
         assert abs(out[key] - true) / true < 0.005, (key, out[key], true)
 
