@@ -347,8 +347,8 @@ class CameraSim:
         """A field camera's frame exposed like `frame` (rig pose `pose_from` at its middle) a moment later, at
         `pose_to`: `frame`'s image before the lens blur moved on by the image motion between the poses (one
         bicubic pass), then the lens blur. Its motion blur, rolling shutter and light are `frame`'s: right for
-        the next frames of a steady move, at a third of the cost of blurring the render again. The move's
-        interpolation softens along the move, which is along the motion blur."""
+        the next frames of a steady move (`reuse.same_motion`), at a third of the cost of blurring the render
+        again. The move's interpolation softens along the move, which is along the motion blur."""
         if frame.unfocused is None or frame.grid_points is None:
             raise ValueError("move_exposure needs a field camera's moving frame from render_exposure")
         from .warp_kernels import grid_bilinear

@@ -31,20 +31,11 @@ from calib.camera import brightness, srgb_decode, srgb_encode
 
 from .camera import CameraSim, Render
 from .isp import SensorFrame, apply_lut, isp, noise_bank, output_lut, raw_channel_means, sensor_maps, sensor_raw
+from .reuse import render_serves, same_motion
 from .trajectory import Trajectory
 
 DELIVERED, DROPPED, DUPLICATE = 1, 0, 2
 RECEIVE_S = (0.001, 0.003)  # host receive after the stamp (log time)
-# a moving camera's render serves the frames after it while the rig has moved and turned this little since
-# (at walking speed, 0.9 m/s, the two frames after it at 30 fps: 6 cm; see
-# `test_moved_render_stands_in_for_the_next_frames`)
-REUSE_RENDER_S = 0.1
-REUSE_MAX_M = 0.065
-REUSE_MAX_DEG = 0.6
-# a frame's motion blur serves the next frames (moved on) while the rig's motion over their exposures differs from
-# its own by at most this much (about 1.5 px of blur length on these cameras)
-REUSE_BLUR_M = 0.002
-REUSE_BLUR_DEG = 0.1
 
 
 @dataclass
@@ -144,11 +135,12 @@ class UvcCamera:
             r = Render(cv2.GaussianBlur(mid.linear, (0, 0), sim.psf_sigma), mid.depth, mid.object_id,
                        grid_points=mid.grid_points, share=mid.share)
             self._mid = None
-        elif self._mid is not None and self._close_to_render(traj, t):
+        elif self._mid is not None and render_serves(traj, self._mid_t, t):
             # the render of a frame before, moved on by the image motion since (exact on surfaces, a few
             # pixels off at depth steps, inside the motion blur): the last frame itself while the motion blur
             # stays the same, else the render blurred afresh
-            if self._exposed is not None and self._steady(traj, t, exposure_s):
+            if self._exposed is not None and same_motion(traj, self._exposed_t, self._exposed_s, t, exposure_s,
+                                                             f.readout_s):
                 r = sim.move_exposure(self._exposed, traj.poses(self._exposed_t), traj.poses(t))
                 self.frames_moved_on += 1
                 self._pose_key, self._render = key, r
@@ -162,27 +154,6 @@ class UvcCamera:
         ok = self._mid is not None and r.unfocused is not None
         self._exposed, self._exposed_t, self._exposed_s = (r, t, exposure_s) if ok else (None, 0.0, 0.0)
         return r
-
-    def _steady(self, traj: Trajectory, t: float, exposure_s: float) -> bool:
-        """Whether the rig moves over this frame's exposure as it did over the last frame blurred afresh."""
-        def motion(tc: float, e: float) -> np.ndarray:
-            a, b = traj.poses(tc - e / 2), traj.poses(tc + e / 2)
-            return np.linalg.inv(a) @ b
-
-        for e0, e1 in ((self._exposed_s, exposure_s), (self.f.readout_s, self.f.readout_s)):  # blur, rolling shutter
-            m0, m1 = motion(self._exposed_t, e0), motion(t, e1)
-            turn = np.degrees(np.arccos(np.clip((np.trace(m0[:3, :3].T @ m1[:3, :3]) - 1) / 2, -1, 1)))
-            if np.linalg.norm(m1[:3, 3] - m0[:3, 3]) > REUSE_BLUR_M or turn > REUSE_BLUR_DEG:
-                return False
-        return True
-
-    def _close_to_render(self, traj: Trajectory, t: float) -> bool:
-        """Whether the last render may stand in for the frame at t: the camera moved and turned little since."""
-        if t - self._mid_t > REUSE_RENDER_S:
-            return False
-        a, b = traj.poses(self._mid_t), traj.poses(t)
-        turn = np.degrees(np.arccos(np.clip((np.trace(a[:3, :3].T @ b[:3, :3]) - 1) / 2, -1, 1)))
-        return bool(np.linalg.norm(b[:3, 3] - a[:3, 3]) <= REUSE_MAX_M and turn <= REUSE_MAX_DEG)
 
     def frames_until(self, traj: Trajectory, t_end: float) -> list[FieldFrame]:
         """Every frame whose capture time falls before `t_end` (and the recording's end)."""

@@ -204,12 +204,12 @@ def test_texture_kernel_matches_opencv_lookup():
 
 def test_moved_render_stands_in_for_the_next_frames():
     """A moving webcam's render at t, moved on by the image motion to t + 2/30 s (the furthest a render serves:
-    `uvc.REUSE_MAX_M` at walking speed), looks like the render at that time itself, for a camera looking
+    `reuse.REUSE_MAX_M` at walking speed), looks like the render at that time itself, for a camera looking
     sideways; for one looking along the travel (depth steps, where the coarse motion errs at the outlines) the
     second frame adds little to the first one's error. Moving the frame at t itself on (its motion blur kept,
     `move_exposure`: what the webcams do while the motion stays steady) errs as little and keeps the fresh
     frame's sharpness (variance of the Laplacian) about as well."""
-    from recorder.sim.uvc import REUSE_MAX_M
+    from recorder.sim.reuse import REUSE_MAX_M
 
     scene, rig = build_scene(1, FIELD), default_rig(1, profile=FIELD)
     traj = make_trajectory("walk")
@@ -253,6 +253,7 @@ def test_moved_render_stands_in_for_the_next_frames():
 def test_a_webcam_moves_its_frame_on_only_while_the_motion_is_steady():
     """`UvcCamera` moves its last frame on while the rig moves over the exposure as it did over that frame's
     (walking straight: two frames in three), not when the exposure doubles or the turn starts."""
+    from recorder.sim.reuse import same_motion
     from recorder.sim.uvc import UvcCamera
 
     scene, rig = build_scene(1, FIELD), default_rig(1, profile=FIELD)
@@ -261,12 +262,11 @@ def test_a_webcam_moves_its_frame_on_only_while_the_motion_is_steady():
     cam.next_t = 5.0
     frames = cam.frames_until(traj, 5.5)
     assert len(frames) >= 14 and cam.frames_moved_on >= 0.6 * len(frames) - 1, (len(frames), cam.frames_moved_on)
-    cam._exposed_t, cam._exposed_s = 5.0, 0.02
-    assert cam._steady(traj, 5.0 + 1 / 30, 0.02)
-    assert not cam._steady(traj, 5.0 + 1 / 30, 0.04)
+    readout = rig.camera("cam_left").field.readout_s
+    assert same_motion(traj, 5.0, 0.02, 5.0 + 1 / 30, 0.02, readout)
+    assert not same_motion(traj, 5.0, 0.02, 5.0 + 1 / 30, 0.04, readout)
     turn_starts = (14.0 - 0.8) / 0.9 + 0.75  # the arc begins at 13.2 m along the path (trajectory._walk)
-    cam._exposed_t = turn_starts - 1 / 30
-    assert not cam._steady(traj, turn_starts + 0.01, 0.02)
+    assert not same_motion(traj, turn_starts - 1 / 30, 0.02, turn_starts + 0.01, 0.02, readout)
 
 
 def _payloads(path):
