@@ -39,6 +39,7 @@ import numpy as np
 from calib.camera import pixel_rays, project, srgb_encode
 from calib.rig import CameraConfig
 
+from .isp import lookup
 from .person import PERSON_ID, Person
 from .rig import CameraTruth
 from .scene import Scene
@@ -412,11 +413,7 @@ class CameraSim:
         noise *= std
         noise += mean
         raw = np.clip(np.rint(noise), 0, full).astype(np.uint16)
-        bgr = cv2.cvtColor(raw, cv2.COLOR_BayerRGGB2BGR)
-        out = np.empty(bgr.shape, np.uint8)
-        for c in range(3):
-            out[..., c] = self._lut[c][bgr[..., c]]
-        return out
+        return lookup(cv2.cvtColor(raw, cv2.COLOR_BayerRGGB2BGR), self._lut)
 
     def encode(self, bgr: np.ndarray) -> bytes:
         ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, self.truth.sensor.jpeg_quality])

@@ -30,7 +30,7 @@ import numpy as np
 from calib.camera import brightness, srgb_decode, srgb_encode
 
 from .camera import CameraSim, Render
-from .isp import SensorFrame, apply_lut, isp, noise_bank, output_lut, raw_channel_means, sensor_maps, sensor_raw
+from .isp import SensorFrame, isp, lookup, noise_bank, output_lut, raw_channel_means, sensor_maps, sensor_raw
 from .reuse import render_serves, same_motion
 from .trajectory import Trajectory
 
@@ -185,7 +185,7 @@ class UvcCamera:
     def develop(self, raw: np.ndarray, awb: np.ndarray, gain: float) -> np.ndarray:
         """The ISP's 8-bit BGR image of a raw mosaic: demosaic, white balance and response, denoise, sharpen."""
         bgr16 = cv2.cvtColor(raw, cv2.COLOR_BayerRGGB2BGR)
-        img = _lut(bgr16, output_lut(self.sim.truth, awb))
+        img = lookup(bgr16, output_lut(self.sim.truth, awb))
         return isp(img, gain, self.f.denoise, self.f.sharpen)
 
     def grey_world(self, raw: np.ndarray) -> np.ndarray:
@@ -266,11 +266,3 @@ class UvcCamera:
         self.next_t = t + dt
         self.k += 1
         return frame
-
-
-def _lut(bgr16: np.ndarray, lut: np.ndarray) -> np.ndarray:
-    try:
-        from .isp_kernels import lut_kernel
-    except ImportError:  # numba missing: the reference
-        return apply_lut(bgr16, lut)
-    return lut_kernel(bgr16, lut)
