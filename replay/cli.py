@@ -432,9 +432,9 @@ def colourise(scan: Path, images: tuple[str, ...], rig_path: Path, out: Path) ->
 @main.command()
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("out/demo"),
               show_default=True, help="Folder for the recordings, .rrd files and maps.")
-@click.option("--quick", is_flag=True, help="Recordings of a few seconds (an 8 s calibration recording, 3 s "
-                                            "evaluations, a 4 s walk) instead of a 20 s calibration, the paper's 25 s "
-                                            "evaluations and a 10 s walk.")
+@click.option("--quick", is_flag=True, help="Short recordings (3 s evaluations, a 4 s walk, 10 board photos a "
+                                            "camera) instead of the paper's 25 s evaluations, a 10 s walk and 20 "
+                                            "photos; the calibration recording is 20 s either way.")
 @click.option("--profile", type=click.Choice(["field", "ideal"]), default="field", show_default=True,
               help="The simulator's profile.")
 @click.option("--seed", type=int, default=0, show_default=True)

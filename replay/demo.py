@@ -32,14 +32,15 @@ class DemoPlan:
     walk_s: float
     profile: str = "field"
     seed: int = 0
-    calib_s: float = 20.0  # the `calib` recording (0: replay with the simulator's true rig, no calibration)
+    calib_s: float = 20.0  # the `calib` recording, s (0: replay with the simulator's true rig, no calibration)
     boards: int = 20  # checkerboard photos per camera
 
     @classmethod
     def of(cls, quick: bool, profile: str = "field", seed: int = 0, calibrate: bool = True) -> DemoPlan:
+        calib_s = 20.0 if calibrate else 0.0  # six holds: with three (8 s) SfM over 12 images varies run to run
         if quick:
-            return cls(3.0, 4.0, profile, seed, 8.0 if calibrate else 0.0, 10)
-        return cls(25.0, 10.0, profile, seed, 20.0 if calibrate else 0.0, 20)
+            return cls(3.0, 4.0, profile, seed, calib_s, 10)
+        return cls(25.0, 10.0, profile, seed, calib_s, 20)
 
 
 @dataclass
