@@ -5,7 +5,8 @@ are anti-aliased as optics would, then exposed through the same sensor and respo
 Each capture writes PNGs (lossless, so intrinsic calibration is measured, not JPEG) and a YAML with the
 truth: intrinsics, board poses and corner pixels, or patch pixels, reference values and true correction.
 A field profile's camera is a webcam: its captures go through its whole chain once its exposure and white
-balance have settled (`UvcCamera.still_frame`: crosstalk, fixed-pattern noise, ISP, JPEG), as a user's would.
+balance have settled (`UvcCamera.still_frame`: crosstalk, fixed-pattern noise, ISP, JPEG), as a user's would;
+the chart's "true correction" is then its colour response's alone (crosstalk and white balance are not in it).
 """
 
 from __future__ import annotations

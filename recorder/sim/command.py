@@ -14,7 +14,7 @@ from pathlib import Path
 import click
 
 from .profile import PROFILES, TUNNELS
-from .rig import CAMERA_NAMES, default_rig
+from .rig import CAMERA_NAMES, CameraTruth, default_rig
 from .trajectory import SCENARIOS
 
 
@@ -166,7 +166,7 @@ def _capture_profile_option():
                         help="field: the images come through the webcam's whole chain (ISP, JPEG)")
 
 
-def _capture_camera(camera: str, seed: int, profile: str):
+def _capture_camera(camera: str, seed: int, profile: str) -> tuple[CameraTruth, int]:
     """(the camera's truth, its index in the rig) for a capture."""
     rig = default_rig(seed, profile=profile)
     return rig.camera(camera), [c.name for c in rig.cameras].index(camera)
