@@ -114,6 +114,8 @@ def image_levels(image: np.ndarray, scales: Sequence[float] = BLUR_SCALES_PX) ->
 
 def _sample(field_: np.ndarray, uv: np.ndarray) -> np.ndarray:
     n = len(uv)
+    if n == 0:  # a view with no point in the image (or no edge point) at this T: OpenCV refuses empty maps
+        return np.zeros(0, field_.dtype)
     pad = (-n) % 1024
     grid = np.vstack([uv, np.full((pad, 2), -10.0)]).astype(np.float32).reshape(-1, 1024, 2)
     out = cv2.remap(field_, grid[..., 0], grid[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)

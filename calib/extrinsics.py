@@ -45,6 +45,7 @@ MIN_HOLDS = 3
 MIN_REGISTERED = 2  # images of a camera the SfM must register
 MAX_REPROJECTION_PX = 1.0
 MIN_ANCHORED = 40  # points seen by a camera that lie on LiDAR surfaces
+IMAGE_CHECK_HOLDS = 3
 MAX_EDGE_DISAGREEMENT = (0.3, 0.03)  # degrees, metres: the image alignment may move the result this much
 HIGH_EDGE_AGREEMENT = (0.1, 0.01)
 MAX_BA_POINTS = 8000
@@ -229,16 +230,19 @@ def _ba_problem(model: SfmModel, capture: Capture, g: np.ndarray, cameras: dict[
 
 
 def _image_check(capture: Capture, cam: CameraConfig, visibility) -> dict:
-    """The intensity/edge alignment of the first hold's LiDAR with the camera's first-hold image, started from
-    the result: how far it would move the camera (an independent measure of the same thing)."""
-    h0 = capture.holds[0]
-    if cam.name not in h0.images:
-        return {"skipped": "no image at the first hold"}
-    views = []
-    scans = [capture.scans[h0.hold.scans[len(h0.hold.scans) // 2]]]
-    levels = image_levels(h0.images[cam.name])
-    for s in scans:
-        views.append(View(lidar_points(s.xyz, s.ring, s.azimuth, s.intensity), levels))
+    """The intensity/edge alignment of the LiDAR with the camera's images at up to IMAGE_CHECK_HOLDS holds
+    (the first, the last, one between), started from the result: how far it would move the camera (an
+    independent measure of the same thing; one hold's sparse scan alone measures it only to about its
+    tolerance on a camera looking down a corridor)."""
+    holds = [h for h in capture.holds if cam.name in h.images]
+    if not holds:
+        return {"skipped": "no image at any hold"}
+    picked = sorted({0, len(holds) // 2, len(holds) - 1})[:IMAGE_CHECK_HOLDS]
+    scans, views = [], []
+    for h in (holds[i] for i in picked):
+        s = capture.scans[h.hold.scans[len(h.hold.scans) // 2]]
+        scans.append(s)
+        views.append(View(lidar_points(s.xyz, s.ring, s.azimuth, s.intensity), image_levels(h.images[cam.name])))
     vis = None
     if visibility is not None:
         def vis(t: np.ndarray) -> list[np.ndarray]:
@@ -248,7 +252,7 @@ def _image_check(capture: Capture, cam: CameraConfig, visibility) -> dict:
         res = align(views, cam, cam.T_cam_lidar, step_deg=0.3, step_cm=1.0, visibility=vis, local=True)
     except ValueError as err:
         return {"skipped": str(err)}
-    return res.summary()
+    return {**res.summary(), "holds": len(views)}
 
 
 def calibrate_extrinsics(capture: Capture, workdir: str | Path, refine_intrinsics: bool = True,

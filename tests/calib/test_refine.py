@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import yaml
 from calib_truth import errors, perturbed, true_rig, write_perturbed
 from litmap_cli import litmap
@@ -75,3 +76,12 @@ def test_refine_refusals_name_the_cause(shared_data, tmp_path, light):
         assert result.stderr.startswith("litmap: error: ") and result.stderr.count("\n") == 1, result.stderr
         assert why in result.stderr, (why, result.stderr)
     assert not list(tmp_path.glob("?.yaml"))
+
+
+def test_a_view_with_no_point_in_the_image_samples_nothing():
+    """The extrinsic check aligns several holds at once: at some T one of them may have no (edge) point in the
+    image, and OpenCV's remap refuses an empty map (it crashed the check once)."""
+    from calib.edges import _sample
+
+    assert _sample(np.ones((8, 8), np.float32), np.zeros((0, 2))).shape == (0,)
+    assert _sample(np.ones((8, 8), np.float32), np.array([[3.0, 4.0]])).tolist() == [1.0]
