@@ -45,7 +45,6 @@ MIN_HOLDS = 3
 MIN_REGISTERED = 2  # images of a camera the SfM must register
 MAX_REPROJECTION_PX = 1.0
 MIN_ANCHORED = 40  # points seen by a camera that lie on LiDAR surfaces
-IMAGE_CHECK_HOLDS = 3
 MAX_EDGE_DISAGREEMENT = (0.3, 0.03)  # degrees, metres: the image alignment may move the result this much
 HIGH_EDGE_AGREEMENT = (0.1, 0.01)
 MAX_BA_POINTS = 8000
@@ -230,14 +229,14 @@ def _ba_problem(model: SfmModel, capture: Capture, g: np.ndarray, cameras: dict[
 
 
 def _image_check(capture: Capture, cam: CameraConfig, visibility) -> dict:
-    """The intensity/edge alignment of the LiDAR with the camera's images at up to IMAGE_CHECK_HOLDS holds
-    (the first, the last, one between), started from the result: how far it would move the camera (an
+    """The intensity/edge alignment of the LiDAR with the camera's images at three holds (the first, the
+    middle, the last; fewer when there are fewer), started from the result: how far it would move the camera (an
     independent measure of the same thing; one hold's sparse scan alone measures it only to about its
     tolerance on a camera looking down a corridor)."""
     holds = [h for h in capture.holds if cam.name in h.images]
     if not holds:
         return {"skipped": "no image at any hold"}
-    picked = sorted({0, len(holds) // 2, len(holds) - 1})[:IMAGE_CHECK_HOLDS]
+    picked = sorted({0, len(holds) // 2, len(holds) - 1})
     scans, views = [], []
     for h in (holds[i] for i in picked):
         s = capture.scans[h.hold.scans[len(h.hold.scans) // 2]]

@@ -240,6 +240,17 @@ class CameraSim:
             out.append(flow.reshape(points_world.shape[:-1] + (2,)))
         return out
 
+    def _image_motions_up(self, grid_points: np.ndarray, pairs: list[tuple[np.ndarray, np.ndarray]]
+                          ) -> tuple[list[np.ndarray], np.ndarray]:
+        """`image_motions` on the warping renderer's coarse grid, and all of them upsampled to every pixel in
+        one warp_kernels pass: (2·pairs, H, W) float32, x then y of each pair."""
+        from .warp_kernels import grid_bilinear
+
+        flows = self.image_motions(grid_points, pairs)
+        up = grid_bilinear(np.ascontiguousarray(np.concatenate([f.transpose(2, 0, 1) for f in flows], 0)),
+                           self.warp.grid_cell, self.camera.height, self.camera.width)
+        return flows, up
+
     def motion_blur(self, mid: Render, pose_start: np.ndarray, pose_end: np.ndarray,
                     rolling: tuple[np.ndarray, np.ndarray] | None = None,
                     moved: tuple[np.ndarray, np.ndarray] | None = None) -> Render:
@@ -293,15 +304,12 @@ class CameraSim:
         """`motion_blur` for field cameras: the image motion upsampled by a warp_kernels pass instead of
         remaps, copies 2.5 px apart, the rolling shutter and the move since the render folded into the first
         round, each round one kernel pass (`warp_kernels.motion_copies`, `motion_round`)."""
-        from .warp_kernels import grid_bilinear, motion_copies, motion_round
+        from .warp_kernels import motion_copies, motion_round
 
-        h, wd = self.camera.height, self.camera.width
         pairs = [(pose_start, pose_end)] + [p for p in (rolling, moved) if p is not None]
-        flows = self.image_motions(mid.grid_points, pairs)
+        flows, up = self._image_motions_up(mid.grid_points, pairs)
         flow = flows[0]
         length = float(np.percentile(np.hypot(flow[..., 0], flow[..., 1]), 99.5))
-        up = grid_bilinear(np.ascontiguousarray(np.concatenate([f.transpose(2, 0, 1) for f in flows], 0)),
-                           self.warp.grid_cell, h, wd)
         roll_at = 2 if rolling is not None else -1
         moved_at = 2 * len(pairs) - 2 if moved is not None else -1
         img = mid.linear
@@ -352,11 +360,7 @@ class CameraSim:
         again. The move's interpolation softens along the move, which is along the motion blur."""
         if frame.unfocused is None or frame.grid_points is None:
             raise ValueError("move_exposure needs a field camera's moving frame from render_exposure")
-        from .warp_kernels import grid_bilinear
-
-        h, w = self.camera.height, self.camera.width
-        flow = self.image_motions(frame.grid_points, [(pose_from, pose_to)])[0]
-        up = grid_bilinear(np.ascontiguousarray(flow.transpose(2, 0, 1)), self.warp.grid_cell, h, w)
+        _flows, up = self._image_motions_up(frame.grid_points, [(pose_from, pose_to)])
         img = cv2.remap(frame.unfocused, self.warp.pixel_x - up[0], self.warp.pixel_y - up[1], cv2.INTER_CUBIC,
                         borderMode=cv2.BORDER_REPLICATE)
         np.maximum(img, 0.0, out=img)  # the bicubic kernel's lobes can undershoot a black edge
