@@ -19,9 +19,11 @@ about the vertical a long lever, while pitch and roll rest on the ±10° band an
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 DEGENERATE_RATIO = 0.45
@@ -77,7 +79,21 @@ def _axis_name(d: np.ndarray) -> str:
 
 def surface_normals(xyz: np.ndarray, k: int = NEIGHBOURS, max_m: float = MAX_NEIGHBOUR_M,
                     min_planarity: float = MIN_PLANARITY) -> tuple[np.ndarray, np.ndarray]:
-    """(normals (M, 3), index into `xyz` of each) for the points whose neighbourhood is a surface."""
+    """(normals (M, 3), index into `xyz` of each) for the points whose neighbourhood is a surface: the
+    neighbours' covariance and its eigen-decomposition in one numba pass (numpy's batched `eigh` and
+    `einsum` cost 6 of a rotation's 8 ms here); `surface_normals_reference` is the numpy form tests compare."""
+    p = np.ascontiguousarray(xyz, np.float64)
+    if len(p) < k:
+        return np.zeros((0, 3)), np.zeros(0, np.int64)
+    _, idx = cKDTree(p).query(p, k=k, distance_upper_bound=max_m)
+    normals = np.empty((len(p), 3))
+    keep = _planar_normals(p, np.ascontiguousarray(idx, np.int64), min_planarity, normals)
+    return normals[keep], np.flatnonzero(keep)
+
+
+def surface_normals_reference(xyz: np.ndarray, k: int = NEIGHBOURS, max_m: float = MAX_NEIGHBOUR_M,
+                              min_planarity: float = MIN_PLANARITY) -> tuple[np.ndarray, np.ndarray]:
+    """numpy reference of `surface_normals`."""
     p = np.asarray(xyz, np.float64)
     if len(p) < k:
         return np.zeros((0, 3)), np.zeros(0, np.int64)
@@ -89,6 +105,80 @@ def surface_normals(xyz: np.ndarray, k: int = NEIGHBOURS, max_m: float = MAX_NEI
     w, v = np.linalg.eigh(cov)  # ascending
     planar = w[:, 1] > min_planarity * np.maximum(w[:, 2], 1e-12)
     return v[planar, :, 0], np.flatnonzero(full)[planar]
+
+
+@njit(cache=True, nogil=True)
+def _planar_normals(p, idx, min_planarity, normals):
+    """Per point: the covariance of its k neighbours (all within reach: cKDTree marks a missing one with
+    index len(p)), its eigenvalues by cyclic Jacobi rotations, the least one's eigenvector as the normal;
+    whether the middle eigenvalue is above `min_planarity` of the largest."""
+    n, k = idx.shape
+    keep = np.zeros(n, np.bool_)
+    a = np.empty((3, 3))
+    v = np.empty((3, 3))
+    for i in range(n):
+        if idx[i, k - 1] >= n:
+            continue
+        mx = my = mz = 0.0
+        for j in range(k):
+            q = idx[i, j]
+            mx += p[q, 0]
+            my += p[q, 1]
+            mz += p[q, 2]
+        mx /= k
+        my /= k
+        mz /= k
+        for r in range(3):
+            for c in range(3):
+                a[r, c] = 0.0
+                v[r, c] = 1.0 if r == c else 0.0
+        for j in range(k):
+            q = idx[i, j]
+            dx, dy, dz = p[q, 0] - mx, p[q, 1] - my, p[q, 2] - mz
+            a[0, 0] += dx * dx
+            a[0, 1] += dx * dy
+            a[0, 2] += dx * dz
+            a[1, 1] += dy * dy
+            a[1, 2] += dy * dz
+            a[2, 2] += dz * dz
+        a[1, 0], a[2, 0], a[2, 1] = a[0, 1], a[0, 2], a[1, 2]
+        for r in range(3):
+            for c in range(3):
+                a[r, c] /= k
+        scale = a[0, 0] + a[1, 1] + a[2, 2]
+        for _sweep in range(12):
+            off = a[0, 1] * a[0, 1] + a[0, 2] * a[0, 2] + a[1, 2] * a[1, 2]
+            if off <= 1e-30 * scale * scale:
+                break
+            for r, c in ((0, 1), (0, 2), (1, 2)):
+                if a[r, c] == 0.0:
+                    continue
+                theta = (a[c, c] - a[r, r]) / (2.0 * a[r, c])
+                t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                cs = 1.0 / math.sqrt(t * t + 1.0)
+                sn = t * cs
+                for m in range(3):  # a ← a J, then a ← Jᵀ a
+                    arm, acm = a[m, r], a[m, c]
+                    a[m, r] = cs * arm - sn * acm
+                    a[m, c] = sn * arm + cs * acm
+                for m in range(3):
+                    arm, acm = a[r, m], a[c, m]
+                    a[r, m] = cs * arm - sn * acm
+                    a[c, m] = sn * arm + cs * acm
+                for m in range(3):
+                    vr, vc = v[m, r], v[m, c]
+                    v[m, r] = cs * vr - sn * vc
+                    v[m, c] = sn * vr + cs * vc
+        w0, w1, w2 = a[0, 0], a[1, 1], a[2, 2]
+        lo = 0 if w0 <= w1 and w0 <= w2 else (1 if w1 <= w2 else 2)
+        hi = 0 if w0 > w1 and w0 > w2 else (1 if w1 > w2 else 2)
+        if lo == hi:
+            hi = (lo + 1) % 3
+        mid = 3 - lo - hi
+        if a[mid, mid] > min_planarity * max(a[hi, hi], 1e-12):
+            keep[i] = True
+            normals[i, 0], normals[i, 1], normals[i, 2] = v[0, lo], v[1, lo], v[2, lo]
+    return keep
 
 
 def scan_constraints(xyz: np.ndarray, rng: np.random.Generator | None = None) -> Constraints:

@@ -36,8 +36,9 @@ import numpy as np
 from calib.rig import CameraConfig
 from calib.types import CameraFrame, Scan
 
-from .degeneracy import Constraints, scan_constraints
+from .degeneracy import Constraints
 from .lie import exp_rotation, log_rotation, se3_exp, se3_log
+from .registration import LidarRegistration, RegistrationProcess
 from .visual import VisualConfig, VisualMotion, VisualOdometry
 
 
@@ -52,6 +53,11 @@ class OdometryConfig:
     # would mostly idle beside it; frames decode meanwhile in OpenCV, which does not hold it (151 → 115 ms
     # per scan on two cores, the whole replay of a walk 0.45× → 0.59× real time)
     max_threads: int = 0
+    # With cameras to settle the open directions, KISS-ICP's registration stops after this many iterations:
+    # along a corridor's axis its Gauss–Newton creeps for dozens more (36 → ~18 ms a rotation on the
+    # field walk) towards an answer the cameras then replace. Where they do not step in, the registration
+    # goes on from there with KISS-ICP's own budget, so the LiDAR-alone pose is KISS-ICP's.
+    icp_iterations_with_cameras: int = 8
     cameras: bool = True  # the cameras' motion where the scan is degenerate (when frames are given)
     visual: VisualConfig = field(default_factory=VisualConfig)
     max_visual_sigma_m: float = 0.01  # the cameras' motion is taken when this sure along the open direction
@@ -170,49 +176,69 @@ class Odometry:
     the algorithm: KISS-ICP's own steps, with the fused pose (not the LiDAR's) going into its map and its
     motion model, so that the map stays consistent with the trajectory and the next guess starts right."""
 
-    def __init__(self, config: OdometryConfig = OdometryConfig(), cameras: Sequence[CameraConfig] = ()) -> None:
-        from kiss_icp.kiss_icp import KissICP
-
+    def __init__(self, config: OdometryConfig = OdometryConfig(), cameras: Sequence[CameraConfig] = (),
+                 own_process: bool = False) -> None:
+        """`own_process`: KISS-ICP registers in a process of its own (`registration`), so that `begin` returns
+        at once and the caller's other work runs meanwhile; the poses are the same."""
         self.config = config
-        self.icp = KissICP(config.kiss())
+        kind = RegistrationProcess if own_process else LidarRegistration
+        self.registration = kind(config.kiss(), config.icp_iterations_with_cameras)
         self.trajectory = Trajectory()
         usable = {c.name: c for c in cameras if c.calibrated}
         self.visual = VisualOdometry(usable, config.visual) if config.cameras and usable else None
         self.step: OdometryStep | None = None  # the last rotation's
         self._world: tuple[Scan, np.ndarray] | None = None  # the last scan's world points (the map wants them too)
         self._last_motion: VisualMotion | None = None  # the cameras' motion of the last rotation, if any
+        self._begun: tuple[Scan, bool] | None = None  # the scan registering, and whether quickly
+        self._seen: tuple[Scan, Mapping[str, CameraFrame]] | None = None  # the last frames the cameras tracked
 
     def register(self, scan: Scan, frames: Callable[[], Mapping[str, CameraFrame]] | None = None) -> np.ndarray:
         """The LiDAR's pose (world_T_lidar) at the rotation's last point; the trajectory grows by it.
         `frames` gives the rotation's camera frames once the LiDAR's registration is done (so that they
-        can decode meanwhile)."""
-        icp = self.icp
+        can decode meanwhile). The three steps, for callers with work to do between them: `begin`,
+        `finish`, `remember`."""
+        self.begin(scan)
+        pose = self.finish(frames)
+        self.remember()
+        return pose
+
+    def begin(self, scan: Scan) -> None:
+        """KISS-ICP's registration of `scan` starts (and, in its own process, runs on while this returns).
+        With cameras to settle the open directions it stops after a few iterations (see the config)."""
+        quick = self.visual is not None and len(self.trajectory) > 0
+        if len(scan):
+            self.registration.begin(scan.xyz, scan.time, quick)
+        self._begun = (scan, quick)
+
+    def finish(self, frames: Callable[[], Mapping[str, CameraFrame]] | None = None) -> np.ndarray:
+        """The begun scan's pose: the LiDAR's, with the cameras' motion along what it leaves open."""
+        (scan, quick), self._begun = self._begun, None
         if len(scan) == 0:
             pose = self.trajectory.poses[-1] if len(self.trajectory) else np.eye(4)
             self.trajectory.append(scan.stamp, pose)
             self.step = OdometryStep(Constraints(np.zeros(3), np.eye(3), 0), "lidar", reason="empty scan")
             return pose
-        times = np.ascontiguousarray(scan.time, np.float64)
-        # KISS-ICP copies a C-ordered float64 array in one go, anything else point by point (10 ms a rotation)
-        deskewed = icp.preprocessor.preprocess(np.ascontiguousarray(scan.xyz, np.float64), times, icp.last_delta)
-        source, downsampled = icp.voxelize(deskewed)
-        sigma = icp.adaptive_threshold.get_threshold()
-        guess = icp.last_pose @ icp.last_delta
-        lidar_pose = icp.registration.align_points_to_map(points=source, voxel_map=icp.local_map,
-                                                         initial_guess=guess, max_correspondance_distance=3 * sigma,
-                                                         kernel=sigma)
-        constraints = scan_constraints(source)
+        aligned = self.registration.result()
+        t = float(np.max(scan.time))
         seen = frames() if frames is not None and self.visual is not None else {}
-        pose, step = self._with_cameras(lidar_pose, constraints, seen, float(times.max()))
-        icp.adaptive_threshold.update_model_deviation(np.linalg.inv(guess) @ pose)
-        icp.local_map.update(downsampled, pose)
-        icp.last_delta = np.linalg.inv(icp.last_pose) @ pose
-        icp.last_pose = pose
-        self.trajectory.append(float(times.max()), pose)
+        pose, step = self._with_cameras(aligned.pose, aligned.constraints, seen, t)
+        if quick and step.source == "lidar":  # the cameras did not step in: KISS-ICP's whole registration
+            pose = self.registration.refine(aligned.pose)
+        self.registration.commit(pose)
+        self.trajectory.append(t, pose)
         self.step = step
-        if seen:
-            self.visual.remember(seen, lambda t: self.trajectory(np.array([t]))[0], self.world_points(scan))
+        self._seen = (scan, seen) if seen else None
         return pose
+
+    def remember(self) -> None:
+        """The cameras' corners of the last finished rotation's frames, lifted with its scan, for the next
+        rotation's tracks (a caller may do this while the next scan registers)."""
+        if self._seen is not None:
+            (scan, seen), self._seen = self._seen, None
+            self.visual.remember(seen, lambda t: self.trajectory(np.array([t]))[0], self.world_points(scan))
+
+    def close(self) -> None:
+        self.registration.close()
 
     def _with_cameras(self, lidar_pose: np.ndarray, constraints: Constraints, frames: Mapping[str, CameraFrame],
                       t: float) -> tuple[np.ndarray, OdometryStep]:
@@ -231,7 +257,8 @@ class Odometry:
             few = "too few" if found < self.visual.config.min_tracks else "too few agreeing on one motion"
             return lidar_pose, OdometryStep(constraints, "lidar", found, f"{found} tracks, {few}")
         if len(self.trajectory) >= 2:  # a trolley does not jump; a garbled frame's motion would
-            speed = self.icp.last_delta[:3, 3] / max(t0 - self.trajectory.times[-2], 1e-3)
+            last_delta = np.linalg.inv(self.trajectory.poses[-2]) @ previous
+            speed = last_delta[:3, 3] / max(t0 - self.trajectory.times[-2], 1e-3)
             jump = float(np.linalg.norm(motion.twist[:3] - speed))
             if jump > self.config.max_acceleration_m_s2 * dt:
                 return lidar_pose, OdometryStep(constraints, "lidar", motion.tracks,

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +73,7 @@ class Pipeline:
                     raise
                 streams.problems.append(f"{err}: dark frames are not enhanced")
         if mapping:
-            kw.setdefault("odometry", Odometry(OdometryConfig(), streams.rig.cameras))
+            kw.setdefault("odometry", Odometry(OdometryConfig(), streams.rig.cameras, own_process=True))
             kw.setdefault("colour_map", ColourMap(voxel_m))
         return Pipeline(streams, **kw)
 
@@ -110,16 +110,46 @@ class Pipeline:
                enhanced: tuple[str, ...]) -> dict[str, CameraFrame]:
         return self.enhancement.smooth(raw, frames, enhanced) if self.enhancement else frames
 
-    def step(self, rotation: Rotation) -> Coloured:
+    def run(self) -> Iterator[Coloured]:
+        """Every rotation, coloured and mapped, in order. With odometry, a rotation is coloured (and the
+        caller logs it) while the next one's scan registers in KISS-ICP's own process; what each stage sees
+        is what it would see one rotation at a time (the trajectory up to its own rotation)."""
         clock = _Clock()
-        rig, scan = self.rig, rotation.scan
+        pending: Coloured | None = None
+        try:
+            for rotation in self.streams.rotations(resolved=False):
+                stage_ms = {"read_sync": clock.lap_ms()}
+                if self.odometry is None:
+                    rotation.resolve()
+                    stage_ms["decode_sync"] = clock.lap_ms()
+                    yield self._colour(Coloured(None, None, rotation, np.eye(4), {}, stage_ms=stage_ms))
+                    clock.lap_ms()
+                    continue
+                self.odometry.begin(rotation.scan)
+                self.odometry.remember()  # the last rotation's corners, found while this scan registers
+                odometry_ms = clock.lap_ms()
+                if pending is not None:
+                    yield self._colour(pending)
+                    clock.lap_ms()
+                pose = self.odometry.finish(lambda r=rotation: r.resolve().motion_frames)
+                stage_ms["odometry"] = odometry_ms + clock.lap_ms()
+                rotation.resolve()
+                self.streams.still = self.still(rotation.frames)  # for the next rotation's frames
+                stage_ms["decode_sync"] = clock.lap_ms()
+                pending = Coloured(None, None, rotation, pose, {}, stage_ms=stage_ms, odometry=self.odometry.step)
+            if pending is not None:
+                yield self._colour(pending)
+        finally:
+            if self.odometry is not None:
+                self.odometry.close()
+
+    def _colour(self, result: Coloured) -> Coloured:
+        """Colour correction, enhancement, smoothing, fusion and the map for a rotation whose pose is known."""
+        clock = _Clock()
+        rig, rotation = self.rig, result.rotation
+        scan = rotation.scan
         if self.options is None:  # the beam spacing as this recording's LiDAR spun
             self.options = options_for_scan(scan)
-        pose = self.odometry.register(scan, lambda: rotation.resolve().motion_frames) if self.odometry else np.eye(4)
-        clock.lap("odometry")
-        rotation.resolve()
-        self.streams.still = self.still(rotation.frames)
-        clock.lap("decode_sync")
         colours = self.colours(rotation.frames)
         frames, enhanced = self.enhance(rotation.frames)
         for name in enhanced:
@@ -135,17 +165,8 @@ class Pipeline:
             world = self.odometry.world_points(scan) if self.odometry else scan.xyz
             self.colour_map.update(world, coloured.rgb, coloured.coloured, coloured.camera, coloured.score)
             clock.lap("map")
-        return Coloured(coloured, stats, rotation, pose, frames, enhanced, clock.ms,
-                        self.odometry.step if self.odometry else None)
-
-    def run(self) -> Iterator[Coloured]:
-        clock = _Clock()
-        for rotation in self.streams.rotations(resolved=False):
-            read_ms = clock.lap_ms()
-            result = self.step(rotation)
-            result.stage_ms = {"read_sync": read_ms, **result.stage_ms}
-            clock.lap_ms()
-            yield result
+        return replace(result, scan=coloured, stats=stats, frames=frames, enhanced=enhanced,
+                       stage_ms={**result.stage_ms, **clock.ms})
 
 
 class _Clock:
