@@ -170,8 +170,14 @@ def field_of_view_deg(k: np.ndarray, d: np.ndarray, width: int, height: int, mod
 
 
 def brightness(image: np.ndarray) -> float:
-    """Mean brightness on a 0..1 scale (all channels), the figure the dark threshold is compared with."""
-    return float(np.mean(image)) / 255.0
+    """Mean brightness on a 0..1 scale (all channels), the figure the dark threshold is compared with.
+    OpenCV's per-channel means for 8-bit images of up to four channels (8× numpy's mean: the replay asks
+    for it several times per frame), numpy's mean otherwise; the same figure either way."""
+    img = np.asarray(image)
+    channels = 1 if img.ndim == 2 else (img.shape[2] if img.ndim == 3 else 0)
+    if img.dtype == np.uint8 and 1 <= channels <= 4 and img.size:
+        return sum(cv2.mean(img)[:channels]) / channels / 255.0
+    return float(np.mean(img)) / 255.0
 
 
 def srgb_encode(linear: np.ndarray) -> np.ndarray:

@@ -53,10 +53,10 @@ class OdometryConfig:
     # would mostly idle beside it; frames decode meanwhile in OpenCV, which does not hold it (151 → 115 ms
     # per scan on two cores, the whole replay of a walk 0.45× → 0.59× real time)
     max_threads: int = 0
-    # With cameras to settle the open directions, KISS-ICP's registration stops after this many iterations:
-    # along a corridor's axis its Gauss–Newton creeps for dozens more (36 → ~18 ms a rotation on the
-    # field walk) towards an answer the cameras then replace. Where they do not step in, the registration
-    # goes on from there with KISS-ICP's own budget, so the LiDAR-alone pose is KISS-ICP's.
+    # While the cameras settle the open directions (they did on the last rotation), KISS-ICP's registration
+    # stops after this many iterations: along a corridor's axis its Gauss–Newton creeps on for dozens more
+    # (36 → 13 ms a rotation on the field walk) towards an answer the cameras then replace. Where they do not
+    # step in after all, the registration goes on from there with KISS-ICP's own budget.
     icp_iterations_with_cameras: int = 8
     cameras: bool = True  # the cameras' motion where the scan is degenerate (when frames are given)
     visual: VisualConfig = field(default_factory=VisualConfig)
@@ -204,8 +204,9 @@ class Odometry:
 
     def begin(self, scan: Scan) -> None:
         """KISS-ICP's registration of `scan` starts (and, in its own process, runs on while this returns).
-        With cameras to settle the open directions it stops after a few iterations (see the config)."""
-        quick = self.visual is not None and len(self.trajectory) > 0
+        While the cameras settle the open directions (they did on the last rotation) it stops after a few
+        iterations (see the config); a run of rotations without them is KISS-ICP's own, rotation for rotation."""
+        quick = self.visual is not None and self.step is not None and self.step.source == "lidar+cameras"
         if len(scan):
             self.registration.begin(scan.xyz, scan.time, quick)
         self._begun = (scan, quick)

@@ -30,6 +30,8 @@ import numpy as np
 
 from .degeneracy import Constraints, scan_constraints
 
+SOCKET_BUFFER_BYTES = 4 << 20  # a dual-return Puck Hi-Res rotation's points and times are ~1.4 MB
+
 
 class RegistrationError(RuntimeError):
     """The registration process stopped or failed (its own error in the message)."""
@@ -102,6 +104,9 @@ class RegistrationProcess:
 
     def __init__(self, kiss_config: Any, quick_iterations: int) -> None:
         ours, theirs = socket.socketpair()
+        for end in (ours, theirs):  # a scan fits in the buffers whole: `begin` returns without waiting for a reader
+            end.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCKET_BUFFER_BYTES)
+            end.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SOCKET_BUFFER_BYTES)
         root = str(Path(__file__).resolve().parents[1])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
         self._process = subprocess.Popen(
@@ -112,7 +117,8 @@ class RegistrationProcess:
         self._send((kiss_config, quick_iterations))
 
     def begin(self, xyz: np.ndarray, times: np.ndarray, quick: bool) -> None:
-        self._send(("begin", np.ascontiguousarray(xyz, np.float64), np.ascontiguousarray(times, np.float64), quick))
+        # as they are (a scan's float32 points are half the bytes; the registration widens them itself)
+        self._send(("begin", np.ascontiguousarray(xyz), np.ascontiguousarray(times, np.float64), quick))
 
     def result(self) -> Aligned:
         return self._receive()

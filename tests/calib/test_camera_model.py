@@ -124,3 +124,12 @@ def test_transform_error() -> None:
     delta[:3, 3] = [0.003, 0.004, 0]
     mm, deg = transform_error(delta @ t, t)
     assert mm == pytest.approx(0.005) and deg == pytest.approx(0.25)
+
+
+def test_brightness_is_numpys_mean_for_every_layout():
+    rng = np.random.default_rng(7)
+    for shape in [(72, 128), (72, 128, 1), (72, 128, 3), (72, 128, 4), (72, 128, 5)]:
+        img = rng.integers(0, 256, shape, dtype=np.uint8)
+        for view in (img, img[::2, 1::3], img[:, ::-1]):
+            assert brightness(view) == pytest.approx(float(np.mean(view)) / 255.0, abs=1e-12)
+    assert brightness(np.full((4, 4, 3), 0.5)) == pytest.approx(0.5 / 255.0)  # float images: numpy's mean
