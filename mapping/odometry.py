@@ -63,6 +63,12 @@ class OdometryConfig:
     max_visual_sigma_m: float = 0.01  # the cameras' motion is taken when this sure along the open direction
     max_turn_rate_rad_s: float = 0.26  # turning faster (15°/s), pitch and roll stay the LiDAR's
     max_acceleration_m_s2: float = 3.0  # a pushed trolley: bumps reach 0.6 m/s², starting and stopping less
+    # After this many rotations in a row without the cameras' help (too few tracks, or tracks that disagree
+    # or mislead: dark webcams, a fast turn's blur), the cameras rest: their frames are tracked again only
+    # every `camera_retry_every` rotations (the rotation before lifts corners for it), until they help again.
+    # Trying every rotation costs the field 0.5 lx walk 30–40 ms a rotation for nothing.
+    camera_rest_after: int = 5
+    camera_retry_every: int = 5
 
     def kiss(self):
         from kiss_icp.config import KISSConfig
@@ -191,6 +197,7 @@ class Odometry:
         self._last_motion: VisualMotion | None = None  # the cameras' motion of the last rotation, if any
         self._begun: tuple[Scan, bool] | None = None  # the scan registering, and whether quickly
         self._seen: tuple[Scan, Mapping[str, CameraFrame]] | None = None  # the last frames the cameras tracked
+        self._unhelped = 0  # rotations in a row the cameras were asked and did not help
 
     def register(self, scan: Scan, frames: Callable[[], Mapping[str, CameraFrame]] | None = None) -> np.ndarray:
         """The LiDAR's pose (world_T_lidar) at the rotation's last point; the trajectory grows by it.
@@ -221,15 +228,44 @@ class Odometry:
             return pose
         aligned = self.registration.result()
         t = float(np.max(scan.time))
-        seen = frames() if frames is not None and self.visual is not None else {}
-        pose, step = self._with_cameras(aligned.pose, aligned.constraints, seen, t)
+        wanted = self._cameras_wanted() if frames is not None and self.visual is not None else "track"
+        seen = frames() if frames is not None and self.visual is not None and wanted != "rest" else {}
+        if wanted == "track":
+            pose, step = self._with_cameras(aligned.pose, aligned.constraints, seen, t)
+        else:  # resting: the LiDAR's pose; on the rotation before a retry, its frames' corners for that retry
+            self._last_motion = None
+            if wanted == "remember":
+                self.visual.skip_tracking(self._twist(aligned.pose, t))
+            pose, step = aligned.pose, OdometryStep(aligned.constraints, "lidar", reason=self._resting(
+                "corners found for a try on the next rotation" if wanted == "remember" else ""))
         if quick and step.source == "lidar":  # the cameras did not step in: KISS-ICP's whole registration
             pose = self.registration.refine(aligned.pose)
+        if frames is not None and self.visual is not None and step.reason != "first rotation":
+            self._unhelped = 0 if step.source == "lidar+cameras" else self._unhelped + 1
         self.registration.commit(pose)
         self.trajectory.append(t, pose)
         self.step = step
         self._seen = (scan, seen) if seen else None
         return pose
+
+    def _cameras_wanted(self) -> str:
+        """"track" the frames, "rest" (the cameras have not helped for a while), or "remember" only (lift
+        corners for the retry on the next rotation)."""
+        c = self.config
+        if self._unhelped < c.camera_rest_after:
+            return "track"
+        k = (self._unhelped - c.camera_rest_after) % c.camera_retry_every
+        return "track" if k == c.camera_retry_every - 1 else "remember" if k == c.camera_retry_every - 2 else "rest"
+
+    def _resting(self, then: str = "") -> str:
+        return f"cameras resting: {self._unhelped} rotations without their help" + (f"; {then}" if then else "")
+
+    def _twist(self, pose: np.ndarray, t: float) -> np.ndarray:
+        """The rig's twist (v, ω) from the last pose to `pose` at time `t`."""
+        if not len(self.trajectory):
+            return np.zeros(6)
+        dt = max(t - self.trajectory.times[-1], 1e-3)
+        return se3_log(np.linalg.inv(self.trajectory.poses[-1]) @ pose) / dt
 
     def remember(self) -> None:
         """The cameras' corners of the last finished rotation's frames, lifted with its scan, for the next

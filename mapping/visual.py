@@ -350,6 +350,13 @@ class VisualOdometry:
                         and float(np.linalg.norm(motion.twist[:3])) < REST_M_S)
         return motion, found
 
+    def skip_tracking(self, guess: np.ndarray) -> None:
+        """This rotation's frames are not tracked (the cameras rest), only remembered: the cameras `choose`
+        picks for `guess` lift their corners, from these frames' own grey images."""
+        self._grey, self._repeats = {}, set()
+        self.chosen = self.choose(guess)
+        self.at_rest = False
+
     def remember(self, frames: Mapping[str, CameraFrame], world_T_lidar_at, world_points: np.ndarray) -> None:
         """Corners of these frames lifted with `world_points` (M, 3) seen from the rig's pose at each frame's
         time (`world_T_lidar_at(t)` → 4×4), for the cameras chosen last; frames of cameras not given (or not

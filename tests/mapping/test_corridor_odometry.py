@@ -105,7 +105,11 @@ def test_dark_webcams_fall_back_to_the_lidar_and_say_why(field_dark_walk):
     print(f"\n0.5 lx field, LiDAR + cameras: {e_ours.line()}\n0.5 lx field, KISS-ICP alone: {e_kiss.line()}")
     fallbacks = [r for s, r in zip(ours.sources, ours.reasons) if s == "lidar"]
     assert len(fallbacks) >= 0.9 * len(ours.sources)
-    assert all(fallbacks) and sum("tracks, too few" in r for r in fallbacks) >= len(fallbacks) - 1
+    tried = [r for r in fallbacks if "tracks, too few" in r]
+    resting = [r for r in fallbacks if r.startswith("cameras resting")]
+    assert all(fallbacks) and len(tried) + len(resting) >= len(fallbacks) - 1
+    # after five rotations without their help the cameras rest, and are tried again every fifth rotation
+    assert len(resting) >= 0.5 * len(fallbacks) and len(tried) >= 5 + (len(ours.sources) - 6) // 5 - 1
     assert e_ours.final_m <= e_kiss.final_m + 0.005
 
 
