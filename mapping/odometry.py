@@ -288,7 +288,7 @@ class Odometry:
         t0 = self.trajectory.times[-1]
         dt = max(t - t0, 1e-3)
         lidar_delta = np.linalg.inv(previous) @ lidar_pose
-        motion, found = self.visual.motion(frames, se3_log(lidar_delta) / dt)
+        motion, found = self.visual.motion(frames, self._twist(lidar_pose, t))
         last, self._last_motion = self._last_motion, None
         if motion is None:
             few = "too few" if found < self.visual.config.min_tracks else "too few agreeing on one motion"

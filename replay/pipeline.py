@@ -7,6 +7,8 @@ colour correction and
 exposure normalisation → enhancement (dark frames through our model) → temporal smoothing (per camera) →
 fusion (occlusion-aware colouring) → map → log/export (`run.py`). An enhanced frame looks as if lit like
 the frames the camera's colour was calibrated on, so it takes the calibration without the exposure step.
+KISS-ICP registers in a process of its own (`mapping.registration`): while rotation k's scan registers
+there, rotation k−1 is coloured, mapped and logged here, and the corners of its frames are found.
 """
 
 from __future__ import annotations
@@ -136,6 +138,7 @@ class Pipeline:
                 rotation.resolve()
                 self.streams.still = self.still(rotation.frames)  # for the next rotation's frames
                 stage_ms["decode_sync"] = clock.lap_ms()
+                # (the coloured scan, its stats and the frames used are `_colour`'s to fill in)
                 pending = Coloured(None, None, rotation, pose, {}, stage_ms=stage_ms, odometry=self.odometry.step)
             if pending is not None:
                 yield self._colour(pending)
