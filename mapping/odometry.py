@@ -228,8 +228,9 @@ class Odometry:
             return pose
         aligned = self.registration.result()
         t = float(np.max(scan.time))
-        wanted = self._cameras_wanted() if frames is not None and self.visual is not None else "track"
-        seen = frames() if frames is not None and self.visual is not None and wanted != "rest" else {}
+        asked = frames is not None and self.visual is not None
+        wanted = self._cameras_wanted() if asked else "track"
+        seen = frames() if asked and wanted != "rest" else {}
         if wanted == "track":
             pose, step = self._with_cameras(aligned.pose, aligned.constraints, seen, t)
         else:  # resting: the LiDAR's pose; on the rotation before a retry, its frames' corners for that retry
@@ -240,7 +241,7 @@ class Odometry:
                 "corners found for a try on the next rotation" if wanted == "remember" else ""))
         if quick and step.source == "lidar":  # the cameras did not step in: KISS-ICP's whole registration
             pose = self.registration.refine(aligned.pose)
-        if frames is not None and self.visual is not None and step.reason != "first rotation":
+        if asked and step.reason != "first rotation":
             self._unhelped = 0 if step.source == "lidar+cameras" else self._unhelped + 1
         self.registration.commit(pose)
         self.trajectory.append(t, pose)

@@ -62,8 +62,7 @@ def _expose(cam: CameraSim, albedo: np.ndarray, lux: float, rng: np.random.Gener
         from .uvc import UvcCamera
 
         webcam = UvcCamera(cam, index, seed, lux, 0)
-        exposure_s, gain = webcam.settled_controls(linear)
-        return webcam.still_frame(linear, None, 0.0, rng), exposure_s, gain
+        return webcam.still_frame(linear, None, 0.0, rng), *webcam.controls()
     exposure = cam.auto_exposure(linear, lux)
     return cam.expose(*cam.sensor_model(linear, exposure), rng), exposure.exposure_s, exposure.gain
 

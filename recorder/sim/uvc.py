@@ -194,9 +194,8 @@ class UvcCamera:
         means = raw_channel_means(raw, s.black_level_dn, (1 << s.adc_bits) - 1)
         return np.array([means[1] / means[0], 1.0, means[1] / means[2]])
 
-    def settled_controls(self, linear: np.ndarray) -> tuple[float, float]:
-        """(exposure s, gain) once the exposure loop has settled on this still scene."""
-        self.product = self._settled_product(linear)
+    def controls(self) -> tuple[float, float]:
+        """(exposure s, gain) the exposure loop holds now (after `still_frame`: the settled ones)."""
         exposure, gain, _ = self._controls()
         return exposure, gain
 
@@ -204,7 +203,8 @@ class UvcCamera:
                     quality: int = 80) -> np.ndarray:
         """The decoded JPEG this camera gives of a still scene once its exposure and white balance loops have
         settled: the training pairs' frames (no motion, no drop, the same chain as a recording's frames)."""
-        exposure, gain = self.settled_controls(linear)
+        self.product = self._settled_product(linear)
+        exposure, gain = self.controls()
         raw, _ = self.expose(linear, share, t, exposure, gain, rng)
         img = self.develop(raw, self.grey_world(raw), gain)
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
