@@ -88,6 +88,7 @@ class Writer(threading.Thread):
         self.pending_lock = threading.Lock()
         self._batch: list[bytes] = []
         self._batch_stamps: list[int] = []
+        self._behind_ns = 0  # receive stamp of the newest item written: the writer's clock while it catches up
         self._writer: RecordingWriter | None = None
         self._opened = 0.0
         self._dirty = False
@@ -166,6 +167,7 @@ class Writer(threading.Thread):
 
     def _handle(self, item: tuple) -> None:
         kind = item[0]
+        self._behind_ns = max(self._behind_ns, item[3] if kind == IMAGE else item[1])
         if kind == LIDAR:
             if self._batch_stamps and item[1] - self._batch_stamps[0] >= SCAN_SLICE_NS:
                 self._flush_batch()
@@ -184,6 +186,15 @@ class Writer(threading.Thread):
         elif kind == DIAGNOSTICS:
             self._writer.write_diagnostics(item[1], item[2])
         self._dirty = True
+
+    def _stalled(self) -> bool:
+        """No LiDAR packet for two slices of the stream's own time. While the writer works off a backlog the
+        clock is the newest item's receive stamp, not now: otherwise every packet of the backlog would be
+        written as a message of its own, which slows the writer further."""
+        if not self._batch_stamps:
+            return False
+        clock = self._behind_ns if not self.q.empty() else max(self._behind_ns, time.time_ns())
+        return clock - self._batch_stamps[0] >= 2 * SCAN_SLICE_NS
 
     def _error(self, message: str) -> None:
         self.counters.errors += 1
@@ -205,7 +216,7 @@ class Writer(threading.Thread):
                     else:
                         self._handle(item)
                 now = time.monotonic()
-                if self._batch_stamps and time.time_ns() - self._batch_stamps[0] >= 2 * SCAN_SLICE_NS:
+                if self._stalled():
                     self._flush_batch()  # a stalled sensor still gets its last packets written
                 if now - last_diag >= 1.0:
                     last_diag = now

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import queue
+import time
+
 import numpy as np
 from record_harness import (
     PacedSender,
@@ -13,6 +16,7 @@ from record_harness import (
     topic_counts,
 )
 
+from recorder.record.writer import LIDAR, STOP, Writer
 from recorder.recording import RecordingReader
 from recorder.velodyne import synthetic_puck
 from recorder.velodyne.health import stream_stats
@@ -86,3 +90,22 @@ def test_split_by_duration_is_seamless(tmp_path):
             stamps += [i.stamp_ns * 1e-9 for i in r.images("front")]
             assert r.metadata()["litmap"]["file_index"] == str(int(f.stem[-4:]))
     assert frames == len(stamps) and stream_stats(np.array(stamps))["estimated_dropped"] == 0
+
+
+def test_a_writer_behind_its_queue_keeps_a_tenth_of_a_second_per_message(tmp_path):
+    """A loaded machine leaves the writer a backlog; it must still write ~0.1 s of packets per message, not one
+    packet each (which made the MCAP larger and the writer slower, and failed the rate test on CI)."""
+    raw, _ = synthetic_puck(2.0)
+    q = queue.SimpleQueue()
+    start = time.time_ns() - 5_000_000_000  # the packets arrived seconds ago: the writer is behind
+    for i, pkt in enumerate(raw):
+        q.put((LIDAR, start + int(i / 754.0 * 1e9), pkt.tobytes()))
+    q.put((STOP,))
+    out = tmp_path / "out"
+    out.mkdir()
+    w = Writer(q, out, metadata={}, cameras=[], diagnostics=list, on_fatal=print)
+    w.run()
+    with RecordingReader(recorded_files(out)[0]) as r:
+        sizes = np.array([len(s) for _p, s, _t in r.velodyne_messages()])
+    assert sizes.sum() == len(raw)
+    assert np.all(np.abs(sizes[:-1] - 75.4) <= 1), sizes  # 0.1 s at 754 packets/s, the last one a remainder
