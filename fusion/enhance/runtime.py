@@ -1,9 +1,10 @@
 """Running the committed enhancement model with onnxruntime (no PyTorch at run time).
 
-The ONNX graph takes and returns whole frames as the camera gives them: (N, H, W, 3) uint8 BGR in, the
-same out; conversion to float, channel order for the convolutions, and the rounding back happen inside
-the graph. H and W must be multiples of the network's `block` (its metadata); other sizes are padded by
-reflection here and cropped back, never resized.
+The ONNX graph takes whole frames as the camera gives them, (N, H, W, 3) uint8 BGR (conversion to float
+and channel order for the convolutions are inside the graph), and returns the network's maps at 1/8 and
+1/4 of the frame; `compose` makes the enhanced uint8 frame of them at full resolution. H and W must be
+multiples of the network's `block` (its metadata); other sizes are padded by reflection here and cropped
+back, never resized.
 
 The one step outside the graph is the exposure, as a camera's auto-exposure would set it: the frames the
 model learnt from were all exposed by the webcams' auto-exposure to about the same mean level, which the
@@ -21,8 +22,11 @@ import numpy as np
 
 from calib.camera import brightness
 
+from .compose import compose
+
 MODEL_PATH = Path(__file__).with_name("litnet.onnx")
 LEVEL_RANGE = (0.8, 1.25)  # the exposure step's smallest and largest gain
+GRAPH_VERSION = "2"  # the graph returns the maps (`compose`); version 1 returned the frame
 
 
 class EnhancerError(RuntimeError):
@@ -54,6 +58,9 @@ class Enhancer:
         self.metadata = dict(self.session.get_modelmeta().custom_metadata_map)
         if self.metadata.get("litmap_model") != "litnet":
             raise EnhancerError(f"{self.path}: not a litmap enhancement model (no litmap_model=litnet metadata)")
+        if self.metadata.get("version") != GRAPH_VERSION:
+            raise EnhancerError(f"{self.path}: a version {self.metadata.get('version')} model; this litmap runs "
+                                f"version {GRAPH_VERSION} (python -m tools.enhancer.train --reexport {self.path})")
         self.block = int(self.metadata.get("block", "16"))
         self.level = float(self.metadata.get("output_level", "0"))  # 0: no exposure step
         self.input = self.session.get_inputs()[0].name
@@ -82,7 +89,10 @@ class Enhancer:
         x = frame[None]
         if ph or pw:
             x = np.pad(x, ((0, 0), (0, ph), (0, pw), (0, 0)), mode="reflect")
-        y = self.session.run(None, {self.input: x})[0][0, :h, :w]
+        frame_gain, quarter, eighth, residual = (m[0] for m in self.session.run(None, {self.input: x}))
+        y = np.empty_like(x[0])
+        compose(x[0], frame_gain, quarter, eighth, residual, y)
+        y = y[:h, :w]
         return self._exposed(y) if self.level else y
 
     def _exposed(self, frame: np.ndarray) -> np.ndarray:

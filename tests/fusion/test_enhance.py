@@ -104,6 +104,35 @@ def test_runs_with_onnxruntime_alone(tmp_path):
     assert result.stdout.strip() == "(64, 96, 3) False"
 
 
+@pytest.mark.parametrize("size", [(720, 1280), (480, 648)])
+def test_compose_matches_its_numpy_reference(enhancer, held_out, size):
+    """The full-resolution steps outside the graph: the numba pass and its numpy reference agree (fastmath
+    may move a value by one level), on the model's own maps of a held-out dark frame."""
+    from fusion.enhance.compose import compose, compose_numpy
+
+    frame = np.ascontiguousarray(held_out.dark[3][: size[0], : size[1]])
+    maps = [m[0] for m in enhancer.session.run(None, {enhancer.input: frame[None]})]
+    assert maps[0].shape[1:] == (size[0] // 8, size[1] // 8) and maps[1].shape[1:] == (size[0] // 4, size[1] // 4)
+    out = np.empty_like(frame)
+    compose(frame, *maps, out)
+    diff = np.abs(out.astype(int) - compose_numpy(frame, *maps))
+    assert diff.max() <= 1 and (diff > 0).mean() < 1e-4
+    assert brightness(out) > 2 * brightness(frame)
+
+
+def test_an_older_model_is_refused_with_how_to_upgrade_it(tmp_path):
+    import onnx
+
+    from fusion.enhance.runtime import EnhancerError
+
+    model = onnx.load(str(MODEL_PATH))
+    next(p for p in model.metadata_props if p.key == "version").value = "1"
+    old = tmp_path / "old.onnx"
+    onnx.save(model, str(old))
+    with pytest.raises(EnhancerError, match="version 1 model.*--reexport"):
+        Enhancer(old)
+
+
 def test_model_file_is_small_and_says_how_it_was_trained(enhancer):
     assert MODEL_PATH.stat().st_size < 5e6
     training = json.loads(enhancer.metadata["training"])

@@ -11,7 +11,8 @@ of the resolution, with squeeze-and-excitation channel attention and spatial att
 - and a residual for every pixel (the detail and what the two above miss), unfolded from the block.
 Gains and weights are combined at 1/8 and interpolated once (a softmax or a slice at full resolution costs
 more in onnxruntime than the whole network); the only full-resolution work is three interpolations and
-a few multiply-adds. About 0.4 GMAC per 1280×720 frame.
+a few multiply-adds, which the exported graph leaves to `fusion.enhance.compose` (one numba pass: in
+onnxruntime they took 60 % of the frame's time). About 0.4 GMAC per 1280×720 frame.
 """
 
 from __future__ import annotations
@@ -71,10 +72,13 @@ class LitNet(nn.Module):
             self.steer.bias.zero_()
             self.steer.bias[:3] = 1.0
 
-    def forward(self, x: torch.Tensor, top: float = 1.0, offset: float = 0.0) -> torch.Tensor:
-        """Frames in 0..1 (N, 3, H, W), H and W multiples of `fold` → enhanced frames in 0..1 (see
-        `Uint8Frames` for `top` and `offset`)."""
-        n, _, h, w = x.shape
+    def forward(self, x: torch.Tensor, top: float = 1.0) -> torch.Tensor:
+        """Frames in 0..1 (N, 3, H, W), H and W multiples of `fold` → enhanced frames in 0..1."""
+        return compose(x, *self.maps(x), top=top)
+
+    def maps(self, x: torch.Tensor, offset: float = 0.0) -> tuple[torch.Tensor, ...]:
+        """The network's answer before the full-resolution steps (what the exported graph returns):
+        the gain on the frame at 1/8, the smooth terms at 1/4 and 1/8, and the residual per block."""
         e1 = self.inp(x)
         e2 = self.enc2(e1)
         e3 = self.enc3(e2)
@@ -85,19 +89,30 @@ class LitNet(nn.Module):
         weights = torch.softmax(steer[:, 3:], 1)
         half = F.avg_pool2d(x, self.fold // 2)  # block means at 1/4 and 1/8: the smooth versions
         means = F.avg_pool2d(half, 2)
+        quarter = _up(gain * weights[:, 1:2], half.shape[2:]) * half
+        return gain * weights[:, 0:1], quarter, gain * weights[:, 2:3] * means + offset, self.residual(d1)
 
-        def up(t: torch.Tensor, size=(h, w)) -> torch.Tensor:
-            return F.interpolate(t, size=size, mode="bilinear", align_corners=False)
 
-        out = (up(gain * weights[:, 0:1]) * x + up(up(gain * weights[:, 1:2], half.shape[2:]) * half)
-               + up(gain * weights[:, 2:3] * means + offset))
-        return (out + F.pixel_shuffle(self.residual(d1), self.fold)).clamp(0.0, top)
+def _up(t: torch.Tensor, size) -> torch.Tensor:
+    return F.interpolate(t, size=size, mode="bilinear", align_corners=False)
+
+
+def compose(x: torch.Tensor, frame_gain: torch.Tensor, quarter: torch.Tensor, eighth: torch.Tensor,
+            residual: torch.Tensor, top: float = 1.0) -> torch.Tensor:
+    """The full-resolution steps (`fusion.enhance.compose` does the same at run time, outside the graph:
+    onnxruntime's Resize and DepthToSpace cost 60 % of the whole model there)."""
+    size = x.shape[2:]
+    fold = size[0] // frame_gain.shape[2]
+    out = _up(frame_gain, size) * x + _up(quarter, size) + _up(eighth, size)
+    return (out + F.pixel_shuffle(residual, fold)).clamp(0.0, top)
 
 
 class Uint8Frames(nn.Module):
-    """The exported graph: (N, H, W, 3) uint8 BGR in and out (see fusion/enhance/runtime.py). The network
-    works on 0..255 here (the first layer's weights divided by 255, the residual's multiplied), and rounding
-    is a half added to the smooth term before the cast truncates: two full-resolution passes fewer."""
+    """The exported graph: (N, H, W, 3) uint8 BGR frames in, `LitNet.maps` out, on 0..255 (the first
+    layer's weights divided by 255, the residual's multiplied), with a half added to the smooth term so
+    that truncating to uint8 rounds. `fusion.enhance.compose` makes the frame of them."""
+
+    OUTPUTS = ("frame_gain", "quarter", "eighth", "residual")
 
     def __init__(self, net: LitNet) -> None:
         super().__init__()
@@ -107,6 +122,14 @@ class Uint8Frames(nn.Module):
             self.net.residual.weight.mul_(255.0)
             self.net.residual.bias.mul_(255.0)
 
-    def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        y = self.net(frames.permute(0, 3, 1, 2).float(), top=255.49, offset=0.5)
-        return y.to(torch.uint8).permute(0, 2, 3, 1)
+    def forward(self, frames: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        return self.net.maps(frames.permute(0, 3, 1, 2).float(), offset=0.5)
+
+    def litnet(self) -> LitNet:
+        """The network these weights came from (undoing the scaling above)."""
+        net = copy.deepcopy(self.net)
+        with torch.no_grad():
+            net.inp[0].weight.mul_(255.0)
+            net.residual.weight.div_(255.0)
+            net.residual.bias.div_(255.0)
+        return net

@@ -7,7 +7,7 @@ random 192×192 crops, flipped at random, the dark crop augmented (exposure ×0.
 per channel, extra noise, JPEG quality 60–95) so that the model does not learn one camera's exact levels.
 The ONNX file carries the settings and the held-out figures in its metadata.
 
-    python -m tools.enhancer.train [--steps 4000] [--out fusion/enhance/litnet.onnx]
+    python -m tools.enhancer.train [--steps 5000] [--out fusion/enhance/litnet.onnx] [--reexport MODEL]
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from recorder.sim.pairs import HELD_OUT, TRAINING, PairSet, load_pairs
 CROP = 192
 BATCH = 8
 SEED = 20261213
-MODEL_VERSION = "1"
+MODEL_VERSION = "2"  # 2: the graph returns the maps, `fusion.enhance.compose` makes the frame
 
 
 def _augment(dark: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -110,9 +110,9 @@ def export(net, path: Path, metadata: dict[str, str]) -> Path:
     graph = Uint8Frames(net)
     example = torch.zeros(1, 64, 64, 3, dtype=torch.uint8)
     tmp = path.with_suffix(".tmp.onnx")
-    torch.onnx.export(graph, (example,), str(tmp), input_names=["frames"], output_names=["enhanced"],
-                      dynamic_axes={"frames": {0: "n", 1: "h", 2: "w"}, "enhanced": {0: "n", 1: "h", 2: "w"}},
-                      opset_version=17, dynamo=False)
+    axes = {"frames": {0: "n", 1: "h", 2: "w"}, **{name: {0: "n", 2: "hb", 3: "wb"} for name in graph.OUTPUTS}}
+    torch.onnx.export(graph, (example,), str(tmp), input_names=["frames"], output_names=list(graph.OUTPUTS),
+                      dynamic_axes=axes, opset_version=17, dynamo=False)
     model = onnx.load(str(tmp))
     meta = {"litmap_model": "litnet", "version": MODEL_VERSION, "block": str(net.fold), **metadata}
     for key, value in meta.items():
@@ -121,6 +121,24 @@ def export(net, path: Path, metadata: dict[str, str]) -> Path:
     onnx.save(model, str(path))
     tmp.unlink()
     return path
+
+
+def load_weights(path: Path):
+    """The LitNet whose weights an exported model holds (any version: the parameters keep their names)."""
+    import onnx
+    import torch
+    from onnx import numpy_helper
+
+    from .net import LitNet, Uint8Frames
+
+    graph = Uint8Frames(LitNet())
+    weights = {w.name: torch.from_numpy(numpy_helper.to_array(w).copy()) for w in onnx.load(str(path)).graph.initializer}
+    state = graph.state_dict()
+    missing = [k for k in state if k not in weights]
+    if missing:
+        raise SystemExit(f"{path}: not a LitNet export (no {missing[0]})")
+    graph.load_state_dict({k: weights[k] for k in state})
+    return graph.litnet()
 
 
 def output_level(pairs: PairSet) -> float:
@@ -144,9 +162,13 @@ def evaluate(path: Path, pairs: PairSet) -> dict[str, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=4000)
+    parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--out", type=Path, default=MODEL_PATH)
+    parser.add_argument("--reexport", type=Path, metavar="MODEL",
+                        help="write MODEL's weights and training settings again in this version's graph (no training)")
     args = parser.parse_args()
+    if args.reexport:
+        return reexport(args.reexport, args.out)
     t0 = time.perf_counter()
     training = load_pairs(TRAINING)
     held_out = load_pairs(HELD_OUT)
@@ -163,6 +185,21 @@ def main() -> None:
     export(net, args.out, {**meta, "held_out_figures": json.dumps(figures)})
     print(f"{path}: {path.stat().st_size / 1e6:.2f} MB, held out PSNR {figures['psnr_db']:.2f} dB, "
           f"SSIM {figures['ssim']:.3f}; training took {seconds / 60:.1f} min")
+
+
+def reexport(source: Path, out: Path) -> None:
+    """A model trained by an earlier version, in this version's graph: same weights, held-out figures measured
+    again through the new runtime."""
+    import onnx
+
+    meta = {p.key: p.value for p in onnx.load(str(source)).metadata_props}
+    keep = {k: v for k, v in meta.items() if k in ("training", "output_level")}
+    net = load_weights(source)
+    export(net, out, keep)
+    figures = evaluate(out, load_pairs(HELD_OUT))
+    export(net, out, {**keep, "held_out_figures": json.dumps(figures)})
+    print(f"{out}: re-exported from {source} (version {meta.get('version')} -> {MODEL_VERSION}), held out PSNR "
+          f"{figures['psnr_db']:.2f} dB, SSIM {figures['ssim']:.3f}")
 
 
 if __name__ == "__main__":
