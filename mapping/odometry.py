@@ -64,11 +64,13 @@ class OdometryConfig:
     max_turn_rate_rad_s: float = 0.26  # turning faster (15°/s), pitch and roll stay the LiDAR's
     max_acceleration_m_s2: float = 3.0  # a pushed trolley: bumps reach 0.6 m/s², starting and stopping less
     # After this many rotations in a row without the cameras' help (too few tracks, or tracks that disagree
-    # or mislead: dark webcams, a fast turn's blur), the cameras rest: their frames are tracked again only
-    # every `camera_retry_every` rotations (the rotation before lifts corners for it), until they help again.
-    # Trying every rotation costs the field 0.5 lx walk 30–40 ms a rotation for nothing.
+    # or mislead: dark webcams, a fast turn's blur), the cameras rest: their frames are tracked again after
+    # `camera_retry_every` rotations, then after twice as many each time they fail, up to `camera_retry_max`
+    # (the rotation before a try lifts corners for it), until they help again. Trying every rotation cost
+    # the field 0.5 lx walk 30–40 ms a rotation for nothing; every fifth, 13 ms.
     camera_rest_after: int = 5
     camera_retry_every: int = 5
+    camera_retry_max: int = 40
 
     def kiss(self):
         from kiss_icp.config import KISSConfig
@@ -79,6 +81,19 @@ class OdometryConfig:
             mapping=MappingConfig(voxel_size=self.voxel_size_m, max_points_per_voxel=self.max_points_per_voxel),
             registration=RegistrationConfig(max_num_threads=self.max_threads),
         )
+
+
+def cameras_wanted(unhelped: int, config: OdometryConfig) -> str:
+    """"track" the frames, "rest" (the cameras have not helped for `unhelped` rotations), or "remember" only
+    (lift corners for the try on the next rotation): the schedule `OdometryConfig.camera_rest_after` sets."""
+    c = config
+    if unhelped < c.camera_rest_after:
+        return "track"
+    at, gap = c.camera_rest_after + c.camera_retry_every - 1, c.camera_retry_every  # the first try
+    while at < unhelped:
+        gap = min(2 * gap, c.camera_retry_max)
+        at += gap
+    return "track" if at == unhelped else "remember" if at == unhelped + 1 else "rest"
 
 
 @dataclass
@@ -250,13 +265,7 @@ class Odometry:
         return pose
 
     def _cameras_wanted(self) -> str:
-        """"track" the frames, "rest" (the cameras have not helped for a while), or "remember" only (lift
-        corners for the retry on the next rotation)."""
-        c = self.config
-        if self._unhelped < c.camera_rest_after:
-            return "track"
-        k = (self._unhelped - c.camera_rest_after) % c.camera_retry_every
-        return "track" if k == c.camera_retry_every - 1 else "remember" if k == c.camera_retry_every - 2 else "rest"
+        return cameras_wanted(self._unhelped, self.config)
 
     def _resting(self, then: str = "") -> str:
         return f"cameras resting: {self._unhelped} rotations without their help" + (f"; {then}" if then else "")

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from mapping.evaluation import _truth_at
+from mapping.odometry import OdometryConfig, cameras_wanted
 from recorder.sim import default_rig
 from recorder.sim.record import true_trajectory
 from replay.bench_odometry import odometry_over
@@ -108,9 +109,26 @@ def test_dark_webcams_fall_back_to_the_lidar_and_say_why(field_dark_walk):
     tried = [r for r in fallbacks if "tracks, too few" in r]
     resting = [r for r in fallbacks if r.startswith("cameras resting")]
     assert all(fallbacks) and len(tried) + len(resting) >= len(fallbacks) - 1
-    # after five rotations without their help the cameras rest, and are tried again every fifth rotation
-    assert len(resting) >= 0.5 * len(fallbacks) and len(tried) >= 5 + (len(ours.sources) - 6) // 5 - 1
+    # after five rotations without their help the cameras rest; they are tried again after 5 rotations, then
+    # after twice as many each time they fail (up to 40)
+    tries = [i for i, (s, r) in enumerate(zip(ours.sources, ours.reasons)) if s == "lidar" and "tracks, too few" in r]
+    gaps = np.diff(tries)
+    first = int(np.argmax(gaps > 1))
+    assert np.all(gaps[:first] == 1) and first >= 4, tries
+    c = OdometryConfig()
+    expected = [min(c.camera_retry_every * 2 ** k, c.camera_retry_max) for k in range(len(gaps) - first)]
+    assert list(gaps[first:]) == expected and len(expected) >= 1, tries
+    assert len(resting) >= 0.5 * len(fallbacks)
     assert e_ours.final_m <= e_kiss.final_m + 0.005
+
+
+def test_resting_cameras_are_tried_less_often_each_time_they_fail():
+    c = OdometryConfig()
+    plan = [cameras_wanted(u, c) for u in range(400)]
+    tries = [u for u, w in enumerate(plan) if w == "track"]
+    assert tries[:5] == [0, 1, 2, 3, 4] and list(np.diff(tries[4:10])) == [5, 10, 20, 40, 40]
+    assert all(plan[u - 1] == "remember" for u in tries[5:])  # the rotation before each try finds corners
+    assert plan.count("remember") == len(tries) - 5 and plan.count("rest") == 400 - 2 * len(tries) + 5
 
 
 def test_degeneracy_on_a_real_vlp16_names_the_direction_kiss_icp_wanders_along(shared_data):
