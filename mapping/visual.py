@@ -32,6 +32,9 @@ MASK_POINTS = 3000
 REPEAT_GREY_LEVELS = 0.2  # mean absolute difference at tracking resolution
 REST_PX = 0.1  # median corner motion (tracking resolution) below which a camera saw nothing move
 REST_M_S = 0.005  # and the rig's speed from all cameras below which it stands still
+# ... or, in noisy (dark) frames, where corners jitter by 0.1–0.4 px between two frames of a still scene, a
+# twist (speed and turn rate) within this many standard deviations of none
+REST_NOISE = 2.5
 
 
 @dataclass(frozen=True)
@@ -105,6 +108,21 @@ class VisualMotion:
         h = self.information
         v = self.twist[:3] - np.linalg.solve(h[:3, :3], h[:3, 3:] @ (np.asarray(omega) - self.twist[3:]))
         return np.concatenate([v, omega])
+
+    @property
+    def indistinct(self) -> bool:
+        """Whether the tracks cannot tell this twist from none: speed and turn rate both within `REST_NOISE`
+        standard deviations of zero, each along its own direction."""
+        try:
+            cov = np.linalg.inv(self.information)
+        except np.linalg.LinAlgError:
+            return False
+        for part in (slice(0, 3), slice(3, 6)):
+            x = self.twist[part]
+            size = float(np.linalg.norm(x))
+            if size > 0 and size ** 2 >= REST_NOISE ** 2 * float(x @ cov[part, part] @ x) / size ** 2:
+                return False
+        return True
 
     def translation_sigma(self, direction: np.ndarray, dt: float) -> float:
         """Standard deviation (m) of the motion over `dt` along a unit direction."""
@@ -346,8 +364,9 @@ class VisualOdometry:
         tracks = [t for t in self._map(one, work) if t is not None]
         found = sum(len(t.points) for t in tracks)
         motion = solve_twist(tracks, guess, self.config)
-        self.at_rest = (motion is not None and len(tracks) == len(work) and all(t.moved_px < REST_PX for t in tracks)
-                        and float(np.linalg.norm(motion.twist[:3])) < REST_M_S)
+        self.at_rest = (motion is not None and len(tracks) == len(work)
+                        and ((all(t.moved_px < REST_PX for t in tracks)
+                              and float(np.linalg.norm(motion.twist[:3])) < REST_M_S) or motion.indistinct))
         return motion, found
 
     def skip_tracking(self, guess: np.ndarray) -> None:

@@ -168,3 +168,22 @@ def test_a_still_rig_keeps_its_corners(light):
             carried += 1
             assert marks.pixels is before.pixels and marks.stamp >= before.stamp  # the same corners, on in time
     assert carried >= 0.6 * len(odometry.trajectory.poses)
+
+
+def test_a_still_rig_in_the_dark_keeps_its_corners_despite_the_noise(field_dark):
+    """At 0.5 lx the webcams' corners jitter by 0.1–0.4 px between frames of a still scene, more than a lit
+    frame's rest test allows; a twist the tracks cannot tell from none counts as rest, so the corners are
+    carried on (tracked from the same frame, not found again), and the rig stays where it is."""
+    from mapping.odometry import Odometry, OdometryConfig
+    from replay.streams import RecordingStreams
+
+    streams = RecordingStreams(field_dark.mcap, default_rig(3, profile="field").rig)
+    odometry = Odometry(OdometryConfig(), streams.rig.cameras)
+    carried = 0
+    for rotation in streams.rotations(resolved=False):
+        odometry.register(rotation.scan, lambda r=rotation: r.resolve().motion_frames)
+        carried += odometry.visual.at_rest
+    travelled = np.linalg.norm(odometry.trajectory.poses[-1][:3, 3] - odometry.trajectory.poses[0][:3, 3])
+    print(f"\nstill, 0.5 lx field: {carried} of {len(odometry.trajectory.poses)} rotations at rest, "
+          f"moved {travelled * 1e3:.1f} mm")
+    assert carried >= 0.3 * len(odometry.trajectory.poses) and travelled < 0.01
