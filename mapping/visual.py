@@ -33,8 +33,10 @@ REPEAT_GREY_LEVELS = 0.2  # mean absolute difference at tracking resolution
 REST_PX = 0.1  # median corner motion (tracking resolution) below which a camera saw nothing move
 REST_M_S = 0.005  # and the rig's speed from all cameras below which it stands still
 # ... or, in noisy (dark) frames, where corners jitter by 0.1–0.4 px between two frames of a still scene, a
-# twist (speed and turn rate) within this many standard deviations of none
+# twist (speed and turn rate) within this many standard deviations of none, and slower than REST_NOISY_M_S
+# (so that taking a slow start for rest costs at most a few millimetres, once)
 REST_NOISE = 2.5
+REST_NOISY_M_S = 0.02
 
 
 @dataclass(frozen=True)
@@ -112,7 +114,9 @@ class VisualMotion:
     @property
     def indistinct(self) -> bool:
         """Whether the tracks cannot tell this twist from none: speed and turn rate both within `REST_NOISE`
-        standard deviations of zero, each along its own direction."""
+        standard deviations of zero, each along its own direction, and the speed below `REST_NOISY_M_S`."""
+        if float(np.linalg.norm(self.twist[:3])) >= REST_NOISY_M_S:
+            return False
         try:
             cov = np.linalg.inv(self.information)
         except np.linalg.LinAlgError:
