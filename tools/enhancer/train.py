@@ -132,7 +132,8 @@ def load_weights(path: Path):
     from .net import LitNet, Uint8Frames
 
     graph = Uint8Frames(LitNet())
-    weights = {w.name: torch.from_numpy(numpy_helper.to_array(w).copy()) for w in onnx.load(str(path)).graph.initializer}
+    stored = onnx.load(str(path)).graph.initializer
+    weights = {w.name: torch.from_numpy(numpy_helper.to_array(w).copy()) for w in stored}
     state = graph.state_dict()
     missing = [k for k in state if k not in weights]
     if missing:
