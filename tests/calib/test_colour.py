@@ -85,3 +85,44 @@ def test_images_without_a_chart_are_refused_with_the_cause(tmp_path, shared_data
         assert result.stderr.startswith("litmap: error: no 24-patch chart found"), result.stderr
         assert result.stderr.count("\n") == 1 and "--corners" in result.stderr
         assert not (tmp_path / "rig.yaml").exists()
+
+
+def test_a_recording_of_a_webcam_chart_fits_as_its_photos_do(tmp_path):
+    """The recording path: a field webcam's chart frames as its MJPEG stream in an MCAP with no LiDAR, each
+    with the exposure message the recorder writes, between frames of no chart. `calib colour REC.mcap` finds
+    the chart itself and fits what the same JPEG frames given as photos fit, exposure included."""
+    import cv2
+    import yaml
+
+    from recorder.recording import RecordingWriter
+
+    chart = tmp_path / "chart"
+    litmap("sim", "chart", "--camera", "cam_left", "--count", "2", "--profile", "field", chart)
+    views = yaml.safe_load((chart / "chart.yaml").read_text())["views"]
+    photos, rec, t, dt = tmp_path / "photos", tmp_path / "chart.mcap", 1_700_000_000 * 10**9, 10**9 // 30
+    photos.mkdir()
+    with RecordingWriter(rec) as w:
+        blank = cv2.imencode(".jpg", np.full((720, 1280, 3), 90, np.uint8))[1].tobytes()
+        for k, view in enumerate(views):
+            jpeg = cv2.imencode(".jpg", cv2.imread(str(chart / view["image"])), [cv2.IMWRITE_JPEG_QUALITY, 92])[1]
+            (photos / f"chart_{k}.jpg").write_bytes(jpeg.tobytes())
+            for i in range(15):  # every 5th frame is looked at: 3 a hold, after 5 without a chart
+                data = blank if i < 5 else jpeg.tobytes()
+                w.write_compressed_image("cam_left", data, t)
+                w.write_camera_exposure("cam_left", t, view["exposure_s"], view.get("gain", 1.0))
+                t += dt
+    (photos / "chart.yaml").write_text(yaml.safe_dump(
+        {"views": [{"image": f"chart_{k}.jpg", "exposure_s": v["exposure_s"], "gain": v.get("gain", 1.0)}
+                   for k, v in enumerate(views)]}))
+    from_rec = json.loads(litmap("calib", "colour", "--camera", "cam_left", rec, "-o", tmp_path / "a.yaml",
+                                 "--json").stdout)
+    from_photos = json.loads(litmap("calib", "colour", "--camera", "cam_left", photos, "-o", tmp_path / "b.yaml",
+                                    "--json").stdout)
+    print(f"\nwebcam chart from a recording: R² {from_rec['r2']}, CIEDE2000 {from_rec['delta_e_before_median']:.2f} "
+          f"-> {from_rec['delta_e_after_median']:.2f}; from its photos {from_photos['delta_e_after_median']:.2f}")
+    assert from_rec["patches_used"] >= 20 and min(from_rec["r2"]) >= WEBCAM_R2
+    assert from_rec["delta_e_after_median"] < WEBCAM_DELTA_E < from_rec["delta_e_before_median"]
+    assert np.allclose(from_rec["gains"], from_photos["gains"], rtol=1e-6)
+    assert np.allclose(from_rec["offsets"], from_photos["offsets"], atol=1e-6)
+    a, b = (load_rig(tmp_path / n).camera("cam_left") for n in ("a.yaml", "b.yaml"))
+    assert a.colour_exposure_s is not None and np.isclose(a.colour_exposure_s, b.colour_exposure_s)

@@ -98,3 +98,42 @@ def test_bad_board_options_are_one_line(tmp_path, shared_data, board, why):
     result = litmap("calib", "intrinsics", "--camera", "left", shared_data / "checkerboard_opencv", "--board", board,
                     *args, "-o", tmp_path / "rig.yaml", ok=False)
     assert result.stderr.startswith("litmap: error: ") and result.stderr.count("\n") == 1, result.stderr
+
+
+def test_a_recording_of_the_opencv_samples_gives_opencvs_calibration(shared_data, tmp_path):
+    """The recording path on real photos: OpenCV's 13 samples as one camera's MJPEG frames in an MCAP with no
+    LiDAR (an intrinsics capture), each board held for 6 frames, swept into view between holds (motion-blurred
+    frames) and a few frames with no board. `calib intrinsics REC.mcap` picks sharp, diverse frames itself and
+    gives OpenCV's published calibration."""
+    import cv2
+
+    from recorder.recording import RecordingWriter
+
+    photos = sorted((shared_data / "checkerboard_opencv").glob("left*.jpg"))
+    rec, t, dt = tmp_path / "boards.mcap", 1_700_000_000 * 10**9, 10**9 // 30
+    held = set()
+    with RecordingWriter(rec) as w:
+        for photo in photos:
+            swept = cv2.imencode(".jpg", cv2.blur(cv2.imread(str(photo)), (25, 1)))[1].tobytes()
+            for _ in range(3):
+                w.write_compressed_image("left", swept, t)
+                t += dt
+            for _ in range(6):
+                w.write_compressed_image("left", photo.read_bytes(), t)
+                held.add(f"{rec.name}@{t * 1e-9:.3f}")
+                t += dt
+        grey = cv2.imencode(".jpg", np.full((480, 640, 3), 128, np.uint8))[1].tobytes()
+        for _ in range(5):
+            w.write_compressed_image("left", grey, t)
+            t += dt
+    out = _summary(litmap("calib", "intrinsics", "--camera", "left", rec, "--board", "10x7", "--square", "0.025",
+                          "--fix-aspect", "-o", tmp_path / "rig.yaml", "--json"))
+    print(f"\nrecording of OpenCV's samples: fx {out['fx']:.2f} cx {out['cx']:.2f} cy {out['cy']:.2f} RMS "
+          f"{out['rms_px']:.3f} px over {out['views_used']} views; frames not used {out['frames_skipped']}")
+    for key in ("fx", "cx", "cy"):
+        assert abs(out[key] - OPENCV[key]) / OPENCV[key] < 0.01, (key, out[key])
+    assert out["views_used"] >= 10 and out["rms_px"] <= OPENCV["rms"]
+    report = json.loads((tmp_path / "rig-report" / "intrinsics-left" / "report.json").read_text())
+    assert all(v["name"] in held for v in report["views"] if v["used"])  # never a swept frame
+    assert out["frames_skipped"]["without a board"] >= 5
+    assert load_rig(tmp_path / "rig.yaml").camera("left").width == 640
