@@ -131,18 +131,33 @@ def camera_transforms(camera: CameraConfig, times: np.ndarray, frame_time: float
                       segments: int) -> tuple[np.ndarray, np.ndarray]:
     """(S, 3, 4) LiDAR→camera transforms and each point's segment: one transform for a still rig, else the
     camera at `frame_time` seeing each segment of the rotation from where the LiDAR was then."""
-    t_cam_lidar = np.asarray(camera.T_cam_lidar, np.float64)
+    return rig_transforms([camera], times, [frame_time], poses, segments)[0]
+
+
+def rig_transforms(cameras: Sequence[CameraConfig], times: np.ndarray, frame_times: Sequence[float | None],
+                   poses: PoseFn | None, segments: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """`camera_transforms` of several cameras over one rotation, the pose function asked once for the
+    segments' centres and every frame's time (each ask interpolates the trajectory: four asks cost 2 ms)."""
     n = len(times)
-    if poses is None or frame_time is None or n == 0:
-        return t_cam_lidar[None, :3, :].copy(), np.zeros(n, np.int32)
+    moving = poses is not None and n > 0 and any(t is not None for t in frame_times)
+    still = [(np.asarray(c.T_cam_lidar, np.float64)[None, :3, :].copy(), np.zeros(n, np.int32)) for c in cameras]
+    if not moving:
+        return still
     t0, t1 = float(times.min()), float(times.max())
     span = max(t1 - t0, 1e-9)
     centres = t0 + (np.arange(segments) + 0.5) * span / segments
-    world = poses(np.append(centres, frame_time))
-    lidar_at_frame_inv = np.linalg.inv(world[-1])
-    transforms = t_cam_lidar @ lidar_at_frame_inv @ world[:-1]
+    asked = [t for t in frame_times if t is not None]
+    world = poses(np.append(centres, asked))
     seg = np.clip(((times - t0) * (segments / span)).astype(np.int32), 0, segments - 1)
-    return np.ascontiguousarray(transforms[:, :3, :]), seg
+    out, k = [], segments
+    for camera, frame_time, fixed in zip(cameras, frame_times, still):
+        if frame_time is None:
+            out.append(fixed)
+            continue
+        transforms = np.asarray(camera.T_cam_lidar, np.float64) @ np.linalg.inv(world[k]) @ world[:segments]
+        out.append((np.ascontiguousarray(transforms[:, :3, :]), seg))
+        k += 1
+    return out
 
 
 def _view(xyz: np.ndarray, slack: np.ndarray, widen: np.ndarray, camera: CameraConfig,
@@ -248,10 +263,10 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
     xyz = ordered.geometry.snapped
     taps = np.asarray(options.chroma_taps, np.int64)
     slack, widen = depth_slack(ordered.geometry, options.edge_footprint)
-    for i, cam in enumerate(cams):
+    placed = rig_transforms(cams, ordered.time, [f.stamp if (f := frames.get(c.name)) is not None else None
+                                                 for c in cams], poses, options.motion_segments)
+    for i, (cam, (transforms, seg)) in enumerate(zip(cams, placed)):
         frame = frames.get(cam.name)
-        transforms, seg = camera_transforms(cam, ordered.time, None if frame is None else frame.stamp, poses,
-                                            options.motion_segments)
         view = _view(xyz, slack, widen, cam, transforms, seg, options, backend)
         views.append(view)
         in_view |= view.in_view
