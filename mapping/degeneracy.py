@@ -107,6 +107,36 @@ def surface_normals_reference(xyz: np.ndarray, k: int = NEIGHBOURS, max_m: float
     return v[planar, :, 0], np.flatnonzero(full)[planar]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def jacobi3(a, v):
+    """Diagonalise the symmetric 3×3 `a` in place by cyclic Jacobi rotations (eigenvalues on its diagonal),
+    accumulating the rotations into `v` (which starts as the identity: its columns end as eigenvectors)."""
+    scale = a[0, 0] + a[1, 1] + a[2, 2]
+    for _sweep in range(12):
+        off = a[0, 1] * a[0, 1] + a[0, 2] * a[0, 2] + a[1, 2] * a[1, 2]
+        if off <= 1e-30 * scale * scale:
+            break
+        for r, c in ((0, 1), (0, 2), (1, 2)):
+            if a[r, c] == 0.0:
+                continue
+            theta = (a[c, c] - a[r, r]) / (2.0 * a[r, c])
+            t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+            cs = 1.0 / math.sqrt(t * t + 1.0)
+            sn = t * cs
+            for m in range(3):  # a ← a J, then a ← Jᵀ a
+                arm, acm = a[m, r], a[m, c]
+                a[m, r] = cs * arm - sn * acm
+                a[m, c] = sn * arm + cs * acm
+            for m in range(3):
+                arm, acm = a[r, m], a[c, m]
+                a[r, m] = cs * arm - sn * acm
+                a[c, m] = sn * arm + cs * acm
+            for m in range(3):
+                vr, vc = v[m, r], v[m, c]
+                v[m, r] = cs * vr - sn * vc
+                v[m, c] = sn * vr + cs * vc
+
+
 @njit(cache=True, nogil=True)
 def _planar_normals(p, idx, min_planarity, normals):
     """Per point: the covariance of its k neighbours (all within reach: cKDTree marks a missing one with
@@ -145,30 +175,7 @@ def _planar_normals(p, idx, min_planarity, normals):
         for r in range(3):
             for c in range(3):
                 a[r, c] /= k
-        scale = a[0, 0] + a[1, 1] + a[2, 2]
-        for _sweep in range(12):
-            off = a[0, 1] * a[0, 1] + a[0, 2] * a[0, 2] + a[1, 2] * a[1, 2]
-            if off <= 1e-30 * scale * scale:
-                break
-            for r, c in ((0, 1), (0, 2), (1, 2)):
-                if a[r, c] == 0.0:
-                    continue
-                theta = (a[c, c] - a[r, r]) / (2.0 * a[r, c])
-                t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
-                cs = 1.0 / math.sqrt(t * t + 1.0)
-                sn = t * cs
-                for m in range(3):  # a ← a J, then a ← Jᵀ a
-                    arm, acm = a[m, r], a[m, c]
-                    a[m, r] = cs * arm - sn * acm
-                    a[m, c] = sn * arm + cs * acm
-                for m in range(3):
-                    arm, acm = a[r, m], a[c, m]
-                    a[r, m] = cs * arm - sn * acm
-                    a[c, m] = sn * arm + cs * acm
-                for m in range(3):
-                    vr, vc = v[m, r], v[m, c]
-                    v[m, r] = cs * vr - sn * vc
-                    v[m, c] = sn * vr + cs * vc
+        jacobi3(a, v)
         w0, w1, w2 = a[0, 0], a[1, 1], a[2, 2]
         lo = 0 if w0 <= w1 and w0 <= w2 else (1 if w1 <= w2 else 2)
         hi = 0 if w0 > w1 and w0 > w2 else (1 if w1 > w2 else 2)

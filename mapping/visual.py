@@ -15,17 +15,20 @@ up to 5× from frames in the middle of the rotation and oscillates: a velocity d
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from calib.camera import project, undistort
 from calib.rig import CameraConfig
 from calib.types import CameraFrame
 
+from .degeneracy import jacobi3
 from .lie import se3_exp
 
 MASK_POINTS = 3000
@@ -166,7 +169,85 @@ def lidar_mask(uv: np.ndarray, shape: tuple[int, int], cell: int = 16) -> np.nda
 def plane_depths(rays: np.ndarray, points: np.ndarray, cfg: VisualConfig, focal: float) -> np.ndarray:
     """Depth (z, m) of each ray (N, 2 normalised coordinates) on the plane through its nearest camera-frame
     points (M, 3); NaN where the neighbourhood is no single surface, is one ring's line, or is seen edge-on.
-    The plane averages the LiDAR's range noise (1–2 cm a point) over its neighbours."""
+    The plane averages the LiDAR's range noise (1–2 cm a point) over its neighbours. The fit is one numba
+    pass over cKDTree's neighbours (`_plane_fit`; `plane_depths_reference` is its numpy form)."""
+    out = np.full(len(rays), np.nan)
+    pts = np.ascontiguousarray(points[points[:, 2] > 0.1], np.float64)
+    if len(pts) < cfg.min_neighbours or len(rays) == 0:
+        return out
+    norm = pts[:, :2] / pts[:, 2:3]
+    _, idx = cKDTree(norm).query(rays, k=cfg.depth_neighbours, distance_upper_bound=cfg.depth_radius_px / focal)
+    _plane_fit(np.ascontiguousarray(rays, np.float64), pts, np.ascontiguousarray(idx, np.int64), cfg.min_neighbours,
+               cfg.max_plane_rms_m, cfg.min_spread_m, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _plane_fit(rays, pts, idx, min_neighbours, max_rms, min_spread, out):
+    """Per ray: its neighbours' centre and covariance (cKDTree marks a missing one with index len(pts)), the
+    covariance's eigen-decomposition (`jacobi3`), the ray's depth on the plane through the centre, kept as
+    `plane_depths` says."""
+    n_pts = pts.shape[0]
+    a = np.empty((3, 3))
+    v = np.empty((3, 3))
+    for f in range(rays.shape[0]):
+        count = 0
+        cx = cy = cz = 0.0
+        z_lo, z_hi = np.inf, -np.inf
+        for j in range(idx.shape[1]):
+            q = idx[f, j]
+            if q >= n_pts:
+                continue
+            count += 1
+            cx += pts[q, 0]
+            cy += pts[q, 1]
+            cz += pts[q, 2]
+            z_lo = min(z_lo, pts[q, 2])
+            z_hi = max(z_hi, pts[q, 2])
+        if count < min_neighbours:
+            continue
+        cx /= count
+        cy /= count
+        cz /= count
+        for r in range(3):
+            for c in range(3):
+                a[r, c] = 0.0
+                v[r, c] = 1.0 if r == c else 0.0
+        for j in range(idx.shape[1]):
+            q = idx[f, j]
+            if q >= n_pts:
+                continue
+            dx, dy, dz = pts[q, 0] - cx, pts[q, 1] - cy, pts[q, 2] - cz
+            a[0, 0] += dx * dx
+            a[0, 1] += dx * dy
+            a[0, 2] += dx * dz
+            a[1, 1] += dy * dy
+            a[1, 2] += dy * dz
+            a[2, 2] += dz * dz
+        a[1, 0], a[2, 0], a[2, 1] = a[0, 1], a[0, 2], a[1, 2]
+        for r in range(3):
+            for c in range(3):
+                a[r, c] /= count
+        jacobi3(a, v)
+        w0, w1, w2 = a[0, 0], a[1, 1], a[2, 2]
+        lo = 0 if w0 <= w1 and w0 <= w2 else (1 if w1 <= w2 else 2)
+        hi = 0 if w0 > w1 and w0 > w2 else (1 if w1 > w2 else 2)
+        if lo == hi:
+            hi = (lo + 1) % 3
+        mid = 3 - lo - hi
+        nx, ny, nz = v[0, lo], v[1, lo], v[2, lo]
+        rx, ry = rays[f, 0], rays[f, 1]
+        along = nx * rx + ny * ry + nz
+        if abs(along) <= 1e-6:
+            continue
+        z = (nx * cx + ny * cy + nz * cz) / along
+        if (math.sqrt(max(a[lo, lo], 0.0)) < max_rms and math.sqrt(max(a[mid, mid], 0.0)) > min_spread
+                and abs(along) / math.sqrt(rx * rx + ry * ry + 1.0) > 0.15 and 0.9 * z_lo < z < 1.1 * z_hi):
+            out[f] = z
+
+
+def plane_depths_reference(rays: np.ndarray, points: np.ndarray, cfg: VisualConfig, focal: float) -> np.ndarray:
+    """numpy reference of `plane_depths`."""
     out = np.full(len(rays), np.nan)
     pts = points[points[:, 2] > 0.1]
     if len(pts) < cfg.min_neighbours or len(rays) == 0:

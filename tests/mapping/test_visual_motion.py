@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mapping.lie import se3_exp
-from mapping.visual import Tracks, VisualConfig, VisualOdometry, plane_depths, solve_twist
+from mapping.visual import Tracks, VisualConfig, VisualOdometry, plane_depths, plane_depths_reference, solve_twist
 from recorder.sim import default_rig
 
 RING_STEP_DEG = 1.33  # the Puck Hi-Res's spacing
@@ -45,6 +45,20 @@ def test_no_depth_from_one_ring_or_across_an_edge():
     edge = np.vstack([near[near[:, 0] < 0], far[far[:, 0] >= 0]])  # a pillar's edge before a far wall
     z = plane_depths(np.array([[0.0, 0.0], [-0.3, 0.0], [0.4, 0.0]]), edge, CFG, 576.0)
     assert np.isnan(z[0]) and abs(z[1] - 1.2) < 0.01 and abs(z[2] - 3.0) < 0.02
+
+
+def test_plane_depths_match_their_numpy_reference():
+    """The numba fit against the numpy one on walls, a pillar's edge, one ring and sparse neighbourhoods: the
+    same rays get a depth, the same depth."""
+    rng = np.random.default_rng(2)
+    near, far = _rings_on_wall(1.2, 0.015, rng), _rings_on_wall(3.0, 0.015, rng)
+    scenes = [_rings_on_wall(1.2, 0.015, rng), np.vstack([near[near[:, 0] < 0], far[far[:, 0] >= 0]]),
+              _rings_on_wall(2.0, 0.0, rng, rings=1), _rings_on_wall(1.5, 0.02, rng)[::7]]
+    for pts in scenes:
+        rays = rng.uniform([-0.7, -0.15], [0.7, 0.15], (400, 2))
+        z, ref = plane_depths(rays, pts, CFG, 576.0), plane_depths_reference(rays, pts, CFG, 576.0)
+        assert np.array_equal(np.isnan(z), np.isnan(ref))
+        assert np.allclose(z[~np.isnan(z)], ref[~np.isnan(ref)], rtol=0, atol=1e-9)
 
 
 def _tracks(twist: np.ndarray, rng: np.random.Generator, noise_px: float, outliers: float) -> list[Tracks]:
