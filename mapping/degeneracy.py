@@ -137,11 +137,59 @@ def jacobi3(a, v):
                 v[m, c] = sn * vr + cs * vc
 
 
+@njit(cache=True, nogil=True, inline="always")
+def neighbourhood_plane(pts, row, a, v):
+    """The plane through the points `row` indexes in `pts` (an index ≥ len(pts) marks no neighbour, as
+    cKDTree does): (count, centre x, y, z, lo, mid, hi) with `a` holding the covariance's eigenvalues on its
+    diagonal (lo: the least, the plane's normal in column lo of `v`; mid; hi: the largest)."""
+    n_pts = pts.shape[0]
+    count = 0
+    cx = cy = cz = 0.0
+    for j in range(row.shape[0]):
+        q = row[j]
+        if q < n_pts:
+            count += 1
+            cx += pts[q, 0]
+            cy += pts[q, 1]
+            cz += pts[q, 2]
+    for r in range(3):
+        for c in range(3):
+            a[r, c] = 0.0
+            v[r, c] = 1.0 if r == c else 0.0
+    if count == 0:
+        return 0, 0.0, 0.0, 0.0, 0, 1, 2
+    cx /= count
+    cy /= count
+    cz /= count
+    for j in range(row.shape[0]):
+        q = row[j]
+        if q >= n_pts:
+            continue
+        dx, dy, dz = pts[q, 0] - cx, pts[q, 1] - cy, pts[q, 2] - cz
+        a[0, 0] += dx * dx
+        a[0, 1] += dx * dy
+        a[0, 2] += dx * dz
+        a[1, 1] += dy * dy
+        a[1, 2] += dy * dz
+        a[2, 2] += dz * dz
+    a[1, 0], a[2, 0], a[2, 1] = a[0, 1], a[0, 2], a[1, 2]
+    for r in range(3):
+        for c in range(3):
+            a[r, c] /= count
+    jacobi3(a, v)
+    w0, w1, w2 = a[0, 0], a[1, 1], a[2, 2]
+    lo = 0 if w0 <= w1 and w0 <= w2 else (1 if w1 <= w2 else 2)
+    hi = 0 if w0 > w1 and w0 > w2 else (1 if w1 > w2 else 2)
+    if lo == hi:
+        hi = (lo + 1) % 3
+    return count, cx, cy, cz, lo, 3 - lo - hi, hi
+
+
 @njit(cache=True, nogil=True)
 def _planar_normals(p, idx, min_planarity, normals):
-    """Per point: the covariance of its k neighbours (all within reach: cKDTree marks a missing one with
-    index len(p)), its eigenvalues by cyclic Jacobi rotations, the least one's eigenvector as the normal;
-    whether the middle eigenvalue is above `min_planarity` of the largest."""
+    """Per point with all k neighbours within reach (cKDTree marks a missing one with index len(p)): the
+    plane through them (`neighbourhood_plane`), its normal, and whether the middle eigenvalue is above
+    `min_planarity` of the largest."""
     n, k = idx.shape
     keep = np.zeros(n, np.bool_)
     a = np.empty((3, 3))
@@ -149,39 +197,7 @@ def _planar_normals(p, idx, min_planarity, normals):
     for i in range(n):
         if idx[i, k - 1] >= n:
             continue
-        mx = my = mz = 0.0
-        for j in range(k):
-            q = idx[i, j]
-            mx += p[q, 0]
-            my += p[q, 1]
-            mz += p[q, 2]
-        mx /= k
-        my /= k
-        mz /= k
-        for r in range(3):
-            for c in range(3):
-                a[r, c] = 0.0
-                v[r, c] = 1.0 if r == c else 0.0
-        for j in range(k):
-            q = idx[i, j]
-            dx, dy, dz = p[q, 0] - mx, p[q, 1] - my, p[q, 2] - mz
-            a[0, 0] += dx * dx
-            a[0, 1] += dx * dy
-            a[0, 2] += dx * dz
-            a[1, 1] += dy * dy
-            a[1, 2] += dy * dz
-            a[2, 2] += dz * dz
-        a[1, 0], a[2, 0], a[2, 1] = a[0, 1], a[0, 2], a[1, 2]
-        for r in range(3):
-            for c in range(3):
-                a[r, c] /= k
-        jacobi3(a, v)
-        w0, w1, w2 = a[0, 0], a[1, 1], a[2, 2]
-        lo = 0 if w0 <= w1 and w0 <= w2 else (1 if w1 <= w2 else 2)
-        hi = 0 if w0 > w1 and w0 > w2 else (1 if w1 > w2 else 2)
-        if lo == hi:
-            hi = (lo + 1) % 3
-        mid = 3 - lo - hi
+        _count, _cx, _cy, _cz, lo, mid, hi = neighbourhood_plane(p, idx[i], a, v)
         if a[mid, mid] > min_planarity * max(a[hi, hi], 1e-12):
             keep[i] = True
             normals[i, 0], normals[i, 1], normals[i, 2] = v[0, lo], v[1, lo], v[2, lo]

@@ -28,7 +28,7 @@ from calib.camera import project, undistort
 from calib.rig import CameraConfig
 from calib.types import CameraFrame
 
-from .degeneracy import jacobi3
+from .degeneracy import neighbourhood_plane
 from .lie import se3_exp
 
 MASK_POINTS = 3000
@@ -184,57 +184,21 @@ def plane_depths(rays: np.ndarray, points: np.ndarray, cfg: VisualConfig, focal:
 
 @njit(cache=True, nogil=True)
 def _plane_fit(rays, pts, idx, min_neighbours, max_rms, min_spread, out):
-    """Per ray: its neighbours' centre and covariance (cKDTree marks a missing one with index len(pts)), the
-    covariance's eigen-decomposition (`jacobi3`), the ray's depth on the plane through the centre, kept as
-    `plane_depths` says."""
+    """Per ray: the plane through its neighbours (`neighbourhood_plane`; cKDTree marks a missing one with
+    index len(pts)), the ray's depth on it, kept as `plane_depths` says."""
     n_pts = pts.shape[0]
     a = np.empty((3, 3))
     v = np.empty((3, 3))
     for f in range(rays.shape[0]):
-        count = 0
-        cx = cy = cz = 0.0
+        count, cx, cy, cz, lo, mid, _hi = neighbourhood_plane(pts, idx[f], a, v)
+        if count < min_neighbours:
+            continue
         z_lo, z_hi = np.inf, -np.inf
         for j in range(idx.shape[1]):
             q = idx[f, j]
-            if q >= n_pts:
-                continue
-            count += 1
-            cx += pts[q, 0]
-            cy += pts[q, 1]
-            cz += pts[q, 2]
-            z_lo = min(z_lo, pts[q, 2])
-            z_hi = max(z_hi, pts[q, 2])
-        if count < min_neighbours:
-            continue
-        cx /= count
-        cy /= count
-        cz /= count
-        for r in range(3):
-            for c in range(3):
-                a[r, c] = 0.0
-                v[r, c] = 1.0 if r == c else 0.0
-        for j in range(idx.shape[1]):
-            q = idx[f, j]
-            if q >= n_pts:
-                continue
-            dx, dy, dz = pts[q, 0] - cx, pts[q, 1] - cy, pts[q, 2] - cz
-            a[0, 0] += dx * dx
-            a[0, 1] += dx * dy
-            a[0, 2] += dx * dz
-            a[1, 1] += dy * dy
-            a[1, 2] += dy * dz
-            a[2, 2] += dz * dz
-        a[1, 0], a[2, 0], a[2, 1] = a[0, 1], a[0, 2], a[1, 2]
-        for r in range(3):
-            for c in range(3):
-                a[r, c] /= count
-        jacobi3(a, v)
-        w0, w1, w2 = a[0, 0], a[1, 1], a[2, 2]
-        lo = 0 if w0 <= w1 and w0 <= w2 else (1 if w1 <= w2 else 2)
-        hi = 0 if w0 > w1 and w0 > w2 else (1 if w1 > w2 else 2)
-        if lo == hi:
-            hi = (lo + 1) % 3
-        mid = 3 - lo - hi
+            if q < n_pts:
+                z_lo = min(z_lo, pts[q, 2])
+                z_hi = max(z_hi, pts[q, 2])
         nx, ny, nz = v[0, lo], v[1, lo], v[2, lo]
         rx, ry = rays[f, 0], rays[f, 1]
         along = nx * rx + ny * ry + nz
