@@ -75,20 +75,12 @@ def _images_in(inputs: tuple[Path, ...]) -> list[Path]:
 def _recording_rig(recording: Path) -> Rig | None:
     """The rig a recording carries in its metadata (None when it carries none). Read from the metadata
     alone: a camera-only capture (boards or a chart, the LiDAR unplugged) has no LiDAR to open."""
-    from calib.rig import RigError, parse_rig
-    from recorder.recording import META_RIG, METADATA_NAME, RecordingReader
+    from recorder.recording import RecordingReader
 
-    try:
-        with RecordingReader(recording) as reader:
-            text = reader.metadata().get(METADATA_NAME, {}).get(META_RIG)
-    except (OSError, ValueError) as err:
-        raise CalibCommandError(f"{recording}: not a readable recording ({err})") from None
-    if not text:
-        return None
-    try:
-        return parse_rig(text, f"{recording} (its rig)")
-    except RigError as err:
-        raise CalibCommandError(f"{err}; pass --rig rig.yaml") from None
+    from .streams import metadata_rig
+
+    with RecordingReader(recording) as reader:
+        return metadata_rig(reader.metadata(), recording)
 
 
 def _rig_target(rig_path: Path | None, out: Path | None, inputs: list[Path], force: bool) -> Path:

@@ -47,11 +47,16 @@ MAX_WINDOW_S = 0.25  # the widest sync window a slow camera gets
 
 def recording_rig(source: LidarSource) -> Rig | None:
     """The rig file a recording carries in its metadata (None when it carries none: a capture or a bag)."""
-    text = source.metadata.get(METADATA_NAME, {}).get(META_RIG)
+    return metadata_rig(source.metadata, source.path)
+
+
+def metadata_rig(metadata: dict[str, dict[str, str]], path: Path) -> Rig | None:
+    """The rig in a recording's metadata (None when there is none); one that cannot be right is one line."""
+    text = metadata.get(METADATA_NAME, {}).get(META_RIG)
     if not text:
         return None
     try:
-        return parse_rig(text, f"{source.path} (its rig)")
+        return parse_rig(text, f"{path} (its rig)")
     except RigError as err:
         raise SourceError(f"{err}; pass --rig rig.yaml") from None
 
