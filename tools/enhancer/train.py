@@ -21,13 +21,12 @@ import cv2
 import numpy as np
 
 from fusion.enhance.quality import psnr, ssim
-from fusion.enhance.runtime import MODEL_PATH
+from fusion.enhance.runtime import GRAPH_VERSION, MODEL_PATH
 from recorder.sim.pairs import HELD_OUT, TRAINING, PairSet, load_pairs
 
 CROP = 192
 BATCH = 8
 SEED = 20261213
-MODEL_VERSION = "2"  # 2: the graph returns the maps, `fusion.enhance.compose` makes the frame
 
 
 def _augment(dark: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -114,13 +113,22 @@ def export(net, path: Path, metadata: dict[str, str]) -> Path:
     torch.onnx.export(graph, (example,), str(tmp), input_names=["frames"], output_names=list(graph.OUTPUTS),
                       dynamic_axes=axes, opset_version=17, dynamo=False)
     model = onnx.load(str(tmp))
-    meta = {"litmap_model": "litnet", "version": MODEL_VERSION, "block": str(net.fold), **metadata}
+    meta = {"litmap_model": "litnet", "version": GRAPH_VERSION, "block": str(net.fold), **metadata}
     for key, value in meta.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
     onnx.save(model, str(path))
     tmp.unlink()
     return path
+
+
+def export_measured(net, path: Path, metadata: dict[str, str], held_out: PairSet) -> tuple[Path, dict[str, float]]:
+    """Export, measure the file on the held-out pairs through the runtime, and export again with the figures
+    in its metadata."""
+    export(net, path, metadata)
+    figures = evaluate(path, held_out)
+    export(net, path, {**metadata, "held_out_figures": json.dumps(figures)})
+    return path, figures
 
 
 def load_weights(path: Path):
@@ -181,9 +189,7 @@ def main() -> None:
                 "lr": "2e-3 cosine to 2e-5", "training": TRAINING.describe(), "held_out": HELD_OUT.describe(),
                 "train_seconds": round(seconds)}
     meta = {"training": json.dumps(settings), "output_level": f"{level:.4f}"}
-    path = export(net, args.out, meta)
-    figures = evaluate(path, held_out)
-    export(net, args.out, {**meta, "held_out_figures": json.dumps(figures)})
+    path, figures = export_measured(net, args.out, meta, held_out)
     print(f"{path}: {path.stat().st_size / 1e6:.2f} MB, held out PSNR {figures['psnr_db']:.2f} dB, "
           f"SSIM {figures['ssim']:.3f}; training took {seconds / 60:.1f} min")
 
@@ -195,11 +201,8 @@ def reexport(source: Path, out: Path) -> None:
 
     meta = {p.key: p.value for p in onnx.load(str(source)).metadata_props}
     keep = {k: v for k, v in meta.items() if k in ("training", "output_level")}
-    net = load_weights(source)
-    export(net, out, keep)
-    figures = evaluate(out, load_pairs(HELD_OUT))
-    export(net, out, {**keep, "held_out_figures": json.dumps(figures)})
-    print(f"{out}: re-exported from {source} (version {meta.get('version')} -> {MODEL_VERSION}), held out PSNR "
+    _, figures = export_measured(load_weights(source), out, keep, load_pairs(HELD_OUT))
+    print(f"{out}: re-exported from {source} (version {meta.get('version')} -> {GRAPH_VERSION}), held out PSNR "
           f"{figures['psnr_db']:.2f} dB, SSIM {figures['ssim']:.3f}")
 
 
