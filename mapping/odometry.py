@@ -244,7 +244,7 @@ class Odometry:
         aligned = self.registration.result()
         t = float(np.max(scan.time))
         asked = frames is not None and self.visual is not None
-        wanted = self._cameras_wanted() if asked else "track"
+        wanted = cameras_wanted(self._unhelped, self.config) if asked else "track"
         seen = frames() if asked and wanted != "rest" else {}
         if wanted == "track":
             pose, step = self._with_cameras(aligned.pose, aligned.constraints, seen, t)
@@ -263,9 +263,6 @@ class Odometry:
         self.step = step
         self._seen = (scan, seen) if seen else None
         return pose
-
-    def _cameras_wanted(self) -> str:
-        return cameras_wanted(self._unhelped, self.config)
 
     def _resting(self, then: str = "") -> str:
         return f"cameras resting: {self._unhelped} rotations without their help" + (f"; {then}" if then else "")
