@@ -14,7 +14,9 @@ The score is their sum, each divided by its value at the starting T (a term with
 out). The search is coarse to fine (τ = 16, 8, 4, 2 px at 1280 px width, scaled with the image): first the
 camera's rotation on a grid, then coordinate searches over the six parameters in degrees and centimetres.
 Translation along the optical axis barely moves a distant scene in the image; the score's curvature says
-which directions a frame measures (`observable`).
+which directions a frame measures (`observable`). A higher score alone does not make a result right: a blank
+wall's texture agrees with the LiDAR's intensity noise somewhere, so `check_halves` aligns the image's two
+halves on their own and a result is trusted only where they agree.
 """
 
 from __future__ import annotations
@@ -236,10 +238,16 @@ class AlignResult:
     edges: int
     observable: tuple[bool, bool, bool]  # camera x (right), y (down), z (forward): translation measured
     history: list[dict] = field(default_factory=list)
+    halves: Halves | None = None  # the image's halves aligned on their own (`check_halves`), when asked
+
+    @property
+    def scored_better(self) -> bool:
+        return self.score > self.score_start
 
     @property
     def improved(self) -> bool:
-        return self.score > self.score_start
+        """Better by its own score, and (when checked) the image's halves agree on it."""
+        return self.scored_better and (self.halves is None or self.halves.agree)
 
     def summary(self) -> dict:
         axes = "xyz"
@@ -247,7 +255,8 @@ class AlignResult:
                 "score_start": round(self.score_start, 4), "score": round(self.score, 4),
                 "improved": self.improved, "points": self.points, "edge_points": self.edges,
                 "translation_measured": [a for a, o in zip(axes, self.observable) if o],
-                "translation_kept": [a for a, o in zip(axes, self.observable) if not o]}
+                "translation_kept": [a for a, o in zip(axes, self.observable) if not o],
+                **({} if self.halves is None else {"halves": self.halves.summary()})}
 
 
 def _rotation_grid(score: Callable[[np.ndarray], float], t: np.ndarray, step_deg: float, keep: int = 4
@@ -330,7 +339,7 @@ def _observable(views: Sequence[View], t: np.ndarray, camera: CameraConfig, leve
 
 def align(views: Sequence[View], camera: CameraConfig, start: np.ndarray, step_deg: float = 1.0,
           step_cm: float = 3.0, visibility: Callable[[np.ndarray], list[np.ndarray]] | None = None,
-          translation: str = "auto", local: bool = False) -> AlignResult:
+          translation: str = "auto", local: bool = False, profile: bool = True) -> AlignResult:
     """The T near `start` where the views agree best, coarse to fine: the camera's rotation first (a grid,
     then Powell's method at each level), then at the finest levels the translation along the camera axes
     the views measure (`translation`: "auto" moves it against a weak pull back to the start, so it does
@@ -338,7 +347,8 @@ def align(views: Sequence[View], camera: CameraConfig, start: np.ndarray, step_d
     axes the views measured (the score curved along them) is reported either way. `local` skips the
     rotation grid and the coarse levels: for a start known to be close (a check of a result).
     `visibility(T)` (optional) gives, for each view, a mask over its scan's points of those the camera sees at
-    T (occlusion: the camera sits off the LiDAR's axis); it is asked again after each level."""
+    T (occlusion: the camera sits off the LiDAR's axis); it is asked again after each level. `profile`: measure
+    which translation axes the views constrain (seven more searches; reported, not used)."""
     views = [_near_view(v, start, camera) for v in views]
     n_points = sum(len(v.points) for v in views)
     if n_points < MIN_POINTS:
@@ -396,7 +406,7 @@ def align(views: Sequence[View], camera: CameraConfig, start: np.ndarray, step_d
         best = perturb(best, x * scale)
     history.append({"level": "polish", "score": float(value), "evaluations": evals})
     observable = [translation != "fixed"] * 3
-    if translation != "fixed":  # which axes the views measured: for the report
+    if translation != "fixed" and profile:  # which axes the views measured: for the report
         base = terms(views, best, camera, finest)
         observable, drops = _observable(views, best, camera, finest, base, scale)
         history.append({"translation_curvature": [round(d, 5) for d in drops]})
@@ -406,3 +416,58 @@ def align(views: Sequence[View], camera: CameraConfig, start: np.ndarray, step_d
     n_edges = sum(int(v.points.edge.sum()) for v in views)
     return AlignResult(best, start, start_terms.total(ref), final.total(ref), ref.neutral(), moved_m, moved_deg,
                        final.points, n_edges, tuple(bool(o) for o in observable), history)
+
+
+HALVES_APART = (0.3, 0.04)  # degrees, metres: the halves' results further apart than this and the views do
+# not pin the camera (each half alone is about √2 × as uncertain as the whole, so the whole's uncertainty is
+# about half of this: 0.15° / 2 cm, what a refine promises)
+
+
+@dataclass(frozen=True)
+class Halves:
+    """The image's left and right halves aligned on their own, each with the LiDAR points that land in it at
+    the start, from the same start: a correction the scene supports moves both alike; one that fits chance
+    agreement of a blank wall's texture with the LiDAR's intensity noise sends them apart."""
+
+    apart_deg: float
+    apart_m: float
+    why: str = ""  # when a half could not be aligned at all
+
+    @property
+    def agree(self) -> bool:
+        return not self.why and self.apart_deg <= HALVES_APART[0] and self.apart_m <= HALVES_APART[1]
+
+    def summary(self) -> dict:
+        if self.why:
+            return {"agree": False, "why": self.why}
+        return {"agree": self.agree, "apart_deg": round(self.apart_deg, 3), "apart_mm": round(1000 * self.apart_m, 1)}
+
+    def reason(self) -> str:
+        """Why the result is not trusted, for the user (empty when the halves agree)."""
+        if self.agree:
+            return ""
+        said = self.why or f"end {self.apart_deg:.2f}° / {1000 * self.apart_m:.0f} mm apart"
+        return (f"the image's halves, aligned alone, {said} (too little structure: record where it sees edges on "
+                f"both sides)")
+
+
+def check_halves(views: Sequence[View], camera: CameraConfig, start: np.ndarray,
+                 visibility: Callable[[np.ndarray], list[np.ndarray]] | None = None, translation: str = "auto",
+                 **align_kw) -> Halves:
+    """Align the views' points left and right of the principal point (at `start`) separately, and say how far
+    apart the two results end (rotation only when the translation is fixed)."""
+    found = []
+    for left in (True, False):
+        side = []
+        for v in views:
+            uv, _inside = project_points(v.points.xyz, start, camera)
+            keep = (uv[:, 0] < camera.K[0, 2]) == left
+            side.append(View(v.points.subset(keep), v.levels, None if v.visible is None else v.visible[keep]))
+        try:
+            found.append(align(side, camera, start, visibility=visibility, translation=translation, profile=False,
+                               **align_kw).t_cam_lidar)
+        except ValueError as err:
+            return Halves(float("nan"), float("nan"), f"could not align the {'left' if left else 'right'} half "
+                                                      f"({err})")
+    apart_m, apart_deg = transform_error(found[0], found[1])
+    return Halves(apart_deg, 0.0 if translation == "fixed" else apart_m)

@@ -115,8 +115,12 @@ def _extrinsic_rows(tmp: Path) -> list[BenchRow]:
             if "error" in summary:
                 rows.append(BenchRow(f"{label}: {summary['error'][:90]}", 0.0, "", "runs", False))
                 continue
-            moved = max((c.get("moved_deg", np.nan) for c in summary["cameras"].values()), default=np.nan)
+            cams = summary["cameras"].values()
+            moved = max((c.get("moved_deg", np.nan) for c in cams), default=np.nan)
             rows.append(BenchRow(f"{label}: largest move of a camera", moved, "°"))
+            if label.startswith("refine"):  # what it wrote: a move its halves disagree on stays out of the rig
+                written = max((c["moved_deg"] for c in cams if c.get("improved")), default=0.0)
+                rows.append(BenchRow(f"{label}: largest move written", written, "°"))
     return rows
 
 
@@ -136,9 +140,13 @@ def _refine_rows(shared_data: Path, tmp: Path) -> list[BenchRow]:
         summary, seconds = _litmap("calib", "refine", folder / "calib.pcd", "--image", f"front={folder / image}",
                                    "--rig", tmp / f"{name}.yaml", "-o", out)
         rows.append(BenchRow(f"refine PJLab {name}: run time", seconds, "s"))
+        halves = summary.get("cameras", {}).get("front", {}).get("halves")
+        if halves and "apart_deg" in halves:
+            rows.append(BenchRow(f"refine PJLab {name}: the image's halves aligned alone, apart", halves["apart_deg"],
+                                 "°", "≤ 0.3° (else not written)", halves["agree"]))
         if "error" in summary or not out.exists():
-            rows.append(BenchRow(f"refine PJLab {name}: {summary.get('error', 'not better')[:90]}", 0.0, "",
-                                 "passes", False))
+            why = summary.get("error") or ("not trusted: kept the rig" if halves else "not better: kept the rig")
+            rows.append(BenchRow(f"refine PJLab {name}: {why[:90]}", 0.0, "", "passes", False))
             continue
         m, deg = transform_error(load_rig(out).camera("front").T_cam_lidar, t)
         rows.append(BenchRow(f"refine PJLab {name} (start 50 mm / 1°): mm from published T", 1000 * m, "mm",

@@ -138,7 +138,8 @@ def _finish(summary: dict, lines: list[str], report: Path, as_json: bool, starte
         for line in lines:
             click.echo(line)
         pngs = sorted(p.name for p in report.glob("*.png"))
-        click.echo(f"report: {report}/ ({len(pngs)} PNGs, report.json) in {summary['seconds_total']:.1f} s")
+        click.echo(f"report: {report}/ ({len(pngs)} PNG{'' if len(pngs) == 1 else 's'}, report.json) in "
+                   f"{summary['seconds_total']:.1f} s")
 
 
 def _camera_from(rig: Rig | None, name: str, width: int, height: int, fps: float) -> tuple[Rig, CameraConfig]:
@@ -539,7 +540,7 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
     """Re-align cameras that moved a little since calibration (RECORDING.mcap | SCAN --image CAMERA=IMAGE ...):
     LiDAR intensity and depth edges aligned with each camera's image, from the rig's values; reports how far
     each camera moved and whether the result scores better; the rig is updated only where it does."""
-    from calib.edges import View, align, image_levels, lidar_points
+    from calib.edges import View, align, check_halves, image_levels, lidar_points
     from calib.figures import depth_overlay, side_by_side
 
     started = time.perf_counter()
@@ -574,6 +575,8 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
                 return [visibility(c, s) for s in scans]
 
             res = align(views, cam, cam.T_cam_lidar, visibility=vis, translation=translation)
+            if res.scored_better:  # a higher score alone is not enough: the halves must agree on the move
+                res.halves = check_halves(views, cam, cam.T_cam_lidar, visibility=vis, translation=translation)
             results[name] = res
             bar.update(1)
             if res.improved:
@@ -590,9 +593,11 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
             s = res.summary()
             kept = (f"; translation barely measured along {','.join(s['translation_kept'])}"
                     if s["translation_kept"] else "")
+            verdict = ("better: written" if res.improved else
+                       f"not trusted, kept the rig: {res.halves.reason()}" if res.scored_better and res.halves else
+                       "not better: kept the rig")
             lines.append(f"  {name}: moved {s['moved_mm']:.1f} mm / {s['moved_deg']:.3f}°; score "
-                         f"{s['score_start']:.3f} → {s['score']:.3f} "
-                         f"({'better: written' if res.improved else 'not better: kept the rig'}){kept}")
+                         f"{s['score_start']:.3f} → {s['score']:.3f} ({verdict}){kept}")
     improved = [n for n, r in results.items() if r.improved]
     if improved:
         _write_rig(new_rig, target)
@@ -626,8 +631,8 @@ def _rotation_from(streams, k: int):
 
 
 def _refine_data(source: Path, images: tuple[str, ...], rig: Rig, rotations: int):
-    """camera → [(scan, image)] from a recording (`rotations` spread over it, each with its synced frames)
-    or from one scan file and photos."""
+    """camera → [(scan, image)] from a recording (`rotations` spread over it, each with its synced frames; a
+    camera without a frame at one takes the next rotation it has one at) or from one scan file and photos."""
     import cv2
 
     out: dict[str, list] = {}
@@ -638,10 +643,14 @@ def _refine_data(source: Path, images: tuple[str, ...], rig: Rig, rotations: int
             streams = _streams(source, rig, unscored)
             n = sum(1 for _ in streams.source.scans(streams.model)) if rotations > 1 else 1
             picks = set(np.linspace(0, max(n - 1, 0), min(rotations, max(n, 1))).round().astype(int).tolist())
+            owed: dict[str, int] = {c.name: 0 for c in rig.cameras}  # picks a camera had no frame at yet
             for k, rot in enumerate(streams.rotations()):
                 if k in picks:
-                    for name, frame in rot.frames.items():
+                    owed = {name: due + 1 for name, due in owed.items()}
+                for name, frame in rot.frames.items():  # a camera without a frame at a pick takes its next one
+                    if owed.get(name, 0) > 0:
                         out.setdefault(name, []).append((rot.scan, frame.image))
+                        owed[name] -= 1
             if out:
                 return out
         raise CalibCommandError(f"{source}: no rotation has a frame of a calibrated camera within the sync window")

@@ -4,6 +4,7 @@ calibration of a real street frame from 1° / 5 cm, and the rig left alone where
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import yaml
@@ -23,6 +24,9 @@ def test_light_rotation_back_to_the_truth(light, tmp_path):
                     "--rotations", "1", "--json")
     summary = json.loads(result.stdout)["cameras"]["cam_left"]
     assert summary["improved"] and summary["score"] > summary["score_start"]
+    halves = summary["halves"]  # the image's halves, aligned alone, found the same correction
+    print(f"refine LIGHT cam_left: halves {halves['apart_mm']} mm / {halves['apart_deg']}° apart")
+    assert halves["agree"] and halves["apart_deg"] <= 0.3 and halves["apart_mm"] <= 40
     mm, deg = errors(load_rig(out), truth)["cam_left"]
     print(f"refine LIGHT cam_left: {mm:.1f} mm / {deg:.3f}° from the truth (start 30 mm / 1°)")
     assert deg <= 0.2 and mm <= 10.0
@@ -45,8 +49,7 @@ def _pjlab(shared_data, tmp_path, name: str, start=None):
 
 
 def test_real_street_frame_back_to_the_published_calibration(shared_data, tmp_path):
-    """ours_3: a 64-beam scan and a 1920×1200 photo. (ours_2, the other frame, ends 0.39° / 50 mm from its
-    published T from the same start and is reported by `litmap bench calib`, not asserted here.)"""
+    """ours_3: a 64-beam scan and a 1920×1200 photo."""
     folder, start, published = _pjlab(shared_data, tmp_path, "ours_3", lambda t: perturbed(t, 1.0, 0.05, seed=3))
     out = tmp_path / "refined.yaml"
     result = litmap("calib", "refine", folder / "calib.pcd", "--image", f"front={folder / 'calib.png'}",
@@ -57,6 +60,24 @@ def test_real_street_frame_back_to_the_published_calibration(shared_data, tmp_pa
     # the rotation is back; the translation ends at 30.9 mm, short of the issue's 30 mm (one street frame barely
     # measures translation: README, Calibration, Measured), and must not get worse than that
     assert deg <= 0.3 and m <= 0.032
+
+
+def test_a_move_the_images_halves_disagree_on_is_not_written(shared_data, tmp_path):
+    """ours_2 from the same start: the score's own optimum lies 0.39° / 50 mm from the published T (it was
+    written before the halves were checked). Its image's halves, aligned alone, end ~0.37° apart, so the
+    command says it cannot trust the move and leaves the rig as it was."""
+    folder, start, _published = _pjlab(shared_data, tmp_path, "ours_2", lambda t: perturbed(t, 1.0, 0.05, seed=3))
+    out = tmp_path / "refined.yaml"
+    result = litmap("calib", "refine", folder / "calib.pcd", "--image", f"front={folder / 'calib.jpg'}",
+                    "--rig", start, "-o", out)
+    line = next(x for x in result.stdout.splitlines() if x.strip().startswith("front:"))
+    print(f"refine PJLab ours_2: {line.strip()}")
+    said = re.search(r"score ([\d.]+) → ([\d.]+) \(not trusted, kept the rig: the image's halves, aligned alone, "
+                     r"end ([\d.]+)° / (\d+) mm apart", line)
+    assert said, line
+    before, after, apart_deg, _apart_mm = map(float, said.groups())
+    assert after > before and apart_deg > 0.3  # better by the score alone, but the halves disagree
+    assert not out.exists() and "rig: unchanged" in result.stdout
 
 
 def test_refine_refusals_name_the_cause(shared_data, tmp_path, light):
