@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -55,15 +55,23 @@ class FrameColour:
         """(3, 255 × TABLE_STEPS + 2) float32: the corrected value (0..255, before rounding) of a pixel mean
         m at [ch, m × TABLE_STEPS], linearly interpolated in between, for `per_channel` corrections: the
         3×3 path's chain (`correct_means`) evaluated exactly rather than through its lookup tables."""
-        m = np.arange(255 * TABLE_STEPS + 2) / (255.0 * TABLE_STEPS)
         a = np.asarray(self.affine, np.float64)
-        e = np.clip(np.diag(a[:, :3])[:, None] * m + a[:, 3:], 0.0, 1.0)
-        return (srgb_encode(np.clip(srgb_decode(e) * self.exposure_scale, 0.0, 1.0)) * 255.0).astype(np.float32)
+        return _channel_tables(np.diag(a[:, :3]).tobytes(), a[:, 3].tobytes(), float(self.exposure_scale))
 
     @staticmethod
     def for_camera(camera: CameraConfig, exposure_scale: float = 1.0) -> FrameColour:
         m = camera.colour_matrix if camera.colour_matrix is not None else np.diag(camera.colour_gains)
         return FrameColour(np.hstack([m, np.asarray(camera.colour_offsets).reshape(3, 1)]), float(exposure_scale))
+
+
+@lru_cache(maxsize=64)
+def _channel_tables(gains: bytes, offsets: bytes, exposure_scale: float) -> np.ndarray:
+    """`FrameColour.tables`, kept for the corrections that come back frame after frame (a fixed exposure, the
+    same camera's calibration): building one costs ~65 µs, four a rotation. Shared: never written to."""
+    m = np.arange(255 * TABLE_STEPS + 2) / (255.0 * TABLE_STEPS)
+    g, o = np.frombuffer(gains, np.float64), np.frombuffer(offsets, np.float64)
+    e = np.clip(g[:, None] * m + o[:, None], 0.0, 1.0)
+    return (srgb_encode(np.clip(srgb_decode(e) * exposure_scale, 0.0, 1.0)) * 255.0).astype(np.float32)
 
 
 def correct_means(mean: np.ndarray, affine: np.ndarray, exposure: float) -> np.ndarray:

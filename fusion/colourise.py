@@ -189,13 +189,25 @@ def _view(xyz: np.ndarray, slack: np.ndarray, widen: np.ndarray, camera: CameraC
     return CameraView(u, v, rng, ok, vis)
 
 
-def depth_slack(geometry: RingGeometry, edge_footprint: float) -> tuple[np.ndarray, np.ndarray]:
+def depth_slack(geometry: RingGeometry, edge_footprint: float, backend: str = "numba"
+                ) -> tuple[np.ndarray, np.ndarray]:
     """(slack, widen) of every point. Slack: how much nearer than the point its own surface may come within
     a footprint (m): two firing steps along its ring (a footprint and a depth-buffer cell), or one ring
     step, whichever is larger; a wall seen edge-on or a floor seen at a grazing angle then never hides
     itself, while a separate nearer object (whose edge only one neighbour touches) still does. Widen: the
     footprint along the ring, `edge_footprint` at the depth edges of near objects (where a camera's offset
     from the LiDAR moves a silhouette by many pixels), else 1."""
+    if backend != "numba":
+        return depth_slack_numpy(geometry, edge_footprint)
+    n = len(geometry.snapped)
+    slack, widen = np.empty(n, np.float32), np.empty(n, np.float32)
+    kernels.depth_slack(geometry.snapped, geometry.edge, geometry.along, geometry.across, np.float32(edge_footprint),
+                        np.float32(EDGE_WIDEN_RANGE_M ** 2), slack, widen)
+    return slack, widen
+
+
+def depth_slack_numpy(geometry: RingGeometry, edge_footprint: float) -> tuple[np.ndarray, np.ndarray]:
+    """The reference of `kernels.depth_slack`."""
     p = geometry.snapped
     near = np.einsum("ij,ij->i", p, p) < np.float32(EDGE_WIDEN_RANGE_M ** 2)
     widen = np.where(geometry.edge & near, np.float32(edge_footprint), np.float32(1.0)).astype(np.float32)
@@ -230,7 +242,7 @@ def camera_view(scan: Scan, camera: CameraConfig, options: ColouriseOptions = Co
                 frame_time: float | None = None, poses: PoseFn | None = None, backend: str = "numba") -> CameraView:
     """One camera's view of a scan, as `colourise` computes it (for overlays and checks)."""
     ordered = _ring_ordered(scan, options, backend)
-    slack, widen = depth_slack(ordered.geometry, options.edge_footprint)
+    slack, widen = depth_slack(ordered.geometry, options.edge_footprint, backend)
     transforms, seg = camera_transforms(camera, ordered.time, frame_time, poses, options.motion_segments)
     view = _view(ordered.geometry.snapped, slack, widen, camera, transforms, seg, options, backend)
     back = np.empty_like(ordered.order)
@@ -262,7 +274,7 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
     ordered = _ring_ordered(scan, options, backend)  # everything below is in ring order
     xyz = ordered.geometry.snapped
     taps = np.asarray(options.chroma_taps, np.int64)
-    slack, widen = depth_slack(ordered.geometry, options.edge_footprint)
+    slack, widen = depth_slack(ordered.geometry, options.edge_footprint, backend)
     placed = rig_transforms(cams, ordered.time, [f.stamp if (f := frames.get(c.name)) is not None else None
                                                  for c in cams], poses, options.motion_segments)
     for i, (cam, (transforms, seg)) in enumerate(zip(cams, placed)):
@@ -286,10 +298,9 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
     order = ordered.order  # back to the scan's own order
     rgb, camera_of, coloured, occluded, score = (np.empty_like(a) for a in (rgb_r, best_camera, in_view, in_view,
                                                                             best_score))
-    rgb[order], camera_of[order], score[order] = rgb_r, best_camera, np.maximum(best_score, 0.0)
-    coloured[order], occluded[order] = best_camera >= 0, in_view & ~any_visible
-    stats = ColourStats(n, int(coloured.sum()), int((~in_view).sum()), int(occluded.sum()),
-                        int((any_visible & (best_camera < 0)).sum()), per_camera)
+    counts = (kernels.to_scan_order if backend == "numba" else to_scan_order_numpy)(
+        order, rgb_r, best_camera, best_score, in_view, any_visible, rgb, camera_of, coloured, occluded, score)
+    stats = ColourStats(n, *(int(c) for c in counts), per_camera)
     return ColouredScan(scan, rgb, coloured, camera_of, occluded, names, score), stats
 
 
@@ -313,6 +324,15 @@ _NO_TABLES = np.zeros((3, 2), np.float32)
 
 
 # ------------------------------------------------------------------------------ numpy references
+
+
+def to_scan_order_numpy(order, rgb_r, best_camera, best_score, in_view, any_visible, rgb, camera_of, coloured,
+                        occluded, score):
+    """The reference of `kernels.to_scan_order`."""
+    rgb[order], camera_of[order], score[order] = rgb_r, best_camera, np.maximum(best_score, 0.0)
+    coloured[order], occluded[order] = best_camera >= 0, in_view & ~any_visible
+    return (int(coloured.sum()), int((~in_view).sum()), int(occluded.sum()),
+            int((any_visible & (best_camera < 0)).sum()))
 
 
 def project_numpy(xyz, seg, transforms, intr, d, fisheye, r_max, width, height):

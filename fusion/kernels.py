@@ -131,6 +131,42 @@ def compete(u, vis, v, cx, cy, half_w, half_h, weight, camera, best_score, best_
                 best_camera[i] = camera
 
 
+@njit(**_KERNEL)
+def depth_slack(p, edge, along, across, edge_footprint, widen_range2, slack_out, widen_out):
+    """`colourise.depth_slack_numpy` in one pass: the slack max(2 × along, across) and the footprint
+    widening `edge_footprint` at depth edges nearer than √widen_range2, else 1."""
+    for i in range(p.shape[0]):
+        r2 = p[i, 0] * p[i, 0] + p[i, 1] * p[i, 1] + p[i, 2] * p[i, 2]
+        widen_out[i] = edge_footprint if edge[i] and r2 < widen_range2 else 1.0
+        a = 2.0 * along[i]
+        slack_out[i] = a if a > across[i] else across[i]
+
+
+@njit(**_KERNEL)
+def to_scan_order(order, rgb_r, best_camera, best_score, in_view, any_visible, rgb, camera_of, coloured,
+                  occluded, score):
+    """The per-point results from ring order back to the scan's (`order[j]` is point j's scan index), and
+    the counts `ColourStats` holds: (coloured, blind, occluded, no frame)."""
+    n_coloured = n_blind = n_occluded = n_no_frame = 0
+    for j in range(order.shape[0]):
+        i = order[j]
+        c = best_camera[j]
+        rgb[i, 0] = rgb_r[j, 0]
+        rgb[i, 1] = rgb_r[j, 1]
+        rgb[i, 2] = rgb_r[j, 2]
+        camera_of[i] = c
+        s = best_score[j]
+        score[i] = s if s > 0.0 else 0.0
+        coloured[i] = c >= 0
+        hidden = in_view[j] and not any_visible[j]
+        occluded[i] = hidden
+        n_coloured += c >= 0
+        n_blind += not in_view[j]
+        n_occluded += hidden
+        n_no_frame += any_visible[j] and c < 0
+    return n_coloured, n_blind, n_occluded, n_no_frame
+
+
 SAMPLE_PLAIN, SAMPLE_TABLES, SAMPLE_AFFINE = 0, 1, 2  # how `sample` turns a pixel mean into a colour
 
 

@@ -47,7 +47,30 @@ class RingGeometry:
 
 def ring_order(ring: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Indices that list every ring's points in firing order (a stable sort by ring: firing order is
-    azimuth order within a rotation), and where each ring starts in that list."""
+    azimuth order within a rotation), and where each ring starts in that list: a counting sort, the rings
+    being a few small numbers (`ring_order_numpy` is its reference)."""
+    ring = np.ascontiguousarray(ring)
+    n_rings = int(ring.max(initial=0)) + 1
+    order, starts = np.empty(len(ring), np.int64), np.empty(n_rings + 1, np.int64)
+    _counting_sort(ring, order, starts)
+    return order, starts
+
+
+@njit(cache=True, nogil=True)
+def _counting_sort(ring, order, starts):
+    starts[:] = 0
+    for i in range(ring.shape[0]):
+        starts[ring[i] + 1] += 1
+    for r in range(1, starts.shape[0]):
+        starts[r] += starts[r - 1]
+    at = starts[:-1].copy()
+    for i in range(ring.shape[0]):
+        order[at[ring[i]]] = i
+        at[ring[i]] += 1
+
+
+def ring_order_numpy(ring: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The reference of `ring_order`."""
     order = np.argsort(ring, kind="stable")
     starts = np.searchsorted(ring[order], np.arange(int(ring.max(initial=0)) + 2)).astype(np.int64)
     return order.astype(np.int64), starts

@@ -16,11 +16,14 @@ from fusion.colourise import (
     camera_view,
     colourise,
     compete_numpy,
+    depth_slack,
+    depth_slack_numpy,
     project_numpy,
     splat_min_range_numpy,
+    to_scan_order_numpy,
     visible_numpy,
 )
-from fusion.surface import ring_geometry
+from fusion.surface import ring_geometry, ring_order, ring_order_numpy
 from recorder.sim import default_rig
 from replay.source import open_lidar
 
@@ -152,6 +155,37 @@ def test_ring_pass_kernel(scan, snap):
     else:
         assert moved.max() == 0
     assert 0.001 < a.edge.mean() < 0.2 and np.median(a.along) < 0.05 and np.percentile(a.across, 95) > 0.05
+
+
+def test_ring_order_and_slack_kernels(scan):
+    for ring in (scan.ring, scan.ring.astype(np.int64), np.random.default_rng(4).integers(0, 64, 5000).astype(np.uint8),
+                 np.zeros(0, np.uint8)):
+        (a, sa), (b, sb) = ring_order(ring), ring_order_numpy(ring)
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(sa, sb)
+    geometry = ring_geometry(scan.xyz, scan.ring, scan.azimuth)
+    (slack, widen), (slack_ref, widen_ref) = depth_slack(geometry, 2.0), depth_slack_numpy(geometry, 2.0)
+    np.testing.assert_array_equal(slack, slack_ref)
+    assert (widen != widen_ref).sum() <= 1 and (widen_ref == 2.0).sum() > 10  # a range right at 3 m may tip
+
+
+def test_scan_order_kernel():
+    rng = np.random.default_rng(5)
+    n = 3000
+    order = rng.permutation(n)
+    rgb_r = rng.integers(0, 256, (n, 3)).astype(np.uint8)
+    best_camera = rng.integers(-1, 4, n).astype(np.int8)
+    best_score = np.where(best_camera >= 0, rng.random(n), -1.0).astype(np.float32)
+    in_view, any_visible = rng.random(n) < 0.9, rng.random(n) < 0.8
+    outs = []
+    for fn in (kernels.to_scan_order, to_scan_order_numpy):
+        arrays = (np.empty_like(rgb_r), np.empty_like(best_camera), np.empty(n, bool), np.empty(n, bool),
+                  np.empty_like(best_score))
+        counts = fn(order, rgb_r, best_camera, best_score, in_view, any_visible, *arrays)
+        outs.append((tuple(int(c) for c in counts), arrays))
+    assert outs[0][0] == outs[1][0] and outs[0][0][0] == (best_camera >= 0).sum()
+    for x, y in zip(outs[0][1], outs[1][1]):
+        np.testing.assert_array_equal(x, y)
 
 
 def test_whole_stage_numba_equals_numpy(scan, light):
