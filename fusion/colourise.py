@@ -46,7 +46,12 @@ class ColouriseOptions:
     motion_segments: int = 16  # with a pose function: piecewise-constant motion over the rotation
     snap_to_surface: bool = True  # sample the surface nearest each point (`surface.py`), not the noisy point
     snap_half_window: int = 6
-    chroma_taps: tuple[int, ...] = ()  # e.g. (-5, 0, 5): chroma from that grid, luma from the 3×3 box
+    # chroma from a 3 × 3 grid of pixels 5 px apart, luma from the 3×3 box, and no channel moved more than
+    # `chroma_limit` levels from the box's colour: webcam chroma carries demosaic false colour and JPEG's
+    # 4:2:0 blocks a few levels strong, which this averages away, while a photo's real colour detail, far
+    # stronger, moves by the limit at most. `chroma_taps=()` is the plain 3×3 mean.
+    chroma_taps: tuple[int, ...] = (-5, 0, 5)
+    chroma_limit: float = 3.0
 
     @staticmethod
     def for_model(model: SensorModel, rpm: float = 600.0, **kw) -> ColouriseOptions:
@@ -294,7 +299,8 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
         per_camera[cam.name] = len(idx)
         if len(idx):
             fc = (colour or {}).get(cam.name) or FrameColour.for_camera(cam)
-            _sample(frames[cam.name].image, views[i].u, views[i].v, idx, taps, fc, backend, rgb_r)
+            _sample(frames[cam.name].image, views[i].u, views[i].v, idx, taps, float(options.chroma_limit), fc, backend,
+                    rgb_r)
     order = ordered.order  # back to the scan's own order
     rgb, camera_of, coloured, occluded, score = (np.empty_like(a) for a in (rgb_r, best_camera, in_view, in_view,
                                                                             best_score))
@@ -305,7 +311,7 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
 
 
 def _sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, idx: np.ndarray, taps: np.ndarray,
-            fc: FrameColour, backend: str, out: np.ndarray) -> None:
+            chroma_limit: float, fc: FrameColour, backend: str, out: np.ndarray) -> None:
     """The colours of points `idx` into rows `idx` of `out` (N, 3) uint8."""
     if image.ndim == 2:
         image = image[:, :, None].repeat(3, axis=2)  # greyscale cameras give grey colours
@@ -314,10 +320,10 @@ def _sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, idx: np.ndarray, ta
             else kernels.SAMPLE_AFFINE)
     tables = fc.tables if mode == kernels.SAMPLE_TABLES else _NO_TABLES
     if backend == "numba":
-        kernels.sample(np.ascontiguousarray(image), u, v, idx, taps, mode, tables, TABLE_STEPS, affine,
+        kernels.sample(np.ascontiguousarray(image), u, v, idx, taps, chroma_limit, mode, tables, TABLE_STEPS, affine,
                        float(fc.exposure_scale), DECODE_LUT, ENCODE_LUT, out)
     else:
-        out[idx] = sample_numpy(image, u, v, idx, taps, mode, tables, affine, fc.exposure_scale)
+        out[idx] = sample_numpy(image, u, v, idx, taps, mode, tables, affine, fc.exposure_scale, chroma_limit)
 
 
 _NO_TABLES = np.zeros((3, 2), np.float32)
@@ -409,7 +415,7 @@ def visible_numpy(u, v, rng, slack, ok, cell, buf, abs_tol, rel_tol):
     return ok & (rng <= near + abs_tol + rel_tol * rng.astype(np.float64) + slack)
 
 
-def sample_numpy(image, u, v, idx, taps, mode, tables, affine, exposure):
+def sample_numpy(image, u, v, idx, taps, mode, tables, affine, exposure, chroma_limit=np.inf):
     """The reference of `kernels.sample`."""
     h, w = image.shape[:2]
     uu, vv = u[idx].astype(np.float64), v[idx].astype(np.float64)
@@ -436,7 +442,7 @@ def sample_numpy(image, u, v, idx, taps, mode, tables, affine, exposure):
         wide /= len(taps) ** 2
         dl = (0.299 * mean[:, 0] + 0.587 * mean[:, 1] + 0.114 * mean[:, 2]) - (
             0.299 * wide[:, 0] + 0.587 * wide[:, 1] + 0.114 * wide[:, 2])
-        mean = np.clip(wide + dl[:, None], 0.0, 255.0)
+        mean = np.clip(mean + np.clip(wide + dl[:, None] - mean, -chroma_limit, chroma_limit), 0.0, 255.0)
     if mode == kernels.SAMPLE_PLAIN:
         return np.floor(mean + 0.5).astype(np.uint8)
     if mode == kernels.SAMPLE_TABLES:

@@ -177,7 +177,8 @@ def _lerp(table, x):
 
 
 @njit(**_KERNEL)
-def sample(image, u, v, idx, taps, mode, tables, steps, affine, exposure, decode_lut, encode_lut, rgb_out):
+def sample(image, u, v, idx, taps, chroma_limit, mode, tables, steps, affine, exposure, decode_lut, encode_lut,
+           rgb_out):
     """Colour of points `idx`: the mean of the 3×3 pixel box centred on the exact (sub-pixel) projection, so
     a 4×4 neighbourhood with weights (1 − f, 1, 1, f) per axis (edges clamped), BGR → RGB: per row
     p0 + p1 + p2 + f·(p3 − p0), and the same over the rows. With `taps` (pixel offsets, e.g. −5, 0, 5), the
@@ -190,6 +191,8 @@ def sample(image, u, v, idx, taps, mode, tables, steps, affine, exposure, decode
     h, w = image.shape[0], image.shape[1]
     n_lut = decode_lut.shape[0] - 1
     n_taps = taps.shape[0]
+    tap_lo = taps.min() if n_taps else 0
+    tap_hi = taps.max() if n_taps else 0
     for j in range(idx.shape[0]):
         i = idx[j]
         fu = math.floor(u[i])
@@ -236,24 +239,26 @@ def sample(image, u, v, idx, taps, mode, tables, steps, affine, exposure, decode
         if n_taps > 0:
             ru = int(math.floor(u[i] + 0.5))
             rv = int(math.floor(v[i] + 0.5))
-            w0 = 0.0
-            w1 = 0.0
-            w2 = 0.0
+            inside = ru + tap_lo >= 0 and rv + tap_lo >= 0 and ru + tap_hi < w and rv + tap_hi < h
+            s0 = np.int32(0)  # integer sums: exact, and no conversion per pixel
+            s1 = np.int32(0)
+            s2 = np.int32(0)
             for ty in range(n_taps):
-                y = min(max(rv + taps[ty], 0), h - 1)
+                y = rv + taps[ty] if inside else min(max(rv + taps[ty], 0), h - 1)
+                row = image[y]
                 for tx in range(n_taps):
-                    x = min(max(ru + taps[tx], 0), w - 1)
-                    w0 += image[y, x, 2]
-                    w1 += image[y, x, 1]
-                    w2 += image[y, x, 0]
+                    x = ru + taps[tx] if inside else min(max(ru + taps[tx], 0), w - 1)
+                    s0 += np.int32(row[x, 2])
+                    s1 += np.int32(row[x, 1])
+                    s2 += np.int32(row[x, 0])
             nt = n_taps * n_taps
-            w0 /= nt
-            w1 /= nt
-            w2 /= nt
+            w0 = s0 / nt
+            w1 = s1 / nt
+            w2 = s2 / nt
             dl = (0.299 * m0 + 0.587 * m1 + 0.114 * m2) - (0.299 * w0 + 0.587 * w1 + 0.114 * w2)
-            m0 = min(max(w0 + dl, 0.0), 255.0)
-            m1 = min(max(w1 + dl, 0.0), 255.0)
-            m2 = min(max(w2 + dl, 0.0), 255.0)
+            m0 = min(max(m0 + min(max(w0 + dl - m0, -chroma_limit), chroma_limit), 0.0), 255.0)
+            m1 = min(max(m1 + min(max(w1 + dl - m1, -chroma_limit), chroma_limit), 0.0), 255.0)
+            m2 = min(max(m2 + min(max(w2 + dl - m2, -chroma_limit), chroma_limit), 0.0), 255.0)
         if mode == SAMPLE_PLAIN:
             rgb_out[i, 0] = np.uint8(math.floor(m0 + 0.5))
             rgb_out[i, 1] = np.uint8(math.floor(m1 + 0.5))

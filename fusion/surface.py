@@ -182,8 +182,10 @@ def _snap_ring(p, a, b, k, n_win, max_residual2, out):
     m = b - a
     if m < n_win:
         return
-    s1 = np.zeros((m + 1, 3))
-    s2 = np.zeros((m + 1, 6))
+    s1 = np.empty((m + 1, 3))  # prefix sums: every row after the first is written below
+    s2 = np.empty((m + 1, 6))
+    s1[0] = 0.0
+    s2[0] = 0.0
     for i in range(m):
         x, y, z = float(p[a + i, 0]), float(p[a + i, 1]), float(p[a + i, 2])
         s1[i + 1, 0] = s1[i, 0] + x

@@ -63,15 +63,18 @@ def test_light_colours_beat_algorithm1_and_cover_the_scan(light_errors):
           f"{np.median(anchor):.2f} (p90 {np.percentile(anchor, 90):.2f}); coverage {light_errors['coverage']:.5f}")
     assert len(ours) > 100_000
     assert 4.0 < np.median(anchor) < 7.5  # the anchor is what the issue measured (5.7): the scoring holds
-    assert np.median(ours) <= 0.93 * np.median(anchor)
+    assert np.median(ours) <= 0.75 * np.median(anchor)  # the issue's target
     assert np.percentile(ours, 90) <= np.percentile(anchor, 90)
     assert light_errors["coverage"] >= 0.999
 
 
-def test_wide_chroma_option(light):
-    """Chroma from a wider grid removes the demosaic's false colours (an option: on real photos it changes
-    colours more than the plain 3×3 mean, see `litmap colourise`)."""
-    errors = colour_errors(light.mcap, {"chroma_taps": (-5, 0, 5)})
-    print(f"LIGHT wide chroma: median ΔE00 ours {np.median(errors['ours']):.2f}, Algorithm 1 "
-          f"{np.median(errors['anchor']):.2f}")
-    assert np.median(errors["ours"]) <= 0.80 * np.median(errors["anchor"])
+def test_the_limited_wide_chroma_is_what_beats_algorithm1(light, light_errors):
+    """The plain 3×3 mean with our projection, snapping, occlusion and best view gives 0.91× of Algorithm 1's
+    error; chroma from the wider grid (limited to 3 levels, so that a real photo's colours stay) is the rest."""
+    plain = colour_errors(light.mcap, {"chroma_taps": ()})
+    unlimited = colour_errors(light.mcap, {"chroma_limit": np.inf})
+    ours, anchor = (np.median(light_errors[k]) for k in ("ours", "anchor"))
+    print(f"LIGHT median ΔE00: plain 3×3 {np.median(plain['ours']):.2f}, wide chroma unlimited "
+          f"{np.median(unlimited['ours']):.2f}, limited (default) {ours:.2f}; Algorithm 1 {anchor:.2f}")
+    assert 0.85 * anchor <= np.median(plain["ours"]) <= 0.93 * anchor
+    assert np.median(unlimited["ours"]) <= ours < np.median(plain["ours"]) - 0.5

@@ -98,9 +98,9 @@ def test_depth_buffer_visibility_and_competition_kernels(scan):
     assert set(np.unique(a_c)) == {-1, 0, 1}  # the camera without a frame never wins
 
 
-@pytest.mark.parametrize("taps", [(), (-5, 0, 5)])
+@pytest.mark.parametrize("taps, limit", [((), np.inf), ((-5, 0, 5), np.inf), ((-5, 0, 5), 3.0)])
 @pytest.mark.parametrize("mode", ["plain", "per channel", "3x3"])
-def test_sampling_kernel(taps, mode):
+def test_sampling_kernel(taps, limit, mode):
     from fusion.colour import FrameColour
     from fusion.colourise import _sample
 
@@ -116,8 +116,8 @@ def test_sampling_kernel(taps, mode):
     assert fc.plain == (mode == "plain") and fc.per_channel == (mode != "3x3")
     t = np.asarray(taps, np.int64)
     out, ref = np.zeros((3000, 3), np.uint8), np.zeros((3000, 3), np.uint8)
-    _sample(image, u, v, idx, t, fc, "numba", out)
-    _sample(image, u, v, idx, t, fc, "numpy", ref)
+    _sample(image, u, v, idx, t, limit, fc, "numba", out)
+    _sample(image, u, v, idx, t, limit, fc, "numpy", ref)
     assert not out[np.setdiff1d(np.arange(3000), idx)].any()  # only the rows asked for are written
     out, ref = out[idx], ref[idx]
     assert (np.abs(out.astype(int) - ref.astype(int)) > 1).sum() == 0  # float order may move a rounding
@@ -127,15 +127,21 @@ def test_sampling_kernel(taps, mode):
         from fusion.colour import DECODE_LUT, ENCODE_LUT
 
         full = np.zeros((3000, 3), np.uint8)
-        kernels.sample(image, u, v, idx, t, kernels.SAMPLE_AFFINE, fc.tables, 2, fc.affine, fc.exposure_scale,
+        kernels.sample(image, u, v, idx, t, limit, kernels.SAMPLE_AFFINE, fc.tables, 2, fc.affine, fc.exposure_scale,
                        DECODE_LUT, ENCODE_LUT, full)
         full = full[idx]
         assert np.abs(out.astype(int) - full.astype(int)).max() <= 1 and (out != full).any(1).mean() < 0.10
+    if taps and limit < np.inf and mode == "plain":  # the taps move no channel further than the limit (and
+        # the two roundings) from the box's own colour; on random pixels they would move most by far more
+        box = np.zeros((3000, 3), np.uint8)
+        _sample(image, u, v, idx, np.zeros(0, np.int64), np.inf, fc, "numba", box)
+        moved = np.abs(out.astype(int) - box[idx].astype(int))
+        assert moved.max() <= 4 and (moved >= 3).mean() > 0.5
     if mode == "plain" and not taps:  # the 3×3 box at an integer position is the plain mean of the 9 pixels
         iu, iv = int(u[idx[5]]), int(v[idx[5]])
         one = np.zeros((1, 3), np.uint8)
-        _sample(image, np.array([iu], np.float32), np.array([iv], np.float32), np.zeros(1, np.int64), t, fc, "numba",
-                one)
+        _sample(image, np.array([iu], np.float32), np.array([iv], np.float32), np.zeros(1, np.int64), t, limit, fc,
+                "numba", one)
         ys, xs = slice(max(iv - 1, 0), iv + 2), slice(max(iu - 1, 0), iu + 2)
         if 1 <= iu < 119 and 1 <= iv < 89:
             np.testing.assert_array_equal(one[0], np.floor(image[ys, xs, ::-1].reshape(-1, 3).mean(0) + 0.5))
