@@ -132,6 +132,88 @@ def _lens(camera: CameraConfig) -> tuple[np.ndarray, np.ndarray, bool, float]:
     return intr, d, fisheye, max_valid_radius(coeffs, camera.model)
 
 
+def _image_edge_rays(camera: CameraConfig) -> np.ndarray:
+    """(M, 3) rays (x, y, 1) in the camera frame along the edge of what lands in the image, within the lens's
+    valid radius (cached per lens and size): per direction round the principal ray, the furthest of 1,000
+    radii out to the valid radius that still projects inside, one radius step further out. Forward
+    projection only, so a strong lens needs no inversion."""
+    key = _lens_key(camera)
+    hit = _EDGE_RAYS.get(key)
+    if hit is None:
+        import cv2
+
+        from calib.camera import project
+
+        _intr, _d, _fisheye, r_max = _intrinsics(camera)
+        phi = np.radians(np.arange(0.0, 360.0, 1.0))
+        radii = np.linspace(0.0, r_max, 1001)[1:]
+        xy = np.stack([np.cos(phi)[:, None] * radii, np.sin(phi)[:, None] * radii], -1).reshape(-1, 2)
+        uv = project(np.column_stack([xy, np.ones(len(xy))]),
+                     camera.K, np.asarray(camera.D if camera.D is not None else np.zeros(5), np.float64), camera.model)
+        inside = ((uv[:, 0] >= -0.5) & (uv[:, 1] >= -0.5) & (uv[:, 0] < camera.width - 0.5)
+                  & (uv[:, 1] < camera.height - 0.5)).reshape(len(phi), len(radii))
+        step = radii[0]
+        edge = np.where(inside.any(1), (len(radii) - np.argmax(inside[:, ::-1], axis=1)) * step + step, 0.0)
+        edge = np.minimum(edge, r_max)
+        xy = np.column_stack([np.cos(phi) * edge, np.sin(phi) * edge])
+        # an azimuth is extreme at a corner of the convex hull: the lines of one azimuth meet in one point
+        hull = cv2.convexHull(xy.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+        hit = _EDGE_RAYS[key] = np.column_stack([hull, np.ones(len(hull))])
+    return hit
+
+
+def _lens_key(camera: CameraConfig) -> tuple:
+    return (camera.K.tobytes(), None if camera.D is None else np.asarray(camera.D, np.float64).tobytes(),
+            camera.model, camera.width, camera.height)
+
+
+_EDGE_RAYS: dict[tuple, np.ndarray] = {}
+WEDGE_MARGIN_DEG = 1.0  # the wedge is this much wider each side than the image's sampled edge
+WEDGE_MAX_DEG = 170.0  # an image wider than this in azimuth (a fisheye, a camera looking up) is not culled
+
+
+def camera_wedges(camera: CameraConfig, transforms: np.ndarray) -> np.ndarray | None:
+    """(S, 6) per segment transform: the camera centre's horizontal position in the LiDAR frame and the two
+    horizontal directions from it that bound every ray landing in the image, `WEDGE_MARGIN_DEG` wider,
+    so that `kernels.project` skips the points outside (two thirds of a scan for a 90° camera) before
+    projecting them; None where the image's rays span too wide an azimuth for a wedge (kept: a still rig
+    asks the same every rotation)."""
+    key = (_lens_key(camera), transforms.tobytes())
+    if key in _WEDGES:
+        return _WEDGES[key]
+    if len(_WEDGES) > 64:
+        _WEDGES.clear()
+    _WEDGES[key] = found = _camera_wedges(camera, transforms)
+    return found
+
+
+_WEDGES: dict[tuple, np.ndarray | None] = {}
+
+
+def _camera_wedges(camera: CameraConfig, transforms: np.ndarray) -> np.ndarray | None:
+    rays = _image_edge_rays(camera)
+    r = np.asarray(transforms[:, :, :3], np.float64)  # (S, 3, 3) camera from LiDAR
+    lidar = np.einsum("mj,sjk->smk", rays, r)[..., :2]  # the rays' horizontal directions in the LiDAR frame
+    axis = r[:, 2, :2]  # the optical axis's
+    norm = np.linalg.norm(axis, axis=1)
+    if (norm < 0.3).any():
+        return None
+    axis = axis / norm[:, None]
+    ax, ay = axis[:, 0:1], axis[:, 1:2]
+    theta = np.arctan2(ax * lidar[..., 1] - ay * lidar[..., 0], ax * lidar[..., 0] + ay * lidar[..., 1])
+    margin = math.radians(WEDGE_MARGIN_DEG)
+    lo, hi = theta.min(1) - margin, theta.max(1) + margin
+    if (hi - lo).max() >= math.radians(WEDGE_MAX_DEG):
+        return None
+    centre = -np.einsum("sjk,sj->sk", r, np.asarray(transforms[:, :, 3], np.float64))[:, :2]
+
+    def turned(angle: np.ndarray) -> np.ndarray:
+        c, s_ = np.cos(angle), np.sin(angle)
+        return np.column_stack([axis[:, 0] * c - axis[:, 1] * s_, axis[:, 0] * s_ + axis[:, 1] * c])
+
+    return np.ascontiguousarray(np.column_stack([centre, turned(lo), turned(hi)]))
+
+
 def camera_transforms(camera: CameraConfig, times: np.ndarray, frame_time: float | None, poses: PoseFn | None,
                       segments: int) -> tuple[np.ndarray, np.ndarray]:
     """(S, 3, 4) LiDAR→camera transforms and each point's segment: one transform for a still rig, else the
@@ -176,8 +258,9 @@ def _view(xyz: np.ndarray, slack: np.ndarray, widen: np.ndarray, camera: CameraC
     if backend == "numba":
         u, v, rng, scale = (np.empty(n, np.float32) for _ in range(4))
         ok = np.empty(n, np.bool_)
+        wedges = camera_wedges(camera, transforms)
         kernels.project(xyz, seg, transforms, intr, d, fisheye, r_max, camera.width, camera.height, u, v, rng, scale,
-                        ok)
+                        ok, _NO_WEDGES if wedges is None else wedges)
         vis = ok
         if opts.occlusion:
             buf = np.full((gw, gh), np.inf, np.float32)
@@ -327,6 +410,7 @@ def _sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, idx: np.ndarray, ta
 
 
 _NO_TABLES = np.zeros((3, 2), np.float32)
+_NO_WEDGES = np.zeros((0, 6))
 
 
 # ------------------------------------------------------------------------------ numpy references

@@ -18,26 +18,35 @@ Z_MIN = 0.05  # m: nearer than this in front of a camera is not projected
 
 @njit(**_KERNEL)
 def project(xyz, seg, transforms, intr, dist, fisheye, r_max, width, height, u_out, v_out, range_out, scale_out,
-            ok_out):
+            ok_out, wedges):
     """LiDAR points → pixel (u, v) and range from the camera, for points in front, inside the lens's valid
     radius and inside the image; `transforms[seg[i]]` (3×4) maps point i into the camera frame. `scale_out`
     is the lens's radial magnification there (d r_distorted / d r): a barrel lens packs the beams closer
-    towards the image corners, and a point's footprint in the depth buffer must shrink with them."""
+    towards the image corners, and a point's footprint in the depth buffer must shrink with them. `wedges`
+    (`colourise.camera_wedges`, per segment; empty: none) lets a point outside the camera's horizontal
+    wedge be rejected before it is projected."""
     fx, skew, cx, fy, cy = intr[0], intr[1], intr[2], intr[3], intr[4]
     k1, k2, p1, p2, k3, k4, k5, k6 = dist[0], dist[1], dist[2], dist[3], dist[4], dist[5], dist[6], dist[7]
     rational = k4 != 0.0 or k5 != 0.0 or k6 != 0.0
     r_max2 = r_max * r_max
+    culled = wedges.shape[0] > 0
     for i in range(xyz.shape[0]):
-        t = transforms[seg[i]]
-        px, py, pz = np.float64(xyz[i, 0]), np.float64(xyz[i, 1]), np.float64(xyz[i, 2])
-        x = t[0, 0] * px + t[0, 1] * py + t[0, 2] * pz + t[0, 3]
-        y = t[1, 0] * px + t[1, 1] * py + t[1, 2] * pz + t[1, 3]
-        z = t[2, 0] * px + t[2, 1] * py + t[2, 2] * pz + t[2, 3]
         ok_out[i] = False
         u_out[i] = 0.0
         v_out[i] = 0.0
         range_out[i] = 0.0
         scale_out[i] = 1.0
+        px, py, pz = np.float64(xyz[i, 0]), np.float64(xyz[i, 1]), np.float64(xyz[i, 2])
+        k = seg[i]
+        if culled:
+            qx = px - wedges[k, 0]
+            qy = py - wedges[k, 1]
+            if wedges[k, 2] * qy - wedges[k, 3] * qx < 0.0 or qx * wedges[k, 5] - qy * wedges[k, 4] < 0.0:
+                continue
+        t = transforms[k]
+        x = t[0, 0] * px + t[0, 1] * py + t[0, 2] * pz + t[0, 3]
+        y = t[1, 0] * px + t[1, 1] * py + t[1, 2] * pz + t[1, 3]
+        z = t[2, 0] * px + t[2, 1] * py + t[2, 2] * pz + t[2, 3]
         if z <= Z_MIN:
             continue
         a = x / z

@@ -14,6 +14,7 @@ from fusion.colourise import (
     ColouriseOptions,
     _intrinsics,
     camera_view,
+    camera_wedges,
     colourise,
     compete_numpy,
     depth_slack,
@@ -57,13 +58,29 @@ def test_projection_kernel_matches_numpy_and_opencv_model(scan, model, n_d):
     seg = np.zeros(len(xyz), np.int32)
     transforms = np.ascontiguousarray(cam.T_cam_lidar[None, :3, :])
     intr, d, fisheye, r_max = _intrinsics(cam)
-    out = [np.empty(len(xyz), np.float32) for _ in range(4)] + [np.empty(len(xyz), np.bool_)]
-    kernels.project(xyz, seg, transforms, intr, d, fisheye, r_max, cam.width, cam.height, *out)
     ref = project_numpy(xyz, seg, transforms, intr, d, fisheye, r_max, cam.width, cam.height)
-    assert out[4].sum() > 1000
-    np.testing.assert_array_equal(out[4], ref[4])
-    for got, want in zip(out[:4], ref[:4]):
-        np.testing.assert_allclose(got, want, rtol=0, atol=2e-4)
+    wedges = camera_wedges(cam, transforms)
+    assert wedges is not None  # these lenses span < 170°: the kernel skips what lies outside their wedge
+    for w in (np.zeros((0, 6)), wedges):
+        out = [np.empty(len(xyz), np.float32) for _ in range(4)] + [np.empty(len(xyz), np.bool_)]
+        kernels.project(xyz, seg, transforms, intr, d, fisheye, r_max, cam.width, cam.height, *out, w)
+        assert out[4].sum() > 1000
+        np.testing.assert_array_equal(out[4], ref[4])  # the wedge loses no point in the image
+        for got, want in zip(out[:4], ref[:4]):
+            np.testing.assert_allclose(got, want, rtol=0, atol=2e-4)
+    qx, qy = xyz[:, 0] - wedges[0, 0], xyz[:, 1] - wedges[0, 1]
+    kept = (wedges[0, 2] * qy - wedges[0, 3] * qx >= 0) & (qx * wedges[0, 5] - qy * wedges[0, 4] >= 0)
+    assert kept.mean() < 0.6  # and it does skip most of the scan
+    # a moving rig: each point seen through its own segment's transform, each segment with its own wedge
+    turns = [np.array([[np.cos(a), -np.sin(a), 0, 0.1 * a], [np.sin(a), np.cos(a), 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+             for a in np.radians([-4.0, 0.0, 5.0])]
+    moving = np.ascontiguousarray(np.stack([(cam.T_cam_lidar @ m)[:3] for m in turns]))
+    seg3 = np.random.default_rng(1).integers(0, 3, len(xyz)).astype(np.int32)
+    got = [np.empty(len(xyz), np.float32) for _ in range(4)] + [np.empty(len(xyz), np.bool_)]
+    kernels.project(xyz, seg3, moving, intr, d, fisheye, r_max, cam.width, cam.height, *got,
+                    camera_wedges(cam, moving))
+    want = project_numpy(xyz, seg3, moving, intr, d, fisheye, r_max, cam.width, cam.height)
+    np.testing.assert_array_equal(got[4], want[4])
     # and the pixels are calib.camera's projection (the model the simulator renders with)
     pc = xyz.astype(np.float64) @ cam.T_cam_lidar[:3, :3].T + cam.T_cam_lidar[:3, 3]
     uv = camera_project(pc[out[4]], cam.K, cam.D, model)
