@@ -539,7 +539,8 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
                rig_path: Path | None, out: Path | None, report: Path | None, as_json: bool, force: bool) -> None:
     """Re-align cameras that moved a little since calibration (RECORDING.mcap | SCAN --image CAMERA=IMAGE ...):
     LiDAR intensity and depth edges aligned with each camera's image, from the rig's values; reports how far
-    each camera moved and whether the result scores better; the rig is updated only where it does."""
+    each camera moved, whether the result scores better and whether the image's two halves, aligned alone,
+    agree on it; the rig is updated only where both hold."""
     from calib.edges import View, align, check_halves, image_levels, lidar_points
     from calib.figures import depth_overlay, side_by_side
 
