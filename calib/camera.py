@@ -14,6 +14,8 @@ their own pixel centres, or every calibration test measures the simulator's erro
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import cv2
 import numpy as np
 
@@ -133,6 +135,13 @@ def max_valid_radius(d: np.ndarray, model: str = "pinhole", limit: float = 10.0)
     Beyond it the polynomial folds back and a point far outside the field of view lands in the middle of
     the image; anything projected must be culled at this radius (tangential terms are ignored: they are
     small against the radial ones wherever a lens is usable)."""
+    return _max_valid_radius(np.asarray(d, np.float64).ravel().tobytes(), model, float(limit))
+
+
+@lru_cache(maxsize=256)
+def _max_valid_radius(d_bytes: bytes, model: str, limit: float) -> float:
+    """`max_valid_radius` once per lens (alignment asks it for every candidate T)."""
+    d = np.frombuffer(d_bytes, np.float64)
     r = np.linspace(0.0, limit, 20001)[1:]
     if model == "fisheye":
         theta = np.arctan(r)

@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 from scipy.optimize import minimize
 
-from .camera import max_valid_radius, project, rotation, transform_error
+from .camera import distort, max_valid_radius, rotation, to_pixels, transform_error
 from .rig import CameraConfig
 
 MI_BINS = 16
@@ -162,14 +162,18 @@ class View:
 def project_points(points: np.ndarray, t_cam_lidar: np.ndarray, camera: CameraConfig
                    ) -> tuple[np.ndarray, np.ndarray]:
     """(uv, inside) of points through the camera's lens, culled where the distortion folds back."""
-    pc = points @ t_cam_lidar[:3, :3].T + t_cam_lidar[:3, 3]
+    pc = points @ np.ascontiguousarray(t_cam_lidar[:3, :3].T) + t_cam_lidar[:3, 3]  # contiguous: 3× faster
     front = pc[:, 2] > 0.2
-    r_max = max_valid_radius(np.asarray(camera.D, np.float64), camera.model)
+    d = np.asarray(camera.D, np.float64)
+    r_max = max_valid_radius(d, camera.model)
     xy = pc[:, :2] / np.where(front, pc[:, 2], 1.0)[:, None]
     front &= np.einsum("ij,ij->i", xy, xy) < r_max * r_max
-    uv = np.full((len(pc), 2), -1e6)
-    if front.any():
-        uv[front] = project(pc[front], camera.K, np.asarray(camera.D, np.float64), camera.model)
+    if front.all():  # the usual case near a view: no gather and scatter
+        uv = to_pixels(distort(xy, d, camera.model), camera.K)
+    else:
+        uv = np.full((len(pc), 2), -1e6)
+        if front.any():
+            uv[front] = to_pixels(distort(xy[front], d, camera.model), camera.K)
     inside = front & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= camera.width - 1) & \
         (uv[:, 1] <= camera.height - 1)
     return uv, inside
@@ -382,8 +386,7 @@ def align(views: Sequence[View], camera: CameraConfig, start: np.ndarray, step_d
         shift = np.linalg.norm(-t[:3, :3].T @ t[:3, 3] - centre0)
         return weight * (shift / TRANSLATION_SIGMA_M) ** 2
 
-    finals = []
-    for seed in seeds:  # each of the grid's best few is followed through every level; the finest score decides
+    def follow(seed: np.ndarray) -> tuple[float, np.ndarray, int]:
         cur, n_ev = seed, 0
         for level in range(first, n_levels):
             base = terms(views, cur, camera, level)
@@ -392,7 +395,10 @@ def align(views: Sequence[View], camera: CameraConfig, start: np.ndarray, step_d
             n_ev += evals
             if value > base.neutral() - prior(cur):  # only moves that help at this level
                 cur = perturb(cur, x * scale)
-        finals.append((terms(views, cur, camera, finest).total(ref) - prior(cur), cur, n_ev))
+        return terms(views, cur, camera, finest).total(ref) - prior(cur), cur, n_ev
+
+    finals = [follow(seed) for seed in seeds]  # each of the grid's best few through every level; the finest
+    # score decides
     value, best, n_ev = max(finals, key=lambda f: f[0])
     history.append({"level": "all", "score": float(value), "evaluations": sum(f[2] for f in finals),
                     "seeds": [round(f[0], 4) for f in finals]})

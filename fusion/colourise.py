@@ -15,6 +15,7 @@ when it fired into where the camera was at the frame's time.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -98,12 +99,24 @@ def options_for_scan(scan: Scan, model: SensorModel | None = None, **kw) -> Colo
 @dataclass
 class CameraView:
     """Where a scan's points land in one camera: pixel, range, in view, visible (not hidden behind a
-    nearer surface)."""
+    nearer surface); one entry per point of the scan."""
 
     u: np.ndarray
     v: np.ndarray
     rng: np.ndarray
     in_view: np.ndarray
+    visible: np.ndarray
+
+
+@dataclass
+class _Seen:
+    """The points one camera has in view, compactly (as the kernels write them): point `index[j]` lands at
+    (u[j], v[j]), `rng[j]` from the camera, hidden behind a nearer surface unless `visible[j]`."""
+
+    index: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    rng: np.ndarray
     visible: np.ndarray
 
 
@@ -248,33 +261,54 @@ def rig_transforms(cameras: Sequence[CameraConfig], times: np.ndarray, frame_tim
 
 
 def _view(xyz: np.ndarray, slack: np.ndarray, widen: np.ndarray, camera: CameraConfig,
-          transforms: np.ndarray, seg: np.ndarray, opts: ColouriseOptions, backend: str) -> CameraView:
+          transforms: np.ndarray, seg: np.ndarray, opts: ColouriseOptions, backend: str, in_view: np.ndarray,
+          any_visible: np.ndarray) -> _Seen:
+    """One camera's view of the points, marking those it has in view and those it sees in the two masks."""
     n = len(xyz)
     intr, d, fisheye, r_max = _intrinsics(camera)
     f = 0.5 * (camera.K[0, 0] + camera.K[1, 1])
     half_w = 0.5 * math.radians(opts.beam_spacing_deg[0]) * f  # half a beam spacing each way
     half_h = 0.5 * math.radians(opts.beam_spacing_deg[1]) * f
-    gh, gw = int(math.ceil(camera.height / opts.cell_px)), int(math.ceil(camera.width / opts.cell_px))
+    shape = (int(math.ceil(camera.width / opts.cell_px)), int(math.ceil(camera.height / opts.cell_px)))
     if backend == "numba":
+        idx = np.empty(n, np.int32)
         u, v, rng, scale = (np.empty(n, np.float32) for _ in range(4))
-        ok = np.empty(n, np.bool_)
         wedges = camera_wedges(camera, transforms)
-        kernels.project(xyz, seg, transforms, intr, d, fisheye, r_max, camera.width, camera.height, u, v, rng, scale,
-                        ok, _NO_WEDGES if wedges is None else wedges)
-        vis = ok
+        m = kernels.project(xyz, seg, transforms, intr, d, fisheye, r_max, camera.width, camera.height,
+                            _NO_WEDGES if wedges is None else wedges, idx, u, v, rng, scale)
+        idx, u, v, rng, scale = idx[:m], u[:m], v[:m], rng[:m], scale[:m]
+        buf = _NO_BUFFER
         if opts.occlusion:
-            buf = np.full((gw, gh), np.inf, np.float32)
-            kernels.splat_min_range(u, v, rng, scale, widen, ok, opts.cell_px, half_w, half_h, buf)
-            vis = np.empty(n, np.bool_)
-            kernels.visible(u, v, rng, slack, ok, opts.cell_px, buf, opts.abs_tolerance_m, opts.rel_tolerance, vis)
+            buf = _depth_buffer(shape)
+            kernels.splat_min_range(idx, u, v, rng, scale, widen, opts.cell_px, half_w, half_h, buf)
+        vis = np.empty(m, np.bool_)
+        kernels.visible(idx, u, v, rng, slack, opts.cell_px, buf, opts.abs_tolerance_m, opts.rel_tolerance, vis,
+                        in_view, any_visible)
     else:
-        u, v, rng, scale, ok = project_numpy(xyz, seg, transforms, intr, d, fisheye, r_max, camera.width,
-                                             camera.height)
-        vis = ok
-        if opts.occlusion:
-            buf = splat_min_range_numpy(u, v, rng, scale, widen, ok, opts.cell_px, half_w, half_h, (gw, gh))
-            vis = visible_numpy(u, v, rng, slack, ok, opts.cell_px, buf, opts.abs_tolerance_m, opts.rel_tolerance)
-    return CameraView(u, v, rng, ok, vis)
+        idx, u, v, rng, scale = project_numpy(xyz, seg, transforms, intr, d, fisheye, r_max, camera.width,
+                                              camera.height)
+        buf = (splat_min_range_numpy(idx, u, v, rng, scale, widen, opts.cell_px, half_w, half_h, shape)
+               if opts.occlusion else None)
+        vis = visible_numpy(idx, u, v, rng, slack, opts.cell_px, buf, opts.abs_tolerance_m, opts.rel_tolerance,
+                            in_view, any_visible)
+    return _Seen(idx, u, v, rng, vis)
+
+
+_NO_BUFFER = np.zeros((0, 0), np.float32)
+_BUFFERS = threading.local()
+
+
+def _depth_buffer(shape: tuple[int, int]) -> np.ndarray:
+    """A depth buffer of `shape` filled with +inf, reused per thread (a fresh 1 MB array per camera and
+    rotation costs its page faults every time)."""
+    cache = getattr(_BUFFERS, "by_shape", None)
+    if cache is None:
+        cache = _BUFFERS.by_shape = {}
+    buf = cache.get(shape)
+    if buf is None:
+        buf = cache[shape] = np.empty(shape, np.float32)
+    buf.fill(np.inf)
+    return buf
 
 
 def depth_slack(geometry: RingGeometry, edge_footprint: float, backend: str = "numba"
@@ -332,10 +366,16 @@ def camera_view(scan: Scan, camera: CameraConfig, options: ColouriseOptions = Co
     ordered = _ring_ordered(scan, options, backend)
     slack, widen = depth_slack(ordered.geometry, options.edge_footprint, backend)
     transforms, seg = camera_transforms(camera, ordered.time, frame_time, poses, options.motion_segments)
-    view = _view(ordered.geometry.snapped, slack, widen, camera, transforms, seg, options, backend)
-    back = np.empty_like(ordered.order)
-    back[ordered.order] = np.arange(len(back))
-    return CameraView(view.u[back], view.v[back], view.rng[back], view.in_view[back], view.visible[back])
+    n = len(scan)
+    in_view, any_visible = np.zeros(n, bool), np.zeros(n, bool)
+    seen = _view(ordered.geometry.snapped, slack, widen, camera, transforms, seg, options, backend, in_view,
+                 any_visible)
+    at = ordered.order[seen.index]  # scan index of each entry
+    u, v, rng = (np.zeros(n, np.float32) for _ in range(3))
+    u[at], v[at], rng[at] = seen.u, seen.v, seen.rng
+    shown, visible = np.zeros(n, bool), np.zeros(n, bool)
+    shown[at], visible[at] = True, seen.visible
+    return CameraView(u, v, rng, shown, visible)
 
 
 def sharpness_weight(frame: CameraFrame, threshold: float) -> float:
@@ -356,9 +396,9 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
     names = tuple(c.name for c in cams)
     best_score = np.full(n, -1.0, np.float32)
     best_camera = np.full(n, -1, np.int8)
+    best_u, best_v = np.empty(n, np.float32), np.empty(n, np.float32)  # where the winning camera sees it
     in_view = np.zeros(n, bool)
     any_visible = np.zeros(n, bool)
-    views: list[CameraView] = []
     ordered = _ring_ordered(scan, options, backend)  # everything below is in ring order
     xyz = ordered.geometry.snapped
     taps = np.asarray(options.chroma_taps, np.int64)
@@ -367,14 +407,11 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
                                                  for c in cams], poses, options.motion_segments)
     for i, (cam, (transforms, seg)) in enumerate(zip(cams, placed)):
         frame = frames.get(cam.name)
-        view = _view(xyz, slack, widen, cam, transforms, seg, options, backend)
-        views.append(view)
-        in_view |= view.in_view
-        any_visible |= view.visible
+        seen = _view(xyz, slack, widen, cam, transforms, seg, options, backend, in_view, any_visible)
         weight = -1.0 if frame is None else sharpness_weight(frame, blur_threshold)
-        args = (view.u, view.visible, view.v, float(cam.K[0, 2]), float(cam.K[1, 2]), 0.5 * cam.width,
-                0.5 * cam.height, weight, i, best_score, best_camera)
-        (kernels.compete if backend == "numba" else compete_numpy)(*args)
+        (kernels.compete if backend == "numba" else compete_numpy)(
+            seen.index, seen.u, seen.v, seen.visible, float(cam.K[0, 2]), float(cam.K[1, 2]), 0.5 * cam.width,
+            0.5 * cam.height, weight, i, best_score, best_camera, best_u, best_v)
     rgb_r = np.zeros((n, 3), np.uint8)
     per_camera: dict[str, int] = {}
     for i, cam in enumerate(cams):
@@ -382,7 +419,7 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
         per_camera[cam.name] = len(idx)
         if len(idx):
             fc = (colour or {}).get(cam.name) or FrameColour.for_camera(cam)
-            _sample(frames[cam.name].image, views[i].u, views[i].v, idx, taps, float(options.chroma_limit), fc, backend,
+            _sample(frames[cam.name].image, best_u, best_v, idx, taps, float(options.chroma_limit), fc, backend,
                     rgb_r)
     order = ordered.order  # back to the scan's own order
     rgb, camera_of, coloured, occluded, score = (np.empty_like(a) for a in (rgb_r, best_camera, in_view, in_view,
@@ -426,7 +463,8 @@ def to_scan_order_numpy(order, rgb_r, best_camera, best_score, in_view, any_visi
 
 
 def project_numpy(xyz, seg, transforms, intr, d, fisheye, r_max, width, height):
-    """The reference of `kernels.project` (same maths, vectorised)."""
+    """The reference of `kernels.project` (same maths, vectorised): (index, u, v, range, scale) of the
+    points in the image."""
     t = transforms[seg]
     px, py, pz = (xyz[:, k].astype(np.float64) for k in range(3))
     x, y, z = (t[:, r, 0] * px + t[:, r, 1] * py + t[:, r, 2] * pz + t[:, r, 3] for r in range(3))
@@ -454,49 +492,54 @@ def project_numpy(xyz, seg, transforms, intr, d, fisheye, r_max, width, height):
     u = intr[0] * xd + intr[1] * yd + intr[2]
     v = intr[3] * yd + intr[4]
     ok = front & (r2 <= r_max * r_max) & (u >= -0.5) & (v >= -0.5) & (u < width - 0.5) & (v < height - 0.5)
-    rng = np.sqrt(x * x + y * y + z * z)
-    return (np.where(ok, u, 0).astype(np.float32), np.where(ok, v, 0).astype(np.float32),
-            np.where(ok, rng, 0).astype(np.float32), np.where(ok, np.clip(mag, 0.05, 1.0), 1.0).astype(np.float32), ok)
+    idx = np.flatnonzero(ok).astype(np.int32)
+    rng = np.sqrt(x[idx] ** 2 + y[idx] ** 2 + z[idx] ** 2)
+    return (idx, u[idx].astype(np.float32), v[idx].astype(np.float32), rng.astype(np.float32),
+            np.clip(mag[idx], 0.05, 1.0).astype(np.float32))
 
 
-def splat_min_range_numpy(u, v, rng, scale, widen, ok, cell, half_w, half_h, shape):
+def splat_min_range_numpy(idx, u, v, rng, scale, widen, cell, half_w, half_h, shape):
     """The reference of `kernels.splat_min_range` ((columns, rows) cells): one np.minimum.at per footprint
     offset."""
     gw, gh = shape
     buf = np.full(shape, np.inf, np.float32)
-    idx = np.flatnonzero(ok)
-    uu, vv, rr = u[idx], v[idx], rng[idx]
-    hw = (np.float64(half_w) * scale[idx] * widen[idx]).astype(np.float64)
-    hh = (np.float64(half_h) * scale[idx]).astype(np.float64)
-    x0 = np.maximum(np.floor((uu - hw) / cell).astype(int), 0)
-    x1 = np.minimum(np.floor((uu + hw) / cell).astype(int), gw - 1)
-    y0 = np.maximum(np.floor((vv - hh) / cell).astype(int), 0)
-    y1 = np.minimum(np.floor((vv + hh) / cell).astype(int), gh - 1)
+    hw = (np.float64(half_w) * scale * widen[idx]).astype(np.float64)
+    hh = (np.float64(half_h) * scale).astype(np.float64)
+    x0 = np.maximum(np.floor((u - hw) / cell).astype(int), 0)
+    x1 = np.minimum(np.floor((u + hw) / cell).astype(int), gw - 1)
+    y0 = np.maximum(np.floor((v - hh) / cell).astype(int), 0)
+    y1 = np.minimum(np.floor((v + hh) / cell).astype(int), gh - 1)
     for dy in range(int((y1 - y0).max(initial=0)) + 1):
         for dx in range(int((x1 - x0).max(initial=0)) + 1):
             sel = (y0 + dy <= y1) & (x0 + dx <= x1)
-            np.minimum.at(buf, (x0[sel] + dx, y0[sel] + dy), rr[sel])
+            np.minimum.at(buf, (x0[sel] + dx, y0[sel] + dy), rng[sel])
     return buf
 
 
-def compete_numpy(u, vis, v, cx, cy, half_w, half_h, weight, camera, best_score, best_camera):
-    """The reference of `kernels.compete` (updates the two arrays in place)."""
+def compete_numpy(idx, u, v, vis, cx, cy, half_w, half_h, weight, camera, best_score, best_camera, best_u, best_v):
+    """The reference of `kernels.compete` (updates the four arrays in place)."""
     if weight < 0:
         return
     du = (u.astype(np.float64) - cx) / half_w
     dv = (v.astype(np.float64) - cy) / half_h
     score = (np.maximum(1.0 - 0.5 * (du * du + dv * dv), 0.01) * weight).astype(np.float32)
-    better = vis & (score > best_score)
-    best_score[better] = score[better]
-    best_camera[better] = camera
+    better = vis & (score > best_score[idx])
+    at = idx[better]
+    best_score[at], best_camera[at] = score[better], camera
+    best_u[at], best_v[at] = u[better], v[better]
 
 
-def visible_numpy(u, v, rng, slack, ok, cell, buf, abs_tol, rel_tol):
-    """The reference of `kernels.visible`."""
-    gy = np.floor(v.astype(np.float64) / cell).astype(int)
-    gx = np.floor(u.astype(np.float64) / cell).astype(int)
-    near = buf[np.clip(gx, 0, buf.shape[0] - 1), np.clip(gy, 0, buf.shape[1] - 1)].astype(np.float64)
-    return ok & (rng <= near + abs_tol + rel_tol * rng.astype(np.float64) + slack)
+def visible_numpy(idx, u, v, rng, slack, cell, buf, abs_tol, rel_tol, in_view, any_visible):
+    """The reference of `kernels.visible` (`buf` None: no occlusion test)."""
+    vis = np.ones(len(idx), bool)
+    if buf is not None:
+        gy = np.floor(v.astype(np.float64) / cell).astype(int)
+        gx = np.floor(u.astype(np.float64) / cell).astype(int)
+        near = buf[np.clip(gx, 0, buf.shape[0] - 1), np.clip(gy, 0, buf.shape[1] - 1)].astype(np.float64)
+        vis = rng <= near + abs_tol + rel_tol * rng.astype(np.float64) + slack[idx]
+    in_view[idx] = True
+    any_visible[idx[vis]] = True
+    return vis
 
 
 def sample_numpy(image, u, v, idx, taps, mode, tables, affine, exposure, chroma_limit=np.inf):

@@ -17,12 +17,14 @@ Z_MIN = 0.05  # m: nearer than this in front of a camera is not projected
 
 
 @njit(**_KERNEL)
-def project(xyz, seg, transforms, intr, dist, fisheye, r_max, width, height, u_out, v_out, range_out, scale_out,
-            ok_out, wedges):
+def project(xyz, seg, transforms, intr, dist, fisheye, r_max, width, height, wedges, idx_out, u_out, v_out,
+            range_out, scale_out):
     """LiDAR points → pixel (u, v) and range from the camera, for points in front, inside the lens's valid
-    radius and inside the image; `transforms[seg[i]]` (3×4) maps point i into the camera frame. `scale_out`
-    is the lens's radial magnification there (d r_distorted / d r): a barrel lens packs the beams closer
-    towards the image corners, and a point's footprint in the depth buffer must shrink with them. `wedges`
+    radius and inside the image, written compactly: entry j is point `idx_out[j]`, and the count is
+    returned (a camera sees a third of a scan; the passes after this one walk only what it sees).
+    `transforms[seg[i]]` (3×4) maps point i into the camera frame. `scale_out` is the lens's radial
+    magnification there (d r_distorted / d r): a barrel lens packs the beams closer towards the image
+    corners, and a point's footprint in the depth buffer must shrink with them. `wedges`
     (`colourise.camera_wedges`, per segment; empty: none) lets a point outside the camera's horizontal
     wedge be rejected before it is projected."""
     fx, skew, cx, fy, cy = intr[0], intr[1], intr[2], intr[3], intr[4]
@@ -30,12 +32,8 @@ def project(xyz, seg, transforms, intr, dist, fisheye, r_max, width, height, u_o
     rational = k4 != 0.0 or k5 != 0.0 or k6 != 0.0
     r_max2 = r_max * r_max
     culled = wedges.shape[0] > 0
+    m = 0
     for i in range(xyz.shape[0]):
-        ok_out[i] = False
-        u_out[i] = 0.0
-        v_out[i] = 0.0
-        range_out[i] = 0.0
-        scale_out[i] = 1.0
         px, py, pz = np.float64(xyz[i, 0]), np.float64(xyz[i, 1]), np.float64(xyz[i, 2])
         k = seg[i]
         if culled:
@@ -79,31 +77,32 @@ def project(xyz, seg, transforms, intr, dist, fisheye, r_max, width, height, u_o
         v = fy * yd + cy
         if u < -0.5 or v < -0.5 or u >= width - 0.5 or v >= height - 0.5:
             continue
-        u_out[i] = u
-        v_out[i] = v
-        range_out[i] = math.sqrt(x * x + y * y + z * z)
-        scale_out[i] = min(max(mag, 0.05), 1.0)
-        ok_out[i] = True
+        idx_out[m] = i
+        u_out[m] = u
+        v_out[m] = v
+        range_out[m] = math.sqrt(x * x + y * y + z * z)
+        scale_out[m] = min(max(mag, 0.05), 1.0)
+        m += 1
+    return m
 
 
 @njit(**_KERNEL)
-def splat_min_range(u, v, rng, scale, widen, ok, cell, half_w, half_h, buf):
-    """Scatter-min of each point's range over the depth-buffer cells its footprint covers: the point stands
-    for the surface around it, half a beam spacing each way (times the lens's magnification there), and
-    `widen` times that along its ring (wider at an object's silhouette, whose true edge lies up to a step
-    beyond the last return on it). `buf` is (columns, rows): a footprint is a few cells wide and many tall
-    (the rings are far apart), so its cells lie along the contiguous axis."""
+def splat_min_range(idx, u, v, rng, scale, widen, cell, half_w, half_h, buf):
+    """Scatter-min of each projected point's range (`project`'s compact entries; `widen` per point) over
+    the depth-buffer cells its footprint covers: the point stands for the surface around it, half a beam
+    spacing each way (times the lens's magnification there), and `widen` times that along its ring (wider
+    at an object's silhouette, whose true edge lies up to a step beyond the last return on it). `buf` is
+    (columns, rows): a footprint is a few cells wide and many tall (the rings are far apart), so its cells
+    lie along the contiguous axis."""
     gw, gh = buf.shape
-    for i in range(u.shape[0]):
-        if not ok[i]:
-            continue
-        hw = half_w * scale[i] * widen[i]
-        hh = half_h * scale[i]
-        x0 = max(int(math.floor((u[i] - hw) / cell)), 0)
-        x1 = min(int(math.floor((u[i] + hw) / cell)), gw - 1)
-        y0 = max(int(math.floor((v[i] - hh) / cell)), 0)
-        y1 = min(int(math.floor((v[i] + hh) / cell)), gh - 1)
-        r = rng[i]
+    for j in range(idx.shape[0]):
+        hw = half_w * scale[j] * widen[idx[j]]
+        hh = half_h * scale[j]
+        x0 = max(int(math.floor((u[j] - hw) / cell)), 0)
+        x1 = min(int(math.floor((u[j] + hw) / cell)), gw - 1)
+        y0 = max(int(math.floor((v[j] - hh) / cell)), 0)
+        y1 = min(int(math.floor((v[j] + hh) / cell)), gh - 1)
+        r = rng[j]
         for gx in range(x0, x1 + 1):
             column = buf[gx]
             for gy in range(y0, y1 + 1):
@@ -111,33 +110,43 @@ def splat_min_range(u, v, rng, scale, widen, ok, cell, half_w, half_h, buf):
 
 
 @njit(**_KERNEL)
-def visible(u, v, rng, slack, ok, cell, buf, abs_tol, rel_tol, vis_out):
-    """In view and not behind a nearer surface: range within a tolerance of the nearest range in the point's
-    own depth-buffer cell (`buf` as `splat_min_range` fills it); the tolerance grows with range and with
-    `slack`, how much the surface's own depth changes across a footprint there (a wall seen edge-on must not
-    hide itself)."""
-    for i in range(u.shape[0]):
-        vis_out[i] = False
-        if ok[i]:
-            near = buf[int(math.floor(u[i] / cell)), int(math.floor(v[i] / cell))]
-            vis_out[i] = rng[i] <= near + abs_tol + rel_tol * rng[i] + slack[i]
+def visible(idx, u, v, rng, slack, cell, buf, abs_tol, rel_tol, vis_out, in_view, any_visible):
+    """Of the projected points, those not behind a nearer surface: range within a tolerance of the nearest
+    range in the point's own depth-buffer cell (`buf` as `splat_min_range` fills it; empty: no occlusion
+    test, all visible); the tolerance grows with range and with `slack` (per point), how much the
+    surface's own depth changes across a footprint there (a wall seen edge-on must not hide itself).
+    Marks every projected point in view and the visible ones in `any_visible` (per point)."""
+    test = buf.shape[0] > 0
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        ok = True
+        if test:
+            near = buf[int(math.floor(u[j] / cell)), int(math.floor(v[j] / cell))]
+            ok = rng[j] <= near + abs_tol + rel_tol * rng[j] + slack[i]
+        vis_out[j] = ok
+        in_view[i] = True
+        if ok:
+            any_visible[i] = True
 
 
 @njit(**_KERNEL)
-def compete(u, vis, v, cx, cy, half_w, half_h, weight, camera, best_score, best_camera):
-    """Keep, per point, the camera with the best view so far: 1 at the principal point falling towards the
-    image corners (never below 0.01), times the frame's weight; cameras without a frame (weight < 0) never
-    win."""
+def compete(idx, u, v, vis, cx, cy, half_w, half_h, weight, camera, best_score, best_camera, best_u, best_v):
+    """Keep, per point, the camera with the best view so far and where the point lies in its image: 1 at
+    the principal point falling towards the image corners (never below 0.01), times the frame's weight;
+    cameras without a frame (weight < 0) never win."""
     if weight < 0:
         return
-    for i in range(u.shape[0]):
-        if vis[i]:
-            du = (u[i] - cx) / half_w
-            dv = (v[i] - cy) / half_h
+    for j in range(idx.shape[0]):
+        if vis[j]:
+            du = (u[j] - cx) / half_w
+            dv = (v[j] - cy) / half_h
             score = max(1.0 - 0.5 * (du * du + dv * dv), 0.01) * weight
+            i = idx[j]
             if score > best_score[i]:
                 best_score[i] = score
                 best_camera[i] = camera
+                best_u[i] = u[j]
+                best_v[i] = v[j]
 
 
 @njit(**_KERNEL)

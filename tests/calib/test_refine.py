@@ -7,21 +7,38 @@ import json
 import re
 
 import numpy as np
+import pytest
 import yaml
 from calib_truth import errors, perturbed, true_rig, write_perturbed
-from litmap_cli import litmap
+from litmap_cli import litmap, litmap_started
 
 from calib.camera import transform_error
 from calib.rig import load_rig
 from replay.bench_calib import pjlab_rig
 
 
-def test_light_rotation_back_to_the_truth(light, tmp_path):
+@pytest.fixture(scope="module")
+def refines(light, shared_data, tmp_path_factory):
+    """The three slow refines of this file started together (each takes a core for a minute or more), with
+    their inputs and outputs: the tests below each wait for their own."""
+    runs = {}
+    tmp = tmp_path_factory.mktemp("refine-light")
     truth = true_rig(light.truth_yaml)
-    start = write_perturbed(truth, tmp_path / "moved.yaml", 1.0, 0.03, cameras=("cam_left",), seed=11)
+    start = write_perturbed(truth, tmp / "moved.yaml", 1.0, 0.03, cameras=("cam_left",), seed=11)
+    runs["light"] = (litmap_started("calib", "refine", light.mcap, "--rig", start, "-o", tmp / "refined.yaml",
+                                    "--cameras", "cam_left", "--rotations", "1", "--json"), tmp, start, truth)
+    for name, photo in (("ours_3", "calib.png"), ("ours_2", "calib.jpg")):
+        tmp = tmp_path_factory.mktemp(f"refine-{name}")
+        folder, start, published = _pjlab(shared_data, tmp, name, lambda t: perturbed(t, 1.0, 0.05, seed=3))
+        runs[name] = (litmap_started("calib", "refine", folder / "calib.pcd", "--image", f"front={folder / photo}",
+                                     "--rig", start, "-o", tmp / "refined.yaml"), tmp, start, published)
+    return runs
+
+
+def test_light_rotation_back_to_the_truth(refines):
+    started, tmp_path, start, truth = refines["light"]
     out = tmp_path / "refined.yaml"
-    result = litmap("calib", "refine", light.mcap, "--rig", start, "-o", out, "--cameras", "cam_left",
-                    "--rotations", "1", "--json")
+    result = started.result()
     summary = json.loads(result.stdout)["cameras"]["cam_left"]
     assert summary["improved"] and summary["score"] > summary["score_start"]
     halves = summary["halves"]  # the image's halves, aligned alone, found the same correction
@@ -30,7 +47,6 @@ def test_light_rotation_back_to_the_truth(light, tmp_path):
     mm, deg = errors(load_rig(out), truth)["cam_left"]
     print(f"refine LIGHT cam_left: {mm:.1f} mm / {deg:.3f}° from the truth (start 30 mm / 1°)")
     assert deg <= 0.2 and mm <= 10.0
-    # the cameras not asked for are as they were
     for name, (mm_other, deg_other) in errors(load_rig(out), truth).items():
         if name != "cam_left":
             assert mm_other < 1e-3 and deg_other < 1e-6
@@ -48,28 +64,22 @@ def _pjlab(shared_data, tmp_path, name: str, start=None):
     return folder, path, t
 
 
-def test_real_street_frame_back_to_the_published_calibration(shared_data, tmp_path):
+def test_real_street_frame_back_to_the_published_calibration(refines):
     """ours_3: a 64-beam scan and a 1920×1200 photo."""
-    folder, start, published = _pjlab(shared_data, tmp_path, "ours_3", lambda t: perturbed(t, 1.0, 0.05, seed=3))
-    out = tmp_path / "refined.yaml"
-    result = litmap("calib", "refine", folder / "calib.pcd", "--image", f"front={folder / 'calib.png'}",
-                    "--rig", start, "-o", out)
+    started, tmp_path, _start, published = refines["ours_3"]
+    result = started.result()
     assert "front: moved" in result.stdout and "better: written" in result.stdout
-    m, deg = transform_error(load_rig(out).camera("front").T_cam_lidar, published)
+    m, deg = transform_error(load_rig(tmp_path / "refined.yaml").camera("front").T_cam_lidar, published)
     print(f"refine PJLab ours_3: {1000 * m:.1f} mm / {deg:.3f}° from the published T (start 50 mm / 1°)")
-    # the rotation is back; the translation ends at 30.9 mm, short of the issue's 30 mm (one street frame barely
-    # measures translation: README, Calibration, Measured), and must not get worse than that
     assert deg <= 0.3 and m <= 0.032
 
 
-def test_a_move_the_images_halves_disagree_on_is_not_written(shared_data, tmp_path):
+def test_a_move_the_images_halves_disagree_on_is_not_written(refines):
     """ours_2 from the same start: the score's own optimum lies 0.39° / 50 mm from the published T (it was
     written before the halves were checked). Its image's halves, aligned alone, end ~0.37° apart, so the
     command says it cannot trust the move and leaves the rig as it was."""
-    folder, start, _published = _pjlab(shared_data, tmp_path, "ours_2", lambda t: perturbed(t, 1.0, 0.05, seed=3))
-    out = tmp_path / "refined.yaml"
-    result = litmap("calib", "refine", folder / "calib.pcd", "--image", f"front={folder / 'calib.jpg'}",
-                    "--rig", start, "-o", out)
+    started, tmp_path, _start, _published = refines["ours_2"]
+    result = started.result()
     line = next(x for x in result.stdout.splitlines() if x.strip().startswith("front:"))
     print(f"refine PJLab ours_2: {line.strip()}")
     said = re.search(r"score ([\d.]+) → ([\d.]+) \(not trusted, kept the rig: the image's halves, aligned alone, "
@@ -77,7 +87,7 @@ def test_a_move_the_images_halves_disagree_on_is_not_written(shared_data, tmp_pa
     assert said, line
     before, after, apart_deg, _apart_mm = map(float, said.groups())
     assert after > before and apart_deg > 0.3  # better by the score alone, but the halves disagree
-    assert not out.exists() and "rig: unchanged" in result.stdout
+    assert not (tmp_path / "refined.yaml").exists() and "rig: unchanged" in result.stdout
 
 
 def test_refine_refusals_name_the_cause(shared_data, tmp_path, light):

@@ -62,12 +62,12 @@ def test_projection_kernel_matches_numpy_and_opencv_model(scan, model, n_d):
     wedges = camera_wedges(cam, transforms)
     assert wedges is not None  # these lenses span < 170°: the kernel skips what lies outside their wedge
     for w in (np.zeros((0, 6)), wedges):
-        out = [np.empty(len(xyz), np.float32) for _ in range(4)] + [np.empty(len(xyz), np.bool_)]
-        kernels.project(xyz, seg, transforms, intr, d, fisheye, r_max, cam.width, cam.height, *out, w)
-        assert out[4].sum() > 1000
-        np.testing.assert_array_equal(out[4], ref[4])  # the wedge loses no point in the image
-        for got, want in zip(out[:4], ref[:4]):
-            np.testing.assert_allclose(got, want, rtol=0, atol=2e-4)
+        out = [np.empty(len(xyz), np.int32)] + [np.empty(len(xyz), np.float32) for _ in range(4)]
+        m = kernels.project(xyz, seg, transforms, intr, d, fisheye, r_max, cam.width, cam.height, w, *out)
+        assert m > 1000
+        np.testing.assert_array_equal(out[0][:m], ref[0])  # the wedge loses no point in the image
+        for got, want in zip(out[1:], ref[1:]):
+            np.testing.assert_allclose(got[:m], want, rtol=0, atol=2e-4)
     qx, qy = xyz[:, 0] - wedges[0, 0], xyz[:, 1] - wedges[0, 1]
     kept = (wedges[0, 2] * qy - wedges[0, 3] * qx >= 0) & (qx * wedges[0, 5] - qy * wedges[0, 4] >= 0)
     assert kept.mean() < 0.6  # and it does skip most of the scan
@@ -76,15 +76,15 @@ def test_projection_kernel_matches_numpy_and_opencv_model(scan, model, n_d):
              for a in np.radians([-4.0, 0.0, 5.0])]
     moving = np.ascontiguousarray(np.stack([(cam.T_cam_lidar @ m)[:3] for m in turns]))
     seg3 = np.random.default_rng(1).integers(0, 3, len(xyz)).astype(np.int32)
-    got = [np.empty(len(xyz), np.float32) for _ in range(4)] + [np.empty(len(xyz), np.bool_)]
-    kernels.project(xyz, seg3, moving, intr, d, fisheye, r_max, cam.width, cam.height, *got,
-                    camera_wedges(cam, moving))
+    got = [np.empty(len(xyz), np.int32)] + [np.empty(len(xyz), np.float32) for _ in range(4)]
+    m3 = kernels.project(xyz, seg3, moving, intr, d, fisheye, r_max, cam.width, cam.height,
+                         camera_wedges(cam, moving), *got)
     want = project_numpy(xyz, seg3, moving, intr, d, fisheye, r_max, cam.width, cam.height)
-    np.testing.assert_array_equal(got[4], want[4])
+    np.testing.assert_array_equal(got[0][:m3], want[0])
     # and the pixels are calib.camera's projection (the model the simulator renders with)
     pc = xyz.astype(np.float64) @ cam.T_cam_lidar[:3, :3].T + cam.T_cam_lidar[:3, 3]
-    uv = camera_project(pc[out[4]], cam.K, cam.D, model)
-    np.testing.assert_allclose(np.column_stack([out[0][out[4]], out[1][out[4]]]), uv, atol=2e-3)
+    uv = camera_project(pc[out[0][:m]], cam.K, cam.D, model)
+    np.testing.assert_allclose(np.column_stack([out[1][:m], out[2][:m]]), uv, atol=2e-3)
 
 
 def test_depth_buffer_visibility_and_competition_kernels(scan):
@@ -92,27 +92,40 @@ def test_depth_buffer_visibility_and_competition_kernels(scan):
     opts = ColouriseOptions()
     view = camera_view(scan, cam, opts)
     assert view.in_view.sum() > 5000 and view.visible.sum() < view.in_view.sum() + 1
+    idx = np.flatnonzero(view.in_view).astype(np.int32)
+    u, v, rng = view.u[idx], view.v[idx], view.rng[idx]
     shape = (640, 360)  # (columns, rows) of 2 px cells
     buf = np.full(shape, np.inf, np.float32)
-    scale = np.random.default_rng(2).uniform(0.7, 1.0, len(scan)).astype(np.float32)
+    scale = np.random.default_rng(2).uniform(0.7, 1.0, len(idx)).astype(np.float32)
     widen = np.where(np.arange(len(scan)) % 7 == 0, 2.0, 1.0).astype(np.float32)
-    kernels.splat_min_range(view.u, view.v, view.rng, scale, widen, view.in_view, 2.0, 1.2, 5.0, buf)
-    np.testing.assert_array_equal(buf, splat_min_range_numpy(view.u, view.v, view.rng, scale, widen, view.in_view,
-                                                             2.0, 1.2, 5.0, shape))
+    kernels.splat_min_range(idx, u, v, rng, scale, widen, 2.0, 1.2, 5.0, buf)
+    np.testing.assert_array_equal(buf, splat_min_range_numpy(idx, u, v, rng, scale, widen, 2.0, 1.2, 5.0, shape))
     slack = 2 * ring_geometry(scan.xyz, scan.ring, scan.azimuth).along
-    vis = np.empty(len(scan), np.bool_)
-    kernels.visible(view.u, view.v, view.rng, slack, view.in_view, 2.0, buf, 0.1, 0.03, vis)
-    np.testing.assert_array_equal(vis, visible_numpy(view.u, view.v, view.rng, slack, view.in_view, 2.0, buf,
-                                                     0.1, 0.03))
-    a_s, a_c = np.full(len(scan), -1.0, np.float32), np.full(len(scan), -1, np.int8)
-    b_s, b_c = a_s.copy(), a_c.copy()
+    masks = [np.zeros(len(scan), bool) for _ in range(4)]
+    vis = np.empty(len(idx), np.bool_)
+    kernels.visible(idx, u, v, rng, slack, 2.0, buf, 0.1, 0.03, vis, masks[0], masks[1])
+    want = visible_numpy(idx, u, v, rng, slack, 2.0, buf, 0.1, 0.03, masks[2], masks[3])
+    np.testing.assert_array_equal(vis, want)
+    np.testing.assert_array_equal(masks[0], masks[2])
+    np.testing.assert_array_equal(masks[1], masks[3])
+    assert 0 < (~vis).sum() < 0.5 * len(vis)  # some hidden, most seen
+    everything = np.empty(len(idx), np.bool_)  # no buffer: no occlusion test
+    kernels.visible(idx, u, v, rng, slack, 2.0, np.zeros((0, 0), np.float32), 0.1, 0.03, everything, *masks[:2])
+    assert everything.all() and masks[1][idx].all()
+    n = len(scan)
+    a = [np.full(n, -1.0, np.float32), np.full(n, -1, np.int8), np.zeros(n, np.float32), np.zeros(n, np.float32)]
+    b = [x.copy() for x in a]
     for k, (cx, weight) in enumerate(((340.0, 0.8), (940.0, 0.8), (640.0, -1.0))):
-        args = (view.u, vis, view.v, cx, 360.0, 640.0, 360.0, weight, k)
-        kernels.compete(*args, a_s, a_c)
-        compete_numpy(*args, b_s, b_c)
-    np.testing.assert_array_equal(a_c, b_c)
-    np.testing.assert_allclose(a_s, b_s, atol=1e-6)
-    assert set(np.unique(a_c)) == {-1, 0, 1}  # the camera without a frame never wins
+        args = (idx, u, v, vis, cx, 360.0, 640.0, 360.0, weight, k)
+        kernels.compete(*args, *a)
+        compete_numpy(*args, *b)
+    np.testing.assert_array_equal(a[1], b[1])
+    np.testing.assert_allclose(a[0], b[0], atol=1e-6)
+    np.testing.assert_array_equal(a[2], b[2])
+    np.testing.assert_array_equal(a[3], b[3])
+    won = a[1] >= 0
+    np.testing.assert_array_equal(a[2][won], view.u[won])  # the winner's pixel is kept with it
+    assert set(np.unique(a[1])) == {-1, 0, 1}  # the camera without a frame never wins
 
 
 @pytest.mark.parametrize("taps, limit", [((), np.inf), ((-5, 0, 5), np.inf), ((-5, 0, 5), 3.0)])
