@@ -386,7 +386,8 @@ def align(views: Sequence[View], camera: CameraConfig, start: np.ndarray, step_d
         shift = np.linalg.norm(-t[:3, :3].T @ t[:3, 3] - centre0)
         return weight * (shift / TRANSLATION_SIGMA_M) ** 2
 
-    def follow(seed: np.ndarray) -> tuple[float, np.ndarray, int]:
+    finals = []
+    for seed in seeds:  # each of the grid's best few is followed through every level; the finest score decides
         cur, n_ev = seed, 0
         for level in range(first, n_levels):
             base = terms(views, cur, camera, level)
@@ -395,10 +396,7 @@ def align(views: Sequence[View], camera: CameraConfig, start: np.ndarray, step_d
             n_ev += evals
             if value > base.neutral() - prior(cur):  # only moves that help at this level
                 cur = perturb(cur, x * scale)
-        return terms(views, cur, camera, finest).total(ref) - prior(cur), cur, n_ev
-
-    finals = [follow(seed) for seed in seeds]  # each of the grid's best few through every level; the finest
-    # score decides
+        finals.append((terms(views, cur, camera, finest).total(ref) - prior(cur), cur, n_ev))
     value, best, n_ev = max(finals, key=lambda f: f[0])
     history.append({"level": "all", "score": float(value), "evaluations": sum(f[2] for f in finals),
                     "seeds": [round(f[0], 4) for f in finals]})
