@@ -124,26 +124,30 @@ def ring_geometry(xyz: np.ndarray, ring: np.ndarray, azimuth: np.ndarray, *, sna
 @njit(cache=True, nogil=True, error_model="numpy")
 def _ring_kernel(p, starts, azimuth, k, max_residual2, snap, max_gap, snapped, along, across, edge):
     """All of `ring_geometry` over points already in ring order (`p`, `azimuth` in 0.01°), writing in that
-    order."""
+    order: per ring the unwrapped azimuth, the snap, the ranges and the steps along it, then per ring the
+    steps across to the rings either side, both walked at once."""
     n_rings = starts.shape[0] - 1
     n_win = 2 * k + 1
-    az = np.empty(p.shape[0])  # as `_unwrapped_azimuth`: increasing along each ring across the wrap
-    for r in range(n_rings):
-        turns = 0.0
-        for i in range(starts[r], starts[r + 1]):
-            if i > starts[r] and float(azimuth[i]) - float(azimuth[i - 1]) < -18000.0:
-                turns += 36000.0
-            az[i] = float(azimuth[i]) + turns
-    if snap:
-        for r in range(n_rings):
-            _snap_ring(p, starts[r], starts[r + 1], k, n_win, max_residual2, snapped)
     n = p.shape[0]
+    az = np.empty(n)  # as `_unwrapped_azimuth`: increasing along each ring across the wrap
     rng = np.empty(n)
-    for i in range(n):
-        q = snapped[i]
-        rng[i] = math.sqrt(float(q[0]) * float(q[0]) + float(q[1]) * float(q[1]) + float(q[2]) * float(q[2]))
+    longest = 0
+    for r in range(n_rings):
+        longest = max(longest, starts[r + 1] - starts[r])
+    s1 = np.empty((longest + 1, 3))  # the snap's prefix sums, shared by the rings
+    s2 = np.empty((longest + 1, 6))
     for r in range(n_rings):
         a, b = starts[r], starts[r + 1]
+        turns = 0.0
+        for i in range(a, b):
+            if i > a and float(azimuth[i]) - float(azimuth[i - 1]) < -18000.0:
+                turns += 36000.0
+            az[i] = float(azimuth[i]) + turns
+        if snap:
+            _snap_ring(p, a, b, k, n_win, max_residual2, snapped, s1, s2)
+        for i in range(a, b):
+            q = snapped[i]
+            rng[i] = math.sqrt(float(q[0]) * float(q[0]) + float(q[1]) * float(q[1]) + float(q[2]) * float(q[2]))
         for i in range(a, b):
             left = abs(rng[i] - rng[i - 1]) if i > a else np.inf
             right = abs(rng[i + 1] - rng[i]) if i + 1 < b else np.inf
@@ -151,39 +155,43 @@ def _ring_kernel(p, starts, azimuth, k, max_residual2, snap, max_gap, snapped, a
             along[i] = best if best < np.inf else 0.0
             worst = max(left if left < np.inf else 0.0, right if right < np.inf else 0.0)
             edge[i] = worst > EDGE_STEP_M + EDGE_RATIO * (best if best < np.inf else 0.0)
-    best_across = np.full(n, np.inf)
     for r in range(n_rings):
         a, b = starts[r], starts[r + 1]
-        for q_ring in (r - 1, r + 1):
-            if q_ring < 0 or q_ring >= n_rings:
-                continue
-            qa, qb = starts[q_ring], starts[q_ring + 1]
-            if qb <= qa:
-                continue
-            c = qa - 1  # the last of ring q at or before point i's azimuth (qa - 1: none yet)
-            for i in range(a, b):
-                ai = az[i]
-                while c + 1 < qb and az[c + 1] <= ai:
-                    c += 1
-                if c >= qa and ai - az[c] <= max_gap:
-                    d = abs(rng[c] - rng[i])
-                    if d < best_across[i]:
-                        best_across[i] = d
-                if c + 1 < qb and az[c + 1] - ai <= max_gap:
-                    d = abs(rng[c + 1] - rng[i])
-                    if d < best_across[i]:
-                        best_across[i] = d
-    for i in range(n):
-        across[i] = best_across[i] if best_across[i] < np.inf else 0.0
+        # the rings below and above (an empty or missing one: no candidates); c: the last of that ring at or
+        # before point i's azimuth (its start - 1: none yet)
+        lo_a = starts[r - 1] if r > 0 else 0
+        lo_b = starts[r] if r > 0 else 0
+        hi_a = starts[r + 1] if r + 1 < n_rings else 0
+        hi_b = starts[r + 2] if r + 1 < n_rings else 0
+        c_lo = lo_a - 1
+        c_hi = hi_a - 1
+        for i in range(a, b):
+            ai = az[i]
+            best = np.inf
+            if lo_b > lo_a:
+                while c_lo + 1 < lo_b and az[c_lo + 1] <= ai:
+                    c_lo += 1
+                if c_lo >= lo_a and ai - az[c_lo] <= max_gap:
+                    best = min(best, abs(rng[c_lo] - rng[i]))
+                if c_lo + 1 < lo_b and az[c_lo + 1] - ai <= max_gap:
+                    best = min(best, abs(rng[c_lo + 1] - rng[i]))
+            if hi_b > hi_a:
+                while c_hi + 1 < hi_b and az[c_hi + 1] <= ai:
+                    c_hi += 1
+                if c_hi >= hi_a and ai - az[c_hi] <= max_gap:
+                    best = min(best, abs(rng[c_hi] - rng[i]))
+                if c_hi + 1 < hi_b and az[c_hi + 1] - ai <= max_gap:
+                    best = min(best, abs(rng[c_hi + 1] - rng[i]))
+            across[i] = best if best < np.inf else 0.0
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _snap_ring(p, a, b, k, n_win, max_residual2, out):
+def _snap_ring(p, a, b, k, n_win, max_residual2, out, s1, s2):
+    """One ring's points (a..b) onto their window's line; `s1`, `s2` hold its prefix sums (rows 0..b-a,
+    every row after the first written here)."""
     m = b - a
     if m < n_win:
         return
-    s1 = np.empty((m + 1, 3))  # prefix sums: every row after the first is written below
-    s2 = np.empty((m + 1, 6))
     s1[0] = 0.0
     s2[0] = 0.0
     for i in range(m):
