@@ -86,9 +86,9 @@ def walk_to_crossing_lidar(sim_dir: Path):
 
 @pytest.fixture(scope="session")
 def corridor_walk(sim_dir: Path):
-    """The walk's first 10 s (8.3 m straight down the west corridor) at 480 lx with the two side cameras,
-    which see the walls go by."""
-    return _simulate(sim_dir / "corridor_walk.mcap", "walk", duration=10.0, seed=1, cameras=("cam_left", "cam_right"))
+    """The walk's first 6 s (4.7 m straight down the west corridor) at 480 lx with the two side cameras,
+    which see the walls go by (the 10 s walk is `litmap bench odometry`'s)."""
+    return _simulate(sim_dir / "corridor_walk.mcap", "walk", duration=6.0, seed=1, cameras=("cam_left", "cam_right"))
 
 
 @pytest.fixture(scope="session")

@@ -42,9 +42,9 @@ def test_cameras_hold_the_corridor_where_kiss_icp_drifts(corridor_walk, corridor
     e_ours, e_kiss = ours.error(corridor_walk.mcap), kiss.error(corridor_walk.mcap)
     print(f"\nLiDAR + cameras: {e_ours.line()}, {ours.ms_per_scan:.0f} ms per scan\n"
           f"KISS-ICP alone:  {e_kiss.line()}, {kiss.ms_per_scan:.0f} ms per scan")
-    assert e_kiss.distance_m > 8.0
+    assert e_kiss.distance_m > 4.5
     assert e_ours.ate_m <= 0.05 and e_ours.drift_pct <= 1.0
-    assert e_kiss.drift_pct >= 3.0  # measured 4.1 %, all of it along the corridor
+    assert e_kiss.drift_pct >= 3.0  # measured 7.4 % over these 6 s (4.1 % over 10 s), all along the corridor
     assert e_kiss.axis_rms_m[0] > 10 * e_ours.axis_rms_m[0]
     assert e_ours.axis_rms_m[1] < 0.01  # across the corridor the LiDAR's own answer stays
     assert ours.share("lidar+cameras") > 0.9
