@@ -34,6 +34,12 @@ class Started:
             self._result = subprocess.CompletedProcess(self.args, self._proc.returncode, out, err)
         return _checked(self._result, self.ok)
 
+    def stop(self) -> None:
+        """Kill it if it is still running (a test that failed before waiting for it)."""
+        if self._proc.poll() is None:
+            self._proc.kill()
+            self._proc.communicate()
+
 
 def litmap_started(*args: object, ok: bool | None = True, timeout: float = 600) -> Started:
     """Start `litmap ARGS` and return at once."""

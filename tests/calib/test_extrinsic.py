@@ -32,8 +32,10 @@ def from_perturbed(capture7, tmp_path_factory):
     exists (it takes a core for a minute; the refusal tests run meanwhile)."""
     tmp = tmp_path_factory.mktemp("extrinsic")
     rig = write_perturbed(load_rig(capture7.rig_yaml), tmp / "start.yaml", 5.0, 0.10, seed=5)
-    return litmap_started("calib", "extrinsic", capture7.mcap, "--rig", rig, "-o", tmp / "calibrated.yaml",
-                          "--json"), tmp
+    started = litmap_started("calib", "extrinsic", capture7.mcap, "--rig", rig, "-o", tmp / "calibrated.yaml",
+                             "--json")
+    yield started, tmp
+    started.stop()
 
 
 # the tests that need `from_perturbed` come first and last: the refusals in between run beside it

@@ -32,7 +32,9 @@ def refines(light, shared_data, tmp_path_factory):
         folder, start, published = _pjlab(shared_data, tmp, name, lambda t: perturbed(t, 1.0, 0.05, seed=3))
         runs[name] = (litmap_started("calib", "refine", folder / "calib.pcd", "--image", f"front={folder / photo}",
                                      "--rig", start, "-o", tmp / "refined.yaml"), tmp, start, published)
-    return runs
+    yield runs
+    for started, *_rest in runs.values():
+        started.stop()
 
 
 def test_light_rotation_back_to_the_truth(refines):
