@@ -122,7 +122,7 @@ class _Seen:
 
 def _intrinsics(camera: CameraConfig) -> tuple[np.ndarray, np.ndarray, bool, float]:
     """The kernel's view of a lens (cached: finding the valid radius scans the distortion polynomial)."""
-    key = (camera.K.tobytes(), None if camera.D is None else np.asarray(camera.D, np.float64).tobytes(), camera.model)
+    key = _lens_key(camera)
     hit = _LENSES.get(key)
     if hit is None:
         hit = _LENSES[key] = _lens(camera)

@@ -158,7 +158,8 @@ def _ring_kernel(p, starts, azimuth, k, max_residual2, snap, max_gap, snapped, a
     for r in range(n_rings):
         a, b = starts[r], starts[r + 1]
         # the rings below and above (an empty or missing one: no candidates); c: the last of that ring at or
-        # before point i's azimuth (its start - 1: none yet)
+        # before point i's azimuth (its start - 1: none yet). The two walks are written out: one helper for
+        # both, returning (c, best), measured twice as slow here.
         lo_a = starts[r - 1] if r > 0 else 0
         lo_b = starts[r] if r > 0 else 0
         hi_a = starts[r + 1] if r + 1 < n_rings else 0
