@@ -28,6 +28,7 @@ from calib.types import CameraFrame, ColouredScan, Scan
 
 from . import kernels
 from .colour import DECODE_LUT, ENCODE_LUT, TABLE_STEPS, FrameColour, correct_means
+from .parallel import run_all, split_range, workers_for
 from .surface import RingGeometry, ring_geometry, ring_order
 
 PoseFn = Callable[[np.ndarray], np.ndarray]  # times (M,) s → world_T_lidar (M, 4, 4)
@@ -311,7 +312,7 @@ def _depth_buffer(shape: tuple[int, int]) -> np.ndarray:
     return buf
 
 
-def depth_slack(geometry: RingGeometry, edge_footprint: float, backend: str = "numba"
+def depth_slack(geometry: RingGeometry, edge_footprint: float, backend: str = "numba", workers: int = 1
                 ) -> tuple[np.ndarray, np.ndarray]:
     """(slack, widen) of every point. Slack: how much nearer than the point its own surface may come within
     a footprint (m): two firing steps along its ring (a footprint and a depth-buffer cell), or one ring
@@ -323,8 +324,11 @@ def depth_slack(geometry: RingGeometry, edge_footprint: float, backend: str = "n
         return depth_slack_numpy(geometry, edge_footprint)
     n = len(geometry.snapped)
     slack, widen = np.empty(n, np.float32), np.empty(n, np.float32)
-    kernels.depth_slack(geometry.snapped, geometry.edge, geometry.along, geometry.across, np.float32(edge_footprint),
-                        np.float32(EDGE_WIDEN_RANGE_M ** 2), slack, widen)
+    g = geometry
+    run_all(lambda ab: kernels.depth_slack(
+        g.snapped[ab[0]:ab[1]], g.edge[ab[0]:ab[1]], g.along[ab[0]:ab[1]], g.across[ab[0]:ab[1]],
+        np.float32(edge_footprint), np.float32(EDGE_WIDEN_RANGE_M ** 2), slack[ab[0]:ab[1]], widen[ab[0]:ab[1]]),
+        split_range(n, workers), workers)
     return slack, widen
 
 
@@ -347,17 +351,23 @@ class _RingOrdered:
     geometry: RingGeometry
 
 
-def _ring_ordered(scan: Scan, options: ColouriseOptions, backend: str) -> _RingOrdered:
+def _ring_ordered(scan: Scan, options: ColouriseOptions, backend: str, workers: int = 1) -> _RingOrdered:
     order, starts = ring_order(scan.ring) if len(scan) else (np.zeros(0, np.int64), np.zeros(1, np.int64))
-    xyz = np.take(np.asarray(scan.xyz, np.float32), order, axis=0)  # take: a row gather 4× faster than [order]
+    src = np.asarray(scan.xyz, np.float32)
+    xyz = np.empty((len(order), 3), np.float32)
+    azimuth, times, ring = np.empty_like(scan.azimuth), np.empty_like(scan.time), np.empty_like(scan.ring)
     if backend == "numba":
-        geometry = ring_geometry(xyz, scan.ring[order], scan.azimuth[order], snap=options.snap_to_surface,
-                                 half_window=options.snap_half_window, sorted_starts=starts)
+        run_all(lambda ab: kernels.to_ring_order(order[ab[0]:ab[1]], src, scan.azimuth, scan.time, scan.ring,
+                                                 xyz[ab[0]:ab[1]], azimuth[ab[0]:ab[1]], times[ab[0]:ab[1]],
+                                                 ring[ab[0]:ab[1]]), split_range(len(order), workers), workers)
+        geometry = ring_geometry(xyz, ring, azimuth, snap=options.snap_to_surface,
+                                 half_window=options.snap_half_window, sorted_starts=starts, workers=workers)
     else:  # the references work in scan order
+        xyz[:], times[:] = src[order], scan.time[order]
         g = ring_geometry(scan.xyz, scan.ring, scan.azimuth, snap=options.snap_to_surface,
                           half_window=options.snap_half_window, backend=backend)
         geometry = RingGeometry(g.snapped[order], g.along[order], g.across[order], g.edge[order])
-    return _RingOrdered(order, xyz, scan.time[order], geometry)
+    return _RingOrdered(order, xyz, times, geometry)
 
 
 def camera_view(scan: Scan, camera: CameraConfig, options: ColouriseOptions = ColouriseOptions(),
@@ -388,10 +398,13 @@ def sharpness_weight(frame: CameraFrame, threshold: float) -> float:
 def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, CameraFrame], *,
               colour: Mapping[str, FrameColour] | None = None, poses: PoseFn | None = None,
               options: ColouriseOptions = ColouriseOptions(), blur_threshold: float = 150.0,
-              backend: str = "numba") -> tuple[ColouredScan, ColourStats]:
+              backend: str = "numba", workers: int | None = None) -> tuple[ColouredScan, ColourStats]:
     """Colour `scan` with the cameras' `frames` (by camera name; a camera without one leaves its points
-    uncoloured and counted). Cameras without intrinsics or mounting are skipped."""
+    uncoloured and counted). Cameras without intrinsics or mounting are skipped. `workers`: threads that
+    share the rings and the cameras (`parallel.workers_for`: one for a rotation, every core for a frame of
+    100,000 points or more); the result does not depend on it."""
     n = len(scan)
+    workers = workers_for(n, workers) if backend == "numba" else 1
     cams = [c for c in cameras if c.calibrated]
     names = tuple(c.name for c in cams)
     best_score = np.full(n, -1.0, np.float32)
@@ -399,34 +412,46 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
     best_u, best_v = np.empty(n, np.float32), np.empty(n, np.float32)  # where the winning camera sees it
     in_view = np.zeros(n, bool)
     any_visible = np.zeros(n, bool)
-    ordered = _ring_ordered(scan, options, backend)  # everything below is in ring order
+    ordered = _ring_ordered(scan, options, backend, workers)  # everything below is in ring order
     xyz = ordered.geometry.snapped
     taps = np.asarray(options.chroma_taps, np.int64)
-    slack, widen = depth_slack(ordered.geometry, options.edge_footprint, backend)
+    slack, widen = depth_slack(ordered.geometry, options.edge_footprint, backend, workers)
     placed = rig_transforms(cams, ordered.time, [f.stamp if (f := frames.get(c.name)) is not None else None
                                                  for c in cams], poses, options.motion_segments)
-    for i, (cam, (transforms, seg)) in enumerate(zip(cams, placed)):
-        frame = frames.get(cam.name)
-        seen = _view(xyz, slack, widen, cam, transforms, seg, options, backend, in_view, any_visible)
-        weight = -1.0 if frame is None else sharpness_weight(frame, blur_threshold)
-        (kernels.compete if backend == "numba" else compete_numpy)(
-            seen.index, seen.u, seen.v, seen.visible, float(cam.K[0, 2]), float(cam.K[1, 2]), 0.5 * cam.width,
-            0.5 * cam.height, weight, i, best_score, best_camera, best_u, best_v)
+    # each camera's view on its own (the masks only gain True), then the best view per point in camera order
+    views = run_all(lambda cp: _view(xyz, slack, widen, cp[0], cp[1][0], cp[1][1], options, backend, in_view,
+                                     any_visible), list(zip(cams, placed)), workers)
+    weights = [-1.0 if (f := frames.get(c.name)) is None else sharpness_weight(f, blur_threshold) for c in cams]
+    compete = kernels.compete if backend == "numba" else compete_numpy
+
+    def best_views(ab: tuple[int, int]) -> None:  # points ab[0]..ab[1]: their entries, camera by camera
+        for i, (cam, seen) in enumerate(zip(cams, views)):
+            j0, j1 = np.searchsorted(seen.index, ab) if workers > 1 else (0, len(seen.index))
+            compete(seen.index[j0:j1], seen.u[j0:j1], seen.v[j0:j1], seen.visible[j0:j1], float(cam.K[0, 2]),
+                    float(cam.K[1, 2]), 0.5 * cam.width, 0.5 * cam.height, weights[i], i, best_score, best_camera,
+                    best_u, best_v)
+
+    run_all(best_views, split_range(n, workers), workers)
     rgb_r = np.zeros((n, 3), np.uint8)
-    per_camera: dict[str, int] = {}
-    for i, cam in enumerate(cams):
+
+    def sample_camera(i: int) -> int:  # each camera writes only the rows of the points it won
+        cam = cams[i]
         idx = np.flatnonzero(best_camera == i)
-        per_camera[cam.name] = len(idx)
         if len(idx):
             fc = (colour or {}).get(cam.name) or FrameColour.for_camera(cam)
             _sample(frames[cam.name].image, best_u, best_v, idx, taps, float(options.chroma_limit), fc, backend,
                     rgb_r)
+        return len(idx)
+
+    per_camera = dict(zip(names, run_all(sample_camera, range(len(cams)), workers)))
     order = ordered.order  # back to the scan's own order
     rgb, camera_of, coloured, occluded, score = (np.empty_like(a) for a in (rgb_r, best_camera, in_view, in_view,
                                                                             best_score))
-    counts = (kernels.to_scan_order if backend == "numba" else to_scan_order_numpy)(
-        order, rgb_r, best_camera, best_score, in_view, any_visible, rgb, camera_of, coloured, occluded, score)
-    stats = ColourStats(n, *(int(c) for c in counts), per_camera)
+    back = kernels.to_scan_order if backend == "numba" else to_scan_order_numpy
+    counts = run_all(lambda ab: back(order[ab[0]:ab[1]], rgb_r[ab[0]:ab[1]], best_camera[ab[0]:ab[1]],
+                                     best_score[ab[0]:ab[1]], in_view[ab[0]:ab[1]], any_visible[ab[0]:ab[1]], rgb,
+                                     camera_of, coloured, occluded, score), split_range(n, workers), workers)
+    stats = ColourStats(n, *(int(sum(c)) for c in zip(*counts)), per_camera)
     return ColouredScan(scan, rgb, coloured, camera_of, occluded, names, score), stats
 
 
@@ -458,7 +483,7 @@ def to_scan_order_numpy(order, rgb_r, best_camera, best_score, in_view, any_visi
     """The reference of `kernels.to_scan_order`."""
     rgb[order], camera_of[order], score[order] = rgb_r, best_camera, np.maximum(best_score, 0.0)
     coloured[order], occluded[order] = best_camera >= 0, in_view & ~any_visible
-    return (int(coloured.sum()), int((~in_view).sum()), int(occluded.sum()),
+    return (int((best_camera >= 0).sum()), int((~in_view).sum()), int((in_view & ~any_visible).sum()),
             int((any_visible & (best_camera < 0)).sum()))
 
 

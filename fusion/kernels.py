@@ -161,6 +161,20 @@ def depth_slack(p, edge, along, across, edge_footprint, widen_range2, slack_out,
 
 
 @njit(**_KERNEL)
+def to_ring_order(order, xyz, azimuth, time, ring, xyz_out, azimuth_out, time_out, ring_out):
+    """Rows `order` of the scan's arrays, in that order (the scan's xyz may be stored by columns: one pass
+    reads either layout, where NumPy's `take` into an `out` array buffers and runs 5× slower)."""
+    for j in range(order.shape[0]):
+        i = order[j]
+        xyz_out[j, 0] = xyz[i, 0]
+        xyz_out[j, 1] = xyz[i, 1]
+        xyz_out[j, 2] = xyz[i, 2]
+        azimuth_out[j] = azimuth[i]
+        time_out[j] = time[i]
+        ring_out[j] = ring[i]
+
+
+@njit(**_KERNEL)
 def to_scan_order(order, rgb_r, best_camera, best_score, in_view, any_visible, rgb, camera_of, coloured,
                   occluded, score):
     """The per-point results from ring order back to the scan's (`order[j]` is point j's scan index), and

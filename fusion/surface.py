@@ -16,7 +16,7 @@ smaller range change to the nearest return of the ring above and below (large on
 grazing angle). A point is at a depth edge when one ring neighbour is much further than the surface's own
 step to the other: the LiDAR's view of an object's silhouette.
 
-Everything is one pass over the points in ring order (`_ring_kernel`); the numpy functions below are its
+Everything is two passes over the points in ring order (`_ring_kernel`); the numpy functions below are its
 reference, piece by piece.
 """
 
@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+
+from .parallel import run_all, split_even, workers_for
 
 DEFAULT_HALF_WINDOW = 6
 MAX_RESIDUAL_M = 0.04  # RMS distance of the window's points from their line above which nothing moves
@@ -93,9 +95,10 @@ def _unwrapped_azimuth(azimuth: np.ndarray, order: np.ndarray, starts: np.ndarra
 def ring_geometry(xyz: np.ndarray, ring: np.ndarray, azimuth: np.ndarray, *, snap: bool = True,
                   half_window: int = DEFAULT_HALF_WINDOW, max_residual: float = MAX_RESIDUAL_M,
                   backend: str = "numba", order: tuple[np.ndarray, np.ndarray] | None = None,
-                  sorted_starts: np.ndarray | None = None) -> RingGeometry:
+                  sorted_starts: np.ndarray | None = None, workers: int | None = None) -> RingGeometry:
     """Snapped points and steps of a scan (see the module docstring). With `sorted_starts` the points are
-    already in ring order (rings starting there) and the result stays in that order."""
+    already in ring order (rings starting there) and the result stays in that order. `workers`: threads
+    sharing the rings (`parallel.workers_for`: by the scan's size unless given)."""
     n = len(xyz)
     if backend != "numba":
         snapped = snap_numpy(xyz, ring, half_window, max_residual) if snap else np.asarray(xyz, np.float32)
@@ -112,7 +115,7 @@ def ring_geometry(xyz: np.ndarray, ring: np.ndarray, azimuth: np.ndarray, *, sna
     geometry = RingGeometry(p.copy(), np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.bool_))
     if n:
         _ring_kernel(p, starts, az, int(half_window), float(max_residual) ** 2, bool(snap), ACROSS_GAP_CDEG,
-                     geometry.snapped, geometry.along, geometry.across, geometry.edge)
+                     geometry.snapped, geometry.along, geometry.across, geometry.edge, workers_for(n, workers))
     if sorted_starts is not None:
         return geometry
     out = RingGeometry(np.empty_like(p), np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.bool_))
@@ -121,22 +124,30 @@ def ring_geometry(xyz: np.ndarray, ring: np.ndarray, azimuth: np.ndarray, *, sna
     return out
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _ring_kernel(p, starts, azimuth, k, max_residual2, snap, max_gap, snapped, along, across, edge):
+def _ring_kernel(p, starts, azimuth, k, max_residual2, snap, max_gap, snapped, along, across, edge, workers=1):
     """All of `ring_geometry` over points already in ring order (`p`, `azimuth` in 0.01°), writing in that
-    order: per ring the unwrapped azimuth, the snap, the ranges and the steps along it, then per ring the
-    steps across to the rings either side, both walked at once."""
-    n_rings = starts.shape[0] - 1
-    n_win = 2 * k + 1
+    order: per ring the unwrapped azimuth, the snap, the ranges and the steps along it (`_rings_along`),
+    then, once every ring has its ranges, per ring the steps across to the rings either side
+    (`_rings_across`). With `workers` > 1 each pass is shared out by rings between threads."""
     n = p.shape[0]
-    az = np.empty(n)  # as `_unwrapped_azimuth`: increasing along each ring across the wrap
-    rng = np.empty(n)
+    az, rng = np.empty(n), np.empty(n)
+    parts = split_even(np.diff(starts).tolist(), workers) if workers > 1 else [(0, len(starts) - 1)]
+    run_all(lambda rr: _rings_along(p, starts, azimuth, k, max_residual2, snap, rr[0], rr[1], az, rng, snapped,
+                                    along, edge), parts, workers)
+    run_all(lambda rr: _rings_across(starts, max_gap, rr[0], rr[1], az, rng, across), parts, workers)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _rings_along(p, starts, azimuth, k, max_residual2, snap, r0, r1, az, rng, snapped, along, edge):
+    """Rings r0..r1: the unwrapped azimuth (as `_unwrapped_azimuth`: increasing along each ring across the
+    wrap), the snap, the ranges, the steps along the ring and the depth edges."""
+    n_win = 2 * k + 1
     longest = 0
-    for r in range(n_rings):
+    for r in range(r0, r1):
         longest = max(longest, starts[r + 1] - starts[r])
     s1 = np.empty((longest + 1, 3))  # the snap's prefix sums, shared by the rings
     s2 = np.empty((longest + 1, 6))
-    for r in range(n_rings):
+    for r in range(r0, r1):
         a, b = starts[r], starts[r + 1]
         turns = 0.0
         for i in range(a, b):
@@ -155,7 +166,14 @@ def _ring_kernel(p, starts, azimuth, k, max_residual2, snap, max_gap, snapped, a
             along[i] = best if best < np.inf else 0.0
             worst = max(left if left < np.inf else 0.0, right if right < np.inf else 0.0)
             edge[i] = worst > EDGE_STEP_M + EDGE_RATIO * (best if best < np.inf else 0.0)
-    for r in range(n_rings):
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _rings_across(starts, max_gap, r0, r1, az, rng, across):
+    """Rings r0..r1: the smaller range step to the nearest return of the rings below and above (every ring's
+    `az` and `rng` written before)."""
+    n_rings = starts.shape[0] - 1
+    for r in range(r0, r1):
         a, b = starts[r], starts[r + 1]
         # the rings below and above (an empty or missing one: no candidates); c: the last of that ring at or
         # before point i's azimuth (its start - 1: none yet). The two walks are written out: one helper for

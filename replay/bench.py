@@ -361,7 +361,7 @@ def bench_live(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
 
 
 FUSION_TARGET_HZ = 200.0  # one ~30k-point rotation, four 1280×720 cameras, one core
-FUSION_BIG_TARGET_HZ = 30.0  # a 300k-point frame
+FUSION_BIG_TARGET_HZ = 30.0  # a 300k-point frame (DESIGN.md names no core count for it: every core)
 
 
 def _fusion_inputs(tmp: Path):
@@ -390,14 +390,16 @@ def _fusion_inputs(tmp: Path):
 
 
 def bench_fusion(shared_data: Path | None, repeats: int = 5) -> list[BenchRow]:
-    """Colouring rate on one core: ours with and without the occlusion test, and plain Algorithm 1
-    (undistort each image, project, 3×3 mean) in the same run; JPEG decoding apart."""
+    """Colouring rate: a rotation on one core, a 300k-point frame on every core the machine gives (and on
+    one), each with and without the occlusion test, and plain Algorithm 1 (undistort each image, project,
+    3×3 mean) in the same run; JPEG decoding apart."""
     import tempfile
 
     import cv2
 
     from fusion.algorithm1 import algorithm1, undistort_frame
     from fusion.colourise import colourise, options_for_scan
+    from fusion.parallel import workers_for
 
     cv2.setNumThreads(1)
     with tempfile.TemporaryDirectory() as tmp:
@@ -405,23 +407,28 @@ def bench_fusion(shared_data: Path | None, repeats: int = 5) -> list[BenchRow]:
     frames, scan = rotation.frames, rotation.scan
     options = options_for_scan(scan)
     no_occlusion = replace(options, occlusion=False)
-    colourise(scan, rig.cameras, frames, options=options)  # compile / load the kernels first
-    runs = {
-        "ours": lambda s: colourise(s, rig.cameras, frames, options=options),
-        "ours, no occlusion test": lambda s: colourise(s, rig.cameras, frames, options=no_occlusion),
-        "Algorithm 1 (undistort + project + 3×3)": lambda s: algorithm1(s, rig.cameras, frames),
-    }
+    many = workers_for(len(big))
     undistorted = {n: undistort_frame(rig.camera(n), f.image) for n, f in frames.items()}
-    runs["Algorithm 1, images undistorted beforehand"] = lambda s: algorithm1(s, rig.cameras, frames, undistorted)
     rows = []
-    for label, points, target in ((f"{len(scan):,}-point rotation", scan, FUSION_TARGET_HZ),
-                                  (f"{len(big):,}-point frame", big, FUSION_BIG_TARGET_HZ)):
+    for label, points, target, workers in ((f"{len(scan):,}-point rotation", scan, FUSION_TARGET_HZ, 1),
+                                           (f"{len(big):,}-point frame", big, FUSION_BIG_TARGET_HZ, many)):
+        cores = f"{workers} core{'s' if workers > 1 else ''}"
+        runs = {f"ours ({cores})": lambda s, w=workers: colourise(s, rig.cameras, frames, options=options, workers=w)}
+        if workers > 1:
+            runs["ours (1 core)"] = lambda s: colourise(s, rig.cameras, frames, options=options, workers=1)
+        runs[f"ours, no occlusion test ({cores})"] = lambda s, w=workers: colourise(
+            s, rig.cameras, frames, options=no_occlusion, workers=w)
+        runs["Algorithm 1 (undistort + project + 3×3)"] = lambda s: algorithm1(s, rig.cameras, frames)
+        runs["Algorithm 1, images undistorted beforehand"] = lambda s: algorithm1(s, rig.cameras, frames, undistorted)
+        for fn in runs.values():  # compile / load the kernels, start the threads
+            fn(points)
         rates = {name: best_rate(lambda fn=fn, p=points: fn(p), 1, repeats, 0.3)[0] for name, fn in runs.items()}
+        ours = f"ours ({cores})"
         for name, rate in rates.items():
-            ok = rate >= target if name == "ours" else None
+            ok = rate >= target if name == ours else None
             rows.append(BenchRow(f"{label}, 4 × 1280×720: {name}", rate, "Hz", f">= {target:g}" if ok is not None
                                  else "", ok))
-        rows.append(BenchRow(f"{label}: ours / Algorithm 1", rates["ours"] / rates[
+        rows.append(BenchRow(f"{label}: ours / Algorithm 1", rates[ours] / rates[
             "Algorithm 1 (undistort + project + 3×3)"], "x"))
     decode = best_rate(lambda: [cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR) for j in jpegs.values()],
                        1, repeats, 0.3)[0]

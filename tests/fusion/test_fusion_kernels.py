@@ -24,6 +24,15 @@ from fusion.colourise import (
     to_scan_order_numpy,
     visible_numpy,
 )
+from fusion.parallel import (
+    MAX_WORKERS,
+    PARALLEL_MIN_POINTS,
+    available_cores,
+    run_all,
+    split_even,
+    split_range,
+    workers_for,
+)
 from fusion.surface import ring_geometry, ring_order, ring_order_numpy
 from recorder.sim import default_rig
 from replay.source import open_lidar
@@ -224,19 +233,71 @@ def test_scan_order_kernel():
         np.testing.assert_array_equal(x, y)
 
 
-def test_whole_stage_numba_equals_numpy(scan, light):
-    from recorder.recording import RecordingReader
-
-    rig = default_rig(3).rig
+@pytest.fixture(scope="module")
+def frames(light):
     import cv2
 
-    frames = {}
+    from recorder.recording import RecordingReader
+
+    out = {}
     with RecordingReader(light.mcap) as r:
         for im in r.images():
-            frames.setdefault(im.camera, CameraFrame(im.camera, im.stamp_ns * 1e-9, cv2.imdecode(
+            out.setdefault(im.camera, CameraFrame(im.camera, im.stamp_ns * 1e-9, cv2.imdecode(
                 np.frombuffer(im.data, np.uint8), cv2.IMREAD_COLOR)))
+    return out
+
+
+def test_whole_stage_numba_equals_numpy(scan, frames):
+    rig = default_rig(3).rig
     a, sa = colourise(scan, rig.cameras, frames)
     b, sb = colourise(scan, rig.cameras, frames, backend="numpy")
     assert sa == sb
     np.testing.assert_array_equal(a.camera, b.camera)
     assert (np.abs(a.rgb.astype(int) - b.rgb.astype(int)) > 1).sum() == 0
+
+
+def test_ring_order_gather_kernel(scan):
+    order, _starts = ring_order(scan.ring)
+    for xyz in (np.ascontiguousarray(scan.xyz), np.asfortranarray(scan.xyz)):  # a decoder may store by columns
+        out = (np.empty((len(order), 3), np.float32), np.empty_like(scan.azimuth), np.empty_like(scan.time),
+               np.empty_like(scan.ring))
+        kernels.to_ring_order(order, xyz, scan.azimuth, scan.time, scan.ring, *out)
+        for got, want in zip(out, (xyz[order], scan.azimuth[order], scan.time[order], scan.ring[order])):
+            np.testing.assert_array_equal(got, want)
+
+
+def test_shares_of_the_work():
+    assert split_range(10, 3) == [(0, 3), (3, 6), (6, 10)] and split_range(0, 2) == [(0, 0)]
+    assert split_range(5, 1) == [(0, 5)]
+    weights = [100, 1, 1, 100, 50, 50]
+    parts = split_even(weights, 2)
+    assert parts[0][0] == 0 and parts[-1][1] == len(weights) and all(a[1] == b[0] for a, b in zip(parts, parts[1:]))
+    sums = [sum(weights[a:b]) for a, b in parts]
+    assert len(parts) == 2 and max(sums) - min(sums) <= 100
+    assert workers_for(30_000) == 1 and workers_for(30_000, 2) == 2 and workers_for(10**6, 0) == 1
+    assert workers_for(PARALLEL_MIN_POINTS) == min(MAX_WORKERS, available_cores())
+    assert run_all(lambda x: x * x, range(7), 3) == [x * x for x in range(7)]
+
+
+def test_threads_give_the_same_colours_and_counts(scan, frames):
+    """Shared out over threads (rings, cameras, points), the result is the one thread's, bit for bit: on a
+    still rig, and on a moving one (a pose function, per-segment transforms)."""
+    rig = default_rig(3).rig
+    a = ring_geometry(scan.xyz, scan.ring, scan.azimuth, workers=1)
+    b = ring_geometry(scan.xyz, scan.ring, scan.azimuth, workers=3)
+    for f in ("snapped", "along", "across", "edge"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+
+    def poses(t):
+        out = np.tile(np.eye(4), (len(t), 1, 1))
+        out[:, 0, 3] = 1.2 * (t - scan.time.min())  # walking pace along x, turning slowly
+        c, s_ = np.cos(0.3 * t), np.sin(0.3 * t)
+        out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = c, -s_, s_, c
+        return out
+
+    for pose_fn in (None, poses):
+        one, s1 = colourise(scan, rig.cameras, frames, poses=pose_fn, workers=1)
+        two, s2 = colourise(scan, rig.cameras, frames, poses=pose_fn, workers=2)
+        assert s1 == s2 and s1.coloured > 0.5 * s1.points
+        for f in ("rgb", "coloured", "camera", "occluded", "score"):
+            np.testing.assert_array_equal(getattr(one, f), getattr(two, f))

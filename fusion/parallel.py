@@ -1,0 +1,92 @@
+"""Spreading one large frame's colouring over the machine's cores.
+
+Every kernel of the colouring stage releases the GIL (`nogil=True`), so plain threads run them side by
+side: the rings of the ring pass, the cameras' projections and depth buffers, the cameras' sampling. A
+VLP-16 rotation (30,000 points) stays on one core (a replay colours one rotation while the other core
+decodes, enhances and maps, and handing work to a thread costs more than it saves at that size); a frame
+of a few hundred thousand points (a 64-beam scan, merged rotations) uses every core it may.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
+from typing import TypeVar
+
+import numpy as np
+
+PARALLEL_MIN_POINTS = 100_000  # frames with fewer points are coloured on one core
+MAX_WORKERS = 4
+
+T = TypeVar("T")
+R = TypeVar("R")
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def available_cores() -> int:
+    """Cores this process may run on (its affinity mask, not the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def workers_for(points: int, workers: int | None = None) -> int:
+    """How many threads colour a frame of `points`: `workers` when given, else one below
+    `PARALLEL_MIN_POINTS` and every available core (at most `MAX_WORKERS`) from there."""
+    if workers is not None:
+        return max(1, int(workers))
+    return 1 if points < PARALLEL_MIN_POINTS else min(MAX_WORKERS, available_cores())
+
+
+def run_all(fn: Callable[[T], R], items: Iterable[T], workers: int) -> list[R]:
+    """`[fn(item) for item in items]`, the items dealt out to `workers` threads when more than one (this
+    thread takes the first share; results in the items' order)."""
+    items = list(items)
+    workers = min(workers, len(items))
+    if workers <= 1:
+        return [fn(item) for item in items]
+    out: list = [None] * len(items)
+
+    def share(k: int) -> None:
+        for i in range(k, len(items), workers):
+            out[i] = fn(items[i])
+
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None or _POOL._max_workers < workers - 1:  # noqa: SLF001 - grown only when asked for more
+            _POOL = ThreadPoolExecutor(max_workers=workers - 1, thread_name_prefix="litmap-fusion")
+        pool = _POOL
+    others = [pool.submit(share, k) for k in range(1, workers)]
+    share(0)
+    for f in others:
+        f.result()
+    return out
+
+
+def split_even(weights: list[int], parts: int) -> list[tuple[int, int]]:
+    """At most `parts` consecutive ranges [a, b) of the items whose summed weights are about equal (each cut
+    where the running sum comes nearest its share; empty ranges dropped): the rings of a frame shared
+    between threads by their point counts."""
+    if not weights:
+        return []
+    cum = np.concatenate([[0], np.cumsum(weights)])
+    total = cum[-1]
+    if parts <= 1 or total == 0:
+        return [(0, len(weights))]
+    cuts = [0]
+    for k in range(1, parts):
+        i = int(np.abs(cum - total * k / parts).argmin())
+        cuts.append(max(i, cuts[-1]))
+    cuts.append(len(weights))
+    return [(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo]
+
+
+def split_range(n: int, parts: int) -> list[tuple[int, int]]:
+    """`parts` consecutive ranges [a, b) covering 0..n, about equal (one when `parts` ≤ 1)."""
+    parts = max(1, min(parts, n))
+    edges = [n * k // parts for k in range(parts + 1)]
+    return list(zip(edges[:-1], edges[1:]))
