@@ -240,7 +240,8 @@ class AlignResult:
     moved_deg: float
     points: int
     edges: int
-    observable: tuple[bool, bool, bool]  # camera x (right), y (down), z (forward): translation measured
+    observable: tuple[bool, bool, bool] | None  # camera x (right), y (down), z (forward): translation measured
+    # (None: not profiled)
     history: list[dict] = field(default_factory=list)
     halves: Halves | None = None  # the image's halves aligned on their own (`check_halves`), when asked
 
@@ -258,8 +259,9 @@ class AlignResult:
         return {"moved_mm": round(1000 * self.moved_m, 1), "moved_deg": round(self.moved_deg, 3),
                 "score_start": round(self.score_start, 4), "score": round(self.score, 4),
                 "improved": self.improved, "points": self.points, "edge_points": self.edges,
-                "translation_measured": [a for a, o in zip(axes, self.observable) if o],
-                "translation_kept": [a for a, o in zip(axes, self.observable) if not o],
+                **({} if self.observable is None else {
+                    "translation_measured": [a for a, o in zip(axes, self.observable) if o],
+                    "translation_kept": [a for a, o in zip(axes, self.observable) if not o]}),
                 **({} if self.halves is None else {"halves": self.halves.summary()})}
 
 
@@ -409,8 +411,10 @@ def align(views: Sequence[View], camera: CameraConfig, start: np.ndarray, step_d
     if value > base.neutral() - prior(best):
         best = perturb(best, x * scale)
     history.append({"level": "polish", "score": float(value), "evaluations": evals})
-    observable = [translation != "fixed"] * 3
-    if translation != "fixed" and profile:  # which axes the views measured: for the report
+    observable = None
+    if translation == "fixed":
+        observable = [False] * 3
+    elif profile:  # which axes the views measured: for the report
         base = terms(views, best, camera, finest)
         observable, drops = _observable(views, best, camera, finest, base, scale)
         history.append({"translation_curvature": [round(d, 5) for d in drops]})
@@ -419,7 +423,8 @@ def align(views: Sequence[View], camera: CameraConfig, start: np.ndarray, step_d
     moved_m, moved_deg = transform_error(best, start)
     n_edges = sum(int(v.points.edge.sum()) for v in views)
     return AlignResult(best, start, start_terms.total(ref), final.total(ref), ref.neutral(), moved_m, moved_deg,
-                       final.points, n_edges, tuple(bool(o) for o in observable), history)
+                       final.points, n_edges, None if observable is None else tuple(bool(o) for o in observable),
+                       history)
 
 
 HALVES_APART = (0.3, 0.04)  # degrees, metres: the halves' results further apart than this and the views do

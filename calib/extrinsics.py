@@ -248,7 +248,10 @@ def _image_check(capture: Capture, cam: CameraConfig, visibility) -> dict:
             c = replace(cam, T_cam_lidar=t)
             return [visibility(c, s) for s in scans]
     try:
-        res = align(views, cam, cam.T_cam_lidar, step_deg=0.3, step_cm=1.0, visibility=vis, local=True)
+        # no translation profile: its seven searches took half the check's time, and the verdict reads
+        # only how far the alignment moves the camera
+        res = align(views, cam, cam.T_cam_lidar, step_deg=0.3, step_cm=1.0, visibility=vis, local=True,
+                    profile=False)
     except ValueError as err:
         return {"skipped": str(err)}
     return {**res.summary(), "holds": len(views)}
