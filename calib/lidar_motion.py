@@ -9,7 +9,9 @@ and each hold's pose is finally measured against the first hold directly.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -60,25 +62,40 @@ def odometry(scans: Sequence[Scan], voxel_m: float = 0.2) -> np.ndarray:
     return poses
 
 
-def scan_steps(scans: Sequence[Scan], guess: np.ndarray, sample: int = 4000, progress=None) -> np.ndarray:
+def scan_steps(scans: Sequence[Scan], guess: np.ndarray, sample: int = 4000, progress=None,
+               workers: int | None = None) -> np.ndarray:
     """(N, 4, 4) world_T_lidar chained from each step between consecutive rotations measured point-to-plane
-    (range-image normals), starting from the step of `guess` (e.g. KISS-ICP's poses)."""
+    (range-image normals), starting from the step of `guess` (e.g. KISS-ICP's poses). The steps do not
+    depend on each other, so `workers` threads (default: the cores, at most 2) measure them side by side —
+    the KD-tree queries, most of a step's time, release the GIL — and the result is the one-thread one."""
     rng = np.random.default_rng(0)
-    poses = np.empty((len(scans), 4, 4))
-    poses[0] = np.eye(4)
-    prev = None
-    for k, s in enumerate(scans):
-        surface = SurfaceMap.build(s.xyz, ring_normals(s.xyz, s.ring, s.azimuth))
-        if prev is not None:
-            src = s.xyz.astype(np.float64)
-            if len(src) > sample:
-                src = src[rng.choice(len(src), sample, replace=False)]
-            step, _s, _share = align_point_to_plane(src, prev, np.linalg.inv(guess[k - 1]) @ guess[k],
-                                                    gaps=(0.3, 0.1, 0.05), iterations=15)
-            poses[k] = poses[k - 1] @ step
-        prev = surface
+    picks = [None] + [rng.choice(len(s.xyz), sample, replace=False) if len(s.xyz) > sample else None
+                      for s in scans[1:]]  # drawn in order, as one thread would
+
+    def step(k: int) -> np.ndarray:
+        prev = scans[k - 1]
+        surface = SurfaceMap.build(prev.xyz, ring_normals(prev.xyz, prev.ring, prev.azimuth))
+        src = scans[k].xyz.astype(np.float64)
+        if picks[k] is not None:
+            src = src[picks[k]]
+        found, _s, _share = align_point_to_plane(src, surface, np.linalg.inv(guess[k - 1]) @ guess[k],
+                                                 gaps=(0.3, 0.1, 0.05), iterations=15)
         if progress is not None:
             progress(1)
+        return found
+
+    poses = np.empty((len(scans), 4, 4))
+    poses[0] = np.eye(4)
+    if progress is not None and len(scans):
+        progress(1)
+    n = min(2, os.cpu_count() or 1) if workers is None else max(1, workers)
+    if n > 1 and len(scans) > 2:
+        with ThreadPoolExecutor(max_workers=n, thread_name_prefix="litmap-steps") as pool:
+            steps = list(pool.map(step, range(1, len(scans))))
+    else:
+        steps = [step(k) for k in range(1, len(scans))]
+    for k, found in enumerate(steps, start=1):
+        poses[k] = poses[k - 1] @ found
     return poses
 
 
