@@ -480,3 +480,57 @@ def check_halves(views: Sequence[View], camera: CameraConfig, start: np.ndarray,
                                                       f"({err})")
     apart_m, apart_deg = transform_error(found[0], found[1])
     return Halves(apart_deg, 0.0 if translation == "fixed" else apart_m)
+
+
+class HalvesBeside:
+    """`check_halves` in a forked process, started beside the main alignment so that the two run on two
+    cores (each holds the interpreter lock while it scores; a thread would not help). `result()` waits for
+    it (falling back to this process if the child died); `cancel()` stops it when the halves are not needed
+    (the alignment did not score better). One core: it runs in this process on `result()`."""
+
+    def __init__(self, views: Sequence[View], camera: CameraConfig, start: np.ndarray,
+                 visibility: Callable[[np.ndarray], list[np.ndarray]] | None = None, translation: str = "auto"):
+        import multiprocessing as mp
+        import os
+
+        self._args = (views, camera, start, visibility, translation)
+        self._proc = self._recv = None
+        if (os.cpu_count() or 1) < 2 or "fork" not in mp.get_all_start_methods():
+            return
+        ctx = mp.get_context("fork")  # the child inherits the views: nothing to pickle on the way in
+        self._recv, send = ctx.Pipe(duplex=False)
+
+        def run() -> None:
+            try:
+                send.send(self._compute())
+            except BaseException as err:  # noqa: BLE001 - handed back to the parent, which raises it
+                send.send(err)
+
+        self._proc = ctx.Process(target=run, daemon=True)
+        self._proc.start()
+        send.close()
+
+    def _compute(self) -> Halves:
+        views, camera, start, visibility, translation = self._args
+        return check_halves(views, camera, start, visibility=visibility, translation=translation)
+
+    def result(self) -> Halves:
+        if self._proc is None:
+            return self._compute()
+        try:
+            out = self._recv.recv()
+        except EOFError:  # the child died (killed, out of memory): do it here
+            out = None
+        self._proc.join()
+        self._proc = None
+        if out is None:
+            return self._compute()
+        if isinstance(out, BaseException):
+            raise out
+        return out
+
+    def cancel(self) -> None:
+        if self._proc is not None:
+            self._proc.terminate()
+            self._proc.join()
+            self._proc = None

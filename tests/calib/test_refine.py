@@ -118,3 +118,24 @@ def test_a_view_with_no_point_in_the_image_samples_nothing():
 
     assert _sample(np.ones((8, 8), np.float32), np.zeros((0, 2))).shape == (0,)
     assert _sample(np.ones((8, 8), np.float32), np.array([[3.0, 4.0]])).tolist() == [1.0]
+
+
+def test_the_halves_beside_the_alignment_are_the_halves_here():
+    """`HalvesBeside` runs `check_halves` in a forked process: it hands back what this process computes (here a
+    view too sparse to align, whose reason must come back whole), and a cancelled one leaves no process."""
+    from calib.edges import HalvesBeside, ImageLevel, LidarPoints, View, check_halves
+    from calib.rig import CameraConfig
+
+    rng = np.random.default_rng(2)
+    xyz = np.column_stack([rng.uniform(-1, 1, 30), rng.uniform(-1, 1, 30), rng.uniform(4, 6, 30)])
+    points = LidarPoints(xyz, rng.uniform(0, 100, 30), np.zeros(30, bool), np.zeros(30, bool), np.arange(30))
+    grey = np.zeros((48, 64), np.float32)
+    view = View(points, [ImageLevel(grey, grey, np.linspace(0, 1, 16))])
+    cam = CameraConfig("c", None, 64, 48, 10, K=np.array([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]]), D=np.zeros(5))
+    here = check_halves([view], cam, np.eye(4))
+    beside = HalvesBeside([view], cam, np.eye(4))
+    there = beside.result()
+    assert there.why == here.why and "only" in there.why and not there.agree
+    cancelled = HalvesBeside([view], cam, np.eye(4))
+    cancelled.cancel()
+    assert cancelled._proc is None
