@@ -402,7 +402,7 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
     """Colour `scan` with the cameras' `frames` (by camera name; a camera without one leaves its points
     uncoloured and counted). Cameras without intrinsics or mounting are skipped. `workers`: threads that
     share the rings and the cameras (`parallel.workers_for`: one for a rotation, every core for a frame of
-    100,000 points or more); the result does not depend on it."""
+    60,000 points or more); the result does not depend on it."""
     n = len(scan)
     workers = workers_for(n, workers) if backend == "numba" else 1
     cams = [c for c in cameras if c.calibrated]

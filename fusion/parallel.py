@@ -2,9 +2,9 @@
 
 Every kernel of the colouring stage releases the GIL (`nogil=True`), so plain threads run them side by
 side: the rings of the ring pass, the cameras' projections and depth buffers, the cameras' sampling. A
-VLP-16 rotation (30,000 points) stays on one core (a replay colours one rotation while the other core
-decodes, enhances and maps, and handing work to a thread costs more than it saves at that size); a frame
-of a few hundred thousand points (a 64-beam scan, merged rotations) uses every core it may.
+VLP-16 rotation (30,000 points) stays on one core: a replay colours one rotation while the other core
+decodes, enhances and maps, and DESIGN.md's rotation target is for one core. A larger frame (a 64-beam
+scan, merged rotations) uses every core it may.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from typing import TypeVar
 
 import numpy as np
 
-PARALLEL_MIN_POINTS = 100_000  # frames with fewer points are coloured on one core
+PARALLEL_MIN_POINTS = 60_000  # frames with fewer points (a VLP-16 rotation: 30,000) use one core
 MAX_WORKERS = 4
 
 T = TypeVar("T")
