@@ -354,16 +354,16 @@ class _RingOrdered:
 def _ring_ordered(scan: Scan, options: ColouriseOptions, backend: str, workers: int = 1) -> _RingOrdered:
     order, starts = ring_order(scan.ring) if len(scan) else (np.zeros(0, np.int64), np.zeros(1, np.int64))
     src = np.asarray(scan.xyz, np.float32)
-    xyz = np.empty((len(order), 3), np.float32)
-    azimuth, times, ring = np.empty_like(scan.azimuth), np.empty_like(scan.time), np.empty_like(scan.ring)
     if backend == "numba":
+        xyz = np.empty((len(order), 3), np.float32)
+        azimuth, times, ring = (np.empty_like(a) for a in (scan.azimuth, scan.time, scan.ring))
         run_all(lambda ab: kernels.to_ring_order(order[ab[0]:ab[1]], src, scan.azimuth, scan.time, scan.ring,
                                                  xyz[ab[0]:ab[1]], azimuth[ab[0]:ab[1]], times[ab[0]:ab[1]],
                                                  ring[ab[0]:ab[1]]), split_range(len(order), workers), workers)
         geometry = ring_geometry(xyz, ring, azimuth, snap=options.snap_to_surface,
                                  half_window=options.snap_half_window, sorted_starts=starts, workers=workers)
     else:  # the references work in scan order
-        xyz[:], times[:] = src[order], scan.time[order]
+        xyz, times = src[order], scan.time[order]
         g = ring_geometry(scan.xyz, scan.ring, scan.azimuth, snap=options.snap_to_surface,
                           half_window=options.snap_half_window, backend=backend)
         geometry = RingGeometry(g.snapped[order], g.along[order], g.across[order], g.edge[order])

@@ -16,7 +16,7 @@ smaller range change to the nearest return of the ring above and below (large on
 grazing angle). A point is at a depth edge when one ring neighbour is much further than the surface's own
 step to the other: the LiDAR's view of an object's silhouette.
 
-Everything is two passes over the points in ring order (`_ring_kernel`); the numpy functions below are its
+Everything is two passes over the points in ring order (`_ring_passes`); the numpy functions below are its
 reference, piece by piece.
 """
 
@@ -114,7 +114,7 @@ def ring_geometry(xyz: np.ndarray, ring: np.ndarray, azimuth: np.ndarray, *, sna
         az = np.ascontiguousarray(azimuth[order_])
     geometry = RingGeometry(p.copy(), np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.bool_))
     if n:
-        _ring_kernel(p, starts, az, int(half_window), float(max_residual) ** 2, bool(snap), ACROSS_GAP_CDEG,
+        _ring_passes(p, starts, az, int(half_window), float(max_residual) ** 2, bool(snap), ACROSS_GAP_CDEG,
                      geometry.snapped, geometry.along, geometry.across, geometry.edge, workers_for(n, workers))
     if sorted_starts is not None:
         return geometry
@@ -124,7 +124,7 @@ def ring_geometry(xyz: np.ndarray, ring: np.ndarray, azimuth: np.ndarray, *, sna
     return out
 
 
-def _ring_kernel(p, starts, azimuth, k, max_residual2, snap, max_gap, snapped, along, across, edge, workers=1):
+def _ring_passes(p, starts, azimuth, k, max_residual2, snap, max_gap, snapped, along, across, edge, workers=1):
     """All of `ring_geometry` over points already in ring order (`p`, `azimuth` in 0.01°), writing in that
     order: per ring the unwrapped azimuth, the snap, the ranges and the steps along it (`_rings_along`),
     then, once every ring has its ranges, per ring the steps across to the rings either side
@@ -257,7 +257,7 @@ def _snap_ring(p, a, b, k, n_win, max_residual2, out, s1, s2):
 
 def snap_numpy(xyz: np.ndarray, ring: np.ndarray, half_window: int = DEFAULT_HALF_WINDOW,
                max_residual: float = MAX_RESIDUAL_M) -> np.ndarray:
-    """The snapping half of `_ring_kernel`: points (N, 3) moved onto their ring's local line (float32)."""
+    """The snapping half of `_ring_passes`: points (N, 3) moved onto their ring's local line (float32)."""
     order, starts = ring_order(ring)
     p = np.asarray(xyz, np.float32).astype(np.float64)[order]
     out = p.copy()
@@ -298,7 +298,7 @@ def _ring_ranges(xyz: np.ndarray, ring: np.ndarray):
 
 
 def range_steps_numpy(xyz: np.ndarray, ring: np.ndarray) -> np.ndarray:
-    """The along-ring steps of `_ring_kernel`."""
+    """The along-ring steps of `_ring_passes`."""
     order, _, r, left, right = _ring_ranges(xyz, ring)
     both = np.minimum(left, right)
     out = np.empty(len(r), np.float32)
@@ -307,7 +307,7 @@ def range_steps_numpy(xyz: np.ndarray, ring: np.ndarray) -> np.ndarray:
 
 
 def depth_edges_numpy(xyz: np.ndarray, ring: np.ndarray) -> np.ndarray:
-    """The depth edges of `_ring_kernel`."""
+    """The depth edges of `_ring_passes`."""
     order, _, r, left, right = _ring_ranges(xyz, ring)
     best = np.minimum(left, right)
     worst = np.maximum(np.where(np.isfinite(left), left, 0.0), np.where(np.isfinite(right), right, 0.0))
@@ -319,7 +319,7 @@ def depth_edges_numpy(xyz: np.ndarray, ring: np.ndarray) -> np.ndarray:
 
 def vertical_steps_numpy(xyz: np.ndarray, ring: np.ndarray, azimuth: np.ndarray,
                          max_gap_cdeg: float = ACROSS_GAP_CDEG) -> np.ndarray:
-    """The across-ring steps of `_ring_kernel`."""
+    """The across-ring steps of `_ring_passes`."""
     order, starts, rng, _, _ = _ring_ranges(xyz, ring)
     az = _unwrapped_azimuth(azimuth, order, starts)
     best = np.full(len(rng), np.inf)
