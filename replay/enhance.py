@@ -7,9 +7,10 @@ the frames as JPEGs with `frames=True`.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 import cv2
 import numpy as np
@@ -18,6 +19,7 @@ from fusion.enhance import Enhancer, TemporalSmoother
 from fusion.enhance.runtime import is_dark
 from recorder.recording import RecordingReader
 
+T = TypeVar("T")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
 
 
@@ -41,21 +43,26 @@ def enhance_images(inputs: list[Path], out: Path, mode: str, threshold: float, e
     single = len(inputs) == 1 and out.suffix.lower() in IMAGE_SUFFIXES
     if not single:
         out.mkdir(parents=True, exist_ok=True)
-    for path in inputs:
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if image is None:
-            report.skipped.append(f"{path}: not a readable image, skipped")
-            continue
-        report.frames += 1
-        if _wanted(image, mode, threshold):
-            image = enhancer(image)
-            report.enhanced += 1
-        target = out if single else out / path.name
-        if not cv2.imwrite(str(target), image):
-            raise OSError(f"{target}: could not write the image")
-        report.written.append(target)
-        if progress:
-            progress(1)
+    for batch in _batched(inputs, max(enhancer.threads, 1)):
+        read = []
+        for path in batch:
+            image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if image is None:
+                report.skipped.append(f"{path}: not a readable image, skipped")
+                continue
+            read.append((path, image))
+        enhanced = _enhanced_side_by_side(enhancer, [im for _, im in read], mode, threshold)
+        for (path, image), better in zip(read, enhanced):
+            report.frames += 1
+            if better is not None:
+                image = better
+                report.enhanced += 1
+            target = out if single else out / path.name
+            if not cv2.imwrite(str(target), image):
+                raise OSError(f"{target}: could not write the image")
+            report.written.append(target)
+            if progress:
+                progress(1)
     return report
 
 
@@ -72,41 +79,75 @@ def enhance_recording(recording: Path, out: Path, mode: str, threshold: float, e
         if not cameras:
             raise ValueError(f"{recording}: holds no camera frames to enhance")
         rates = _frame_rates(reader, cameras)
-        for msg in reader.images():
-            image = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
-            if image is None:
-                report.skipped.append(f"{recording}: an undecodable {msg.camera} frame at {msg.stamp_ns * 1e-9:.3f} s")
-                continue
-            report.frames += 1
-            smoother = smoothers.setdefault(msg.camera, TemporalSmoother())
-            if _wanted(image, mode, threshold):
-                image = smoother(image, enhancer(image)) if not frames else enhancer(image)
-                report.enhanced += 1
-            else:
-                smoother.reset()
-            if frames:
-                target = out / msg.camera / f"{msg.stamp_ns}.jpg"
-                target.parent.mkdir(exist_ok=True)
-                cv2.imwrite(str(target), image, [cv2.IMWRITE_JPEG_QUALITY, 92])
-                report.written.append(target)
-            else:
-                writer = writers.get(msg.camera)
-                if writer is None:
-                    target = out / f"{msg.camera}.mp4"
-                    h, w = image.shape[:2]
-                    writer = cv2.VideoWriter(str(target), cv2.VideoWriter_fourcc(*"mp4v"), rates[msg.camera], (w, h))
-                    if not writer.isOpened():
-                        raise OSError(f"{target}: OpenCV cannot write MP4 video here; use --frames")
-                    writers[msg.camera] = writer
+        for batch in _batched(reader.images(), max(enhancer.threads, 1)):
+            decoded = []
+            for msg in batch:
+                image = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
+                if image is None:
+                    report.skipped.append(f"{recording}: an undecodable {msg.camera} frame at "
+                                          f"{msg.stamp_ns * 1e-9:.3f} s")
+                    continue
+                decoded.append((msg, image))
+            enhanced = _enhanced_side_by_side(enhancer, [im for _, im in decoded], mode, threshold)
+            for (msg, image), better in zip(decoded, enhanced):
+                report.frames += 1
+                smoother = smoothers.setdefault(msg.camera, TemporalSmoother())
+                if better is not None:
+                    image = smoother(image, better) if not frames else better
+                    report.enhanced += 1
+                else:
+                    smoother.reset()
+                if frames:
+                    target = out / msg.camera / f"{msg.stamp_ns}.jpg"
+                    target.parent.mkdir(exist_ok=True)
+                    cv2.imwrite(str(target), image, [cv2.IMWRITE_JPEG_QUALITY, 92])
                     report.written.append(target)
-                writer.write(image)
-            if progress:
-                progress(1)
+                else:
+                    writer = writers.get(msg.camera)
+                    if writer is None:
+                        target = out / f"{msg.camera}.mp4"
+                        h, w = image.shape[:2]
+                        writer = cv2.VideoWriter(str(target), cv2.VideoWriter_fourcc(*"mp4v"), rates[msg.camera],
+                                                 (w, h))
+                        if not writer.isOpened():
+                            raise OSError(f"{target}: OpenCV cannot write MP4 video here; use --frames")
+                        writers[msg.camera] = writer
+                        report.written.append(target)
+                    writer.write(image)
+                if progress:
+                    progress(1)
         for line in reader.problems:
             report.skipped.append(line)
     for writer in writers.values():
         writer.release()
     return report
+
+
+def _batched(items: Iterable[T], n: int) -> Iterator[list[T]]:
+    batch: list[T] = []
+    for item in items:
+        batch.append(item)
+        if len(batch) == n:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
+def _enhanced_side_by_side(enhancer: Enhancer, images: list[np.ndarray], mode: str,
+                           threshold: float) -> list[np.ndarray | None]:
+    """Each image's enhanced version (None where it is not wanted), the wanted ones of one size run as one
+    batch: the enhancer puts the frames of a batch on all cores, so consecutive frames of one camera
+    stream are enhanced side by side (a frame alone runs on one core)."""
+    out: list[np.ndarray | None] = [None] * len(images)
+    by_size: dict[tuple[int, ...], list[int]] = {}
+    for k, image in enumerate(images):
+        if _wanted(image, mode, threshold):
+            by_size.setdefault(image.shape, []).append(k)
+    for ks in by_size.values():
+        for k, image in zip(ks, enhancer([images[k] for k in ks])):
+            out[k] = image
+    return out
 
 
 def _frame_rates(reader: RecordingReader, cameras: list[str]) -> dict[str, float]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -169,3 +170,38 @@ def test_smoothing_steadies_the_model_on_a_still_dark_field_recording(enhancer, 
     assert var_smooth < 0.6 * var_plain
     assert max(levels) < 1.0
 
+
+
+def test_enhance_command_on_a_folder_and_a_recording(enhancer, held_out, field_dark, tmp_path):
+    """`litmap enhance` as a user runs it: a folder of dark photos comes back enhanced, each exactly as the
+    model gives it one at a time (the command runs frames side by side) and well above the raw frame; a dark
+    recording gives every camera's frames, brighter, with a one-line error for a file that is neither."""
+    import cv2
+    from litmap_cli import litmap
+
+    from recorder.recording import RecordingReader
+
+    photos = tmp_path / "night"
+    photos.mkdir()
+    for k in range(3):
+        cv2.imwrite(str(photos / f"dark{k}.png"), held_out.dark[k])
+    litmap("enhance", photos, "-o", tmp_path / "bright", "--mode", "on")
+    for k in range(3):
+        out = cv2.imread(str(tmp_path / "bright" / f"dark{k}.png"))
+        assert np.array_equal(out, enhancer(held_out.dark[k]))
+        assert psnr(out, held_out.light[k]) > psnr(held_out.dark[k], held_out.light[k]) + 10
+
+    result = litmap("enhance", field_dark.mcap, "-o", tmp_path / "frames", "--frames")
+    with RecordingReader(field_dark.mcap) as reader:
+        raw = {(msg.camera, msg.stamp_ns): brightness(cv2.imdecode(np.frombuffer(msg.data, np.uint8),
+                                                                   cv2.IMREAD_COLOR)) for msg in reader.images()}
+    dark = [key for key, level in raw.items() if level < 0.12]  # auto mode: the rig's dark threshold
+    assert len(dark) >= 10
+    assert f"{len(dark)} of {len(raw)} frames enhanced" in result.stdout
+    assert sorted(p.relative_to(tmp_path / "frames") for p in (tmp_path / "frames").glob("*/*.jpg")) == \
+        sorted(Path(camera) / f"{stamp}.jpg" for camera, stamp in raw)
+    for camera, stamp in dark:
+        assert brightness(cv2.imread(str(tmp_path / "frames" / camera / f"{stamp}.jpg"))) > 2 * raw[camera, stamp]
+    (tmp_path / "notes.txt").write_text("not an image")
+    bad = litmap("enhance", tmp_path / "notes.txt", "-o", tmp_path / "x", ok=False)
+    assert "neither an image" in bad.stderr and "Traceback" not in bad.stderr

@@ -1,18 +1,20 @@
 """LitNet: a small U-Net with channel and spatial attention that steers fixed full-resolution filters.
 
 The paper enhances with a U-Net with attention on a GPU; on two CPU cores every full-resolution convolution
-is too dear, so here the network never convolves at full resolution. Its first layer is an 8 × 8, stride-8
-convolution (a 1 × 1 convolution of the frame folded into 8 × 8 blocks), and it works at 1/8, 1/16 and 1/32
-of the resolution, with squeeze-and-excitation channel attention and spatial attention maps. Its answer, at
-1/8, is per pixel block:
+is too dear, so here the network never convolves at full resolution. Its coarse part starts with an 8 × 8,
+stride-8 convolution (a 1 × 1 convolution of the frame folded into 8 × 8 blocks) and works at 1/8, 1/16 and
+1/32 of the resolution, with squeeze-and-excitation channel attention and spatial attention maps. Its
+answer, at 1/8, is per pixel block:
 - a gain per colour (the brightening and the colour shift; smooth, so it cannot amplify noise by itself),
 - weights over three versions of the frame: as it is, and its 4 × 4 and 8 × 8 block means interpolated
-  (the denoising: flat areas take the smooth versions, edges keep the frame),
-- and a residual for every pixel (the detail and what the two above miss), unfolded from the block.
+  (the denoising: flat areas take the smooth versions, edges keep the frame).
+A fine branch at 1/4 (the frame's 4 × 4 blocks, a 4 × 4 stride-4 convolution, with the coarse features
+added) gives a residual for every pixel of its block: the edges and detail 8 × 8 blocks blur (a perfect
+1/8 image scores 0.64 SSIM against the LIGHT frame, a perfect 1/4 one 0.77).
 Gains and weights are combined at 1/8 and interpolated once (a softmax or a slice at full resolution costs
 more in onnxruntime than the whole network); the only full-resolution work is three interpolations and
 a few multiply-adds, which the exported graph leaves to `fusion.enhance.compose` (one numba pass: in
-onnxruntime they took 60 % of the frame's time). About 0.4 GMAC per 1280×720 frame.
+onnxruntime they took 60 % of the frame's time). About 0.7 GMAC per 1280×720 frame.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from torch.nn import functional as F
 FOLD = 8  # H and W must be multiples of this (the halvings after it round up and the decoder interpolates
 # to its skips' sizes, so 1280×720 needs no padding)
 SCALES = 3  # the frame, its box blur, its block means
+FINE = 4  # the fine branch's block: it works at 1/4 and answers for every pixel of its 4 × 4 blocks
 
 
 class ChannelAttention(nn.Module):
@@ -53,7 +56,7 @@ def _act() -> nn.Module:
 
 
 class LitNet(nn.Module):
-    def __init__(self, fold: int = FOLD, c1: int = 24, c2: int = 32, c3: int = 48) -> None:
+    def __init__(self, fold: int = FOLD, c1: int = 24, c2: int = 32, c3: int = 48, cf: int = 16) -> None:
         super().__init__()
         self.fold = fold
         self.inp = nn.Sequential(nn.Conv2d(3, c1, fold, fold), _act(), nn.Conv2d(c1, c1, 3, 1, 1), _act())
@@ -66,7 +69,11 @@ class LitNet(nn.Module):
         self.up2 = nn.Conv2d(c2, c1, 1)
         self.dec1 = nn.Sequential(nn.Conv2d(c1, c1, 3, 1, 1), _act())
         self.steer = nn.Conv2d(c1, 3 + SCALES, 1)  # log gain per colour, scale logits
-        self.residual = nn.Conv2d(c1, 3 * fold * fold, 1)
+        # the fine branch at 1/4: the frame's 4 × 4 blocks with the coarse features, a residual per pixel
+        self.fine_in = nn.Sequential(nn.Conv2d(3, cf, FINE, FINE), _act(), nn.Conv2d(cf, cf, 3, 1, 1), _act())
+        self.fine_up = nn.Conv2d(c1, cf, 1)
+        self.fine_dec = nn.Sequential(nn.Conv2d(cf, cf, 3, 1, 1), _act())
+        self.residual = nn.Conv2d(cf, 3 * FINE * FINE, 1)
         with torch.no_grad():  # start as "brighten a little, keep the frame"
             self.residual.weight.mul_(0.1)
             self.steer.bias.zero_()
@@ -78,7 +85,8 @@ class LitNet(nn.Module):
 
     def maps(self, x: torch.Tensor, offset: float = 0.0) -> tuple[torch.Tensor, ...]:
         """The network's answer before the full-resolution steps (what the exported graph returns):
-        the gain on the frame at 1/8, the smooth terms at 1/4 and 1/8, and the residual per block."""
+        the gain on the frame at 1/8, the smooth terms at 1/4 and 1/8, and the fine branch's residual per
+        4 × 4 block."""
         e1 = self.inp(x)
         e2 = self.enc2(e1)
         e3 = self.enc3(e2)
@@ -90,7 +98,9 @@ class LitNet(nn.Module):
         half = F.avg_pool2d(x, self.fold // 2)  # block means at 1/4 and 1/8: the smooth versions
         means = F.avg_pool2d(half, 2)
         quarter = _up(gain * weights[:, 1:2], half.shape[2:]) * half
-        return gain * weights[:, 0:1], quarter, gain * weights[:, 2:3] * means + offset, self.residual(d1)
+        fine = self.fine_in(x)
+        fine = self.fine_dec(fine + _up(self.fine_up(d1), fine.shape[2:]))
+        return gain * weights[:, 0:1], quarter, gain * weights[:, 2:3] * means + offset, self.residual(fine)
 
 
 def _up(t: torch.Tensor, size) -> torch.Tensor:
@@ -102,9 +112,8 @@ def compose(x: torch.Tensor, frame_gain: torch.Tensor, quarter: torch.Tensor, ei
     """The full-resolution steps (`fusion.enhance.compose` does the same at run time, outside the graph:
     onnxruntime's Resize and DepthToSpace cost 60 % of the whole model there)."""
     size = x.shape[2:]
-    fold = size[0] // frame_gain.shape[2]
     out = _up(frame_gain, size) * x + _up(quarter, size) + _up(eighth, size)
-    return (out + F.pixel_shuffle(residual, fold)).clamp(0.0, top)
+    return (out + F.pixel_shuffle(residual, size[0] // residual.shape[2])).clamp(0.0, top)
 
 
 class Uint8Frames(nn.Module):
@@ -119,6 +128,7 @@ class Uint8Frames(nn.Module):
         self.net = copy.deepcopy(net)
         with torch.no_grad():
             self.net.inp[0].weight.div_(255.0)
+            self.net.fine_in[0].weight.div_(255.0)
             self.net.residual.weight.mul_(255.0)
             self.net.residual.bias.mul_(255.0)
 
@@ -130,6 +140,7 @@ class Uint8Frames(nn.Module):
         net = copy.deepcopy(self.net)
         with torch.no_grad():
             net.inp[0].weight.mul_(255.0)
+            net.fine_in[0].weight.mul_(255.0)
             net.residual.weight.div_(255.0)
             net.residual.bias.div_(255.0)
         return net

@@ -7,7 +7,8 @@ random 192×192 crops, flipped at random, the dark crop augmented (exposure ×0.
 per channel, extra noise, JPEG quality 60–95) so that the model does not learn one camera's exact levels.
 The ONNX file carries the settings and the held-out figures in its metadata.
 
-    python -m tools.enhancer.train [--steps 5000] [--out fusion/enhance/litnet.onnx] [--reexport MODEL]
+    python -m tools.enhancer.train [--steps 5000] [--threads 1] [--ssim-weight 0.25] [--out fusion/enhance/litnet.onnx]
+    python -m tools.enhancer.train --reexport MODEL [--out ...]
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from recorder.sim.pairs import HELD_OUT, TRAINING, PairSet, load_pairs
 CROP = 192
 BATCH = 8
 SEED = 20261213
+SSIM_WEIGHT = 0.25  # loss = L1 + SSIM_WEIGHT × (1 − SSIM)
 
 
 def _augment(dark: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -73,13 +75,13 @@ def _ssim_loss(x, y):
     return 1.0 - s.mean()
 
 
-def train(steps: int, pairs: PairSet, log_every: int = 100):
+def train(steps: int, pairs: PairSet, log_every: int = 100, threads: int = 1, ssim_weight: float = SSIM_WEIGHT):
     import torch
 
     from .net import LitNet
 
     torch.manual_seed(SEED)
-    torch.set_num_threads(2)
+    torch.set_num_threads(threads)
     rng = np.random.default_rng(SEED)
     net = LitNet().to(memory_format=torch.channels_last)  # faster convolutions on a CPU
     opt = torch.optim.Adam(net.parameters(), lr=2e-3)
@@ -89,7 +91,7 @@ def train(steps: int, pairs: PairSet, log_every: int = 100):
         x, y = _batch(pairs, rng)
         x = x.contiguous(memory_format=torch.channels_last)
         out = net(x)
-        loss = (out - y).abs().mean() + 0.25 * _ssim_loss(out, y)
+        loss = (out - y).abs().mean() + ssim_weight * _ssim_loss(out, y)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -145,7 +147,7 @@ def load_weights(path: Path):
     state = graph.state_dict()
     missing = [k for k in state if k not in weights]
     if missing:
-        raise SystemExit(f"{path}: not a LitNet export (no {missing[0]})")
+        raise SystemExit(f"{path}: not an export of this LitNet (no {missing[0]}): retrain it (make train-enhancer)")
     graph.load_state_dict({k: weights[k] for k in state})
     return graph.litnet()
 
@@ -169,9 +171,22 @@ def evaluate(path: Path, pairs: PairSet) -> dict[str, float]:
     return {"psnr_db": float(np.mean(p)), "ssim": float(np.mean(s))}
 
 
+def metadata(training: PairSet, steps: int, threads: int, seconds: float,
+             ssim_weight: float = SSIM_WEIGHT) -> dict[str, str]:
+    """What the ONNX file says of its training (beside the held-out figures `export_measured` adds)."""
+    settings = {"steps": steps, "batch": BATCH, "crop": CROP, "seed": SEED, "threads": threads,
+                "loss": f"L1 + {ssim_weight:g} (1 - SSIM)", "lr": "2e-3 cosine to 2e-5",
+                "training": TRAINING.describe(), "held_out": HELD_OUT.describe(), "train_seconds": round(seconds)}
+    return {"training": json.dumps(settings), "output_level": f"{output_level(training):.4f}"}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=5000)
+    parser.add_argument("--threads", type=int, default=1,
+                        help="PyTorch threads: 1 reproduces the committed model bit for bit (about 35 min here); 2 "
+                             "takes about 20 min, and the sums' order changes the weights a little")
+    parser.add_argument("--ssim-weight", type=float, default=SSIM_WEIGHT, help="loss = L1 + this × (1 − SSIM)")
     parser.add_argument("--out", type=Path, default=MODEL_PATH)
     parser.add_argument("--reexport", type=Path, metavar="MODEL",
                         help="write MODEL's weights and training settings again in this version's graph (no training)")
@@ -183,12 +198,8 @@ def main() -> None:
     held_out = load_pairs(HELD_OUT)
     made = time.perf_counter() - t0
     print(f"{len(training)} training pairs, {len(held_out)} held out ({made:.0f} s to make or load)")
-    net, seconds = train(args.steps, training)
-    level = output_level(training)
-    settings = {"steps": args.steps, "batch": BATCH, "crop": CROP, "seed": SEED, "loss": "L1 + 0.25 (1 - SSIM)",
-                "lr": "2e-3 cosine to 2e-5", "training": TRAINING.describe(), "held_out": HELD_OUT.describe(),
-                "train_seconds": round(seconds)}
-    meta = {"training": json.dumps(settings), "output_level": f"{level:.4f}"}
+    net, seconds = train(args.steps, training, threads=args.threads, ssim_weight=args.ssim_weight)
+    meta = metadata(training, args.steps, args.threads, seconds, args.ssim_weight)
     path, figures = export_measured(net, args.out, meta, held_out)
     print(f"{path}: {path.stat().st_size / 1e6:.2f} MB, held out PSNR {figures['psnr_db']:.2f} dB, "
           f"SSIM {figures['ssim']:.3f}; training took {seconds / 60:.1f} min")
