@@ -521,8 +521,7 @@ class HalvesBeside:
             out = self._recv.recv()
         except EOFError:  # the child died (killed, out of memory): do it here
             out = None
-        self._proc.join()
-        self._proc = None
+        self._stop(terminate=False)
         if out is None:
             return self._compute()
         if isinstance(out, BaseException):
@@ -531,6 +530,11 @@ class HalvesBeside:
 
     def cancel(self) -> None:
         if self._proc is not None:
+            self._stop(terminate=True)
+
+    def _stop(self, terminate: bool) -> None:
+        if terminate:
             self._proc.terminate()
-            self._proc.join()
-            self._proc = None
+        self._proc.join()
+        self._recv.close()
+        self._proc = self._recv = None

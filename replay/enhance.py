@@ -136,17 +136,12 @@ def _batched(items: Iterable[T], n: int) -> Iterator[list[T]]:
 
 def _enhanced_side_by_side(enhancer: Enhancer, images: list[np.ndarray], mode: str,
                            threshold: float) -> list[np.ndarray | None]:
-    """Each image's enhanced version (None where it is not wanted), the wanted ones of one size run as one
-    batch: the enhancer puts the frames of a batch on all cores, so consecutive frames of one camera
-    stream are enhanced side by side (a frame alone runs on one core)."""
+    """Each image's enhanced version (None where it is not wanted), the wanted ones run side by side on all
+    cores (a frame alone runs on one), so consecutive frames of a camera stream share the machine."""
+    wanted = [k for k, image in enumerate(images) if _wanted(image, mode, threshold)]
     out: list[np.ndarray | None] = [None] * len(images)
-    by_size: dict[tuple[int, ...], list[int]] = {}
-    for k, image in enumerate(images):
-        if _wanted(image, mode, threshold):
-            by_size.setdefault(image.shape, []).append(k)
-    for ks in by_size.values():
-        for k, image in zip(ks, enhancer([images[k] for k in ks])):
-            out[k] = image
+    for k, image in zip(wanted, enhancer([images[k] for k in wanted])):
+        out[k] = image
     return out
 
 

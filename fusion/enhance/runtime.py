@@ -67,13 +67,14 @@ class Enhancer:
         self._pool = None
 
     def __call__(self, frames: np.ndarray | list[np.ndarray]) -> np.ndarray | list[np.ndarray]:
-        """Enhance one BGR uint8 frame (H, W, 3), or a list of frames of one size (run as one batch)."""
+        """Enhance one BGR uint8 frame (H, W, 3), or a list of frames (of any sizes: each runs on its own, the
+        frames of a list side by side on all cores)."""
         single = isinstance(frames, np.ndarray)
         batch = [frames] if single else list(frames)
         if not batch:
             return []
-        if any(f.shape != batch[0].shape or f.dtype != np.uint8 or f.ndim != 3 for f in batch):
-            raise ValueError("frames must be uint8 BGR images of one size")
+        if any(f.dtype != np.uint8 or f.ndim != 3 for f in batch):
+            raise ValueError("frames must be uint8 BGR images (H, W, 3)")
         if len(batch) > 1 and self.threads > 1:
             if self._pool is None:
                 from concurrent.futures import ThreadPoolExecutor

@@ -30,18 +30,13 @@ class EnhanceStage:
         return self.mode == "on" or (self.mode == "auto" and is_dark(frame.image, self.dark_threshold))
 
     def enhance(self, frames: dict[str, CameraFrame]) -> tuple[dict[str, CameraFrame], tuple[str, ...]]:
-        """The frames with the dark ones enhanced (one model run for all of one size) and their names."""
+        """The frames with the dark ones enhanced (side by side, on all cores) and their names."""
         names = tuple(n for n, f in frames.items() if self.wanted(f))
         if not names:
             return frames, ()
         out = dict(frames)
-        by_size: dict[tuple[int, ...], list[str]] = {}
-        for n in names:
-            by_size.setdefault(frames[n].image.shape, []).append(n)
-        for group in by_size.values():
-            images = self.enhancer([frames[n].image for n in group])
-            for n, image in zip(group, images):
-                out[n] = replace(frames[n], image=image)
+        for n, image in zip(names, self.enhancer([frames[n].image for n in names])):
+            out[n] = replace(frames[n], image=image)
         return out, names
 
     def smooth(self, raw: dict[str, CameraFrame], frames: dict[str, CameraFrame],
