@@ -5,7 +5,7 @@ Three measures, sampled where the LiDAR points project (through the camera's own
   (Pandey et al. 2012). Retro-reflective paint, signs, dark tyres, a poster on a wall are bright or dark in
   both; mutual information does not care whether the relation is linear or even increasing (vegetation is
   dark in a photo and bright to a 905 nm laser). It uses every point, not only the few on edges;
-- depth edges: discontinuities along each ring (the near side of a silhouette), and
+- depth edges: discontinuities along each ring (the near side's outline, halfway to the far point), and
 - intensity edges: jumps of LiDAR intensity along a ring on one surface (lane paint, a sign, a poster),
   both scored by how close they land to an image edge (Canny, then exp(−distance/τ), Levinson & Thrun 2013).
 On a 16-beam LiDAR a frame has only ~100 depth-edge points and textured walls have image edges everywhere,
@@ -49,20 +49,32 @@ class LidarPoints:
     edge: np.ndarray  # (N,) bool: the near side of a depth discontinuity along its ring
     intensity_edge: np.ndarray  # (N,) bool: either side of an intensity jump on one surface
     source: np.ndarray  # (N,) index of each point in the scan it came from
+    silhouette: np.ndarray | None = None  # (N, 3) where a depth-edge point's silhouette lies (see
+    # `lidar_points`); the point itself elsewhere. None: the points themselves
+
+    def __post_init__(self) -> None:
+        if self.silhouette is None:
+            self.silhouette = self.xyz
 
     def __len__(self) -> int:
         return len(self.xyz)
 
     def subset(self, keep: np.ndarray) -> LidarPoints:
         return LidarPoints(self.xyz[keep], self.intensity[keep], self.edge[keep], self.intensity_edge[keep],
-                           self.source[keep])
+                           self.source[keep], self.silhouette[keep])
 
 
 def lidar_points(xyz: np.ndarray, ring: np.ndarray, azimuth: np.ndarray, intensity: np.ndarray,
                  min_range: float = 0.5) -> LidarPoints:
     """Edges along each ring: a range step longer than max(0.15 m, 8 % of the range) marks the nearer point
     (its silhouette is what a camera sees too; the far side may be hidden from it); an intensity step of
-    more than max(15, half the smaller value) without a range step marks both points."""
+    more than max(15, half the smaller value) without a range step marks both points.
+
+    The object's outline lies somewhere between the near point and the next (far) one, not on the near
+    point: a 64-beam LiDAR's points are 0.17° apart (6 px in a 1920 px photo at 48° field of view), so
+    scoring the near point pulls every silhouette half a step inwards. The depth edge is scored at the
+    direction halfway between the two, at the near point's range (`LidarPoints.silhouette`): on PJLab's
+    `ours_3` that took refinement from 31–50 mm to 24–30 mm of the published T (three 1° / 5 cm starts)."""
     xyz = np.asarray(xyz, np.float64)
     order = np.lexsort((np.asarray(azimuth), np.asarray(ring)))
     p, r_id, inten = xyz[order], np.asarray(ring)[order], np.asarray(intensity, np.float64)[order]
@@ -78,8 +90,16 @@ def lidar_points(xyz: np.ndarray, ring: np.ndarray, azimuth: np.ndarray, intensi
     iedge = np.zeros(len(p), bool)
     iedge[:-1] |= ibig
     iedge[1:] |= ibig
+    unit = p / np.maximum(rng, 1e-9)[:, None]
+    halfway = unit[1:] + unit[:-1]
+    halfway /= np.maximum(np.linalg.norm(halfway, axis=1), 1e-12)[:, None]
+    silhouette = p.copy()
+    near_first = np.flatnonzero(big & (jump > 0))  # the near point, then the far one
+    silhouette[near_first] = halfway[near_first] * rng[near_first, None]
+    near_second = np.flatnonzero(big & (jump < 0))
+    silhouette[near_second + 1] = halfway[near_second] * rng[near_second + 1, None]
     keep = rng > min_range
-    return LidarPoints(p[keep], inten[keep], edge[keep], iedge[keep], order[keep])
+    return LidarPoints(p[keep], inten[keep], edge[keep], iedge[keep], order[keep], silhouette[keep])
 
 
 @dataclass
@@ -213,7 +233,9 @@ def terms(views: Sequence[View], t_cam_lidar: np.ndarray, camera: CameraConfig, 
         lv = v.levels[level]
         lid.append(v.points.intensity[inside])
         img.append(_sample(lv.grey, uv[inside]))
-        edge_vals.append(_sample(lv.edges, uv[inside & v.points.edge]))
+        at_edge = inside & v.points.edge  # in view and seen: scored where its silhouette projects
+        uv_edge, in_image = project_points(v.points.silhouette[at_edge], t_cam_lidar, camera)
+        edge_vals.append(_sample(lv.edges, uv_edge[in_image]))
         iedge_vals.append(_sample(lv.edges, uv[inside & v.points.intensity_edge]))
     li, im = np.concatenate(lid), np.concatenate(img)
     ed, ie = np.concatenate(edge_vals), np.concatenate(iedge_vals)

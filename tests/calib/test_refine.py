@@ -73,12 +73,12 @@ def test_real_street_frame_back_to_the_published_calibration(refines):
     assert "front: moved" in result.stdout and "better: written" in result.stdout
     m, deg = transform_error(load_rig(tmp_path / "refined.yaml").camera("front").T_cam_lidar, published)
     print(f"refine PJLab ours_3: {1000 * m:.1f} mm / {deg:.3f}° from the published T (start 50 mm / 1°)")
-    assert deg <= 0.3 and m <= 0.032
+    assert deg <= 0.3 and m <= 0.030
 
 
 def test_a_move_the_images_halves_disagree_on_is_not_written(refines):
-    """ours_2 from the same start: the score's own optimum lies 0.39° / 50 mm from the published T (it was
-    written before the halves were checked). Its image's halves, aligned alone, end ~0.37° apart, so the
+    """ours_2 from the same start: the score's own optimum lies 0.5° / 53 mm from the published T (it was
+    written before the halves were checked). Its image's halves, aligned alone, end ~0.5° apart, so the
     command says it cannot trust the move and leaves the rig as it was."""
     started, tmp_path, _start, _published = refines["ours_2"]
     result = started.result()
@@ -139,3 +139,26 @@ def test_the_halves_beside_the_alignment_are_the_halves_here():
     cancelled = HalvesBeside([view], cam, np.eye(4))
     cancelled.cancel()
     assert cancelled._proc is None
+
+
+def test_a_depth_edge_is_scored_halfway_to_the_far_point():
+    """A pole at 5 m in front of a wall at 20 m, on one ring: the outline lies between the pole's last point
+    and the wall's first, so each of the pole's two edge points is scored halfway there (at the pole's
+    range), the wall's points and the pole's inner points where they are."""
+    from calib.edges import lidar_points
+
+    az = np.radians(np.arange(-10, 11) * 0.2)  # 21 points 0.2° apart
+    rng = np.where(np.abs(np.arange(-10, 11)) <= 3, 5.0, 20.0)  # the pole: the middle 7
+    xyz = np.column_stack([rng * np.cos(az), rng * np.sin(az), np.zeros_like(az)])
+    pts = lidar_points(xyz, np.zeros(21, int), az, np.full(21, 50.0))
+    edges = np.flatnonzero(pts.edge)
+    assert sorted(pts.source[edges].tolist()) == [7, 13]  # the pole's outer points, not the wall's
+    for i in edges:
+        k = pts.source[i]
+        outward = 1 if k > 10 else -1
+        found = np.arctan2(pts.silhouette[i, 1], pts.silhouette[i, 0])
+        assert abs(np.degrees(found - az[k]) - outward * 0.1) < 1e-9  # half a step out
+        assert abs(np.linalg.norm(pts.silhouette[i]) - 5.0) < 1e-9  # at the pole's range
+    inner = ~pts.edge
+    np.testing.assert_array_equal(pts.silhouette[inner], pts.xyz[inner])
+    np.testing.assert_array_equal(pts.subset(pts.edge).silhouette, pts.silhouette[pts.edge])
