@@ -90,16 +90,19 @@ def lidar_points(xyz: np.ndarray, ring: np.ndarray, azimuth: np.ndarray, intensi
     iedge = np.zeros(len(p), bool)
     iedge[:-1] |= ibig
     iedge[1:] |= ibig
-    unit = p / np.maximum(rng, 1e-9)[:, None]
-    halfway = unit[1:] + unit[:-1]
-    halfway /= np.maximum(np.linalg.norm(halfway, axis=1), 1e-12)[:, None]
     silhouette = p.copy()
     near_first = np.flatnonzero(big & (jump > 0))  # the near point, then the far one
-    silhouette[near_first] = halfway[near_first] * rng[near_first, None]
-    near_second = np.flatnonzero(big & (jump < 0))
-    silhouette[near_second + 1] = halfway[near_second] * rng[near_second + 1, None]
+    silhouette[near_first] = _halfway(p, rng, near_first, near_first + 1)
+    near_second = np.flatnonzero(big & (jump < 0)) + 1
+    silhouette[near_second] = _halfway(p, rng, near_second, near_second - 1)
     keep = rng > min_range
     return LidarPoints(p[keep], inten[keep], edge[keep], iedge[keep], order[keep], silhouette[keep])
+
+
+def _halfway(p: np.ndarray, rng: np.ndarray, near: np.ndarray, far: np.ndarray) -> np.ndarray:
+    """The direction halfway between each near point and its far neighbour, at the near point's range."""
+    d = p[near] / np.maximum(rng[near], 1e-9)[:, None] + p[far] / np.maximum(rng[far], 1e-9)[:, None]
+    return d / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None] * rng[near, None]
 
 
 @dataclass

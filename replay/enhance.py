@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
+from itertools import islice
 from pathlib import Path
 from typing import TypeVar
 
@@ -124,13 +125,9 @@ def enhance_recording(recording: Path, out: Path, mode: str, threshold: float, e
 
 
 def _batched(items: Iterable[T], n: int) -> Iterator[list[T]]:
-    batch: list[T] = []
-    for item in items:
-        batch.append(item)
-        if len(batch) == n:
-            yield batch
-            batch = []
-    if batch:
+    """`itertools.batched` (Python 3.12) as lists, for 3.10 and 3.11."""
+    it = iter(items)
+    while batch := list(islice(it, n)):
         yield batch
 
 
