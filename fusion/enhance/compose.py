@@ -8,8 +8,9 @@ and channel
 (the residual's block read from its map's shape: 4 for the fine branch, 8 for a model without one),
 with `up` PyTorch's bilinear interpolation (align_corners=False), clamped to 0..255.49 and truncated to
 uint8 (the graph added the half that makes truncation round). In onnxruntime those three interpolations,
-the pixel shuffle and the layout changes took 60 % of a frame's time; here they are one pass that blends
-the coarse rows once per output row. `compose_numpy` is its reference (same maths, whole arrays).
+the pixel shuffle and the layout changes took 60 % of a frame's time; here the coarse maps' rows are
+interpolated to the frame's width once, and each output row is then one contiguous pass.
+`compose_numpy` is its reference (same maths, whole arrays).
 """
 
 from __future__ import annotations
@@ -37,50 +38,71 @@ def _taps(n_out: int, n_in: int):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=True)
+def _across(t, x0, x1, lx, out):
+    """(C, h, w') coarse map → `out` (h, W·C): each coarse row interpolated to the frame's width, its
+    channels interleaved as the frame's are."""
+    n_ch, hc = t.shape[0], t.shape[1]
+    for a in range(hc):
+        row = out[a]
+        for c in range(n_ch):
+            src = t[c, a]
+            for x in range(x0.shape[0]):
+                v = src[x0[x]]
+                row[x * n_ch + c] = v + lx[x] * (src[x1[x]] - v)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _residual_row(residual, y, rfold, n_ch, out):
+    """Row y of the pixel-shuffled residual into `out` (W·C, interleaved): pixel x = col·r + j of block
+    row y // r takes plane c·r² + (y % r)·r + j (r: the residual's block). Plane by plane, so that the
+    reads run along the map's rows."""
+    block_row, sub = y // rfold, (y % rfold) * rfold
+    step = rfold * n_ch
+    for j in range(rfold):
+        for c in range(n_ch):
+            src = residual[c * rfold * rfold + sub + j, block_row]
+            base = j * n_ch + c
+            for col in range(src.shape[0]):
+                out[base + col * step] = src[col]
+
+
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=True)
 def compose(frame, frame_gain, quarter, eighth, residual, out):
     """`frame` (H, W, C) uint8; `frame_gain`, `eighth` (C, H/f, W/f), `quarter` (C, 2H/f, 2W/f),
-    `residual` (C·r·r, H/r, W/r) float32 (r: its block) → `out` (H, W, C) uint8. (fastmath: the sums
-    may be reordered, which moves one value in 10⁵ by a level against `compose_numpy`.)"""
+    `residual` (C·r·r, H/r, W/r) float32 (r: its block) → `out` (H, W, C) uint8. The coarse maps are
+    first interpolated along their rows to the frame's width (a few hundred rows), so that each output
+    row is one contiguous pass of blends the compiler vectorises. (fastmath: the sums may be reordered,
+    which moves one value in 10⁵ by a level against `compose_numpy`.)"""
     h, w, n_ch = frame.shape
     hb, wb = frame_gain.shape[1], frame_gain.shape[2]
     hq, wq = quarter.shape[1], quarter.shape[2]
-    rfold = h // residual.shape[1]  # the residual's own block (the fine branch's, 4)
     bx0, bx1, blx = _taps(w, wb)
     qx0, qx1, qlx = _taps(w, wq)
     by0, by1, bly = _taps(h, hb)
     qy0, qy1, qly = _taps(h, hq)
-    row_gain = np.empty((wb, n_ch), np.float32)  # the coarse rows blended to output row y
-    row_eighth = np.empty((wb, n_ch), np.float32)
-    row_quarter = np.empty((wq, n_ch), np.float32)
+    rfold = h // residual.shape[1]  # the residual's own block (the fine branch's, 4)
+    wc = w * n_ch
+    gain_rows = np.empty((hb, wc), np.float32)
+    eighth_rows = np.empty((hb, wc), np.float32)
+    quarter_rows = np.empty((hq, wc), np.float32)
+    _across(frame_gain, bx0, bx1, blx, gain_rows)
+    _across(eighth, bx0, bx1, blx, eighth_rows)
+    _across(quarter, qx0, qx1, qlx, quarter_rows)
+    res = np.empty(wc, np.float32)
+    pixels = frame.reshape(h, wc)
+    written = out.reshape(h, wc)
     top = np.float32(TOP)
     zero = np.float32(0.0)
-    planes = rfold * rfold
     for y in range(h):
-        a, b, t = by0[y], by1[y], bly[y]
-        for c in range(n_ch):
-            for q in range(wb):
-                g = frame_gain[c, a, q]
-                row_gain[q, c] = g + t * (frame_gain[c, b, q] - g)
-                e = eighth[c, a, q]
-                row_eighth[q, c] = e + t * (eighth[c, b, q] - e)
-        a, b, t = qy0[y], qy1[y], qly[y]
-        for c in range(n_ch):
-            for q in range(wq):
-                m = quarter[c, a, q]
-                row_quarter[q, c] = m + t * (quarter[c, b, q] - m)
-        block_row = y // rfold
-        sub = (y % rfold) * rfold
-        for col in range(w // rfold):
-            for j in range(rfold):  # pixel x = col·rfold + j takes plane sub + j of the residual's block
-                x = col * rfold + j
-                p, pn, lp = bx0[x], bx1[x], blx[x]
-                r, rn, lr = qx0[x], qx1[x], qlx[x]
-                for c in range(n_ch):
-                    g = row_gain[p, c] + lp * (row_gain[pn, c] - row_gain[p, c])
-                    e = row_eighth[p, c] + lp * (row_eighth[pn, c] - row_eighth[p, c])
-                    m = row_quarter[r, c] + lr * (row_quarter[rn, c] - row_quarter[r, c])
-                    v = g * np.float32(frame[y, x, c]) + m + e + residual[c * planes + sub + j, block_row, col]
-                    out[y, x, c] = np.uint8(min(max(v, zero), top))
+        _residual_row(residual, y, rfold, n_ch, res)
+        ga, gb, t = gain_rows[by0[y]], gain_rows[by1[y]], bly[y]
+        ea, eb = eighth_rows[by0[y]], eighth_rows[by1[y]]
+        qa, qb, tq = quarter_rows[qy0[y]], quarter_rows[qy1[y]], qly[y]
+        src, dst = pixels[y], written[y]
+        for k in range(wc):
+            g = ga[k] + t * (gb[k] - ga[k])
+            v = g * np.float32(src[k]) + (ea[k] + t * (eb[k] - ea[k])) + (qa[k] + tq * (qb[k] - qa[k])) + res[k]
+            dst[k] = np.uint8(min(max(v, zero), top))
 
 
 def _up_numpy(t: np.ndarray, h: int, w: int) -> np.ndarray:

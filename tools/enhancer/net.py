@@ -97,14 +97,21 @@ class LitNet(nn.Module):
         weights = torch.softmax(steer[:, 3:], 1)
         half = F.avg_pool2d(x, self.fold // 2)  # block means at 1/4 and 1/8: the smooth versions
         means = F.avg_pool2d(half, 2)
-        quarter = _up(gain * weights[:, 1:2], half.shape[2:]) * half
+        quarter = _twice(gain * weights[:, 1:2]) * half
         fine = self.fine_in(x)
-        fine = self.fine_dec(fine + _up(self.fine_up(d1), fine.shape[2:]))
+        fine = self.fine_dec(fine + _twice(self.fine_up(d1)))
         return gain * weights[:, 0:1], quarter, gain * weights[:, 2:3] * means + offset, self.residual(fine)
 
 
 def _up(t: torch.Tensor, size) -> torch.Tensor:
     return F.interpolate(t, size=size, mode="bilinear", align_corners=False)
+
+
+def _twice(t: torch.Tensor) -> torch.Tensor:
+    """`_up` from 1/8 to 1/4 (always exactly twice the size: H and W are multiples of the fold), by a
+    constant factor, which onnxruntime runs in its blocked channel layout (a size read from a tensor
+    made it leave that layout for the Resize and come back after it)."""
+    return F.interpolate(t, scale_factor=2.0, mode="bilinear", align_corners=False)
 
 
 def compose(x: torch.Tensor, frame_gain: torch.Tensor, quarter: torch.Tensor, eighth: torch.Tensor,
