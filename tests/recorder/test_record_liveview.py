@@ -164,7 +164,9 @@ def test_web_page_shows_the_recording_in_chromium(tmp_path, chromium):
     with LoopSender(port, raw, 754.0):
         page = chromium.new_page(viewport={"width": 1280, "height": 800})
         page.goto(url)
-        end, left, right = time.monotonic() + 90, 0.0, 0.0
+        # the viewer's wasm compiles in chromium's software renderer: 20-40 s alone, and once over 90 s
+        # with the rest of the suite's load on the 2 cores (its loading spinner still up), so 180 s
+        end, left, right = time.monotonic() + 180, 0.0, 0.0
         while time.monotonic() < end:
             page.wait_for_timeout(2000)
             page.screenshot(path=str(shot))
