@@ -64,7 +64,12 @@ def test_garbage_is_kept_apart_and_loss_counted_from_real_packets_only(tmp_path)
     rec = RecorderProcess(rig_file(tmp_path / "rig.yaml", port, pos_port), tmp_path / "out")
     rec.wait_ready()
     _send(port, datagrams, 2500.0)
-    time.sleep(1.2)  # one more status line
+    status = f"ignored 0 foreign, {short} wrong size, {garbage} invalid"
+    # a status line comes every second; the one with every packet counted, on a loaded machine, later
+    # than the 1.2 s this waited before (it failed once so in a clean clone's suite)
+    end = time.monotonic() + 15.0
+    while time.monotonic() < end and status not in rec.stderr:
+        time.sleep(0.2)
     assert rec.stop() == 0, rec.stderr
     files = recorded_files(tmp_path / "out")
     packets, _ = read_packets(files)
@@ -76,7 +81,7 @@ def test_garbage_is_kept_apart_and_loss_counted_from_real_packets_only(tmp_path)
     assert f"lost: 0 in the kernel, {lost} by sequence gaps" in rec.stdout, rec.stdout
     assert f"ignored: 0 from other addresses, {short} of the wrong size, {garbage} invalid ({garbage} kept on " \
            f"{INVALID_TOPIC})" in rec.stdout, rec.stdout
-    assert f"ignored 0 foreign, {short} wrong size, {garbage} invalid" in rec.stderr  # the status line
+    assert status in rec.stderr, rec.stderr[-2000:]  # the status line
     assert rec.stderr.count("kept apart on /velodyne_packets_invalid") == 1  # said once, when it began
     info = json.loads(litmap("info", files[0], "--json").stdout)["lidar"]
     assert info["packets"] == len(real) and info["invalid_packets"] == 0
