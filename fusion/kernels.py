@@ -13,10 +13,13 @@ import numpy as np
 from numba import njit
 
 _KERNEL = dict(cache=True, nogil=True, error_model="numpy")
+# the arithmetic kernels may contract and reorder float operations, with NaN and infinity kept as IEEE has
+# them: 5-7 % faster on a rotation, the same colours bit for bit on `litmap bench fusion`'s inputs
+_ARITHMETIC = dict(_KERNEL, fastmath={"contract", "reassoc", "nsz", "arcp", "afn"})
 Z_MIN = 0.05  # m: nearer than this in front of a camera is not projected
 
 
-@njit(**_KERNEL)
+@njit(**_ARITHMETIC)
 def project(xyz, seg, transforms, intr, dist, fisheye, r_max, width, height, wedges, idx_out, u_out, v_out,
             range_out, scale_out):
     """LiDAR points → pixel (u, v) and range from the camera, for points in front, inside the lens's valid
@@ -86,7 +89,7 @@ def project(xyz, seg, transforms, intr, dist, fisheye, r_max, width, height, wed
     return m
 
 
-@njit(**_KERNEL)
+@njit(**_ARITHMETIC)
 def splat_min_range(idx, u, v, rng, scale, widen, cell, half_w, half_h, buf):
     """Scatter-min of each projected point's range (`project`'s compact entries; `widen` per point) over
     the depth-buffer cells its footprint covers: the point stands for the surface around it, half a beam
@@ -109,7 +112,7 @@ def splat_min_range(idx, u, v, rng, scale, widen, cell, half_w, half_h, buf):
                 column[gy] = min(column[gy], r)
 
 
-@njit(**_KERNEL)
+@njit(**_ARITHMETIC)
 def visible(idx, u, v, rng, slack, cell, buf, abs_tol, rel_tol, vis_out, in_view, any_visible):
     """Of the projected points, those not behind a nearer surface: range within a tolerance of the nearest
     range in the point's own depth-buffer cell (`buf` as `splat_min_range` fills it; empty: no occlusion
@@ -129,7 +132,7 @@ def visible(idx, u, v, rng, slack, cell, buf, abs_tol, rel_tol, vis_out, in_view
             any_visible[i] = True
 
 
-@njit(**_KERNEL)
+@njit(**_ARITHMETIC)
 def compete(idx, u, v, vis, cx, cy, half_w, half_h, weight, camera, best_score, best_camera, best_u, best_v):
     """Keep, per point, the camera with the best view so far and where the point lies in its image: 1 at
     the principal point falling towards the image corners (never below 0.01), times the frame's weight;
@@ -208,7 +211,7 @@ def _lerp(table, x):
     return table[i] + (x - i) * (table[i + 1] - table[i])
 
 
-@njit(**_KERNEL)
+@njit(**_ARITHMETIC)
 def sample(image, u, v, idx, taps, chroma_limit, mode, tables, steps, affine, exposure, decode_lut, encode_lut,
            rgb_out):
     """Colour of points `idx`: the mean of the 3×3 pixel box centred on the exact (sub-pixel) projection, so
