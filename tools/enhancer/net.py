@@ -13,7 +13,7 @@ added) gives a residual for every pixel of its block: the edges and detail 8 × 
 1/8 image scores 0.64 SSIM against the LIGHT frame, a perfect 1/4 one 0.77).
 Gains and weights are combined at 1/8 and interpolated once (a softmax or a slice at full resolution costs
 more in onnxruntime than the whole network); the only full-resolution work is three interpolations and
-a few multiply-adds, which the exported graph leaves to `fusion.enhance.compose` (one numba pass: in
+a few multiply-adds, which the exported graph leaves to `fusion.enhance.compose` (numba: in
 onnxruntime they took 60 % of the frame's time). About 0.7 GMAC per 1280×720 frame.
 """
 
