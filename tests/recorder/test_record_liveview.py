@@ -41,6 +41,7 @@ from recorder.liveview.protocol import (
 from recorder.recording import RecordingReader
 from recorder.velodyne import synthetic_puck
 from recorder.velodyne.health import stream_stats
+from tests.browser import screenshot
 
 HD = {"width": 1280, "height": 720, "fps": 30}
 SMALL = {"width": 320, "height": 240, "fps": 30}
@@ -152,8 +153,6 @@ def _coloured_share(image: np.ndarray) -> float:
 
 def test_web_page_shows_the_recording_in_chromium(tmp_path, chromium):
     """On another address than loopback's default (127.0.0.2), as a rig's Wi-Fi address would be."""
-    import cv2
-
     raw, _ = synthetic_puck(90.0)
     rec, port, web = _start(tmp_path, _cameras(2, SMALL), bind="127.0.0.2")
     assert listening(web) == ["127.0.0.2"]
@@ -169,8 +168,9 @@ def test_web_page_shows_the_recording_in_chromium(tmp_path, chromium):
         end, left, right = time.monotonic() + 180, 0.0, 0.0
         while time.monotonic() < end:
             page.wait_for_timeout(2000)
-            page.screenshot(path=str(shot))
-            image = cv2.imread(str(shot))
+            image = screenshot(page, shot, end)
+            if image is None:
+                continue
             left, right = _coloured_share(image[:, :640]), _coloured_share(image[:, 640:])
             if left > 0.05 and right > 0.05:
                 break

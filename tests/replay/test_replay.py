@@ -18,6 +18,7 @@ from mapping.evaluation import trajectory_error
 from recorder.sim import default_rig
 from recorder.sim.record import true_trajectory
 from replay.export import read_tum
+from tests.browser import screenshot
 from tests.litmap_cli import litmap
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
@@ -273,8 +274,6 @@ def test_view_web_serves_the_replay_to_a_browser(walk_replay, chromium, tmp_path
     import socket
     import time
 
-    import cv2
-
     _, out, _ = walk_replay
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -287,7 +286,7 @@ def test_view_web_serves_the_replay_to_a_browser(walk_replay, chromium, tmp_path
         assert url.startswith(f"http://127.0.0.1:{port}/?url=")
         page = chromium.new_page(viewport={"width": 1280, "height": 800})
         shot, three_d, cameras = tmp_path / "view.png", 0.0, 0.0
-        end = time.monotonic() + 90
+        end = time.monotonic() + 180  # as the live view's test: the wasm compiles slowly under load
         while time.monotonic() < end:
             try:
                 page.goto(url) if three_d == 0.0 and cameras == 0.0 and page.url == "about:blank" else None
@@ -295,8 +294,9 @@ def test_view_web_serves_the_replay_to_a_browser(walk_replay, chromium, tmp_path
                 time.sleep(1)
                 continue
             page.wait_for_timeout(2000)
-            page.screenshot(path=str(shot))
-            image = cv2.imread(str(shot))
+            image = screenshot(page, shot, end)
+            if image is None:
+                continue
             three_d, cameras = _drawn(image[100:700, 250:750]), _coloured(image[100:450, 860:1270])
             if three_d > 0.05 and cameras > 0.03:
                 break
