@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -227,7 +228,86 @@ class Terms:
 
 
 def terms(views: Sequence[View], t_cam_lidar: np.ndarray, camera: CameraConfig, level: int) -> Terms:
-    """The three measures over all views at one level."""
+    """The three measures over all views at one level, by the kernels of `edges_kernels` (`terms_numpy` is
+    their reference: the same samples, and sums in another order)."""
+    from . import edges_kernels as kern
+
+    points = _Points.of(views)
+    lens = _lens(camera)
+    rot, trans = np.ascontiguousarray(t_cam_lidar[:3, :3], np.float64), np.ascontiguousarray(t_cam_lidar[:3, 3],
+                                                                                              np.float64)
+    inside = np.empty(points.n, np.bool_)
+    grey = np.empty(points.n, np.float32)
+    sums = np.zeros(4)
+    for v, part, offset in zip(views, points.parts, points.offsets):
+        lv = v.levels[level]
+        visible = part.everywhere if v.visible is None else np.ascontiguousarray(v.visible, np.bool_)
+        kern.sample_view(part.xyz, part.silhouette, part.edge, part.intensity_edge, visible, rot, trans, *lens,
+                         camera.width, camera.height, lv.grey, lv.edges, inside, grey, offset, sums)
+    centres = np.asarray(views[0].levels[level].grey_centres, np.float64)
+    mi, n = kern.view_score(points.intensity, points.order, inside, grey, centres, _MI_CUTS, MI_BINS)
+    return Terms(mi, sums[0] / sums[1] if sums[1] else 0.0, sums[2] / sums[3] if sums[3] else 0.0, int(n),
+                 int(sums[1]), int(sums[3]))
+
+
+_MI_CUTS = np.linspace(0, 1, MI_BINS + 1)[1:-1]
+
+
+@dataclass(frozen=True)
+class _Part:
+    """One view's points as the kernels take them."""
+
+    xyz: np.ndarray
+    silhouette: np.ndarray
+    edge: np.ndarray
+    intensity_edge: np.ndarray
+    everywhere: np.ndarray  # all True: the visibility when the view has none
+
+
+@dataclass(frozen=True)
+class _Points:
+    """The views' points in the kernels' layout, and all their intensities in one sorted order (the
+    quantiles of the points in view are then read off it). Made once per set of views (an alignment
+    scores the same views thousands of times): the last few are kept, with the views they belong to."""
+
+    sources: tuple[LidarPoints, ...]
+    parts: tuple[_Part, ...]
+    offsets: tuple[int, ...]
+    intensity: np.ndarray
+    order: np.ndarray
+    n: int
+
+    _recent: ClassVar[list[_Points]] = []
+
+    @classmethod
+    def of(cls, views: Sequence[View]) -> _Points:
+        sources = tuple(v.points for v in views)
+        for made in cls._recent:
+            if len(made.sources) == len(sources) and all(a is b for a, b in zip(made.sources, sources)):
+                return made
+        parts = tuple(_Part(np.ascontiguousarray(p.xyz, np.float64), np.ascontiguousarray(p.silhouette, np.float64),
+                            np.ascontiguousarray(p.edge, np.bool_), np.ascontiguousarray(p.intensity_edge, np.bool_),
+                            np.ones(len(p), np.bool_)) for p in sources)
+        sizes = [len(p) for p in sources]
+        intensity = np.ascontiguousarray(np.concatenate([np.asarray(p.intensity, np.float64) for p in sources]))
+        made = cls(sources, parts, tuple(int(o) for o in np.cumsum([0] + sizes[:-1])), intensity,
+                   np.argsort(intensity, kind="stable"), int(sum(sizes)))
+        cls._recent[:] = [made, *cls._recent[:3]]
+        return made
+
+
+def _lens(camera: CameraConfig) -> tuple[np.ndarray, bool, float, np.ndarray]:
+    """(coefficients, fisheye, squared valid radius, K) of the camera's lens for the kernels."""
+    d = np.asarray(camera.D, np.float64)
+    fisheye = camera.model == "fisheye"
+    c = np.zeros(8)
+    c[: min(len(d.ravel()), 8)] = d.ravel()[:8]
+    r_max = max_valid_radius(d, camera.model)
+    return c, fisheye, r_max * r_max, np.ascontiguousarray(camera.K, np.float64)
+
+
+def terms_numpy(views: Sequence[View], t_cam_lidar: np.ndarray, camera: CameraConfig, level: int) -> Terms:
+    """`terms` in NumPy and OpenCV: the kernels' reference."""
     lid, img, edge_vals, iedge_vals = [], [], [], []
     for v in views:
         uv, inside = project_points(v.points.xyz, t_cam_lidar, camera)
@@ -242,8 +322,9 @@ def terms(views: Sequence[View], t_cam_lidar: np.ndarray, camera: CameraConfig, 
         iedge_vals.append(_sample(lv.edges, uv[inside & v.points.intensity_edge]))
     li, im = np.concatenate(lid), np.concatenate(img)
     ed, ie = np.concatenate(edge_vals), np.concatenate(iedge_vals)
-    return Terms(mutual_information(li, im, views[0].levels[level].grey_centres), float(ed.mean()) if len(ed) else 0.0,
-                 float(ie.mean()) if len(ie) else 0.0, int(len(li)), int(len(ed)), int(len(ie)))
+    return Terms(mutual_information(li, im, views[0].levels[level].grey_centres),
+                 float(ed.mean(dtype=np.float64)) if len(ed) else 0.0,
+                 float(ie.mean(dtype=np.float64)) if len(ie) else 0.0, int(len(li)), int(len(ed)), int(len(ie)))
 
 
 def perturb(t: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -284,6 +365,7 @@ class AlignResult:
         return {"moved_mm": round(1000 * self.moved_m, 1), "moved_deg": round(self.moved_deg, 3),
                 "score_start": round(self.score_start, 4), "score": round(self.score, 4),
                 "improved": self.improved, "points": self.points, "edge_points": self.edges,
+                "T_cam_lidar": np.round(self.t_cam_lidar, 8).tolist(),  # what it found, written or not
                 **({} if self.observable is None else {
                     "translation_measured": [a for a, o in zip(axes, self.observable) if o],
                     "translation_kept": [a for a, o in zip(axes, self.observable) if not o]}),

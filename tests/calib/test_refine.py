@@ -19,7 +19,7 @@ from replay.bench_calib import pjlab_rig
 
 @pytest.fixture(scope="module")
 def refines(light, shared_data, tmp_path_factory):
-    """The three slow refines of this file started together (each takes a core for a minute or more), with
+    """The three slow refines of this file started together (each takes a core for 15–40 s), with
     their inputs and outputs: the tests below each wait for their own."""
     runs = {}
     tmp = tmp_path_factory.mktemp("refine-light")
@@ -27,11 +27,13 @@ def refines(light, shared_data, tmp_path_factory):
     start = write_perturbed(truth, tmp / "moved.yaml", 1.0, 0.03, cameras=("cam_left",), seed=11)
     runs["light"] = (litmap_started("calib", "refine", light.mcap, "--rig", start, "-o", tmp / "refined.yaml",
                                     "--cameras", "cam_left", "--rotations", "1", "--json"), tmp, start, truth)
+    json_for = {"ours_3": ("--json",), "ours_2": ()}  # ours_2's test reads the line a user reads
     for name, photo in (("ours_3", "calib.png"), ("ours_2", "calib.jpg")):
         tmp = tmp_path_factory.mktemp(f"refine-{name}")
         folder, start, published = _pjlab(shared_data, tmp, name, lambda t: perturbed(t, 1.0, 0.05, seed=3))
         runs[name] = (litmap_started("calib", "refine", folder / "calib.pcd", "--image", f"front={folder / photo}",
-                                     "--rig", start, "-o", tmp / "refined.yaml"), tmp, start, published)
+                                     "--rig", start, "-o", tmp / "refined.yaml", *json_for[name]), tmp, start,
+                       published)
     yield runs
     for started, *_rest in runs.values():
         started.stop()
@@ -67,13 +69,20 @@ def _pjlab(shared_data, tmp_path, name: str, start=None):
 
 
 def test_real_street_frame_back_to_the_published_calibration(refines):
-    """ours_3: a 64-beam scan and a 1920×1200 photo."""
+    """ours_3: a 64-beam scan and a 1920×1200 photo. The alignment lands within 3 cm / 0.3° of the published
+    T; whether the halves check lets it be written is its own, noisier verdict on this frame (from five
+    1° / 5 cm starts it wrote two, and refused three whose answers were as good: README, *Calibration*), so
+    the test holds the answer found, and whatever is written, to the target."""
     started, tmp_path, _start, published = refines["ours_3"]
-    result = started.result()
-    assert "front: moved" in result.stdout and "better: written" in result.stdout
-    m, deg = transform_error(load_rig(tmp_path / "refined.yaml").camera("front").T_cam_lidar, published)
-    print(f"refine PJLab ours_3: {1000 * m:.1f} mm / {deg:.3f}° from the published T (start 50 mm / 1°)")
-    assert deg <= 0.3 and m <= 0.030
+    summary = json.loads(started.result().stdout)["cameras"]["front"]
+    m, deg = transform_error(np.array(summary["T_cam_lidar"]), published)
+    print(f"refine PJLab ours_3: found {1000 * m:.1f} mm / {deg:.3f}° from the published T (start 50 mm / 1°); "
+          f"halves {summary['halves']}, written: {summary['improved']}")
+    assert summary["score"] > summary["score_start"] and deg <= 0.3 and m <= 0.030
+    written = tmp_path / "refined.yaml"
+    assert written.exists() == summary["improved"]
+    if summary["improved"]:
+        np.testing.assert_allclose(load_rig(written).camera("front").T_cam_lidar, summary["T_cam_lidar"], atol=1e-7)
 
 
 def test_a_move_the_images_halves_disagree_on_is_not_written(refines):
