@@ -140,7 +140,14 @@ def _refine_rows(shared_data: Path, tmp: Path) -> list[BenchRow]:
         summary, seconds = _litmap("calib", "refine", folder / "calib.pcd", "--image", f"front={folder / image}",
                                    "--rig", tmp / f"{name}.yaml", "-o", out)
         rows.append(BenchRow(f"refine PJLab {name}: run time", seconds, "s"))
-        halves = summary.get("cameras", {}).get("front", {}).get("halves")
+        front = summary.get("cameras", {}).get("front", {})
+        halves = front.get("halves")
+        if "T_cam_lidar" in front:  # what the alignment found, whether its halves let it be written or not
+            m, deg = transform_error(np.array(front["T_cam_lidar"]), t)
+            rows.append(BenchRow(f"refine PJLab {name}: the answer found, mm from published T", 1000 * m, "mm",
+                                 f"≤ {REFINE_TARGET[0]:g} mm", 1000 * m <= REFINE_TARGET[0]))
+            rows.append(BenchRow(f"refine PJLab {name}: the answer found, degrees from published T", deg, "°",
+                                 f"≤ {REFINE_TARGET[1]:g}°", deg <= REFINE_TARGET[1]))
         if halves and "apart_deg" in halves:
             rows.append(BenchRow(f"refine PJLab {name}: the image's halves aligned alone, apart", halves["apart_deg"],
                                  "°", "≤ 0.3° (else not written)", halves["agree"]))
@@ -149,9 +156,9 @@ def _refine_rows(shared_data: Path, tmp: Path) -> list[BenchRow]:
             rows.append(BenchRow(f"refine PJLab {name}: {why[:90]}", 0.0, "", "passes", False))
             continue
         m, deg = transform_error(load_rig(out).camera("front").T_cam_lidar, t)
-        rows.append(BenchRow(f"refine PJLab {name} (start 50 mm / 1°): mm from published T", 1000 * m, "mm",
+        rows.append(BenchRow(f"refine PJLab {name} (start 50 mm / 1°): written, mm from published T", 1000 * m, "mm",
                              f"≤ {REFINE_TARGET[0]:g} mm", 1000 * m <= REFINE_TARGET[0]))
-        rows.append(BenchRow(f"refine PJLab {name}: degrees from published T", deg, "°",
+        rows.append(BenchRow(f"refine PJLab {name}: written, degrees from published T", deg, "°",
                              f"≤ {REFINE_TARGET[1]:g}°", deg <= REFINE_TARGET[1]))
     return rows
 
