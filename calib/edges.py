@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 from scipy.optimize import minimize
 
-from .camera import distort, max_valid_radius, rotation, to_pixels, transform_error
+from .camera import _pinhole_coefficients, distort, max_valid_radius, rotation, to_pixels, transform_error
 from .rig import CameraConfig
 
 MI_BINS = 16
@@ -234,8 +234,8 @@ def terms(views: Sequence[View], t_cam_lidar: np.ndarray, camera: CameraConfig, 
 
     points = _Points.of(views)
     lens = _lens(camera)
-    rot, trans = np.ascontiguousarray(t_cam_lidar[:3, :3], np.float64), np.ascontiguousarray(t_cam_lidar[:3, 3],
-                                                                                              np.float64)
+    t = np.asarray(t_cam_lidar, np.float64)
+    rot, trans = np.ascontiguousarray(t[:3, :3]), np.ascontiguousarray(t[:3, 3])
     inside = np.empty(points.n, np.bool_)
     grey = np.empty(points.n, np.float32)
     sums = np.zeros(4)
@@ -299,11 +299,9 @@ class _Points:
 def _lens(camera: CameraConfig) -> tuple[np.ndarray, bool, float, np.ndarray]:
     """(coefficients, fisheye, squared valid radius, K) of the camera's lens for the kernels."""
     d = np.asarray(camera.D, np.float64)
-    fisheye = camera.model == "fisheye"
-    c = np.zeros(8)
-    c[: min(len(d.ravel()), 8)] = d.ravel()[:8]
+    c = np.array(_pinhole_coefficients(d))  # D padded to eight: a fisheye's four k's come first the same way
     r_max = max_valid_radius(d, camera.model)
-    return c, fisheye, r_max * r_max, np.ascontiguousarray(camera.K, np.float64)
+    return c, camera.model == "fisheye", r_max * r_max, np.ascontiguousarray(camera.K, np.float64)
 
 
 def terms_numpy(views: Sequence[View], t_cam_lidar: np.ndarray, camera: CameraConfig, level: int) -> Terms:
