@@ -15,8 +15,8 @@ out). The search is coarse to fine (τ = 16, 8, 4, 2 px at 1280 px width, scaled
 camera's rotation on a grid, then coordinate searches over the six parameters in degrees and centimetres.
 Translation along the optical axis barely moves a distant scene in the image; the score's curvature says
 which directions a frame measures (`observable`). A higher score alone does not make a result right: a blank
-wall's texture agrees with the LiDAR's intensity noise somewhere, so `check_halves` aligns the image's two
-halves on their own and a result is trusted only where they agree.
+wall's texture agrees with the LiDAR's intensity noise somewhere, so `check_halves` aligns the camera's
+rotation on the image's two halves on their own and a result is trusted only where they agree.
 """
 
 from __future__ import annotations
@@ -532,82 +532,97 @@ def align(views: Sequence[View], camera: CameraConfig, start: np.ndarray, step_d
                        history)
 
 
-HALVES_APART = (0.3, 0.04)  # degrees, metres: the halves' results further apart than this and the views do
-# not pin the camera (each half alone is about √2 × as uncertain as the whole, so the whole's uncertainty is
-# about half of this: 0.15° / 2 cm, what a refine promises)
+HALVES_APART_DEG = 0.3  # the halves' rotations further apart than this and the views do not pin the camera
+# (each half alone is about √2 × as uncertain as the whole, so the whole's rotation is then good to about half
+# of this: 0.15°, what a refine promises)
 
 
 @dataclass(frozen=True)
 class Halves:
     """The image's left and right halves aligned on their own, each with the LiDAR points that land in it at
-    the start, from the same start: a correction the scene supports moves both alike; one that fits chance
-    agreement of a blank wall's texture with the LiDAR's intensity noise sends them apart."""
+    the start: a correction the scene supports turns both alike; one that fits chance agreement of a blank
+    wall's texture with the LiDAR's intensity noise sends them apart. Each half turns the camera only, its
+    centre held where the whole alignment put it: the translation is what a frame measures worst (a street
+    scene barely moves in the image when the camera moves a few cm), and a half left to move it too trades
+    rotation for translation by its own depths, which sent the halves of good answers 0.5° apart."""
 
     apart_deg: float
-    apart_m: float
     why: str = ""  # when a half could not be aligned at all
 
     @property
     def agree(self) -> bool:
-        return not self.why and self.apart_deg <= HALVES_APART[0] and self.apart_m <= HALVES_APART[1]
+        return not self.why and self.apart_deg <= HALVES_APART_DEG
 
     def summary(self) -> dict:
         if self.why:
             return {"agree": False, "why": self.why}
-        return {"agree": self.agree, "apart_deg": round(self.apart_deg, 3), "apart_mm": round(1000 * self.apart_m, 1)}
+        return {"agree": self.agree, "apart_deg": round(self.apart_deg, 3)}
 
     def reason(self) -> str:
         """Why the result is not trusted, for the user (empty when the halves agree)."""
         if self.agree:
             return ""
-        said = self.why or f"end {self.apart_deg:.2f}° / {1000 * self.apart_m:.0f} mm apart"
+        said = self.why or f"turn the camera {self.apart_deg:.2f}° apart"
         return (f"the image's halves, aligned alone, {said} (too little structure: record where it sees edges on "
                 f"both sides)")
 
 
-def check_halves(views: Sequence[View], camera: CameraConfig, start: np.ndarray,
-                 visibility: Callable[[np.ndarray], list[np.ndarray]] | None = None, translation: str = "auto",
-                 **align_kw) -> Halves:
-    """Align the views' points left and right of the principal point (at `start`) separately, and say how far
-    apart the two results end (rotation only when the translation is fixed)."""
-    found = []
+def check_halves(views: Sequence[View], camera: CameraConfig, start: np.ndarray, found: np.ndarray,
+                 visibility: Callable[[np.ndarray], list[np.ndarray]] | None = None, beside: bool = True
+                 ) -> Halves:
+    """Align the camera's rotation on the views' points left and right of the principal point (at `start`)
+    separately, each from the start's rotation with the camera centre of `found` (the whole alignment's
+    answer), and say how far apart the two rotations end. `beside`: the left half in a forked process while
+    this one aligns the right (each holds the interpreter lock while it scores; a thread would not help)."""
+    at = start.copy()
+    at[:3, 3] = start[:3, :3] @ (found[:3, :3].T @ found[:3, 3])  # start's rotation, found's camera centre
+    sides = []
     for left in (True, False):
         side = []
         for v in views:
             uv, _inside = project_points(v.points.xyz, start, camera)
             keep = (uv[:, 0] < camera.K[0, 2]) == left
             side.append(View(v.points.subset(keep), v.levels, None if v.visible is None else v.visible[keep]))
+        sides.append(side)
+
+    def one(k: int) -> np.ndarray | str:
         try:
-            found.append(align(side, camera, start, visibility=visibility, translation=translation, profile=False,
-                               **align_kw).t_cam_lidar)
+            return align(sides[k], camera, at, visibility=visibility, translation="fixed", profile=False).t_cam_lidar
         except ValueError as err:
-            return Halves(float("nan"), float("nan"), f"could not align the {'left' if left else 'right'} half "
-                                                      f"({err})")
-    apart_m, apart_deg = transform_error(found[0], found[1])
-    return Halves(apart_deg, 0.0 if translation == "fixed" else apart_m)
+            return f"could not align the {'left' if k == 0 else 'right'} half ({err})"
+
+    left = _Forked(lambda: one(0)) if beside else None
+    try:
+        found_right = one(1)
+        found_left = one(0) if left is None else left.result()
+    finally:
+        if left is not None:
+            left.cancel()
+    for got in (found_left, found_right):
+        if isinstance(got, str):
+            return Halves(float("nan"), got)
+    return Halves(transform_error(found_left, found_right)[1])
 
 
-class HalvesBeside:
-    """`check_halves` in a forked process, started beside the main alignment so that the two run on two
-    cores (each holds the interpreter lock while it scores; a thread would not help). `result()` waits for
-    it (falling back to this process if the child died); `cancel()` stops it when the halves are not needed
-    (the alignment did not score better). One core: it runs in this process on `result()`."""
+class _Forked:
+    """`compute()` in a forked process (the child inherits its inputs: nothing to pickle on the way in).
+    `result()` waits for it, falling back to this process if the child died; `cancel()` stops it. One core,
+    or no fork: it runs in this process on `result()`."""
 
-    def __init__(self, views: Sequence[View], camera: CameraConfig, start: np.ndarray,
-                 visibility: Callable[[np.ndarray], list[np.ndarray]] | None = None, translation: str = "auto"):
+    def __init__(self, compute: Callable[[], object]):
         import multiprocessing as mp
         import os
 
-        self._args = (views, camera, start, visibility, translation)
+        self._compute = compute
         self._proc = self._recv = None
         if (os.cpu_count() or 1) < 2 or "fork" not in mp.get_all_start_methods():
             return
-        ctx = mp.get_context("fork")  # the child inherits the views: nothing to pickle on the way in
+        ctx = mp.get_context("fork")
         self._recv, send = ctx.Pipe(duplex=False)
 
         def run() -> None:
             try:
-                send.send(self._compute())
+                send.send(compute())
             except BaseException as err:  # noqa: BLE001 - handed back to the parent, which raises it
                 send.send(err)
 
@@ -615,11 +630,7 @@ class HalvesBeside:
         self._proc.start()
         send.close()
 
-    def _compute(self) -> Halves:
-        views, camera, start, visibility, translation = self._args
-        return check_halves(views, camera, start, visibility=visibility, translation=translation)
-
-    def result(self) -> Halves:
+    def result(self) -> object:
         if self._proc is None:
             return self._compute()
         try:

@@ -541,7 +541,7 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
     LiDAR intensity and depth edges aligned with each camera's image, from the rig's values; reports how far
     each camera moved, whether the result scores better and whether the image's two halves, aligned alone,
     agree on it; the rig is updated only where both hold."""
-    from calib.edges import HalvesBeside, View, align, image_levels, lidar_points
+    from calib.edges import View, align, check_halves, image_levels, lidar_points
     from calib.figures import depth_overlay, side_by_side
 
     started = time.perf_counter()
@@ -575,15 +575,9 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
                 c = replace(cam, T_cam_lidar=t)
                 return [visibility(c, s) for s in scans]
 
-            # a higher score alone is not enough: the halves must agree on the move. They are aligned beside
-            # the whole (another core) and waited for only when the whole scored better
-            halves = HalvesBeside(views, cam, cam.T_cam_lidar, visibility=vis, translation=translation)
-            try:
-                res = align(views, cam, cam.T_cam_lidar, visibility=vis, translation=translation)
-                if res.scored_better:
-                    res.halves = halves.result()
-            finally:
-                halves.cancel()
+            res = align(views, cam, cam.T_cam_lidar, visibility=vis, translation=translation)
+            if res.scored_better:  # a higher score alone is not enough: the halves must agree on the turn
+                res.halves = check_halves(views, cam, cam.T_cam_lidar, res.t_cam_lidar, visibility=vis)
             results[name] = res
             bar.update(1)
             if res.improved:

@@ -46,8 +46,8 @@ def test_light_rotation_back_to_the_truth(refines):
     summary = json.loads(result.stdout)["cameras"]["cam_left"]
     assert summary["improved"] and summary["score"] > summary["score_start"]
     halves = summary["halves"]  # the image's halves, aligned alone, found the same correction
-    print(f"refine LIGHT cam_left: halves {halves['apart_mm']} mm / {halves['apart_deg']}° apart")
-    assert halves["agree"] and halves["apart_deg"] <= 0.3 and halves["apart_mm"] <= 40
+    print(f"refine LIGHT cam_left: halves {halves['apart_deg']}° apart")
+    assert halves["agree"] and halves["apart_deg"] <= 0.3
     mm, deg = errors(load_rig(out), truth)["cam_left"]
     print(f"refine LIGHT cam_left: {mm:.1f} mm / {deg:.3f}° from the truth (start 30 mm / 1°)")
     assert deg <= 0.2 and mm <= 10.0
@@ -70,33 +70,31 @@ def _pjlab(shared_data, tmp_path, name: str, start=None):
 
 def test_real_street_frame_back_to_the_published_calibration(refines):
     """ours_3: a 64-beam scan and a 1920×1200 photo. The alignment lands within 3 cm / 0.3° of the published
-    T; whether the halves check lets it be written is its own, noisier verdict on this frame (from five
-    1° / 5 cm starts it wrote two, and refused three whose answers were as good: README, *Calibration*), so
-    the test holds the answer found, and whatever is written, to the target."""
+    T, its image's halves agree on the camera's rotation (from five 1° / 5 cm starts 0.04–0.19° apart,
+    README, *Calibration*), and what is written is what it found."""
     started, tmp_path, _start, published = refines["ours_3"]
     summary = json.loads(started.result().stdout)["cameras"]["front"]
     m, deg = transform_error(np.array(summary["T_cam_lidar"]), published)
     print(f"refine PJLab ours_3: found {1000 * m:.1f} mm / {deg:.3f}° from the published T (start 50 mm / 1°); "
           f"halves {summary['halves']}, written: {summary['improved']}")
     assert summary["score"] > summary["score_start"] and deg <= 0.3 and m <= 0.030
-    written = tmp_path / "refined.yaml"
-    assert written.exists() == summary["improved"]
-    if summary["improved"]:
-        np.testing.assert_allclose(load_rig(written).camera("front").T_cam_lidar, summary["T_cam_lidar"], atol=1e-7)
+    assert summary["improved"] and summary["halves"]["apart_deg"] <= 0.3
+    written = load_rig(tmp_path / "refined.yaml").camera("front").T_cam_lidar
+    np.testing.assert_allclose(written, summary["T_cam_lidar"], atol=1e-7)
 
 
 def test_a_move_the_images_halves_disagree_on_is_not_written(refines):
     """ours_2 from the same start: the score's own optimum lies 0.5° / 53 mm from the published T (it was
-    written before the halves were checked). Its image's halves, aligned alone, end ~0.5° apart, so the
-    command says it cannot trust the move and leaves the rig as it was."""
+    written before the halves were checked). Its image's halves, aligned alone, turn the camera 0.84° apart,
+    so the command says it cannot trust the move and leaves the rig as it was."""
     started, tmp_path, _start, _published = refines["ours_2"]
     result = started.result()
     line = next(x for x in result.stdout.splitlines() if x.strip().startswith("front:"))
     print(f"refine PJLab ours_2: {line.strip()}")
     said = re.search(r"score ([\d.]+) → ([\d.]+) \(not trusted, kept the rig: the image's halves, aligned alone, "
-                     r"end ([\d.]+)° / (\d+) mm apart", line)
+                     r"turn the camera ([\d.]+)° apart", line)
     assert said, line
-    before, after, apart_deg, _apart_mm = map(float, said.groups())
+    before, after, apart_deg = map(float, said.groups())
     assert after > before and apart_deg > 0.3  # better by the score alone, but the halves disagree
     assert not (tmp_path / "refined.yaml").exists() and "rig: unchanged" in result.stdout
 
@@ -129,10 +127,13 @@ def test_a_view_with_no_point_in_the_image_samples_nothing():
     assert _sample(np.ones((8, 8), np.float32), np.array([[3.0, 4.0]])).tolist() == [1.0]
 
 
-def test_the_halves_beside_the_alignment_are_the_halves_here():
-    """`HalvesBeside` runs `check_halves` in a forked process: it hands back what this process computes (here a
-    view too sparse to align, whose reason must come back whole), and a cancelled one leaves no process."""
-    from calib.edges import HalvesBeside, ImageLevel, LidarPoints, View, check_halves
+def test_the_half_aligned_in_a_child_process_is_the_half_aligned_here():
+    """`check_halves` aligns the left half in a forked process while this one aligns the right: it hands back
+    what this process computes (here a view too sparse to align, whose reason must come back whole), and
+    leaves no process behind."""
+    import multiprocessing as mp
+
+    from calib.edges import ImageLevel, LidarPoints, View, check_halves
     from calib.rig import CameraConfig
 
     rng = np.random.default_rng(2)
@@ -141,13 +142,10 @@ def test_the_halves_beside_the_alignment_are_the_halves_here():
     grey = np.zeros((48, 64), np.float32)
     view = View(points, [ImageLevel(grey, grey, np.linspace(0, 1, 16))])
     cam = CameraConfig("c", None, 64, 48, 10, K=np.array([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]]), D=np.zeros(5))
-    here = check_halves([view], cam, np.eye(4))
-    beside = HalvesBeside([view], cam, np.eye(4))
-    there = beside.result()
-    assert there.why == here.why and "only" in there.why and not there.agree
-    cancelled = HalvesBeside([view], cam, np.eye(4))
-    cancelled.cancel()
-    assert cancelled._proc is None
+    here = check_halves([view], cam, np.eye(4), np.eye(4), beside=False)
+    there = check_halves([view], cam, np.eye(4), np.eye(4))
+    assert there.why == here.why and "could not align the left half (only" in there.why and not there.agree
+    assert not mp.active_children()
 
 
 def test_a_depth_edge_is_scored_halfway_to_the_far_point():
