@@ -11,6 +11,13 @@ in LIGHT and 480–560 in DARK (what noise leaves after the smoothing still coun
 `RELATIVE_BLUR` of the best frame its camera delivered in the last `HISTORY_S` seconds: motion blur comes
 and goes, the scene changes slowly.
 
+The level also depends on the camera: a webcam's ISP smooths before it sharpens and its JPEG drops fine
+detail, so the simulated field webcams' sharp, still frames score 70–95 (the ideal cameras' 240–270), and
+the threshold alone would reject every one of them. So a frame below the threshold still passes when it
+scores at least `CAMERA_LEVEL` of the best frame its camera has delivered so far (the recording's start is
+usually the rig at rest): a camera is judged against its own sharp frames, and one whose frames all
+score alike (a still rig) keeps them.
+
 Motion blur needs motion: while the odometry says the rig turns and moves too little for a frame's exposure
 to smear the image by `STILL_BLUR_PX` (`expected_blur_px`, with the nearest surface at `NEAR_SURFACE_M`),
 frames are taken without scoring.
@@ -34,6 +41,7 @@ from calib.types import Scan
 BLUR_SCALE = 4000.0
 RELATIVE_BLUR = 0.8
 HISTORY_S = 2.0
+CAMERA_LEVEL = 0.6
 STILL_BLUR_PX = 1.0
 NEAR_SURFACE_M = 0.5
 
@@ -60,19 +68,24 @@ def blur_score(image_or_jpeg: bytes | np.ndarray) -> float:
 
 
 class BlurFilter:
-    """Sharp or blurred, frame by frame for one camera: below the threshold, or well below the camera's
-    recent best (see the module docstring)."""
+    """Sharp or blurred, frame by frame for one camera: below both the threshold and the camera's own level
+    (`CAMERA_LEVEL` of its best frame so far), or well below its recent best (see the module docstring)."""
 
-    def __init__(self, threshold: float, relative: float = RELATIVE_BLUR, history_s: float = HISTORY_S) -> None:
+    def __init__(self, threshold: float, relative: float = RELATIVE_BLUR, history_s: float = HISTORY_S,
+                 camera_level: float = CAMERA_LEVEL) -> None:
         self.threshold, self.relative, self.history_s = threshold, relative, history_s
+        self.camera_level = camera_level
         self._recent: deque[tuple[float, float]] = deque()
+        self._best = 0.0  # the camera's sharpest frame so far
 
     def sharp(self, stamp: float, score: float) -> bool:
         while self._recent and self._recent[0][0] < stamp - self.history_s:
             self._recent.popleft()
         best = max((s for _, s in self._recent), default=score)
         self._recent.append((stamp, score))
-        return score >= self.threshold and score >= self.relative * max(best, score)
+        self._best = max(self._best, score)
+        level = min(self.threshold, self.camera_level * self._best)
+        return score >= level and score >= self.relative * max(best, score)
 
 
 def expected_blur_px(angular_rad_s: float, speed_m_s: float, exposure_s: float, focal_px: float,

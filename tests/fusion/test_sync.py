@@ -46,6 +46,24 @@ def test_blurred_dark_frames_are_rejected(dark_walk):
         assert blur.max() > 12.0
 
 
+def test_webcam_frames_are_judged_against_their_own_sharp_level(field_light, dark_walk):
+    """The field profile's webcams (ISP smoothing, JPEG) score their sharp, still frames below the threshold:
+    judged against the threshold alone every one would be rejected as blurred. Against the camera's own
+    best they pass, while an ideal camera's blurred frames still fail (the threshold is only ever lowered
+    to a share of frames the camera has shown it can deliver)."""
+    for camera in ("cam_front", "cam_left", "cam_back", "cam_right"):
+        scores, blur, stamps, _ = _scores(field_light.mcap, camera)
+        assert np.all(blur < 0.5) and max(scores) < 150, (camera, max(scores))  # sharp, yet below 150
+        blur_filter = BlurFilter(150.0)
+        assert all(blur_filter.sharp(t, s) for t, s in zip(stamps, scores)), camera
+    scores, blur, stamps, _ = _scores(dark_walk.mcap, "cam_left")
+    blur_filter = BlurFilter(150.0)
+    verdict = np.array([blur_filter.sharp(t, s) for t, s in zip(stamps, scores)])
+    assert verdict[blur < 1.0].all() and not verdict[blur > 12.0].any()
+    late = BlurFilter(150.0)  # a camera seen blurred first is judged against that until it shows better
+    assert late.sharp(0.0, 40.0) and late.sharp(0.1, 36.0) and late.sharp(0.2, 300.0) and not late.sharp(2.5, 40.0)
+
+
 def test_nearest_sharp_frame_within_the_window():
     frames = [Candidate("c", 10.000, True), Candidate("c", 10.010, False), Candidate("c", 10.020, True)]
     assert nearest_sharp(frames, 10.006, 0.016).stamp == 10.000  # the nearer one is blurred: skipped
