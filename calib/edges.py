@@ -576,14 +576,12 @@ def check_halves(views: Sequence[View], camera: CameraConfig, start: np.ndarray,
     this one aligns the right (each holds the interpreter lock while it scores; a thread would not help)."""
     at = start.copy()
     at[:3, 3] = start[:3, :3] @ (found[:3, :3].T @ found[:3, 3])  # start's rotation, found's camera centre
+    left_of = [project_points(v.points.xyz, start, camera)[0][:, 0] < camera.K[0, 2] for v in views]
     sides = []
     for left in (True, False):
-        side = []
-        for v in views:
-            uv, _inside = project_points(v.points.xyz, start, camera)
-            keep = (uv[:, 0] < camera.K[0, 2]) == left
-            side.append(View(v.points.subset(keep), v.levels, None if v.visible is None else v.visible[keep]))
-        sides.append(side)
+        keeps = [on_left if left else ~on_left for on_left in left_of]
+        sides.append([View(v.points.subset(keep), v.levels, None if v.visible is None else v.visible[keep])
+                      for v, keep in zip(views, keeps)])
 
     def one(k: int) -> np.ndarray | str:
         try:

@@ -127,7 +127,7 @@ def _extrinsic_rows(tmp: Path) -> list[BenchRow]:
 def _refine_rows(shared_data: Path, tmp: Path) -> list[BenchRow]:
     import yaml
 
-    from calib.camera import transform_error
+    from calib.edges import HALVES_APART_DEG
     from calib.rig import load_rig
 
     rows = []
@@ -143,24 +143,29 @@ def _refine_rows(shared_data: Path, tmp: Path) -> list[BenchRow]:
         front = summary.get("cameras", {}).get("front", {})
         halves = front.get("halves")
         if "T_cam_lidar" in front:  # what the alignment found, whether its halves let it be written or not
-            m, deg = transform_error(np.array(front["T_cam_lidar"]), t)
-            rows.append(BenchRow(f"refine PJLab {name}: the answer found, mm from published T", 1000 * m, "mm",
-                                 f"≤ {REFINE_TARGET[0]:g} mm", 1000 * m <= REFINE_TARGET[0]))
-            rows.append(BenchRow(f"refine PJLab {name}: the answer found, degrees from published T", deg, "°",
-                                 f"≤ {REFINE_TARGET[1]:g}°", deg <= REFINE_TARGET[1]))
+            rows += _published_rows(f"refine PJLab {name}: the answer found", f"refine PJLab {name}: the answer found",
+                                    np.array(front["T_cam_lidar"]), t)
         if halves and "apart_deg" in halves:
             rows.append(BenchRow(f"refine PJLab {name}: the image's halves aligned alone, apart", halves["apart_deg"],
-                                 "°", "≤ 0.3° (else not written)", halves["agree"]))
+                                 "°", f"≤ {HALVES_APART_DEG:g}° (else not written)", halves["agree"]))
         if "error" in summary or not out.exists():
             why = summary.get("error") or ("not trusted: kept the rig" if halves else "not better: kept the rig")
             rows.append(BenchRow(f"refine PJLab {name}: {why[:90]}", 0.0, "", "passes", False))
             continue
-        m, deg = transform_error(load_rig(out).camera("front").T_cam_lidar, t)
-        rows.append(BenchRow(f"refine PJLab {name} (start 50 mm / 1°): written, mm from published T", 1000 * m, "mm",
-                             f"≤ {REFINE_TARGET[0]:g} mm", 1000 * m <= REFINE_TARGET[0]))
-        rows.append(BenchRow(f"refine PJLab {name}: written, degrees from published T", deg, "°",
-                             f"≤ {REFINE_TARGET[1]:g}°", deg <= REFINE_TARGET[1]))
+        rows += _published_rows(f"refine PJLab {name} (start 50 mm / 1°): written", f"refine PJLab {name}: written",
+                                load_rig(out).camera("front").T_cam_lidar, t)
     return rows
+
+
+def _published_rows(mm_label: str, deg_label: str, found: np.ndarray, published: np.ndarray) -> list[BenchRow]:
+    """How far `found` lies from PJLab's published T, in mm and degrees, against the refine's target."""
+    from calib.camera import transform_error
+
+    m, deg = transform_error(found, published)
+    return [BenchRow(f"{mm_label}, mm from published T", 1000 * m, "mm", f"≤ {REFINE_TARGET[0]:g} mm",
+                     1000 * m <= REFINE_TARGET[0]),
+            BenchRow(f"{deg_label}, degrees from published T", deg, "°", f"≤ {REFINE_TARGET[1]:g}°",
+                     deg <= REFINE_TARGET[1])]
 
 
 def _target_rows(shared_data: Path | None, tmp: Path) -> list[BenchRow]:
