@@ -38,12 +38,12 @@ class FrameColour:
     affine: np.ndarray = field(default_factory=lambda: np.hstack([np.eye(3), np.zeros((3, 1))]))
     exposure_scale: float = 1.0
 
-    @property
+    @cached_property
     def plain(self) -> bool:
         """True when the correction changes nothing (the pixel values are the colours)."""
         return self.exposure_scale == 1.0 and bool(np.array_equal(self.affine, _IDENTITY))
 
-    @property
+    @cached_property
     def per_channel(self) -> bool:
         """True when each output channel depends on its own input only (gains and offsets, no 3×3 mixing):
         the whole correction is then one table per channel (`tables`)."""

@@ -414,7 +414,7 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
     any_visible = np.zeros(n, bool)
     ordered = _ring_ordered(scan, options, backend, workers)  # everything below is in ring order
     xyz = ordered.geometry.snapped
-    taps = np.asarray(options.chroma_taps, np.int64)
+    taps = tuple(int(t) for t in options.chroma_taps) or None
     slack, widen = depth_slack(ordered.geometry, options.edge_footprint, backend, workers)
     placed = rig_transforms(cams, ordered.time, [f.stamp if (f := frames.get(c.name)) is not None else None
                                                  for c in cams], poses, options.motion_segments)
@@ -455,9 +455,10 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
     return ColouredScan(scan, rgb, coloured, camera_of, occluded, names, score), stats
 
 
-def _sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, idx: np.ndarray, taps: np.ndarray,
+def _sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, idx: np.ndarray, taps: tuple[int, ...] | None,
             chroma_limit: float, fc: FrameColour, backend: str, out: np.ndarray) -> None:
-    """The colours of points `idx` into rows `idx` of `out` (N, 3) uint8."""
+    """The colours of points `idx` into rows `idx` of `out` (N, 3) uint8 (`taps`: the chroma grid's offsets,
+    None for the box alone)."""
     if image.ndim == 2:
         image = image[:, :, None].repeat(3, axis=2)  # greyscale cameras give grey colours
     affine = np.ascontiguousarray(fc.affine, np.float64)
@@ -584,7 +585,7 @@ def sample_numpy(image, u, v, idx, taps, mode, tables, affine, exposure, chroma_
             row += wx[dx][:, None] * image[y, np.clip(iu - 1 + dx, 0, w - 1), ::-1]
         total += wy[dy][:, None] * row
     mean = total / 9.0
-    if len(taps):
+    if taps:
         ru = np.floor(uu + 0.5).astype(int)
         rv = np.floor(vv + 0.5).astype(int)
         wide = np.zeros((len(idx), 3))

@@ -217,7 +217,8 @@ def sample(image, u, v, idx, taps, chroma_limit, mode, tables, steps, affine, ex
     """Colour of points `idx`: the mean of the 3×3 pixel box centred on the exact (sub-pixel) projection, so
     a 4×4 neighbourhood with weights (1 − f, 1, 1, f) per axis (edges clamped), BGR → RGB: per row
     p0 + p1 + p2 + f·(p3 − p0), and the same over the rows. With `taps` (pixel offsets, e.g. −5, 0, 5), the
-    chroma comes from the mean over that wider grid and only the luma (BT.601) from the box. The mean then
+    chroma comes from the mean over that wider grid and only the luma (BT.601) from the box (a tuple, so that the
+    loops over it compile to a fixed count; None: the box alone). The mean then
     becomes a colour by `mode`: SAMPLE_PLAIN rounds it; SAMPLE_TABLES interpolates it in one table
     per channel (`tables`, entries every 1/`steps` of a level: the whole correction of a per-channel
     calibration baked in); SAMPLE_AFFINE corrects it in sRGB-encoded space by `affine` (3×4: matrix | offset, 0..1
@@ -225,9 +226,15 @@ def sample(image, u, v, idx, taps, chroma_limit, mode, tables, steps, affine, ex
     by √linear). Colour of point idx[j] goes to rgb_out[idx[j]]."""
     h, w = image.shape[0], image.shape[1]
     n_lut = decode_lut.shape[0] - 1
-    n_taps = taps.shape[0]
-    tap_lo = taps.min() if n_taps else 0
-    tap_hi = taps.max() if n_taps else 0
+    n_taps = 0
+    tap_lo = 0
+    tap_hi = 0
+    if taps is not None:
+        n_taps = len(taps)
+        tap_lo = tap_hi = taps[0]
+        for t in taps:
+            tap_lo = min(tap_lo, t)
+            tap_hi = max(tap_hi, t)
     for j in range(idx.shape[0]):
         i = idx[j]
         fu = math.floor(u[i])
@@ -271,7 +278,7 @@ def sample(image, u, v, idx, taps, chroma_limit, mode, tables, steps, affine, ex
         m0 = (t0 + ay * (l0 - f0)) / 9.0
         m1 = (t1 + ay * (l1 - f1)) / 9.0
         m2 = (t2 + ay * (l2 - f2)) / 9.0
-        if n_taps > 0:
+        if taps is not None:
             ru = int(math.floor(u[i] + 0.5))
             rv = int(math.floor(v[i] + 0.5))
             inside = ru + tap_lo >= 0 and rv + tap_lo >= 0 and ru + tap_hi < w and rv + tap_hi < h

@@ -153,7 +153,7 @@ def test_sampling_kernel(taps, limit, mode):
     offsets = [[0.0]] * 3 if mode == "plain" else [[0.01], [-0.02], [0.0]]
     fc = FrameColour(np.hstack([matrix, offsets]), 1.0 if mode == "plain" else 1.7)
     assert fc.plain == (mode == "plain") and fc.per_channel == (mode != "3x3")
-    t = np.asarray(taps, np.int64)
+    t = taps or None
     out, ref = np.zeros((3000, 3), np.uint8), np.zeros((3000, 3), np.uint8)
     _sample(image, u, v, idx, t, limit, fc, "numba", out)
     _sample(image, u, v, idx, t, limit, fc, "numpy", ref)
@@ -173,7 +173,7 @@ def test_sampling_kernel(taps, limit, mode):
     if taps and limit < np.inf and mode == "plain":  # the taps move no channel further than the limit (and
         # the two roundings) from the box's own colour; on random pixels they would move most by far more
         box = np.zeros((3000, 3), np.uint8)
-        _sample(image, u, v, idx, np.zeros(0, np.int64), np.inf, fc, "numba", box)
+        _sample(image, u, v, idx, None, np.inf, fc, "numba", box)
         moved = np.abs(out.astype(int) - box[idx].astype(int))
         assert moved.max() <= 4 and (moved >= 3).mean() > 0.5
     if mode == "plain" and not taps:  # the 3×3 box at an integer position is the plain mean of the 9 pixels
