@@ -29,6 +29,7 @@ CLIPPED_SHARE = 0.02  # a patch with more clipped pixels than this is not fitted
 TRIM = 0.1  # share trimmed from each end of a patch's pixel values
 SAMPLE_SHARE = 0.5  # side of the sampled square, as a share of the patch side
 MIN_PATCHES = 12  # fewer usable patches cannot tell a gain from an offset reliably
+MIN_R2 = 0.9  # below this in any channel the patches sampled are not a chart's (webcam charts fit with R² ≥ 0.98)
 
 
 class ColourError(ValueError):
@@ -223,10 +224,11 @@ def fit_colour(views: Sequence[ChartView], camera: str = "", reference: str = "x
         views = [ChartView(v.name, v.quads[::-1], v.rgb[::-1], v.spread[::-1], v.clipped[::-1], v.exposure)
                  for v in views]
         gains, offsets, r2, reversed_order = g2, o2, r2_flip, True
-    if np.any(gains <= 0):
+    if np.any(gains <= 0) or r2.min() < MIN_R2:
         raise ColourError(f"no 24-patch chart found: what the detector took for one ({views[0].name}) does not fit "
-                          f"the chart's colours (gains {np.round(gains, 3).tolist()}, not all positive); give "
-                          f"--corners if a chart is in view")
+                          f"the chart's colours (gains {np.round(gains, 3).tolist()}, R² "
+                          f"{np.round(r2, 3).tolist()}; a chart fits with all gains positive and R² ≥ {MIN_R2:g}); "
+                          f"give --corners if a chart is in view, or check them")
     m = mo = r2m = None
     if matrix:
         m, mo, r2m = fit_matrix(np.concatenate([v.rgb[used] for v in views]), target)

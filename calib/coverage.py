@@ -52,9 +52,26 @@ def camera_geometry(cam: CameraConfig) -> tuple[np.ndarray, float, float]:
     return pose[:2, 3].copy(), yaw, half
 
 
+MAX_TILT_DEG = 45.0  # a camera looking further up or down than this has no horizontal facing for Eq. 1
+
+
+def tilt_deg(cam: CameraConfig) -> float:
+    """How far the camera's optical axis points above (+) or below (−) the LiDAR's horizontal plane."""
+    fwd = cam.T_lidar_cam[:3, 2]
+    return math.degrees(math.asin(max(-1.0, min(1.0, float(fwd[2]) / max(float(np.linalg.norm(fwd)), 1e-12)))))
+
+
+def sideways_cameras(rig: Rig) -> list[CameraConfig]:
+    """The calibrated cameras Eq. 1 applies to: those looking within `MAX_TILT_DEG` of the horizontal plane
+    (one looking up has no facing in it: its yaw would be noise, and it would be counted as covering an
+    azimuth it does not see)."""
+    return [c for c in rig.cameras if c.calibrated and abs(tilt_deg(c)) <= MAX_TILT_DEG]
+
+
 def pair_coverage(rig: Rig) -> list[PairCoverage]:
-    """Every pair of neighbouring cameras (by facing, counter-clockwise) and where their views join."""
-    cams = [c for c in rig.cameras if c.calibrated]
+    """Every pair of neighbouring sideways cameras (by facing, counter-clockwise) and where their views
+    join."""
+    cams = sideways_cameras(rig)
     geo = sorted(((camera_geometry(c), c.name) for c in cams), key=lambda g: g[0][1])
     out = []
     for i, ((p1, yaw1, half1), name1) in enumerate(geo):

@@ -163,9 +163,9 @@ def check_capture(capture: Capture) -> None:
     if len(capture.holds) < MIN_HOLDS:
         what = "the rig did not move" if len(capture.holds) <= 1 and capture.moving_s < 0.5 else \
             f"the rig stood still at only {len(capture.holds)} distinct pose{'s' if len(capture.holds) != 1 else ''}"
-        raise ExtrinsicError(f"{what}: calibration needs at least {MIN_HOLDS}; record it still for a few seconds, "
-                             f"then move it 10–30 cm and turn it 5–15° (tilting it too), holding each pose 1 s or "
-                             f"more, 4–6 times")
+        raise ExtrinsicError(f"{what}: calibration needs at least {MIN_HOLDS} still poses; record it still for a few "
+                             f"seconds, then move it 10–30 cm and turn it 5–15° (tilting it too), holding each pose "
+                             f"1 s or more, 4–6 times")
 
 
 def check_dark(levels: dict[str, list[float]], threshold: float) -> None:

@@ -162,13 +162,13 @@ def chart_overlay(image: np.ndarray, quads: np.ndarray, path: Path) -> Path:
 def coverage_top_view(rig, pairs, path: Path, reach_m: float = 3.0, paper_m: float | None = 1.31) -> Path:
     """Figure 2 of the paper: the cameras' horizontal fields of view seen from above, the blind wedges
     between neighbours, and the circle beyond which every azimuth is seen."""
-    from .coverage import camera_geometry
+    from .coverage import camera_geometry, sideways_cameras
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7.5, 7.5))
     colours = plt.cm.tab10(np.arange(10))
     radius = max((p.radius_m for p in pairs), default=math.inf)
-    for i, cam in enumerate(c for c in rig.cameras if c.calibrated):
+    for i, cam in enumerate(sideways_cameras(rig)):
         (x, y), yaw, half = camera_geometry(cam)
         a = np.linspace(yaw - half, yaw + half, 60)
         poly = np.vstack([[x, y], np.column_stack([x + reach_m * np.cos(a), y + reach_m * np.sin(a)])])

@@ -154,6 +154,8 @@ def scan_frames(frames: Iterable[tuple[str, object]], board: Board, decode_half,
     for name, payload in frames:
         seen += 1
         half = decode_half(payload)
+        if half is None:  # a damaged frame: not a board
+            continue
         view = find_board(half, board, name, fast=True)
         if view is None:
             continue

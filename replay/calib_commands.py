@@ -155,6 +155,15 @@ def _camera_from(rig: Rig | None, name: str, width: int, height: int, fps: float
     return replace(rig, cameras=rig.cameras + (cam,)), cam
 
 
+def _check_camera_name(name: str) -> None:
+    """Refuse, before any work, a camera name a rig cannot hold."""
+    from calib.rig import CAMERA_NAME
+
+    if not CAMERA_NAME.match(name):
+        raise CalibCommandError(f"--camera {name!r}: camera names become topics (/{name}/…): use letters, digits "
+                                f"and _, starting with a letter")
+
+
 def _rig_camera(rig: Rig, name: str) -> CameraConfig:
     """The rig's camera `name`; a name the rig lacks is a user error naming the cameras it has."""
     try:
@@ -232,7 +241,13 @@ def intrinsics_cmd(camera: str, inputs: tuple[Path, ...], board: str, square: fl
     b = parse_board(board, square)
     recording = inputs[0] if len(inputs) == 1 and _is_recording(inputs[0]) else None
     rig = _load_start_rig(rig_path, recording)
+    _check_camera_name(camera)
     target = _rig_target(rig_path, out, list(inputs), force)
+    if camera_info is not None:
+        from recorder.recording.output import check_output
+
+        check_output(camera_info, [*inputs, *([rig_path] if rig_path else []), target], force=force,
+                     option="--camera-info")
     import cv2
 
     skipped: dict[str, int] = {}
@@ -353,8 +368,10 @@ def colour_cmd(camera: str, inputs: tuple[Path, ...], reference: str, matrix: bo
     pts = parse_corners(corners) if corners else None
     recording = inputs[0] if len(inputs) == 1 and _is_recording(inputs[0]) else None
     rig = _load_start_rig(rig_path, recording)
+    _check_camera_name(camera)
+    added = rig is not None and camera not in [c.name for c in rig.cameras]
     target = _rig_target(rig_path, out, list(inputs), force)
-    views, images, missing = [], {}, []
+    views, images, missing, undecodable = [], {}, [], 0
     if recording is not None:
         from .calib_recording import camera_frames
 
@@ -364,6 +381,9 @@ def colour_cmd(camera: str, inputs: tuple[Path, ...], reference: str, matrix: bo
                 if k % 5:
                     continue
                 img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+                if img is None:  # a damaged frame
+                    undecodable += 1
+                    continue
                 view = find_chart(img, f"{recording.name}@{stamp:.3f}", pts, exposure)
                 if view is not None:
                     views.append(view)
@@ -391,9 +411,10 @@ def colour_cmd(camera: str, inputs: tuple[Path, ...], reference: str, matrix: bo
                     views.append(view)
                     images[view.name] = img
     if not views:
+        damaged = f" ({undecodable} frames could not be decoded)" if undecodable else ""
         raise ColourError(f"no 24-patch chart found in {len(missing) or 'any'} image{'s' if len(missing) != 1 else ''} "
-                          f"of {camera}: the whole chart must be in view, evenly lit, patches ≥ 20 px; or give "
-                          f"--corners")
+                          f"of {camera}{damaged}: the whole chart must be in view, evenly lit, patches ≥ 20 px; "
+                          f"or give --corners")
     fit = fit_colour(views, camera, reference, matrix)
     height, width = size[:2]
     rig, cam = _camera_from(rig, camera, width, height, fps)
@@ -421,6 +442,9 @@ def colour_cmd(camera: str, inputs: tuple[Path, ...], reference: str, matrix: bo
     if fit.reversed_order:
         lines.append("  note: the chart was read upside down; the patches were taken in reverse order")
     lines.append(f"rig: {target} ({camera} colour {'updated' if target == rig_path else 'written'})")
+    if added:
+        lines.append(f"  note: {camera} is new to the rig, which had {', '.join(c.name for c in rig.cameras[:-1])}: "
+                     f"added (check the name if it should be one of those)")
     _finish({"command": "colour", **s, "images_without_chart": missing, "rig": str(target)}, lines, folder, as_json,
             started)
 
@@ -545,9 +569,9 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
     from calib.figures import depth_overlay, side_by_side
 
     started = time.perf_counter()
-    if rig_path is None:
-        raise CalibCommandError("--rig rig.yaml is required: refine starts from the rig's values")
-    rig = load_rig(rig_path)
+    if rig_path is None and not _is_recording(source):
+        raise CalibCommandError("a scan and photos need --rig rig.yaml: refine starts from the rig's values")
+    rig = load_rig(rig_path) if rig_path is not None else _recording_rig(source)
     target = _rig_target(rig_path, out, [source], force)
     pairs = _refine_data(source, images, rig, rotations)  # camera → list of (scan, image)
     wanted = [c.strip() for c in cameras.split(",")] if cameras else list(pairs)
@@ -623,12 +647,32 @@ def _streams(recording: Path, rig: Rig, unscored: bool = False):
     return streams
 
 
-def _rotation_from(streams, k: int):
-    """(index, rotation) of the first rotation from the k-th on that has a frame; None when none has."""
+def _rotation_from(streams, k: int, reasons: dict[str, str]):
+    """(index, rotation) of the first rotation from the k-th on that has a frame; None when none has (and
+    `reasons` then says, per camera, why it had none)."""
     for i, rot in enumerate(streams.rotations()):
-        if i >= k and rot.frames:
-            return i, rot
+        if i >= k:
+            if rot.frames:
+                return i, rot
+            reasons.update(rot.missing)
     return None
+
+
+def _need_calibrated(rig: Rig) -> None:
+    if not any(c.calibrated for c in rig.cameras):
+        raise CalibCommandError("the rig has no camera with intrinsics and a mounting (K, D, T_cam_lidar): "
+                                "calibrate it first (calib intrinsics, calib extrinsic)")
+
+
+def _no_rotation(recording: Path, streams) -> str:
+    why = f" ({streams.problems[0]})" if streams.problems else ""
+    return f"{recording}: no LiDAR rotation in the recording{why}"
+
+
+def _no_frames(recording: Path, reasons: dict[str, str]) -> str:
+    why = "; ".join(f"{name}: {reason}" for name, reason in reasons.items())
+    return (f"{recording}: no rotation has a frame of a calibrated camera within the sync window"
+            + (f" ({why})" if why else ""))
 
 
 def _refine_data(source: Path, images: tuple[str, ...], rig: Rig, rotations: int):
@@ -637,15 +681,22 @@ def _refine_data(source: Path, images: tuple[str, ...], rig: Rig, rotations: int
     import cv2
 
     out: dict[str, list] = {}
+    _need_calibrated(rig)
     if _is_recording(source):
         if images:
             raise CalibCommandError("--image goes with a scan file, not a recording")
+        reasons: dict[str, str] = {}  # why a camera had no frame, from the rotations
         for unscored in (False, True):
+            if unscored and "blurred" not in reasons.values():
+                break  # the blur test was not what kept the frames out
             streams = _streams(source, rig, unscored)
             n = sum(1 for _ in streams.source.scans(streams.model)) if rotations > 1 else 1
             picks = set(np.linspace(0, max(n - 1, 0), min(rotations, max(n, 1))).round().astype(int).tolist())
             owed: dict[str, int] = {c.name: 0 for c in rig.cameras}  # picks a camera had no frame at yet
+            rotated = False
             for k, rot in enumerate(streams.rotations()):
+                rotated = True
+                reasons.update(rot.missing)
                 if k in picks:
                     owed = {name: due + 1 for name, due in owed.items()}
                 for name, frame in rot.frames.items():  # a camera without a frame at a pick takes its next one
@@ -654,7 +705,9 @@ def _refine_data(source: Path, images: tuple[str, ...], rig: Rig, rotations: int
                         owed[name] -= 1
             if out:
                 return out
-        raise CalibCommandError(f"{source}: no rotation has a frame of a calibrated camera within the sync window")
+            if not rotated:
+                raise CalibCommandError(_no_rotation(source, streams))
+        raise CalibCommandError(_no_frames(source, reasons))
     from .colourise import load_image
     from .pointclouds import read_scan
 
@@ -691,19 +744,24 @@ def coverage_cmd(rig_file: Path, report: Path | None, as_json: bool) -> None:
     """Where the rig's cameras see all 360° (DESIGN.md Eq. 1): per neighbouring pair the radius where their
     inner FOV edges meet and the angle they overlap (or leave blind), the radius beyond which every azimuth
     is seen, and a top-view PNG like the paper's Figure 2 (whose rig gives 1.31 m)."""
-    from calib.coverage import blind_radius, pair_coverage
+    from calib.coverage import MAX_TILT_DEG, blind_radius, pair_coverage, sideways_cameras, tilt_deg
     from calib.figures import coverage_top_view
 
     started = time.perf_counter()
     rig = load_rig(rig_file)
-    cams = [c for c in rig.cameras if c.calibrated]
+    cams = sideways_cameras(rig)
+    tilted = {c.name: tilt_deg(c) for c in rig.cameras if c.calibrated and c not in cams}
     if len(cams) < 2:
-        raise RigError(f"{rig_file}: coverage needs 2 or more cameras with K, D and T_cam_lidar; it has {len(cams)}")
+        why = "".join(f"; {n} looks {abs(t):.0f}° {'up' if t > 0 else 'down'}" for n, t in tilted.items())
+        raise RigError(f"{rig_file}: coverage needs 2 or more cameras with K, D and T_cam_lidar looking within "
+                       f"{MAX_TILT_DEG:g}° of the horizontal; it has {len(cams)}{why}")
     pairs = pair_coverage(rig)
     radius = blind_radius(rig)
     folder = _report_dir(report, rig_file, "coverage", [rig_file])
     coverage_top_view(rig, pairs, folder / "coverage.png", paper_m=PAPER_BLIND_RADIUS_M)
     lines = [f"{rig_file.name}: {len(cams)} cameras"]
+    lines += [f"  {n} left out: it looks {abs(t):.0f}° {'up' if t > 0 else 'down'} from the horizontal (more than "
+              f"{MAX_TILT_DEG:g}°), so it covers no azimuth of Eq. 1's plane" for n, t in tilted.items()]
     for p in pairs:
         if p.gap_deg < 0:
             lines.append(f"  {p.left} → {p.right}: views overlap {-p.gap_deg:.2f}°, inner edges meet "
@@ -713,6 +771,7 @@ def coverage_cmd(rig_file: Path, report: Path | None, as_json: bool) -> None:
     full = f"{radius:.3f} m" if math.isfinite(radius) else "never (a blind wedge)"
     lines.append(f"  every azimuth seen beyond {full} (the paper's rig: {PAPER_BLIND_RADIUS_M:.2f} m)")
     _finish({"command": "coverage", "blind_radius_m": radius, "paper_blind_radius_m": PAPER_BLIND_RADIUS_M,
+             "left_out": {n: f"looks {t:+.1f}° from the horizontal" for n, t in tilted.items()},
              "pairs": [{"left": p.left, "right": p.right, "radius_m": p.radius_m, "overlap_deg": -p.gap_deg}
                        for p in pairs]}, lines, folder, as_json, started)
 
@@ -741,14 +800,19 @@ def check_cmd(recording: Path, rig_path: Path | None, rotation: int | None, repo
     started = time.perf_counter()
     rig = load_rig(rig_path) if rig_path is not None else _recording_rig(recording)
     streams = _streams(recording, rig)
+    _need_calibrated(streams.rig)
     n = sum(1 for _ in streams.source.scans(streams.model))
+    if n == 0:
+        raise CalibCommandError(_no_rotation(recording, streams))
     k = n // 2 if rotation is None else rotation
     if k >= n:
         raise CalibCommandError(f"--rotation {k}: the recording has {n} rotations")
-    found = _rotation_from(streams, k) or _rotation_from(_streams(recording, rig, unscored=True), k)
+    reasons: dict[str, str] = {}
+    found = _rotation_from(streams, k, reasons)
+    if found is None and "blurred" in reasons.values():
+        found = _rotation_from(_streams(recording, rig, unscored=True), k, reasons)
     if found is None:
-        raise CalibCommandError(f"{recording}: no rotation from {k} on has a frame of a calibrated camera within "
-                                f"the sync window")
+        raise CalibCommandError(_no_frames(recording, reasons))
     k, rot = found
     folder = _report_dir(report, rig_path, "check", [recording])
     lines, cams = [f"{recording.name}: rotation {k} of {n} ({len(rot.scan)} points)"], {}

@@ -12,6 +12,8 @@ from typing import ClassVar
 
 import click
 
+from recorder.cli_types import PORT, Number
+
 USER_ERRORS = (
     "recorder.recording.RecordingError",
     "recorder.recording.output.OutputError",
@@ -97,7 +99,7 @@ class LitmapGroup(click.Group):
             if os.environ.get("LITMAP_DEBUG"):
                 raise
             kind = "error" if _is_user_error(err) else f"internal error ({type(err).__name__})"
-            click.echo(f"litmap: {kind}: {err}", err=True)
+            click.echo(f"litmap: {kind}: {' '.join(str(err).split())}", err=True)  # one line, whatever the text
             if kind != "error":
                 click.echo("litmap: set LITMAP_DEBUG=1 to see the traceback", err=True)
             ctx.exit(2)
@@ -123,17 +125,25 @@ SALVAGE_HELP = ("Read chunks that fail their CRC message by message instead of s
                 "(their content is suspect; a warning says which).")
 
 
+WARNINGS_SHOWN = 5  # at most this many warnings are printed one by one; the rest are counted
+
+
 def _warn(problems: list[str]) -> None:
-    for problem in dict.fromkeys(problems):
+    unique = list(dict.fromkeys(problems))
+    for problem in unique[:WARNINGS_SHOWN]:
         click.echo(f"litmap: warning: {problem}", err=True)
+    if len(unique) > WARNINGS_SHOWN:
+        click.echo(f"litmap: warning: … and {len(unique) - WARNINGS_SHOWN} more like these", err=True)
 
 
 @main.command("import")
 @click.argument("source", type=click.Path(exists=True, path_type=Path))
 @click.option("-o", "--out", "out", required=True, type=click.Path(path_type=Path), help="MCAP file to write.")
 @click.option("--model", default=None, help=MODEL_HELP)
-@click.option("--data-port", default=2368, show_default=True, help="UDP port of Velodyne data packets (pcap).")
-@click.option("--position-port", default=8308, show_default=True, help="UDP port of position packets (pcap).")
+@click.option("--data-port", type=PORT, default=2368, show_default=True,
+              help="UDP port of Velodyne data packets (pcap).")
+@click.option("--position-port", type=PORT, default=8308, show_default=True,
+              help="UDP port of position packets (pcap).")
 @click.option("--force", is_flag=True, help=FORCE_HELP)
 def import_cmd(source: Path, out: Path, model: str | None, data_port: int, position_port: int, force: bool) -> None:
     """Convert a pcap/pcapng capture or a ROS 1/ROS 2 bag into a litmap MCAP recording."""
@@ -187,7 +197,7 @@ def info(recording: Path, as_json: bool, model: str | None, salvage_suspect: boo
 @click.option("--model", default=None, help=MODEL_HELP)
 @click.option("--calibration", type=click.Path(exists=True, path_type=Path), default=None,
               help="VeloView .xml or ROS .yaml per-laser calibration replacing the built-in table.")
-@click.option("--cut-angle", type=float, default=None,
+@click.option("--cut-angle", type=Number(0, high=360, high_open=True, unit=" of degrees"), default=None,
               help="Azimuth (degrees) where rotations are cut; default: where the first packet started.")
 @click.option("--time-source", type=click.Choice(["host", "sensor"]), default="host", show_default=True,
               help="Point times from receive stamps or from the sensor's own clock.")
@@ -329,6 +339,11 @@ def enhance_cmd(source: Path, out: Path, mode: str, dark_threshold: float, as_fr
         else:
             report = enhance_images(inputs, out, mode, dark_threshold, enhancer, bar.update)
     _warn(report.skipped)
+    if not report.written:
+        if out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # the folder this run made for its output
+        raise click.UsageError(f"{source}: no frame could be read, nothing written"
+                               + (f" ({report.skipped[0]})" if report.skipped else ""))
     click.echo(f"{out}: {report.enhanced} of {report.frames} frames enhanced, {len(report.written)} files written")
 
 
@@ -336,28 +351,39 @@ def enhance_cmd(source: Path, out: Path, mode: str, dark_threshold: float, as_fr
 @click.argument("rrd", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--web", is_flag=True, help="Serve Rerun's web viewer on --bind for a browser instead of opening "
                                           "the native viewer.")
-@click.option("--port", type=click.IntRange(1, 65535), default=9090, show_default=True,
+@click.option("--port", type=click.IntRange(1, 65534), default=9090, show_default=True,
               help="Web viewer port (the recording is served on the next port).")
 @click.option("--bind", default="127.0.0.1", show_default=True,
               help="Address the web viewer listens on (another than 127.0.0.1 only when asked).")
 def view(rrd: Path, web: bool, port: int, bind: str) -> None:
     """Open a .rrd in the Rerun viewer (native), or serve it to a browser with --web."""
+    import errno
     import shutil
     import socket
     import subprocess
     from urllib.parse import quote
 
+    head = _head(rrd, 4)
+    if head != RRD_MAGIC:
+        raise click.UsageError(f"{rrd}: {'is empty' if not head else 'is not a Rerun recording (.rrd)'}; litmap replay "
+                               "or litmap review writes one")
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     args = [exe, str(rrd)]
-    if web:
-        grpc = port + 1 if port < 65535 else port - 1
+    if not web:  # the native viewer's own server: this machine only, as for --web
+        if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise click.UsageError("no display here (neither DISPLAY nor WAYLAND_DISPLAY is set) for the native "
+                                   "viewer: use --web and open the address it prints in a browser")
+        args += ["--bind", "127.0.0.1"]
+    else:
+        grpc = port + 1
         for p in (port, grpc):
             with socket.socket() as probe:
                 try:
                     probe.bind((bind, p))
                 except OSError as err:
-                    raise click.UsageError(f"cannot listen on {bind}:{p} ({err.strerror}); choose another --port") \
-                        from None
+                    wrong_address = isinstance(err, socket.gaierror) or err.errno == errno.EADDRNOTAVAIL
+                    raise click.UsageError(f"cannot listen on {bind}:{p} ({err.strerror}); choose another "
+                                           f"{'--bind' if wrong_address else '--port'}") from None
         args += ["--serve-web", "--bind", bind, "--web-viewer-port", str(port), "--port", str(grpc)]
         url = f"http://{bind}:{port}/?url=" + quote(f"rerun+http://{bind}:{grpc}/proxy", safe="")
         click.echo(f"serving {rrd}: open {url}  (Ctrl-C stops)", err=True)
@@ -383,6 +409,9 @@ def view(rrd: Path, web: bool, port: int, bind: str) -> None:
     raise SystemExit(max(code, 0))
 
 
+RRD_MAGIC = b"RRF2"  # the first bytes of every .rrd the installed Rerun writes
+
+
 def _head(path: Path, n: int) -> bytes:
     with open(path, "rb") as f:
         return f.read(n)
@@ -397,7 +426,8 @@ def _image_option(values: tuple[str, ...]) -> dict[str, Path]:
         if name in images:
             raise click.BadParameter(f"camera {name} given twice", param_hint="--image")
         if not Path(path).is_file():
-            raise click.BadParameter(f"{path}: no such file", param_hint="--image")
+            raise click.BadParameter(f"{path}: {'is a folder' if Path(path).is_dir() else 'no such file'}",
+                                     param_hint="--image")
         images[name] = Path(path)
     return images
 
@@ -410,14 +440,21 @@ def _image_option(values: tuple[str, ...]) -> dict[str, Path]:
               help="Rig file with each camera's K, D and T_cam_lidar.")
 @click.option("-o", "--out", "out", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Coloured scan to write (.ply or .npz); overlay PNGs go beside it.")
-def colourise(scan: Path, images: tuple[str, ...], rig_path: Path, out: Path) -> None:
+@click.option("--force", is_flag=True, help="Replace an existing scan or overlay of that name (never an input).")
+def colourise(scan: Path, images: tuple[str, ...], rig_path: Path, out: Path, force: bool) -> None:
     """Colour one scan (PCD, PLY, npz or KITTI .bin) with photos through the fusion stage, and draw the
     points over each photo (OUT.CAMERA.png) to check the calibration."""
     from calib.rig import load_rig
-    from replay.colourise import colourise_files
+    from recorder.recording.output import check_output
+    from replay.colourise import colourise_files, overlay_path
 
+    photos = _image_option(images)
+    inputs = [scan, rig_path, *photos.values()]
+    check_output(out, inputs, force=force)
+    for name in photos:
+        check_output(overlay_path(out, name), inputs, force=force, option=f"-o (its {name} overlay)")
     rig = load_rig(rig_path)
-    report = colourise_files(scan, _image_option(images), rig, out)
+    report = colourise_files(scan, photos, rig, out)
     s = report.stats
     click.echo(f"{out}: {s.coloured} of {s.points} points coloured ({100 * s.share('coloured'):.1f} %), "
                f"{s.occluded} occluded, {s.blind} outside every image")

@@ -67,15 +67,19 @@ def colourise_files(scan_path: Path, images: dict[str, Path], rig: Rig, out: Pat
     cameras = tuple(rig.camera(n) for n in images)
     coloured, stats = colourise(scan, cameras, frames, options=options, blur_threshold=0.0)
     report = ColouriseReport(coloured, stats)
-    out.parent.mkdir(parents=True, exist_ok=True)
     (write_coloured_ply if out.suffix.lower() == ".ply" else write_coloured_npz)(coloured, out)
     for cam in cameras:
         view = camera_view(scan, cam, options)
         report.in_view[cam.name] = int(view.in_view.sum())
-        png = out.with_name(f"{out.stem}.{cam.name}.png")
+        png = overlay_path(out, cam.name)
         cv2.imwrite(str(png), overlay(frames[cam.name].image, view.u, view.v, view.rng, view.visible))
         report.overlays.append(png)
     return report
+
+
+def overlay_path(out: Path, camera: str) -> Path:
+    """Where `colourise_files` draws a camera's overlay: beside the coloured scan, OUT.CAMERA.png."""
+    return out.with_name(f"{out.stem}.{camera}.png")
 
 
 def overlay(image: np.ndarray, u: np.ndarray, v: np.ndarray, rng: np.ndarray, visible: np.ndarray) -> np.ndarray:

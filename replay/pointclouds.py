@@ -9,6 +9,7 @@ does; else by azimuth), the order the colouring stage's neighbourhoods assume.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -86,30 +87,122 @@ def read_scan(path: str | Path) -> Scan:
     if suffix not in SCAN_SUFFIXES:
         raise ScanFileError(f"{path}: unknown scan format {suffix!r}; use {', '.join(SCAN_SUFFIXES)}")
     try:
-        if suffix == ".bin":
-            data = np.fromfile(path, np.float32)
-            if data.size % 4:
-                raise ScanFileError(f"{path}: a KITTI .bin holds float32 x, y, z, intensity; "
-                                    f"{data.size} floats is not a multiple of 4")
-            data = data.reshape(-1, 4)
-            return _scan(data[:, :3], data[:, 3], None, None)
-        if suffix == ".npz":
-            with np.load(path) as z:
-                if "xyz" not in z:
-                    raise ScanFileError(f"{path}: no 'xyz' array (litmap export npz expected)")
-                return _scan(z["xyz"], z.get("intensity"), z.get("ring"), z.get("time"),
-                             float(z["stamp"]) if "stamp" in z else 0.0)
-        return _open3d_scan(path)
+        scan = _read(path, suffix)
     except ScanFileError:
         raise
-    except (OSError, ValueError, KeyError) as err:
-        raise ScanFileError(f"{path}: cannot read scan: {err}") from None
+    except (OSError, ValueError, KeyError, RuntimeError) as err:  # RuntimeError: Open3D's reader
+        raise ScanFileError(f"{path}: cannot read scan: {_plain(err)}") from None
+    if len(scan) == 0:
+        raise ScanFileError(f"{path}: no point with a return in the file (all empty, NaN or at the origin)")
+    return scan
+
+
+def _plain(err: BaseException) -> str:
+    """An error's message on one line, without Open3D's colour codes and source location."""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(err))
+    text = re.sub(r"^\s*\[Open3D Error\].*?\S+\.(?:cpp|h):\d+:\s*", "", text)
+    return " ".join(text.split())
+
+
+def _read(path: Path, suffix: str) -> Scan:
+    if suffix == ".bin":
+        size = path.stat().st_size
+        if size % 16:
+            raise ScanFileError(f"{path}: a KITTI .bin holds float32 x, y, z, intensity (16 bytes a point); "
+                                f"{size} bytes is not a multiple of 16 (cut short?)")
+        data = np.fromfile(path, np.float32).reshape(-1, 4)
+        return _scan(data[:, :3], data[:, 3], None, None)
+    if suffix == ".npz":
+        with np.load(path) as z:
+            if "xyz" not in z:
+                raise ScanFileError(f"{path}: no 'xyz' array (litmap export npz expected)")
+            return _scan(z["xyz"], z.get("intensity"), z.get("ring"), z.get("time"),
+                         float(z["stamp"]) if "stamp" in z else 0.0)
+    return _open3d_scan(path)
+
+
+_PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
+              "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+
+
+def _check_layout(path: Path) -> None:
+    """Refuse a PCD or PLY whose body does not hold what its header declares (Open3D reads such a file
+    without complaint, as garbage or as zeros after the cut): the count, the DATA kind, the body's size."""
+    with open(path, "rb") as f:
+        blob = f.read()
+    lines, at = [], 0
+    end_word = b"DATA" if path.suffix.lower() == ".pcd" else b"end_header"
+    while at < len(blob) and len(lines) < 200:
+        nl = blob.find(b"\n", at)
+        nl = len(blob) if nl < 0 else nl
+        words = blob[at:nl].decode("ascii", "replace").split()
+        at = nl + 1
+        if words:
+            lines.append(words)
+            if words[0].encode() == end_word:
+                break
+    body = blob[at:]
+    try:
+        (_pcd_layout if path.suffix.lower() == ".pcd" else _ply_layout)(path, {w[0]: w[1:] for w in lines}, lines,
+                                                                         body)
+    except ScanFileError:
+        raise
+    except (IndexError, KeyError, ValueError):
+        raise ScanFileError(f"{path}: the header cannot be read") from None
+
+
+def _pcd_layout(path: Path, header: dict[str, list[str]], lines: list[list[str]], body: bytes) -> None:
+    kind = (header.get("DATA") or ["?"])[0]
+    if kind not in ("ascii", "binary", "binary_compressed"):
+        raise ScanFileError(f"{path}: PCD header says DATA {kind!r}; expected ascii, binary or binary_compressed")
+    points = int(header["POINTS"][0]) if "POINTS" in header else None
+    width, height = int(header.get("WIDTH", ["0"])[0]), int(header.get("HEIGHT", ["1"])[0])
+    if points is None or width < 0 or height < 0 or width * height != points:
+        raise ScanFileError(f"{path}: PCD header's WIDTH × HEIGHT ({width} × {height}) is not its POINTS "
+                            f"({points})")
+    size = sum(int(a) * int(b) for a, b in zip(header["SIZE"], header.get("COUNT", ["1"] * len(header["SIZE"]))))
+    if kind == "ascii":
+        held = sum(1 for line in body.splitlines() if line.strip())
+    elif kind == "binary":
+        held = len(body) // size if size else 0
+        if len(body) != points * size:
+            held = -1 if len(body) > points * size else held
+    else:
+        compressed, raw = np.frombuffer(body[:8], "<u4") if len(body) >= 8 else (0, -1)
+        held = int(raw) // size if size and raw == points * size and len(body) >= 8 + compressed else -1
+    if held != points:
+        raise ScanFileError(f"{path}: the PCD header declares {points} points, its {kind} data does not hold "
+                            "them (cut short or damaged)")
+
+
+def _ply_layout(path: Path, header: dict[str, list[str]], lines: list[list[str]], body: bytes) -> None:
+    elements = [w for w in lines if w[0] == "element"]
+    vertex = next((int(w[2]) for w in elements if w[1] == "vertex"), None)
+    if vertex is None:
+        return
+    kind = header.get("format", ["?"])[0]
+    if kind == "ascii":
+        if sum(1 for line in body.splitlines() if line.strip()) < vertex:
+            raise ScanFileError(f"{path}: the PLY header declares {vertex} points, fewer rows follow (cut short?)")
+        return
+    props = [w for w in lines if w[0] == "property"]
+    if len(elements) == 1 and props and all(w[1] in _PLY_SIZES for w in props):
+        size = sum(_PLY_SIZES[w[1]] for w in props)
+        if len(body) < vertex * size:
+            raise ScanFileError(f"{path}: the PLY header declares {vertex} points, the file holds "
+                                f"{len(body) // size} (cut short?)")
 
 
 def _open3d_scan(path: Path) -> Scan:
     import open3d as o3d
 
-    cloud = o3d.t.io.read_point_cloud(str(path))
+    _check_layout(path)
+    level = o3d.utility.get_verbosity_level()
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # its warnings become our one line
+    try:
+        cloud = o3d.t.io.read_point_cloud(str(path))
+    finally:
+        o3d.utility.set_verbosity_level(level)
     if "positions" not in cloud.point or len(cloud.point["positions"]) == 0:
         raise ScanFileError(f"{path}: no points in the file")
     fields = {k: cloud.point[k].numpy() for k in cloud.point}

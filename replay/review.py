@@ -25,6 +25,15 @@ class ReviewReport:
     problems: list[str] = field(default_factory=list)
 
 
+def whole_image(data: bytes, media: str) -> bool:
+    """Whether an encoded frame is whole by its markers: a JPEG starts with SOI and ends with EOI (a cut
+    one lacks the end, a damaged one often the start; padding after EOI is allowed), a PNG starts with its
+    signature and ends with IEND. No decoding: a review logs every frame."""
+    if media == "image/png":
+        return data[:8] == b"\x89PNG\r\n\x1a\n" and data[-8:-4] == b"IEND"
+    return data[:2] == b"\xff\xd8" and b"\xff\xd9" in data[-4096:]  # (padding or a trailer after EOI is fine)
+
+
 def write_review(
     recording: str | Path, out: str | Path, *, model: str | None = None, every: int = 1,
     progress: Callable[[int], None] | None = None, salvage_suspect: bool = False,
@@ -52,12 +61,20 @@ def write_review(
             progress(1)
     if source.kind == "mcap":
         with RecordingReader(source.path, salvage_suspect=salvage_suspect) as reader:
+            damaged: dict[str, int] = {}
             for image in reader.images():
-                stream.set_time("time", timestamp=image.stamp_ns * 1e-9)
                 media = "image/png" if "png" in image.format else "image/jpeg"
-                stream.log(camera_entity(image.camera), rr.EncodedImage(contents=bytes(image.data), media_type=media))
+                data = bytes(image.data)
+                if not whole_image(data, media):  # the viewer would show nothing or half a frame
+                    damaged[image.camera] = damaged.get(image.camera, 0) + 1
+                    continue
+                stream.set_time("time", timestamp=image.stamp_ns * 1e-9)
+                stream.log(camera_entity(image.camera), rr.EncodedImage(contents=data, media_type=media))
                 report.images[image.camera] = report.images.get(image.camera, 0) + 1
             source.problems.extend(p for p in reader.problems if p not in source.problems)
+            source.problems.extend(f"{recording}: {n} {camera} frame{'s' if n > 1 else ''} not a whole "
+                                   f"image (cut or damaged): not logged"
+                                   for camera, n in damaged.items())
     stream.flush()
     stream.disconnect()
     report.problems.extend(source.problems)

@@ -17,6 +17,7 @@ from calib.rig import Rig
 from .export import TRAJECTORY_SUFFIXES, write_map, write_tum
 from .pipeline import Coloured, Pipeline
 from .rrd import ReplayLog, ReviewSizes
+from .source import SourceError
 
 
 @dataclass
@@ -140,7 +141,12 @@ def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None
             summary.stage_ms["log"] = summary.stage_ms.get("log", 0.0) + (time.perf_counter() - t0) * 1e3
             if progress is not None:
                 progress(last - first, time.perf_counter() - start, pipeline.streams.duration_s)
-        if pipeline.colour_map is not None and summary.rotations:
+        if not summary.rotations:
+            asked = [f"{o} {v:g} s" for o, v in (("--start", start_s), ("--end", end_s)) if v is not None]
+            window = f" in the window asked for ({', '.join(asked)})" if asked else ""
+            why = f" ({pipeline.streams.problems[0]})" if pipeline.streams.problems else ""
+            raise SourceError(f"{Path(paths[0])}: no LiDAR rotation to replay{window}{why}; nothing was written")
+        if pipeline.colour_map is not None:
             points = pipeline.colour_map.points()
             log.map(last, points)
             summary.map_points = len(points.xyz)

@@ -118,6 +118,8 @@ def detect_format(path: str | os.PathLike[str]) -> str:
         return "rosbag1"
     if head.startswith(MCAP_MAGIC) or head.startswith(b"SQLite format 3"):
         return "rosbag2"
+    if not head:
+        raise ImportFormatError(f"{p}: the file is empty")
     raise ImportFormatError(
         f"{p}: unknown format (not pcap, pcapng, ROS 1 bag or ROS 2 bag); first bytes {head[:8].hex()}"
     )

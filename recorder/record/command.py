@@ -6,7 +6,6 @@ stays instant and never touches the processing stack.
 
 from __future__ import annotations
 
-import ipaddress
 import math
 import sys
 from datetime import datetime, timezone
@@ -14,46 +13,7 @@ from pathlib import Path
 
 import click
 
-
-class Number(click.ParamType):
-    """A finite number in a range: `nan`, `inf` and `1e400` are refused in one line naming the option
-    (click's FLOAT accepts them, and a NaN --min-free silently disabled the low-disk stop)."""
-
-    name = "number"
-
-    def __init__(self, low: float, *, low_open: bool = False, unit: str = "") -> None:
-        self.low, self.low_open, self.unit = low, low_open, unit
-
-    def convert(self, value, param, ctx):  # noqa: ANN001, ANN201 - click's signature
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            number = float(value)
-        else:
-            try:
-                number = float(str(value).strip())
-            except ValueError:
-                self.fail(f"expected a number{self.unit}, got {value!r}", param, ctx)
-        if not math.isfinite(number):
-            self.fail(f"expected a finite number{self.unit}, got {value!r}", param, ctx)
-        if number < self.low or (self.low_open and number == self.low):
-            bound = f"greater than {self.low:g}" if self.low_open else f"at least {self.low:g}"
-            self.fail(f"must be {bound}{self.unit}, got {value!r}", param, ctx)
-        return number
-
-
-class Address(click.ParamType):
-    """An IPv4 address (what the UDP sockets and the sensor filter take)."""
-
-    name = "address"
-
-    def convert(self, value, param, ctx):  # noqa: ANN001, ANN201 - click's signature
-        try:
-            return str(ipaddress.IPv4Address(str(value).strip()))
-        except ValueError:
-            self.fail(f"expected an IPv4 address such as 192.168.1.201, got {value!r}", param, ctx)
-
-
-SECONDS = Number(0, low_open=True, unit=" of seconds")
-PORT = click.IntRange(1, 65535)
+from recorder.cli_types import PORT, SECONDS, Address, Number
 
 
 @click.command("record")
@@ -192,24 +152,32 @@ def _rate(value: str) -> float | None:
         rate = float(value)
     except ValueError:
         raise click.BadParameter(f"expected a number or 'max', got {value!r}", param_hint="--rate") from None
-    if rate <= 0:
-        raise click.BadParameter(f"must be positive, got {value}", param_hint="--rate")
+    if not math.isfinite(rate) or rate <= 0:
+        raise click.BadParameter(f"must be a positive number or 'max', got {value}", param_hint="--rate")
     return rate
 
 
 @click.command("replay-udp")
 @click.argument("source", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--port", type=int, default=2368, show_default=True, help="UDP port for data packets.")
-@click.option("--position-port", type=int, default=8308, show_default=True, help="UDP port for position packets.")
+@click.option("--port", type=PORT, default=2368, show_default=True, help="UDP port for data packets.")
+@click.option("--position-port", type=PORT, default=8308, show_default=True, help="UDP port for position packets.")
 @click.option("--host", default="127.0.0.1", show_default=True, help="The only host packets are sent to.")
 @click.option("--rate", default="1.0", show_default=True,
               help="Speed factor of the recorded timing, or 'max' for as fast as possible.")
 def replay_udp(source: Path, port: int, position_port: int, host: str, rate: str) -> None:
     """Send the Velodyne packets of a pcap/pcapng capture or litmap recording over UDP with their
     original timing, like VeloView's packet player."""
+    import socket
+
     from recorder.record.player import play
 
-    result = play(source, host=host, port=port, position_port=position_port, rate=_rate(rate))
+    rate_ = _rate(rate)
+    try:
+        socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError) as err:
+        raise click.BadParameter(f"cannot send to {host!r}: {getattr(err, 'strerror', None) or err}",
+                                 param_hint="--host") from None
+    result = play(source, host=host, port=port, position_port=position_port, rate=rate_)
     for problem in result.problems or []:
         click.echo(f"litmap: warning: {problem}", err=True)
     click.echo(f"sent {result.data_packets} data packets to {host}:{port} and {result.position_packets} "

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import click
 
+from recorder.cli_types import PORT, SECONDS, Number
+
 from .profile import PROFILES, TUNNELS
 from .rig import CAMERA_NAMES, CameraTruth, default_rig
 from .trajectory import SCENARIOS
@@ -39,6 +41,9 @@ def sim() -> None:
     """Simulated rig: recordings (OUT.mcap), live UDP packets (--live) and calibration captures (boards, chart)."""
 
 
+LUX = Number(0, low_open=True, unit=" of lux")
+
+
 def _cameras(value: str | None) -> tuple[str, ...] | None:
     """`--cameras`: none (a LiDAR-only recording), or camera names separated by commas (default: all)."""
     if value is None:
@@ -58,13 +63,13 @@ def _cameras(value: str | None) -> tuple[str, ...] | None:
 @click.option("--scenario", type=click.Choice(SCENARIOS), default="eval", show_default=True)
 @click.option("--profile", type=click.Choice(list(PROFILES)), default="ideal", show_default=True,
               help="ideal: uniform light, perfect sensors; field: lamps, webcams, LiDAR dropouts, rough tunnel")
-@click.option("--lux", type=float, default=480.0, show_default=True,
+@click.option("--lux", type=LUX, default=480.0, show_default=True,
               help="illuminance (0.5 = DARK, 480 = LIGHT); field: at the reference point, the crossing's floor")
-@click.option("--duration", type=float, default=None, help="seconds (default: eval 25, calib 20, walk 30)")
+@click.option("--duration", type=SECONDS, default=None, help="seconds (default: eval 25, calib 20, walk 30)")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--lidar", type=click.Choice(["puck-hires", "vlp16"]), default="puck-hires", show_default=True)
 @click.option("--dual", is_flag=True, help="dual-return packets")
-@click.option("--workers", type=int, default=2, show_default=True, help="camera worker processes")
+@click.option("--workers", type=click.IntRange(1, 64), default=2, show_default=True, help="camera worker processes")
 @click.option("--cameras", "camera_names", default=None,
               help="none (LiDAR only) or camera names separated by commas  [default: all four]")
 @click.option("--tunnel", type=click.Choice(TUNNELS), default=None,
@@ -78,9 +83,10 @@ def _cameras(value: str | None) -> tuple[str, ...] | None:
 @click.option("--receive-jitter", type=float, default=None,
               help="mean queueing delay of host receive stamps, seconds (exponential)  [default: ideal 25e-6, "
                    "field 60e-6]")
+@click.option("--force", is_flag=True, help="Replace an existing recording of that name.")
 def record(out: Path, scenario: str, profile: str, lux: float, duration: float | None, seed: int, lidar: str,
            dual: bool, workers: int, camera_names: str | None, tunnel: str | None, mains_hz: str | None,
-           clock_offset: float | None, clock_drift: float | None, receive_jitter: float | None) -> None:
+           clock_offset: float | None, clock_drift: float | None, receive_jitter: float | None, force: bool) -> None:
     """Write a simulated recording, its ground truth and a nominal rig file."""
     import math
 
@@ -113,9 +119,9 @@ def record(out: Path, scenario: str, profile: str, lux: float, duration: float |
     clock = LidarClock(clock_offset, clock_drift, receive_jitter) if any(v is not None for v in given) else None
     cameras = _cameras(camera_names)
 
-    if lux <= 0:
-        raise click.BadParameter("must be positive", param_hint="--lux")
-    out.parent.mkdir(parents=True, exist_ok=True)
+    from recorder.recording.output import check_output
+
+    check_output(out, [], force=force)
     with tqdm(total=100, unit="%", desc=f"sim {scenario}", leave=False) as bar:
         def progress(done: float, total: float) -> None:
             bar.n = round(100 * done / total)
@@ -131,10 +137,10 @@ def record(out: Path, scenario: str, profile: str, lux: float, duration: float |
 
 
 @sim.command("live")
-@click.option("--port", type=click.IntRange(1, 65535), default=2368, show_default=True, help="UDP data port")
+@click.option("--port", type=PORT, default=2368, show_default=True, help="UDP data port")
 @click.option("--host", default="127.0.0.1", show_default=True, help="the only address packets are sent to")
 @click.option("--scenario", type=click.Choice(SCENARIOS), default="eval", show_default=True)
-@click.option("--duration", type=float, default=None, help="seconds (default: eval 25, calib 20, walk 30)")
+@click.option("--duration", type=SECONDS, default=None, help="seconds (default: eval 25, calib 20, walk 30)")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--lidar", type=click.Choice(["puck-hires", "vlp16"]), default="puck-hires", show_default=True)
 @click.option("--dual", is_flag=True, help="dual-return packets")
@@ -146,8 +152,6 @@ def live(port: int, host: str, scenario: str, duration: float | None, seed: int,
     test pattern)."""
     from .live import send_live
 
-    if duration is not None and duration <= 0:
-        raise click.BadParameter("must be positive", param_hint="--duration")
     try:
         res = send_live(host, port, scenario, duration, seed, lidar, dual, profile=profile)
     except ValueError as err:
@@ -175,9 +179,9 @@ def _capture_camera(camera: str, seed: int, profile: str) -> tuple[CameraTruth, 
 @sim.command("boards")
 @_camera_option()
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
-@click.option("--count", type=int, default=20, show_default=True)
+@click.option("--count", type=click.IntRange(1, 1000), default=20, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--lux", type=float, default=480.0, show_default=True)
+@click.option("--lux", type=LUX, default=480.0, show_default=True)
 @_capture_profile_option()
 def boards(camera: str, out_dir: Path, count: int, seed: int, lux: float, profile: str) -> None:
     """Checkerboard images (10×7 squares, 40 mm) at varied poses, with the true corners."""
@@ -191,9 +195,9 @@ def boards(camera: str, out_dir: Path, count: int, seed: int, lux: float, profil
 @sim.command("chart")
 @_camera_option()
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
-@click.option("--count", type=int, default=3, show_default=True)
+@click.option("--count", type=click.IntRange(1, 1000), default=3, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--lux", type=float, default=480.0, show_default=True)
+@click.option("--lux", type=LUX, default=480.0, show_default=True)
 @_capture_profile_option()
 def chart(camera: str, out_dir: Path, count: int, seed: int, lux: float, profile: str) -> None:
     """24-patch colour chart images under one light, with patch pixels and reference values."""

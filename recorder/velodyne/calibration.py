@@ -24,7 +24,7 @@ def load_calibration(path: str | Path, model: SensorModel) -> SensorModel:
     """`model` with the tables of a VeloView `.xml` or ROS `.yaml`/`.yml` calibration file."""
     path = Path(path)
     if not path.is_file():
-        raise CalibrationError(f"{path}: calibration file not found")
+        raise CalibrationError(f"{path}: {'is a folder, not a' if path.is_dir() else 'no such'} calibration file")
     suffix = path.suffix.lower()
     try:
         if suffix == ".xml":
@@ -48,6 +48,19 @@ def _warn_ignored(path: Path, dist: np.ndarray) -> None:
         )
 
 
+def _check_laser_count(path: Path, rows: dict, num_lasers: int, lasers: int | None = None) -> None:
+    """The file's lasers are the model's: ids 0..num_lasers−1, and no more of them in use (`lasers`: how
+    many the file says it uses, else every entry; a 32-laser table given for a 16-laser sensor would be
+    read half and silently)."""
+    missing = [i for i in range(num_lasers) if i not in rows]
+    if missing:
+        raise CalibrationError(f"{path}: no entry for laser id(s) {missing[:5]}")
+    used = len(rows) if lasers is None else lasers
+    if used > num_lasers:
+        raise CalibrationError(f"{path}: holds {used} lasers' corrections, the sensor has {num_lasers}: "
+                               "a calibration of another model (check --model)")
+
+
 def _read_veloview_xml(path: Path, num_lasers: int) -> dict:
     root = ET.parse(path).getroot()
     db = root.find("DB")
@@ -60,9 +73,9 @@ def _read_veloview_xml(path: Path, num_lasers: int) -> dict:
         rows[laser_id] = {k: float(px.findtext(k) or 0.0) for k in (
             "rotCorrection_", "vertCorrection_", "distCorrection_", "vertOffsetCorrection_",
             "horizOffsetCorrection_")}
-    missing = [i for i in range(num_lasers) if i not in rows]
-    if missing:
-        raise CalibrationError(f"{path}: no entry for laser id(s) {missing[:5]}")
+    enabled = db.find("enabled_")  # VeloView lists 64 entries and marks the lasers in use
+    in_use = None if enabled is None else sum(1 for item in enabled.iter("item") if (item.text or "").strip() == "1")
+    _check_laser_count(path, rows, num_lasers, in_use or None)
     table = [rows[i] for i in range(num_lasers)]
     cm = 0.01  # VeloView keeps offsets and distance corrections in centimetres
     _warn_ignored(path, np.array([r["distCorrection_"] for r in table]))
@@ -80,9 +93,7 @@ def _read_ros_yaml(path: Path, num_lasers: int) -> dict:
     if not isinstance(data, dict) or "lasers" not in data:
         raise CalibrationError(f"{path}: no 'lasers' list, not a ROS velodyne calibration")
     rows = {int(r["laser_id"]): r for r in data["lasers"]}
-    missing = [i for i in range(num_lasers) if i not in rows]
-    if missing:
-        raise CalibrationError(f"{path}: no entry for laser id(s) {missing[:5]}")
+    _check_laser_count(path, rows, num_lasers)
     table = [rows[i] for i in range(num_lasers)]
     _warn_ignored(path, np.array([float(r.get("dist_correction", 0.0)) for r in table]))
     return dict(

@@ -42,8 +42,8 @@ def record(out: Path, profiles: list[str], cases: list[str]) -> None:
     for profile in profiles:
         for case in cases:
             name = f"{profile}_{case}"
-            cmd = [sys.executable, "-m", "replay.cli", "sim", "record", str(out / f"{name}.mcap"), "--profile", profile,
-                   *CASES[case]]
+            cmd = [sys.executable, "-m", "replay.cli", "sim", "record", str(out / f"{name}.mcap"), "--force",
+                   "--profile", profile, *CASES[case]]
             load0 = os.getloadavg()[0]
             before = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()

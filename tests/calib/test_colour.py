@@ -87,6 +87,16 @@ def test_images_without_a_chart_are_refused_with_the_cause(tmp_path, shared_data
         assert not (tmp_path / "rig.yaml").exists()
 
 
+def test_corners_that_are_not_a_chart_are_refused_not_written(charts, tmp_path):
+    """--corners on the wall beside the chart: 24 samples of one grey fit the reference with R² near 0, which
+    once went into the rig as the camera's colour correction."""
+    root, _rig, _fits = charts
+    result = litmap("calib", "colour", "--camera", "cam_front", root / "cam_front", "--corners",
+                    "20,20,120,20,20,90,120,90", "-o", tmp_path / "rig.yaml", ok=False)
+    assert result.stderr.startswith("litmap: error: no 24-patch chart found") and "R²" in result.stderr
+    assert result.stderr.count("\n") == 1 and not (tmp_path / "rig.yaml").exists()
+
+
 def test_a_recording_of_a_webcam_chart_fits_as_its_photos_do(tmp_path):
     """The recording path: a field webcam's chart frames as its MJPEG stream in an MCAP with no LiDAR, each
     with the exposure message the recorder writes, between frames of no chart. `calib colour REC.mcap` finds
@@ -107,7 +117,7 @@ def test_a_recording_of_a_webcam_chart_fits_as_its_photos_do(tmp_path):
             jpeg = cv2.imencode(".jpg", cv2.imread(str(chart / view["image"])), [cv2.IMWRITE_JPEG_QUALITY, 92])[1]
             (photos / f"chart_{k}.jpg").write_bytes(jpeg.tobytes())
             for i in range(15):  # every 5th frame is looked at: 3 a hold, after 5 without a chart
-                data = blank if i < 5 else jpeg.tobytes()
+                data = b"\xff\xd8 cut short" if i == 0 and k == 0 else blank if i < 5 else jpeg.tobytes()  # damaged
                 w.write_compressed_image("cam_left", data, t)
                 w.write_camera_exposure("cam_left", t, view["exposure_s"], view.get("gain", 1.0))
                 t += dt

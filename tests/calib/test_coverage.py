@@ -99,3 +99,22 @@ def test_a_rig_without_calibrated_cameras_is_refused(tmp_path):
     result = litmap("calib", "coverage", path, ok=False)
     assert result.stderr.startswith("litmap: error: ") and "2 or more cameras" in result.stderr
     assert load_rig(path).cameras[0].T_cam_lidar is None
+
+
+def test_a_camera_looking_up_is_left_out_not_counted_as_facing_forward(tmp_path):
+    """A camera tilted 90° up has no facing in the horizontal plane (its yaw would be atan2(0, 0) = 0,
+    forward): it is named and left out, and the front's azimuths are then a blind wedge."""
+    rig = default_rig(0).rig
+    up = np.eye(4)
+    up[:3, :3] = rotation(np.radians([-90, 0, 0]))  # about the camera's x axis: the optical axis turns up
+    cams = tuple(replace(c, T_cam_lidar=up @ c.T_cam_lidar) if c.name == "cam_front" else c for c in rig.cameras)
+    tilted = replace(rig, cameras=cams)
+    from calib.coverage import pair_coverage, tilt_deg
+
+    assert abs(tilt_deg(tilted.camera("cam_front")) - 90) < 1.0
+    assert {p.left for p in pair_coverage(tilted)} == {"cam_left", "cam_back", "cam_right"}
+    assert math.isinf(blind_radius(tilted)) and math.isfinite(blind_radius(rig))
+    path = tmp_path / "rig.yaml"
+    save_rig(tilted, path)
+    out = json.loads(litmap("calib", "coverage", path, "--json").stdout)
+    assert list(out["left_out"]) == ["cam_front"] and len(out["pairs"]) == 3 and out["blind_radius_m"] is None

@@ -123,8 +123,8 @@ def test_a_recording_of_the_opencv_samples_gives_opencvs_calibration(shared_data
                 held.add(f"{rec.name}@{t * 1e-9:.3f}")
                 t += dt
         grey = cv2.imencode(".jpg", np.full((480, 640, 3), 128, np.uint8))[1].tobytes()
-        for _ in range(5):
-            w.write_compressed_image("left", grey, t)
+        for k in range(5):  # two of them damaged in transfer: skipped like any frame without a board
+            w.write_compressed_image("left", grey[: len(grey) // 3] if k < 2 else grey, t)
             t += dt
     out = _summary(litmap("calib", "intrinsics", "--camera", "left", rec, "--board", "10x7", "--square", "0.025",
                           "--fix-aspect", "-o", tmp_path / "rig.yaml", "--json"))

@@ -107,7 +107,8 @@ def test_refine_refusals_name_the_cause(shared_data, tmp_path, light):
           "--rig", rig, "-o", tmp_path / "b.yaml"], "the rig's front is 1920×1200"),
         (["refine", folder / "calib.pcd", "--image", f"back={folder / 'calib.png'}", "--rig", rig,
           "-o", tmp_path / "c.yaml"], "back"),
-        (["refine", light.mcap, "-o", tmp_path / "d.yaml"], "--rig rig.yaml is required"),
+        (["refine", folder / "calib.pcd", "--image", f"front={folder / 'calib.png'}", "-o", tmp_path / "d.yaml"],
+         "a scan and photos need --rig rig.yaml"),  # (a recording without --rig starts from its own rig)
         (["refine", light.mcap, "--rig", light.rig_yaml, "--cameras", "cam_top", "-o", tmp_path / "e.yaml"],
          "no data for camera 'cam_top'"),
     ]

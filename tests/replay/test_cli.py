@@ -128,3 +128,61 @@ def test_errors_are_one_line(shared_data: Path, tmp_path: Path) -> None:
         assert len(lines) == 1 and lines[0].startswith("litmap: error:"), result.stderr
     assert "pass --model" in litmap(*("export", shared_data / "velodyne" / VLP16, "-o", tmp_path / "x"),
                                     ok=False).stderr
+
+
+def _one_error_line(result) -> str:
+    lines = [line for line in result.stderr.splitlines() if line.strip() and "warning" not in line]
+    assert result.returncode == 2 and len(lines) == 1 and lines[0].startswith("litmap: error:"), result.stderr
+    return lines[0]
+
+
+def test_bad_values_and_files_get_one_line_and_leave_nothing(shared_data: Path, tmp_path: Path) -> None:
+    """Values and files that once gave an internal error, a raw errno, or a silent success with nothing (or
+    the wrong thing) written."""
+    rec = tmp_path / "lidar.mcap"
+    litmap("sim", "record", rec, "--duration", "0.3", "--cameras", "none")
+    before = rec.read_bytes()
+    checks = [
+        (("export", rec, "-o", tmp_path / "x", "--cut-angle", "inf"), "'--cut-angle': expected a finite number"),
+        (("export", rec, "-o", tmp_path / "x", "--cut-angle", "360"), "'--cut-angle': must be less than 360"),
+        (("sim", "record", tmp_path / "s.mcap", "--duration", "nan"), "'--duration': expected a finite number"),
+        (("sim", "record", rec, "--duration", "0.2", "--cameras", "none"), "already exists; pass --force"),
+        (("sim", "live", "--duration", "inf"), "'--duration': expected a finite number"),
+        (("sim", "boards", "--camera", "cam_left", "--count", "-3", tmp_path / "b"), "'--count'"),
+        (("replay-udp", rec, "--port", "70000"), "'--port'"),
+        (("replay-udp", rec, "--host", "no.such.host.invalid"), "--host: cannot send to 'no.such.host.invalid'"),
+        (("replay-udp", rec, "--rate", "nan"), "--rate: must be a positive number"),
+        (("view", rec), "is not a Rerun recording"),
+        (("replay", rec, "-o", tmp_path / "w.rrd", "--start", "50", "--export", tmp_path / "w.ply"),
+         "no LiDAR rotation to replay in the window asked for (--start 50 s)"),
+    ]
+    from calib.rig import save_rig
+    from recorder.sim import default_rig
+
+    rig = tmp_path / "four.yaml"
+    save_rig(default_rig(0).rig, rig)
+    checks += [
+        (("calib", "check", rec, "--rig", rig, "--report", tmp_path / "r"),
+         "(cam_front: no image topic in the recording;"),
+        (("calib", "refine", rec, "-o", tmp_path / "r.yaml"), "the rig has no camera with intrinsics and a mounting"),
+    ]
+    text = tmp_path / "notes.jpg"
+    text.write_text("not a photo")
+    checks.append((("enhance", text, "-o", tmp_path / "e"), "no frame could be read, nothing written"))
+    boards = tmp_path / "boards"
+    boards.mkdir()
+    for name in ("left01.jpg", "left02.jpg"):
+        (boards / name).write_bytes((shared_data / "checkerboard_opencv" / name).read_bytes())
+    photo = (boards / "left01.jpg").read_bytes()
+    checks.append((("calib", "intrinsics", "--camera", "left", boards, "--board", "10x7", "--square", "0.025",
+                    "-o", tmp_path / "i.yaml", "--camera-info", boards / "left01.jpg"),
+                   "--camera-info names the input"))
+    checks.append((("calib", "intrinsics", "--camera", "bad name", boards, "--board", "10x7", "--square", "0.025",
+                    "-o", tmp_path / "i.yaml"), "--camera 'bad name': camera names become topics"))
+    for args, expected in checks:
+        line = _one_error_line(litmap(*args, ok=False))
+        assert expected in line, (args, line)
+    assert rec.read_bytes() == before and (boards / "left01.jpg").read_bytes() == photo
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == ["boards", "four.yaml", "lidar.mcap", "lidar.rig.yaml", "lidar.truth.npz", "lidar.truth.yaml",
+                    "notes.jpg"], left

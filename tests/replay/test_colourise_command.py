@@ -138,3 +138,79 @@ def test_same_colours_as_the_recording_path(shared_data, tmp_path):
     np.testing.assert_array_equal(rec_scan.xyz[a], cli_xyz[b])
     np.testing.assert_array_equal(coloured.scan.coloured[a], cli_col[b])
     np.testing.assert_array_equal(coloured.scan.rgb[a], cli_rgb[b])
+
+
+def _pcd(path, points: np.ndarray, data: str = "binary", declared: int | None = None) -> None:
+    n = len(points) if declared is None else declared
+    head = (f"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {n}\nHEIGHT 1\n"
+            f"POINTS {n}\nDATA {data}\n").encode()
+    body = (points.astype("<f4").tobytes() if data == "binary"
+            else "".join(f"{x} {y} {z}\n" for x, y, z in points).encode())
+    path.write_bytes(head + body)
+
+
+def test_scan_files_that_do_not_hold_what_they_declare_are_refused(shared_data, tmp_path):
+    """Open3D reads a cut or mislabelled PCD/PLY without complaint (as garbage or zeros); litmap says which
+    file and what is wrong, and reads every point of the intact ones."""
+    from replay.pointclouds import ScanFileError
+
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-20, 20, (500, 3))
+    for data in ("binary", "ascii"):
+        _pcd(tmp_path / f"ok_{data}.pcd", pts, data)
+        assert len(read_scan(tmp_path / f"ok_{data}.pcd")) == 500
+        _pcd(tmp_path / f"cut_{data}.pcd", pts[:300], data, declared=500)
+        with pytest.raises(ScanFileError, match="declares 500 points"):
+            read_scan(tmp_path / f"cut_{data}.pcd")
+    _pcd(tmp_path / "weird.pcd", pts, "weird")
+    with pytest.raises(ScanFileError, match="DATA 'weird'"):
+        read_scan(tmp_path / "weird.pcd")
+    real = (shared_data / "lidar_camera_pjlab" / "ours_3" / "calib.pcd").read_bytes()
+    (tmp_path / "half.pcd").write_bytes(real[: len(real) // 2])  # binary_compressed, cut
+    with pytest.raises(ScanFileError, match="does not hold them"):
+        read_scan(tmp_path / "half.pcd")
+    kitti = np.column_stack([pts, np.ones(500)]).astype("<f4").tobytes()
+    (tmp_path / "ok.bin").write_bytes(kitti)
+    assert len(read_scan(tmp_path / "ok.bin")) == 500
+    (tmp_path / "cut.bin").write_bytes(kitti[:-3])
+    with pytest.raises(ScanFileError, match="not a multiple of 16"):
+        read_scan(tmp_path / "cut.bin")
+    (tmp_path / "empty.bin").write_bytes(b"")
+    with pytest.raises(ScanFileError, match="no point with a return"):
+        read_scan(tmp_path / "empty.bin")
+    ply = "ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    (tmp_path / "cut.ply").write_text(ply + "1 2 3\n4 5 6\n")
+    with pytest.raises(ScanFileError, match="declares 5 points"):
+        read_scan(tmp_path / "cut.ply")
+    (tmp_path / "ok.ply").write_text(ply + "".join(f"{x} {y} {z}\n" for x, y, z in pts[:5]))
+    assert len(read_scan(tmp_path / "ok.ply")) == 5
+    bad_type = real.replace(b"TYPE F F F F U F", b"TYPE Q F F F U F", 1)
+    (tmp_path / "type.pcd").write_bytes(bad_type)
+    with pytest.raises(ScanFileError, match=r"type.pcd: cannot read scan: Unsupported data type Q\.$"):
+        read_scan(tmp_path / "type.pcd")
+
+
+def test_colourise_never_writes_over_an_input_and_asks_before_replacing(shared_data, tmp_path):
+    folder, rig_path, _ = _pjlab_rig(shared_data, "ours_3", tmp_path)
+    scan, photo = tmp_path / "scan.pcd", tmp_path / "photo.png"
+    scan.write_bytes((folder / "calib.pcd").read_bytes())
+    photo.write_bytes((folder / "calib.png").read_bytes())
+    before = {p: p.read_bytes() for p in (scan, photo, rig_path)}
+    image = f"front={photo}"
+    # the rig, and (through its overlay's name, OUT.CAMERA.png) the photo named as outputs
+    result = litmap("colourise", scan, "--image", image, "--rig", rig_path, "-o", rig_path, ok=False)
+    assert "names the input" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    photo_named = tmp_path / "photo.front.png"
+    photo_named.write_bytes(before[photo])
+    result = litmap("colourise", scan, "--image", f"front={photo_named}", "--rig", rig_path, "-o",
+                    tmp_path / "photo.ply", ok=False)
+    assert "front overlay" in result.stderr and "names the input" in result.stderr
+    assert all(p.read_bytes() == b for p, b in before.items()) and photo_named.read_bytes() == before[photo]
+    out = tmp_path / "coloured.ply"
+    litmap("colourise", scan, "--image", image, "--rig", rig_path, "-o", out)
+    first = out.read_bytes()
+    result = litmap("colourise", scan, "--image", image, "--rig", rig_path, "-o", out, ok=False)
+    assert "already exists; pass --force" in result.stderr and out.read_bytes() == first
+    litmap("colourise", scan, "--image", image, "--rig", rig_path, "-o", out, "--force")
+    result = litmap("colourise", scan, "--image", image, "--rig", rig_path, "-o", tmp_path / "no" / "c.ply", ok=False)
+    assert "does not exist" in result.stderr and not (tmp_path / "no").exists()

@@ -34,3 +34,41 @@ def test_intensity_colours_span_the_map() -> None:
     colours = intensity_colours(np.array([0, 50, 100], dtype=np.uint8))
     assert colours.shape == (3, 3) and colours.dtype == np.uint8
     assert len({tuple(c) for c in colours}) == 3
+
+
+def test_damaged_frames_are_counted_not_logged(tmp_path: Path) -> None:
+    """A cut JPEG (no end marker) and random bytes are left out with one warning per camera; whole frames,
+    padded or not, are logged."""
+    import cv2
+    import rerun.chunk as rc
+
+    from recorder.recording import RecordingWriter
+    from replay.review import whole_image
+
+    jpeg = cv2.imencode(".jpg", np.full((48, 64, 3), 90, np.uint8))[1].tobytes()
+    png = cv2.imencode(".png", np.full((48, 64, 3), 90, np.uint8))[1].tobytes()
+    assert whole_image(jpeg, "image/jpeg") and whole_image(jpeg + b"\0" * 100, "image/jpeg")
+    assert whole_image(png, "image/png") and not whole_image(png[:-20], "image/png")
+    from recorder.recording import RecordingReader
+    from recorder.sim import simulate
+
+    lidar, rec = tmp_path / "lidar.mcap", tmp_path / "cams.mcap"
+    simulate(lidar, "eval", duration=0.3, seed=1, cameras=())
+    frames = [jpeg, jpeg[: len(jpeg) // 2], bytes(np.random.default_rng(1).integers(0, 256, 500, np.uint8)),
+              jpeg + b"\0" * 64]
+    with RecordingReader(lidar) as r, RecordingWriter(rec) as w:
+        t0 = None
+        for msg in r.messages():
+            t0 = msg.log_time_ns if t0 is None else t0
+            w.write_raw(msg.topic, msg.schema_name, bytes(msg.data), msg.log_time_ns, msg.publish_time_ns)
+        for k, data in enumerate(frames):
+            w.write_compressed_image("cam", data, t0 + k * 33_000_000)
+    report = write_review(rec, tmp_path / "cams.rrd")
+    assert report.images == {"cam": 2}
+    assert [p for p in report.problems if "not a whole image" in p] == [f"{rec}: 2 cam frames not a whole image "
+                                                                         "(cut or damaged): not logged"]
+    from recorder.liveview.layout import camera_entity
+
+    logged = sum(chunk.num_rows for chunk in rc.RrdReader(tmp_path / "cams.rrd").stream()
+                 if chunk.entity_path == "/" + camera_entity("cam").strip("/"))
+    assert logged == 2
