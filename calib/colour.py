@@ -29,7 +29,7 @@ CLIPPED_SHARE = 0.02  # a patch with more clipped pixels than this is not fitted
 TRIM = 0.1  # share trimmed from each end of a patch's pixel values
 SAMPLE_SHARE = 0.5  # side of the sampled square, as a share of the patch side
 MIN_PATCHES = 12  # fewer usable patches cannot tell a gain from an offset reliably
-MIN_R2 = 0.9  # below this in any channel the patches sampled are not a chart's (webcam charts fit with R² ≥ 0.98)
+MIN_R2 = 0.5  # below this in any channel the patches sampled are not a chart (a field webcam's darkest fits with 0.89)
 
 
 class ColourError(ValueError):
@@ -224,14 +224,19 @@ def fit_colour(views: Sequence[ChartView], camera: str = "", reference: str = "x
         views = [ChartView(v.name, v.quads[::-1], v.rgb[::-1], v.spread[::-1], v.clipped[::-1], v.exposure)
                  for v in views]
         gains, offsets, r2, reversed_order = g2, o2, r2_flip, True
-    if np.any(gains <= 0) or r2.min() < MIN_R2:
-        raise ColourError(f"no 24-patch chart found: what the detector took for one ({views[0].name}) does not fit "
-                          f"the chart's colours (gains {np.round(gains, 3).tolist()}, R² "
-                          f"{np.round(r2, 3).tolist()}; a chart fits with all gains positive and R² ≥ {MIN_R2:g}); "
-                          f"give --corners if a chart is in view, or check them")
+    if np.ptp(stacked, axis=1).max() < 1.5 / 255:  # every patch as grey as the next: R = G = B
+        raise ColourError(f"no 24-patch chart found: every patch sampled in {views[0].name} is grey (R = G = B): "
+                          "a greyscale camera (a colour correction needs a colour one) or no colour chart; give "
+                          "--corners if a chart is in view")
     m = mo = r2m = None
     if matrix:
         m, mo, r2m = fit_matrix(np.concatenate([v.rgb[used] for v in views]), target)
+    fits = max(r2.min(), r2m.min() if r2m is not None else -np.inf)  # a 3×3 fit may explain a camera's crosstalk
+    if np.any(gains <= 0) or fits < MIN_R2:
+        raise ColourError(f"no 24-patch chart found: what the detector took for one ({views[0].name}) does not fit "
+                          f"the chart's colours (gains {np.round(gains, 3).tolist()}, R² "
+                          f"{np.round(r2 if r2m is None else r2m, 3).tolist()}; a chart fits with all gains positive "
+                          f"and R² ≥ {MIN_R2:g}); give --corners if a chart is in view, or check them")
     measured = np.mean([v.rgb for v in views], axis=0)
     exposures = [v.exposure for v in views if v.exposure is not None]
     fit = ColourFit(camera, reference, gains, offsets, r2, m, mo, r2m, measured, ref, used,

@@ -572,6 +572,8 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
     if rig_path is None and not _is_recording(source):
         raise CalibCommandError("a scan and photos need --rig rig.yaml: refine starts from the rig's values")
     rig = load_rig(rig_path) if rig_path is not None else _recording_rig(source)
+    if rig is None:
+        raise CalibCommandError(f"{source}: the recording carries no rig of its own: give --rig rig.yaml")
     target = _rig_target(rig_path, out, [source], force)
     pairs = _refine_data(source, images, rig, rotations)  # camera → list of (scan, image)
     wanted = [c.strip() for c in cameras.split(",")] if cameras else list(pairs)
@@ -654,8 +656,16 @@ def _rotation_from(streams, k: int, reasons: dict[str, str]):
         if i >= k:
             if rot.frames:
                 return i, rot
-            reasons.update(rot.missing)
+            _note_reasons(reasons, rot.missing)
     return None
+
+
+def _note_reasons(reasons: dict[str, str], missing: dict[str, str]) -> None:
+    """Each camera's latest reason for having no frame, except that "blurred" stays once said: frames were
+    there, and the retry without the blur test is for exactly that."""
+    for name, why in missing.items():
+        if reasons.get(name) != "blurred":
+            reasons[name] = why
 
 
 def _need_calibrated(rig: Rig) -> None:
@@ -696,7 +706,7 @@ def _refine_data(source: Path, images: tuple[str, ...], rig: Rig, rotations: int
             rotated = False
             for k, rot in enumerate(streams.rotations()):
                 rotated = True
-                reasons.update(rot.missing)
+                _note_reasons(reasons, rot.missing)
                 if k in picks:
                     owed = {name: due + 1 for name, due in owed.items()}
                 for name, frame in rot.frames.items():  # a camera without a frame at a pick takes its next one

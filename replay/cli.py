@@ -125,15 +125,21 @@ SALVAGE_HELP = ("Read chunks that fail their CRC message by message instead of s
                 "(their content is suspect; a warning says which).")
 
 
-WARNINGS_SHOWN = 5  # at most this many warnings are printed one by one; the rest are counted
+WARNINGS_OF_A_KIND = 3  # warnings that differ only in their numbers (a frame's time): this many, then a count
 
 
 def _warn(problems: list[str]) -> None:
-    unique = list(dict.fromkeys(problems))
-    for problem in unique[:WARNINGS_SHOWN]:
-        click.echo(f"litmap: warning: {problem}", err=True)
-    if len(unique) > WARNINGS_SHOWN:
-        click.echo(f"litmap: warning: … and {len(unique) - WARNINGS_SHOWN} more like these", err=True)
+    import re
+
+    kinds: dict[str, int] = {}
+    for problem in dict.fromkeys(problems):
+        kind = re.sub(r"\d+(\.\d+)?", "…", problem)
+        kinds[kind] = kinds.get(kind, 0) + 1
+        if kinds[kind] <= WARNINGS_OF_A_KIND:
+            click.echo(f"litmap: warning: {problem}", err=True)
+    for kind, n in kinds.items():
+        if n > WARNINGS_OF_A_KIND:
+            click.echo(f"litmap: warning: {n - WARNINGS_OF_A_KIND} more of: {kind}", err=True)
 
 
 @main.command("import")
@@ -321,6 +327,7 @@ def enhance_cmd(source: Path, out: Path, mode: str, dark_threshold: float, as_fr
     from replay.enhance import IMAGE_SUFFIXES, enhance_images, enhance_recording
 
     check_output(out, [source], force=force)
+    made = not out.exists()
     enhancer = Enhancer()
     if source.is_dir():
         inputs = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
@@ -340,7 +347,7 @@ def enhance_cmd(source: Path, out: Path, mode: str, dark_threshold: float, as_fr
             report = enhance_images(inputs, out, mode, dark_threshold, enhancer, bar.update)
     _warn(report.skipped)
     if not report.written:
-        if out.is_dir() and not any(out.iterdir()):
+        if made and out.is_dir() and not any(out.iterdir()):
             out.rmdir()  # the folder this run made for its output
         raise click.UsageError(f"{source}: no frame could be read, nothing written"
                                + (f" ({report.skipped[0]})" if report.skipped else ""))

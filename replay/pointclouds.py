@@ -155,18 +155,19 @@ def _pcd_layout(path: Path, header: dict[str, list[str]], lines: list[list[str]]
     kind = (header.get("DATA") or ["?"])[0]
     if kind not in ("ascii", "binary", "binary_compressed"):
         raise ScanFileError(f"{path}: PCD header says DATA {kind!r}; expected ascii, binary or binary_compressed")
+    width = int(header["WIDTH"][0]) if "WIDTH" in header else None
+    height = int(header.get("HEIGHT", ["1"])[0])
     points = int(header["POINTS"][0]) if "POINTS" in header else None
-    width, height = int(header.get("WIDTH", ["0"])[0]), int(header.get("HEIGHT", ["1"])[0])
-    if points is None or width < 0 or height < 0 or width * height != points:
+    if points is None and width is not None:
+        points = width * height  # (PCL derives it)
+    if points is None or points < 0 or (width is not None and (width < 0 or height < 0 or width * height != points)):
         raise ScanFileError(f"{path}: PCD header's WIDTH × HEIGHT ({width} × {height}) is not its POINTS "
                             f"({points})")
     size = sum(int(a) * int(b) for a, b in zip(header["SIZE"], header.get("COUNT", ["1"] * len(header["SIZE"]))))
     if kind == "ascii":
         held = sum(1 for line in body.splitlines() if line.strip())
     elif kind == "binary":
-        held = len(body) // size if size else 0
-        if len(body) != points * size:
-            held = -1 if len(body) > points * size else held
+        held = min(len(body) // size, points) if size else 0  # (bytes after the data, a newline, are ignored)
     else:
         compressed, raw = np.frombuffer(body[:8], "<u4") if len(body) >= 8 else (0, -1)
         held = int(raw) // size if size and raw == points * size and len(body) >= 8 + compressed else -1

@@ -31,7 +31,7 @@ def whole_image(data: bytes, media: str) -> bool:
     signature and ends with IEND. No decoding: a review logs every frame."""
     if media == "image/png":
         return data[:8] == b"\x89PNG\r\n\x1a\n" and data[-8:-4] == b"IEND"
-    return data[:2] == b"\xff\xd8" and b"\xff\xd9" in data[-4096:]  # (padding or a trailer after EOI is fine)
+    return data[:2] == b"\xff\xd8" and data.rfind(b"\xff\xd9") > 2  # (padding or a trailer after EOI is fine)
 
 
 def write_review(

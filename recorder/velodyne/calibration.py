@@ -49,15 +49,14 @@ def _warn_ignored(path: Path, dist: np.ndarray) -> None:
 
 
 def _check_laser_count(path: Path, rows: dict, num_lasers: int, lasers: int | None = None) -> None:
-    """The file's lasers are the model's: ids 0..num_lasers−1, and no more of them in use (`lasers`: how
-    many the file says it uses, else every entry; a 32-laser table given for a 16-laser sensor would be
-    read half and silently)."""
+    """The file's lasers are the model's: ids 0..num_lasers−1, and no more of them in use where the file says
+    how many it uses (`lasers`: VeloView's `enabled_`; its files list 64 entries whatever the sensor, and a
+    ROS file one per laser): a 32-laser table given for a 16-laser sensor would be read half and silently."""
     missing = [i for i in range(num_lasers) if i not in rows]
     if missing:
         raise CalibrationError(f"{path}: no entry for laser id(s) {missing[:5]}")
-    used = len(rows) if lasers is None else lasers
-    if used > num_lasers:
-        raise CalibrationError(f"{path}: holds {used} lasers' corrections, the sensor has {num_lasers}: "
+    if lasers is not None and lasers > num_lasers:
+        raise CalibrationError(f"{path}: holds {lasers} lasers' corrections, the sensor has {num_lasers}: "
                                "a calibration of another model (check --model)")
 
 
@@ -73,8 +72,9 @@ def _read_veloview_xml(path: Path, num_lasers: int) -> dict:
         rows[laser_id] = {k: float(px.findtext(k) or 0.0) for k in (
             "rotCorrection_", "vertCorrection_", "distCorrection_", "vertOffsetCorrection_",
             "horizOffsetCorrection_")}
-    enabled = db.find("enabled_")  # VeloView lists 64 entries and marks the lasers in use
-    in_use = None if enabled is None else sum(1 for item in enabled.iter("item") if (item.text or "").strip() == "1")
+    enabled = db.find("enabled_")  # VeloView lists 64 entries and marks the lasers in use, in id order
+    flags = [] if enabled is None else [(item.text or "").strip() == "1" for item in enabled.iter("item")]
+    in_use = sum(1 for i, on in enumerate(flags) if on and i in rows)
     _check_laser_count(path, rows, num_lasers, in_use or None)
     table = [rows[i] for i in range(num_lasers)]
     cm = 0.01  # VeloView keeps offsets and distance corrections in centimetres
@@ -93,7 +93,7 @@ def _read_ros_yaml(path: Path, num_lasers: int) -> dict:
     if not isinstance(data, dict) or "lasers" not in data:
         raise CalibrationError(f"{path}: no 'lasers' list, not a ROS velodyne calibration")
     rows = {int(r["laser_id"]): r for r in data["lasers"]}
-    _check_laser_count(path, rows, num_lasers)
+    _check_laser_count(path, rows, num_lasers, len(rows))  # a ROS file lists the lasers it has
     table = [rows[i] for i in range(num_lasers)]
     _warn_ignored(path, np.array([float(r.get("dist_correction", 0.0)) for r in table]))
     return dict(

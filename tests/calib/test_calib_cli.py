@@ -38,3 +38,15 @@ def test_the_rig_is_never_written_over_an_input(shared_data, tmp_path) -> None:
     result = litmap("calib", "intrinsics", "--camera", "left", folder, "--board", "10x7", "--square", "0.025",
                     "-o", first, ok=False)
     assert "--force" in result.stderr and first.read_text() == "not a rig"
+
+
+def test_a_camera_once_blurred_keeps_that_reason() -> None:
+    """The retry without the blur test is for cameras whose frames were all blurred; a later rotation with no
+    frame at all (the camera stopped first) must not hide that."""
+    from replay.calib_commands import _note_reasons
+
+    reasons: dict[str, str] = {}
+    for missing in ({"cam_front": "blurred"}, {"cam_front": "blurred", "cam_left": "no image topic in the recording"},
+                    {"cam_front": "no frame within 50 ms"}):
+        _note_reasons(reasons, missing)
+    assert reasons == {"cam_front": "blurred", "cam_left": "no image topic in the recording"}

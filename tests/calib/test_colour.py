@@ -136,3 +136,28 @@ def test_a_recording_of_a_webcam_chart_fits_as_its_photos_do(tmp_path):
     assert np.allclose(from_rec["offsets"], from_photos["offsets"], atol=1e-6)
     a, b = (load_rig(tmp_path / n).camera("cam_left") for n in ("a.yaml", "b.yaml"))
     assert a.colour_exposure_s is not None and np.isclose(a.colour_exposure_s, b.colour_exposure_s)
+
+
+def _views(rgb: np.ndarray):
+    from calib.colour import ChartView
+
+    return [ChartView("synthetic", np.zeros((24, 4, 2)), rgb, np.zeros((24, 3)), np.zeros(24, bool))]
+
+
+def test_the_fit_gate_takes_the_matrix_when_asked_and_names_a_grey_camera():
+    """A camera whose channels are mixed fits its chart only through a 3×3 matrix (per channel R² 0.30, 0.44,
+    0.95): --matrix is written, the per-channel fit alone is refused; a camera that gives R = G = B is told
+    that this may be why."""
+    from calib.chart import reference_srgb
+    from calib.colour import ColourError, fit_colour
+
+    ref = reference_srgb("xrite2014")
+    crosstalk = np.array([[0.1, 0.8, 0.1], [0.45, 0.1, 0.45], [0.1, 0.1, 0.8]])  # red reads mostly green, ...
+    measured = ref @ crosstalk.T
+    fit = fit_colour(_views(measured), "cam", matrix=True)
+    assert min(fit.r2_matrix) > 0.999 and min(fit.r2) < 0.5
+    with pytest.raises(ColourError, match="no 24-patch chart found"):
+        fit_colour(_views(measured), "cam")
+    grey = np.repeat(ref @ np.array([0.299, 0.587, 0.114]), 3).reshape(24, 3)
+    with pytest.raises(ColourError, match="is grey .R = G = B.: a greyscale camera"):
+        fit_colour(_views(grey), "cam", matrix=True)

@@ -109,7 +109,7 @@ def test_frames_match_veloview(shared_data: Path, case: str) -> None:
         assert difference <= turn + 0.011
 
 
-def test_calibration_files_reproduce_builtin_tables(shared_data: Path) -> None:
+def test_calibration_files_reproduce_builtin_tables(shared_data: Path, tmp_path: Path) -> None:
     """VeloView's XML for these files has the same angles; ROS YAML round trip through velodyne-decoder's."""
     for xml, name in (("VLP-16.xml", "VLP-16"), ("HDL-32.xml", "HDL-32E")):
         builtin = get_model(name)
@@ -117,6 +117,20 @@ def test_calibration_files_reproduce_builtin_tables(shared_data: Path) -> None:
         np.testing.assert_allclose(loaded.vert_angles_deg, builtin.vert_angles_deg, atol=1e-6)
         assert loaded.distance_resolution_m == pytest.approx(0.002)
         assert not loaded.vert_offsets_m.any()  # VeloView's tables carry none: the XML replaces ours
+    # a calibration of another laser count is refused, however the file lists its entries (VeloView: 64
+    # entries and an `enabled_` list; without that list the count cannot be told and the file is read)
+    from recorder.velodyne.calibration import CalibrationError
+
+    with pytest.raises(CalibrationError, match="holds 32 lasers' corrections, the sensor has 16"):
+        load_calibration(shared_data / "velodyne" / "HDL-32.xml", get_model("VLP-16"))
+    with pytest.raises(CalibrationError, match="holds 32 lasers' corrections, the sensor has 16"):
+        load_calibration(Path(vd.__file__).parent / "calibrations" / "VLP-32C.yml", get_model("VLP-16"))
+    text = (shared_data / "velodyne" / "VLP-16.xml").read_text()
+    start, end = text.index("<enabled_"), text.index("</enabled_>") + len("</enabled_>")
+    bare = tmp_path / "VLP-16-without-enabled.xml"
+    bare.write_text(text[:start] + text[end:])
+    np.testing.assert_allclose(load_calibration(bare, get_model("VLP-16")).vert_angles_deg,
+                               get_model("VLP-16").vert_angles_deg, atol=1e-6)
     bundled = Path(vd.__file__).parent / "calibrations" / "VLP-32C.yml"
     vlp32c = load_calibration(bundled, get_model("VLP-32C"))
     np.testing.assert_allclose(vlp32c.rot_corrections_deg, get_model("VLP-32C").rot_corrections_deg, atol=1e-5)

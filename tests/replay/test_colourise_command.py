@@ -162,6 +162,12 @@ def test_scan_files_that_do_not_hold_what_they_declare_are_refused(shared_data, 
         _pcd(tmp_path / f"cut_{data}.pcd", pts[:300], data, declared=500)
         with pytest.raises(ScanFileError, match="declares 500 points"):
             read_scan(tmp_path / f"cut_{data}.pcd")
+    # what PCL and Open3D also read: bytes after the binary data (a newline), a header without POINTS
+    binary = (tmp_path / "ok_binary.pcd").read_bytes()
+    (tmp_path / "newline.pcd").write_bytes(binary + b"\n")
+    assert len(read_scan(tmp_path / "newline.pcd")) == 500
+    (tmp_path / "no_points.pcd").write_bytes(binary.replace(b"POINTS 500\n", b""))
+    assert len(read_scan(tmp_path / "no_points.pcd")) == 500
     _pcd(tmp_path / "weird.pcd", pts, "weird")
     with pytest.raises(ScanFileError, match="DATA 'weird'"):
         read_scan(tmp_path / "weird.pcd")
