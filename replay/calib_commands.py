@@ -100,8 +100,12 @@ def _write_rig(rig: Rig, path: Path) -> None:
     """Written whole, then moved into place: a failed run leaves the old rig file as it was."""
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(path.name + ".partial")
-    partial.write_text(dump_rig(rig))
-    load_rig(partial)  # what we write must load
+    try:
+        partial.write_text(dump_rig(rig))
+        load_rig(partial)  # what we write must load
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
     os.replace(partial, path)
 
 
