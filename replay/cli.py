@@ -282,6 +282,10 @@ def replay_cmd(recordings: tuple[Path, ...], out: Path, rig_path: Path | None, m
             raise click.BadParameter(f"must be a finite number of seconds ≥ 0, got {value}", param_hint=name)
     if start_s is not None and end_s is not None and end_s <= start_s:
         raise click.BadParameter(f"must be after --start ({start_s} s), got {end_s} s", param_hint="--end")
+    for i, a in enumerate(recordings):
+        if any(os.path.samefile(a, b) for b in recordings[:i]):
+            raise click.BadParameter(f"{a} is given twice: the files of a split recording are each given once",
+                                     param_hint="RECORDINGS")
     check_output(out, recordings, force=force)
     for path in exports:
         if path.suffix.lower() not in MAP_SUFFIXES + TRAJECTORY_SUFFIXES:

@@ -155,6 +155,7 @@ def test_bad_values_and_files_get_one_line_and_leave_nothing(shared_data: Path, 
         (("view", rec), "is not a Rerun recording"),
         (("replay", rec, "-o", tmp_path / "w.rrd", "--start", "50", "--export", tmp_path / "w.ply"),
          "no LiDAR rotation to replay in the window asked for (--start 50 s)"),
+        (("replay", rec, tmp_path / "." / "lidar.mcap", "-o", tmp_path / "w.rrd"), "lidar.mcap is given twice"),
     ]
     from calib.rig import save_rig
     from recorder.sim import default_rig
