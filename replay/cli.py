@@ -375,7 +375,7 @@ def view(rrd: Path, web: bool, port: int, bind: str) -> None:
     from urllib.parse import quote
 
     head = _head(rrd, 4)
-    if head != RRD_MAGIC:
+    if not head.startswith(RRD_MAGIC):
         raise click.UsageError(f"{rrd}: {'is empty' if not head else 'is not a Rerun recording (.rrd)'}; litmap replay "
                                "or litmap review writes one")
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
@@ -420,7 +420,7 @@ def view(rrd: Path, web: bool, port: int, bind: str) -> None:
     raise SystemExit(max(code, 0))
 
 
-RRD_MAGIC = b"RRF2"  # the first bytes of every .rrd the installed Rerun writes
+RRD_MAGIC = b"RRF"  # every .rrd starts with it, then its format's version ("RRF2" for the installed Rerun)
 
 
 def _head(path: Path, n: int) -> bytes:
