@@ -57,8 +57,7 @@ MAX_TILT_DEG = 45.0  # a camera looking further up or down than this has no hori
 
 def tilt_deg(cam: CameraConfig) -> float:
     """How far the camera's optical axis points above (+) or below (−) the LiDAR's horizontal plane."""
-    fwd = cam.T_lidar_cam[:3, 2]
-    return math.degrees(math.asin(max(-1.0, min(1.0, float(fwd[2]) / max(float(np.linalg.norm(fwd)), 1e-12)))))
+    return math.degrees(math.asin(float(np.clip(cam.T_lidar_cam[2, 2], -1.0, 1.0))))  # the axis is a unit vector
 
 
 def sideways_cameras(rig: Rig) -> list[CameraConfig]:

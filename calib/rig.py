@@ -224,13 +224,20 @@ def _lidar(source: str, value: Any) -> LidarConfig:
     return lidar
 
 
+def camera_name_problem(name: str) -> str | None:
+    """Why `name` cannot name a rig camera, or None when it can."""
+    if CAMERA_NAME.match(name):
+        return None
+    return f"camera names become topics (/{name}/…): use letters, digits and _, starting with a letter"
+
+
 def _camera(source: str, where: str, value: Any) -> CameraConfig:
     f = _Fields(source, where, value, ("name", "source", "width", "height", "fps", "model", "K", "D",
                                        "T_cam_lidar", "colour"))
     name = f.text("name")
-    if not CAMERA_NAME.match(name):
-        raise f.fail("name", f"camera names become topics (/{name}/…): use letters, digits and _, "
-                             f"starting with a letter; got {name!r}")
+    bad = camera_name_problem(name)
+    if bad:
+        raise f.fail("name", f"{bad}; got {name!r}")
     width, height = f.integer("width", lo=1, hi=16384), f.integer("height", lo=1, hi=16384)
     model = f.text("model", "pinhole", LENS_MODELS)
     K = f.array("K", (3, 3))

@@ -161,11 +161,11 @@ def _camera_from(rig: Rig | None, name: str, width: int, height: int, fps: float
 
 def _check_camera_name(name: str) -> None:
     """Refuse, before any work, a camera name a rig cannot hold."""
-    from calib.rig import CAMERA_NAME
+    from calib.rig import camera_name_problem
 
-    if not CAMERA_NAME.match(name):
-        raise CalibCommandError(f"--camera {name!r}: camera names become topics (/{name}/…): use letters, digits "
-                                f"and _, starting with a letter")
+    bad = camera_name_problem(name)
+    if bad:
+        raise CalibCommandError(f"--camera {name!r}: {bad}")
 
 
 def _rig_camera(rig: Rig, name: str) -> CameraConfig:

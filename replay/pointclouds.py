@@ -10,6 +10,7 @@ does; else by azimuth), the order the colouring stage's neighbourhoods assume.
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -125,23 +126,27 @@ _PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort"
               "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
 
 
+HEADER_BYTES = 65536  # a PCD or PLY header, and the first bytes of its data, lie within this
+
+
 def _check_layout(path: Path) -> None:
     """Refuse a PCD or PLY whose body does not hold what its header declares (Open3D reads such a file
-    without complaint, as garbage or as zeros after the cut): the count, the DATA kind, the body's size."""
+    without complaint, as garbage or as zeros after the cut): the count, the DATA kind, the body's size.
+    Reads the header only, and the body only where it is text (its rows are counted)."""
     with open(path, "rb") as f:
-        blob = f.read()
+        head = f.read(HEADER_BYTES)
     lines, at = [], 0
     end_word = b"DATA" if path.suffix.lower() == ".pcd" else b"end_header"
-    while at < len(blob) and len(lines) < 200:
-        nl = blob.find(b"\n", at)
-        nl = len(blob) if nl < 0 else nl
-        words = blob[at:nl].decode("ascii", "replace").split()
+    while at < len(head) and len(lines) < 200:
+        nl = head.find(b"\n", at)
+        nl = len(head) if nl < 0 else nl
+        words = head[at:nl].decode("ascii", "replace").split()
         at = nl + 1
         if words:
             lines.append(words)
             if words[0].encode() == end_word:
                 break
-    body = blob[at:]
+    body = _Body(path, at, path.stat().st_size - at, head[at:at + 8])
     try:
         (_pcd_layout if path.suffix.lower() == ".pcd" else _ply_layout)(path, {w[0]: w[1:] for w in lines}, lines,
                                                                          body)
@@ -151,7 +156,23 @@ def _check_layout(path: Path) -> None:
         raise ScanFileError(f"{path}: the header cannot be read") from None
 
 
-def _pcd_layout(path: Path, header: dict[str, list[str]], lines: list[list[str]], body: bytes) -> None:
+@dataclass(frozen=True)
+class _Body:
+    """What follows a header: where it starts, how long it is, its first 8 bytes."""
+
+    path: Path
+    offset: int
+    size: int
+    first: bytes
+
+    def rows(self) -> int:
+        """Its non-empty text lines, read in pieces."""
+        with open(self.path, "rb") as f:
+            f.seek(self.offset)
+            return sum(1 for line in f if line.strip())
+
+
+def _pcd_layout(path: Path, header: dict[str, list[str]], lines: list[list[str]], body: _Body) -> None:
     kind = (header.get("DATA") or ["?"])[0]
     if kind not in ("ascii", "binary", "binary_compressed"):
         raise ScanFileError(f"{path}: PCD header says DATA {kind!r}; expected ascii, binary or binary_compressed")
@@ -165,33 +186,33 @@ def _pcd_layout(path: Path, header: dict[str, list[str]], lines: list[list[str]]
                             f"({points})")
     size = sum(int(a) * int(b) for a, b in zip(header["SIZE"], header.get("COUNT", ["1"] * len(header["SIZE"]))))
     if kind == "ascii":
-        held = sum(1 for line in body.splitlines() if line.strip())
+        held = body.rows()
     elif kind == "binary":
-        held = min(len(body) // size, points) if size else 0  # (bytes after the data, a newline, are ignored)
+        held = min(body.size // size, points) if size else 0  # (bytes after the data, a newline, are ignored)
     else:
-        compressed, raw = np.frombuffer(body[:8], "<u4") if len(body) >= 8 else (0, -1)
-        held = int(raw) // size if size and raw == points * size and len(body) >= 8 + compressed else -1
+        compressed, raw = np.frombuffer(body.first, "<u4") if len(body.first) == 8 else (0, -1)
+        held = int(raw) // size if size and raw == points * size and body.size >= 8 + compressed else -1
     if held != points:
         raise ScanFileError(f"{path}: the PCD header declares {points} points, its {kind} data does not hold "
                             "them (cut short or damaged)")
 
 
-def _ply_layout(path: Path, header: dict[str, list[str]], lines: list[list[str]], body: bytes) -> None:
+def _ply_layout(path: Path, header: dict[str, list[str]], lines: list[list[str]], body: _Body) -> None:
     elements = [w for w in lines if w[0] == "element"]
     vertex = next((int(w[2]) for w in elements if w[1] == "vertex"), None)
     if vertex is None:
         return
     kind = header.get("format", ["?"])[0]
     if kind == "ascii":
-        if sum(1 for line in body.splitlines() if line.strip()) < vertex:
+        if body.rows() < vertex:
             raise ScanFileError(f"{path}: the PLY header declares {vertex} points, fewer rows follow (cut short?)")
         return
     props = [w for w in lines if w[0] == "property"]
     if len(elements) == 1 and props and all(w[1] in _PLY_SIZES for w in props):
         size = sum(_PLY_SIZES[w[1]] for w in props)
-        if len(body) < vertex * size:
+        if body.size < vertex * size:
             raise ScanFileError(f"{path}: the PLY header declares {vertex} points, the file holds "
-                                f"{len(body) // size} (cut short?)")
+                                f"{body.size // size} (cut short?)")
 
 
 def _open3d_scan(path: Path) -> Scan:
