@@ -117,28 +117,28 @@ class LidarSource:
         self.found = report.found()
 
     def resolve_model(self, name: str | None) -> tuple[SensorModel, str]:
-        """The model to decode with and where that choice came from (flag, recording, product byte)."""
-        if name:
-            return get_model(name), "--model"
+        """The model to decode with and where that choice came from (flag, recording, product byte). A model
+        whose packet rate the packets do not have is refused however it was chosen: the rate follows the
+        firing cycle, whatever the spin rate, so a 16-laser stream is never decoded as a 32-laser one."""
         meta_model = self.metadata.get(METADATA_NAME, {}).get(META_LIDAR_MODEL)
-        if meta_model:
-            return get_model(meta_model), "recording metadata"
         raw = self._first_valid()
-        if raw is None:
+        if name or meta_model:
+            model = get_model(name or meta_model)
+            source, claim = ("--model", "") if name else ("recording metadata", "the recording says")
+        elif raw is None:
             found = f"; found {self.found}" if self.kind == "capture" and self.found else ""
             raise SourceError(f"{self.path}: no valid Velodyne data packets found{found}")
-        fields = PacketFields(raw)
-        product = int(fields.product_id[0])
-        model = model_from_product_id(product)
-        if len(raw) > 2:
-            us = fields.timestamp.astype(np.int64)
-            fitting = models_fitting_interval(float(np.median(np.diff(us))), bool(fields.return_mode[0] == RETURN_DUAL))
-            if fitting and model not in fitting:
-                raise SourceError(
-                    f"{self.path}: product byte 0x{product:02X} says {model.name}, but the packet rate fits "
-                    f"{' or '.join(m.name for m in fitting)}; pass --model")
-        return model, f"product byte 0x{product:02X}"
-
+        else:
+            product = int(PacketFields(raw).product_id[0])
+            model = model_from_product_id(product)
+            source = f"product byte 0x{product:02X}"
+            claim = f"{source} says"
+        fitting = _models_fitting(raw) if raw is not None else []
+        if fitting and model not in fitting:
+            fits = " or ".join(m.name for m in fitting)
+            raise SourceError(f"{self.path}: the packet rate fits {fits}, not --model {model.name}" if name else
+                              f"{self.path}: {claim} {model.name}, but the packet rate fits {fits}; pass --model")
+        return model, source
 
     def _first_valid(self) -> np.ndarray | None:
         """The first batch's valid packets (the product byte and packet rate of garbage mean nothing)."""
@@ -178,3 +178,13 @@ def open_lidar(path: str | Path, *, data_port: int = 2368, position_port: int = 
     if fmt not in ("pcap", "pcapng"):
         raise SourceError(f"{path}: a {fmt} — run `litmap import` on it first")
     return LidarSource(path, "capture", data_port=data_port, position_port=position_port)
+
+
+def _models_fitting(raw: np.ndarray) -> list[SensorModel]:
+    """The models whose packet interval the packets' own clock shows (none known from fewer than three)."""
+    if len(raw) < 3:
+        return []
+    fields = PacketFields(raw)
+    interval = float(np.median(np.diff(fields.timestamp.astype(np.int64))))
+    return models_fitting_interval(interval, bool(fields.return_mode[0] == RETURN_DUAL))
+

@@ -40,7 +40,11 @@ def test_help_everywhere() -> None:
 def test_import_info_export_real_capture(shared_data: Path, tmp_path: Path) -> None:
     pcap = shared_data / "velodyne" / VLP16
     mcap = tmp_path / "vlp16.mcap"
-    assert "1902 data packets" in litmap("import", pcap, "-o", mcap, "--model", "vlp16").stdout
+    result = litmap("import", pcap, "-o", mcap, "--model", "vlp16")
+    assert "1902 data packets" in result.stdout and not result.stderr
+    unlabelled = litmap("import", pcap, "-o", tmp_path / "as_recorded.mcap")  # the early-firmware product byte
+    assert unlabelled.stderr.count("\n") == 1 and unlabelled.stderr.startswith("litmap: warning: "), unlabelled.stderr
+    assert "product byte 0x21 says HDL-32E, but the packet rate fits VLP-16 or Puck Hi-Res" in unlabelled.stderr
     info = json.loads(litmap("info", mcap, "--json").stdout)
     lidar = info["lidar"]
     assert lidar["packets"] == 1902 and lidar["model"] == "VLP-16" and lidar["return_mode"] == "strongest"
@@ -128,6 +132,26 @@ def test_errors_are_one_line(shared_data: Path, tmp_path: Path) -> None:
         assert len(lines) == 1 and lines[0].startswith("litmap: error:"), result.stderr
     assert "pass --model" in litmap(*("export", shared_data / "velodyne" / VLP16, "-o", tmp_path / "x"),
                                     ok=False).stderr
+
+
+def test_a_model_the_packets_cannot_be_is_refused_however_it_is_named(shared_data: Path, tmp_path: Path) -> None:
+    """16 lasers fire a packet every 1327 µs, 32 every 553–664 µs: a model of the other kind would decode
+    the stream into the wrong geometry, so it is refused from the flag and from the recording's metadata."""
+    pcap, monterey = shared_data / "velodyne" / VLP16, shared_data / "velodyne" / "monterey-first-100-packets.pcap"
+    for wrong in ("VLP-32C", "HDL-32E"):
+        line = _one_error_line(litmap("export", pcap, "-o", tmp_path / wrong, "--model", wrong, ok=False))
+        assert line.endswith(f"the packet rate fits VLP-16 or Puck Hi-Res, not --model {wrong}"), line
+        assert not (tmp_path / wrong).exists()
+    line = _one_error_line(litmap("export", monterey, "-o", tmp_path / "m", "--model", "VLP-16", ok=False))
+    assert line.endswith("the packet rate fits HDL-32E, not --model VLP-16"), line
+    mislabelled = tmp_path / "mislabelled.mcap"
+    told = litmap("import", pcap, "-o", mislabelled, "--model", "VLP-32C")  # kept as told, with a warning
+    assert told.stderr.startswith("litmap: warning: ") and told.stderr.count("\n") == 1, told.stderr
+    line = _one_error_line(litmap("replay", mislabelled, "-o", tmp_path / "out.rrd", ok=False))
+    assert "the recording says VLP-32C, but the packet rate fits VLP-16 or Puck Hi-Res; pass --model" in line
+    assert not (tmp_path / "out.rrd").exists()
+    assert "(model VLP-16, from --model)" in litmap("export", mislabelled, "-o", tmp_path / "ok", "--model",
+                                                    "VLP-16").stdout
 
 
 def _one_error_line(result) -> str:
