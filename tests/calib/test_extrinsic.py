@@ -10,20 +10,19 @@ import numpy as np
 import pytest
 from calib_truth import errors, true_rig, write_perturbed
 from litmap_cli import litmap, litmap_started
+from recordings import RECORDINGS, recording
 
 from calib.extrinsics import ExtrinsicError, calibrate_extrinsics
 from calib.rig import load_rig
 from replay.calib_recording import read_capture
 
-CAMERAS = ("cam_front", "cam_left")  # neighbours, so their views overlap
+CAMERAS = RECORDINGS["capture7"][1]["cameras"]  # neighbours, so their views overlap
 
 
 @pytest.fixture(scope="module")
 def capture7(sim_dir):
     """7 s of the `calib` scenario (still 2 s, then two moves with holds), two cameras."""
-    from recorder.sim import simulate
-
-    return simulate(sim_dir / "calib7.mcap", "calib", duration=7.0, seed=2, cameras=CAMERAS)
+    return recording(sim_dir, "capture7")
 
 
 @pytest.fixture(scope="module")

@@ -134,6 +134,8 @@ def test_the_half_aligned_in_a_child_process_is_the_half_aligned_here():
     leaves no process behind."""
     import multiprocessing as mp
 
+    from recordings import PREFETCH_NAME
+
     from calib.edges import ImageLevel, LidarPoints, View, check_halves
     from calib.rig import CameraConfig
 
@@ -146,7 +148,7 @@ def test_the_half_aligned_in_a_child_process_is_the_half_aligned_here():
     here = check_halves([view], cam, np.eye(4), np.eye(4), beside=False)
     there = check_halves([view], cam, np.eye(4), np.eye(4))
     assert there.why == here.why and "could not align the left half (only" in there.why and not there.agree
-    assert not mp.active_children()
+    assert not [p for p in mp.active_children() if p.name != PREFETCH_NAME]  # the child that aligned a half is gone
 
 
 def test_a_depth_edge_is_scored_halfway_to_the_far_point():
