@@ -115,39 +115,59 @@ class UdpReceiver(threading.Thread):
         self.counters.rcvbuf = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
     def run(self) -> None:
-        c, sock, sink, size, sensor = self.counters, self.sock, self.sink, self.packet_size, self.sensor_ip
-        bufsize = max(2048, size + 64)
+        c, sock = self.counters, self.sock
+        bufsize = max(2048, self.packet_size + 64)
         while not self.stop_event.is_set():
             try:
-                if _LINUX:
-                    data, anc, _flags, addr = sock.recvmsg(bufsize, _CMSG_SPACE)
-                    stamp = _parse_cmsgs(anc, c) if anc else None
-                else:
-                    data, addr = sock.recvfrom(bufsize)
-                    stamp = None
+                self._take(*self._receive(bufsize))
             except TimeoutError:
                 continue
             except OSError as err:  # a socket error must not end the recording: count, back off, go on
                 c.errors += 1
                 c.last_error = str(err)
                 time.sleep(0.05)
-                continue
-            if stamp is None:
-                stamp = time.time_ns()
-            if sensor is not None and addr[0] != sensor:
-                c.foreign += 1
-                sources = c.foreign_sources
-                if addr[0] in sources or len(sources) < MAX_FOREIGN_SOURCES:
-                    sources[addr[0]] = sources.get(addr[0], 0) + 1
-                continue
-            if len(data) != size:
-                c.wrong_size += 1
-                continue
-            c.received += 1
-            c.bytes += len(data)
-            try:
-                sink(stamp, data)
-            except Exception as err:  # noqa: BLE001 - reported, the thread keeps receiving
-                c.errors += 1
-                c.last_error = f"{type(err).__name__}: {err}"
+        self._drain(bufsize)
         sock.close()
+
+    def _receive(self, bufsize: int) -> tuple[bytes, int | None, tuple]:
+        if _LINUX:
+            data, anc, _flags, addr = self.sock.recvmsg(bufsize, _CMSG_SPACE)
+            return data, _parse_cmsgs(anc, self.counters) if anc else None, addr
+        data, addr = self.sock.recvfrom(bufsize)
+        return data, None, addr
+
+    def _drain(self, bufsize: int) -> None:
+        """What the kernel already holds when the recording stops is part of it (a receiver behind by a few
+        hundred ms lost the stream's end): read until the socket is empty, at most a full buffer's worth,
+        so a sender that goes on cannot hold the stop up."""
+        self.sock.settimeout(0.0)
+        for _ in range(self.counters.rcvbuf // self.packet_size + 16):
+            try:
+                self._take(*self._receive(bufsize))
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as err:
+                self.counters.errors += 1
+                self.counters.last_error = str(err)
+                return
+
+    def _take(self, data: bytes, stamp: int | None, addr: tuple) -> None:
+        c = self.counters
+        if stamp is None:
+            stamp = time.time_ns()
+        if self.sensor_ip is not None and addr[0] != self.sensor_ip:
+            c.foreign += 1
+            sources = c.foreign_sources
+            if addr[0] in sources or len(sources) < MAX_FOREIGN_SOURCES:
+                sources[addr[0]] = sources.get(addr[0], 0) + 1
+            return
+        if len(data) != self.packet_size:
+            c.wrong_size += 1
+            return
+        c.received += 1
+        c.bytes += len(data)
+        try:
+            self.sink(stamp, data)
+        except Exception as err:  # noqa: BLE001 - reported, the thread keeps receiving
+            c.errors += 1
+            c.last_error = f"{type(err).__name__}: {err}"

@@ -63,3 +63,45 @@ def test_port_in_use_is_one_clear_error():
     with pytest.raises(RecorderError, match=f"UDP port {port} on 127.0.0.1 is already in use"):
         open_udp_socket("127.0.0.1", port)
     sock.close()
+
+
+def test_packets_queued_when_the_recording_stops_are_kept():
+    """Ctrl-C while the receiver is behind (a busy machine): what the kernel already holds is the
+    recording's end, and it is kept, in order (the thread used to leave it in the socket)."""
+    sock, _ = open_udp_socket("127.0.0.1", 0)
+    port = sock.getsockname()[1]
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sent = [i.to_bytes(4, "little") * 301 + b"xx" for i in range(40)]  # well within any receive buffer
+    for payload in sent:
+        tx.sendto(payload, ("127.0.0.1", port))
+    rx, got, stop = _receiver(sock)
+    stop.set()  # stopped before it read a packet
+    rx.start()
+    rx.join(2)
+    assert not rx.is_alive()
+    assert [d for _, d in got] == sent and rx.counters.received == len(sent)
+    assert sock.fileno() == -1
+
+
+def test_a_sender_that_goes_on_does_not_hold_the_stop_up():
+    sock, _ = open_udp_socket("127.0.0.1", 0)
+    port = sock.getsockname()[1]
+    flooding = threading.Event()
+    flooding.set()
+
+    def flood() -> None:
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        while flooding.is_set():
+            tx.sendto(bytes(1206), ("127.0.0.1", port))
+
+    sender = threading.Thread(target=flood, daemon=True)
+    sender.start()
+    rx, got, stop = _receiver(sock)
+    rx.start()
+    time.sleep(0.2)
+    stop.set()
+    rx.join(5)
+    stopped = not rx.is_alive()
+    flooding.clear()
+    sender.join(2)
+    assert stopped and got
