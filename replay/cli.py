@@ -181,18 +181,18 @@ def import_cmd(source: Path, out: Path, model: str | None, data_port: int, posit
     state = [w for w, flag in (("truncated", report.truncated), ("damaged", report.damaged)) if flag]
     click.echo(f"{out}: {', '.join(parts)}" + (f" (input was {' and '.join(state)})" if state else ""))
     if report.data_packets:
-        _warn_model_misfit(out)
+        _warn_model_misfit(out, model)
 
 
-def _warn_model_misfit(recording: Path) -> None:
+def _warn_model_misfit(recording: Path, model: str | None) -> None:
     """Said at import, not first at replay: the model given, or else the packets' product byte (early VLP-16
     firmware says HDL-32E), is one the packet rate does not fit, so replaying will ask for --model."""
     from replay.source import SourceError, open_lidar
 
     try:
-        open_lidar(recording).resolve_model(None)
+        open_lidar(recording).resolve_model(model)
     except SourceError as err:
-        click.echo(f"litmap: warning: {err} (to replay it or to import it again)", err=True)
+        click.echo(f"litmap: warning: {err} (the recording keeps it: replay it with --model)", err=True)
 
 
 @main.command()

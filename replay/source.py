@@ -121,7 +121,9 @@ class LidarSource:
         whose packet rate the packets do not have is refused however it was chosen: the rate follows the
         firing cycle, whatever the spin rate, so a 16-laser stream is never decoded as a 32-laser one."""
         meta_model = self.metadata.get(METADATA_NAME, {}).get(META_LIDAR_MODEL)
-        raw = self._first_valid()
+        # a model named is checked against the first few batches only: a file of garbage is not read
+        # through once more before it is read for real
+        raw = self._first_valid(None if not (name or meta_model) else 4)
         if name or meta_model:
             model = get_model(name or meta_model)
             source, claim = ("--model", "") if name else ("recording metadata", "the recording says")
@@ -140,9 +142,12 @@ class LidarSource:
                               f"{self.path}: {claim} {model.name}, but the packet rate fits {fits}; pass --model")
         return model, source
 
-    def _first_valid(self) -> np.ndarray | None:
-        """The first batch's valid packets (the product byte and packet rate of garbage mean nothing)."""
-        for raw, _stamps in self.batches():
+    def _first_valid(self, batches: int | None = None) -> np.ndarray | None:
+        """The first batch's valid packets (the product byte and packet rate of garbage mean nothing),
+        looking at no more than `batches` batches when given."""
+        for k, (raw, _stamps) in enumerate(self.batches()):
+            if batches is not None and k >= batches:
+                break
             ok = valid_packets(raw)
             if ok.any():
                 return raw[ok]

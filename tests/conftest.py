@@ -65,8 +65,10 @@ def recordings_ahead(sim_dir: Path, request: pytest.FixtureRequest):
     proc = start_prefetch(sim_dir, request.session.items)
     yield
     if proc is not None:
-        proc.terminate()
+        proc.terminate()  # it closes its camera processes on the way out
         proc.join(30)
+        if proc.is_alive():
+            proc.kill()
 
 
 @pytest.fixture(scope="session")

@@ -14,6 +14,7 @@ import fcntl
 import multiprocessing as mp
 import os
 import pickle
+import signal
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -79,10 +80,15 @@ PREFETCH_NAME = "litmap-test-recordings"  # the making-ahead process, a child of
 
 
 @contextmanager
-def _locked(sim_dir: Path, name: str) -> Iterator[Path]:
-    """The recording's lock held; yields where its result is kept once made."""
+def _locked(sim_dir: Path, name: str, wait: bool = True) -> Iterator[Path | None]:
+    """The recording's lock held; yields where its result is kept once made (None, without `wait`, when
+    another process holds the lock)."""
     with open(sim_dir / f"{name}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield None
+            return
         try:
             yield sim_dir / f"{name}.result"
         finally:
@@ -103,6 +109,7 @@ def _make(sim_dir: Path, name: str, kept: Path):
 def recording(sim_dir: Path, name: str):
     """The session's recording `name` (a `SimResult`), made here unless it was made or is being made."""
     with _locked(sim_dir, name) as kept:
+        assert kept is not None
         if kept.is_file():
             return pickle.loads(kept.read_bytes())
         began = time.monotonic()
@@ -112,14 +119,22 @@ def recording(sim_dir: Path, name: str):
         return result
 
 
+def _stop(_signum: int, _frame: Any) -> None:
+    raise SystemExit(0)  # the simulator's `finally` closes its camera processes
+
+
 def _prefetch(sim_dir: Path, names: list[str]) -> None:
-    """Makes `names` in order, writing what it did to `prefetch.log` (seconds since its start)."""
+    """Makes `names` in order, writing what it did to `prefetch.log` (seconds since its start); a recording
+    a test is making already is left to it."""
     os.nice(19)
+    signal.signal(signal.SIGTERM, _stop)
     start = time.monotonic()
     with open(sim_dir / "prefetch.log", "a", buffering=1) as log:
+        for fd in (1, 2):  # its output, and its camera processes', is not a test's captured output
+            os.dup2(log.fileno(), fd)
         for name in names:
-            with _locked(sim_dir, name) as kept:
-                if kept.is_file():
+            with _locked(sim_dir, name, wait=False) as kept:
+                if kept is None or kept.is_file():
                     log.write(f"{time.monotonic() - start:7.1f} {name}: made by a test\n")
                     continue
                 began = time.monotonic() - start

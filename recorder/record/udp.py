@@ -25,6 +25,7 @@ _LINUX = sys.platform.startswith("linux")
 _CMSG_SPACE = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4) if _LINUX else 0
 DEFAULT_RCVBUF = 64 << 20
 MAX_FOREIGN_SOURCES = 8  # addresses remembered per socket, so a spoofing flood cannot grow memory
+DRAIN_S = 0.5  # the longest a receiver reads on after the stop (what the socket held then)
 
 
 class RecorderError(OSError):
@@ -138,10 +139,14 @@ class UdpReceiver(threading.Thread):
 
     def _drain(self, bufsize: int) -> None:
         """What the kernel already holds when the recording stops is part of it (a receiver behind by a few
-        hundred ms lost the stream's end): read until the socket is empty, at most a full buffer's worth,
-        so a sender that goes on cannot hold the stop up."""
+        hundred ms lost the stream's end): read until the socket is empty, at most a full buffer's worth
+        and for at most `DRAIN_S`, so a sender that goes on cannot hold the stop up (the session waits 2 s
+        for this thread before it closes the file)."""
         self.sock.settimeout(0.0)
-        for _ in range(self.counters.rcvbuf // self.packet_size + 16):
+        deadline = time.monotonic() + DRAIN_S
+        for k in range(self.counters.rcvbuf // self.packet_size + 16):
+            if k % 256 == 255 and time.monotonic() > deadline:
+                return
             try:
                 self._take(*self._receive(bufsize))
             except (BlockingIOError, InterruptedError):
