@@ -124,6 +124,7 @@ class LidarSource:
         # a model named is checked against the first few batches only: a file of garbage is not read
         # through once more before it is read for real
         raw = self._first_valid(None if not (name or meta_model) else 4)
+        fields = None if raw is None else PacketFields(raw)
         if name or meta_model:
             model = get_model(name or meta_model)
             source, claim = ("--model", "") if name else ("recording metadata", "the recording says")
@@ -131,11 +132,11 @@ class LidarSource:
             found = f"; found {self.found}" if self.kind == "capture" and self.found else ""
             raise SourceError(f"{self.path}: no valid Velodyne data packets found{found}")
         else:
-            product = int(PacketFields(raw).product_id[0])
+            product = int(fields.product_id[0])
             model = model_from_product_id(product)
             source = f"product byte 0x{product:02X}"
             claim = f"{source} says"
-        fitting = _models_fitting(raw) if raw is not None else []
+        fitting = _models_fitting(fields) if fields is not None and len(raw) >= 3 else []
         if fitting and model not in fitting:
             fits = " or ".join(m.name for m in fitting)
             raise SourceError(f"{self.path}: the packet rate fits {fits}, not --model {model.name}" if name else
@@ -185,11 +186,7 @@ def open_lidar(path: str | Path, *, data_port: int = 2368, position_port: int = 
     return LidarSource(path, "capture", data_port=data_port, position_port=position_port)
 
 
-def _models_fitting(raw: np.ndarray) -> list[SensorModel]:
-    """The models whose packet interval the packets' own clock shows (none known from fewer than three)."""
-    if len(raw) < 3:
-        return []
-    fields = PacketFields(raw)
+def _models_fitting(fields: PacketFields) -> list[SensorModel]:
+    """The models whose packet interval the packets' own clock shows."""
     interval = float(np.median(np.diff(fields.timestamp.astype(np.int64))))
     return models_fitting_interval(interval, bool(fields.return_mode[0] == RETURN_DUAL))
-

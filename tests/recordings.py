@@ -21,20 +21,9 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-
-def _field(**parts: Any):
-    from recorder.sim.profile import FIELD, with_changes
-
-    return with_changes(FIELD, **parts) if parts else FIELD
-
-
-def _clock(offset_s: float, drift_ppm: float, jitter_s: float):
-    from recorder.sim.record import LidarClock
-
-    return LidarClock(offset_s, drift_ppm, jitter_s)
-
-
-# fixture name: (file name, simulate()'s arguments); a profile or a clock is built in the process making it
+# fixture name: (file name, simulate()'s arguments), except that `field` holds the field profile's changes
+# and `clock` a LidarClock's fields: both are built where the recording is made, so that collecting the
+# tests does not import the simulator
 RECORDINGS: dict[str, tuple[str, dict[str, Any]]] = {
     "light": ("light.mcap", dict(scenario="eval", lux=480, duration=1.0, seed=3)),
     "dark": ("dark.mcap", dict(scenario="eval", lux=0.5, duration=0.5, seed=3)),
@@ -50,30 +39,36 @@ RECORDINGS: dict[str, tuple[str, dict[str, Any]]] = {
     "dark_walk": ("dark_walk.mcap", dict(scenario="walk", lux=0.5, duration=1.5, seed=1,
                                          cameras=("cam_front", "cam_left"))),
     "clock_lidar": ("clock.mcap", dict(scenario="eval", duration=4.0, seed=4, cameras=(),
-                                       clock=(_clock, (0.37, 40.0, 1e-3)))),
-    "field_light": ("field_light.mcap", dict(scenario="eval", lux=480, duration=0.5, seed=3, profile=(_field, {}))),
-    "field_dark": ("field_dark.mcap", dict(scenario="eval", lux=0.5, duration=1.0, seed=3, profile=(_field, {}))),
+                                       clock=(0.37, 40.0, 1e-3))),
+    "field_light": ("field_light.mcap", dict(scenario="eval", lux=480, duration=0.5, seed=3, field={})),
+    "field_dark": ("field_dark.mcap", dict(scenario="eval", lux=0.5, duration=1.0, seed=3, field={})),
     "field_steady": ("field_steady.mcap", dict(scenario="eval", lux=480, duration=0.2, seed=3,
                                                cameras=("cam_front", "cam_back"),
-                                               profile=(_field, {"light": {"mains_hz": 0.0}}))),
+                                               field={"light": {"mains_hz": 0.0}})),
     "field_timing": ("field_timing.mcap", dict(scenario="eval", lux=480, duration=3.0, seed=4, cameras=("cam_right",),
-                                               profile=(_field, {"camera": {"drop_rate": 0.06, "dup_rate": 0.04}}))),
+                                               field={"camera": {"drop_rate": 0.06, "dup_rate": 0.04}})),
     "field_dark_walk": ("field_dark_walk.mcap", dict(scenario="walk", lux=0.5, duration=2.0, seed=1,
-                                                     cameras=("cam_left", "cam_right"), profile=(_field, {}))),
+                                                     cameras=("cam_left", "cam_right"), field={})),
     "field_lidar_flat": ("field_lidar_flat.mcap", dict(
         scenario="eval", duration=0.5, seed=3, cameras=(),
-        profile=(_field, {"scene": {"tunnel": "box", "relief_m": 0.0, "floor_relief_m": 0.0}}))),
+        field={"scene": {"tunnel": "box", "relief_m": 0.0, "floor_relief_m": 0.0}})),
     "field_walk_lidar": ("field_walk_lidar.mcap", dict(scenario="walk", duration=1.0, seed=1, cameras=(),
-                                                       profile=(_field, {}))),
+                                                       field={})),
 }
 
 
-def _built(value: Any) -> Any:
-    """An argument as `simulate` takes it: (maker, its arguments) is made here."""
-    if isinstance(value, tuple) and value and callable(value[0]):
-        make, args = value
-        return make(**args) if isinstance(args, dict) else make(*args)
-    return value
+def _arguments(spec: dict[str, Any]) -> dict[str, Any]:
+    """`simulate`'s arguments of a table entry."""
+    from recorder.sim.profile import FIELD, with_changes
+    from recorder.sim.record import LidarClock
+
+    kw = dict(spec)
+    if "field" in kw:
+        parts = kw.pop("field")
+        kw["profile"] = with_changes(FIELD, **parts) if parts else FIELD
+    if "clock" in kw:
+        kw["clock"] = LidarClock(*kw["clock"])
+    return kw
 
 
 PREFETCH_NAME = "litmap-test-recordings"  # the making-ahead process, a child of the test session
@@ -99,7 +94,7 @@ def _make(sim_dir: Path, name: str, kept: Path):
     from recorder.sim import simulate
 
     file, spec = RECORDINGS[name]
-    result = simulate(sim_dir / file, **{k: _built(v) for k, v in spec.items()})
+    result = simulate(sim_dir / file, **_arguments(spec))
     partial = kept.with_suffix(".partial")
     partial.write_bytes(pickle.dumps(result))
     partial.replace(kept)

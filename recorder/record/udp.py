@@ -116,7 +116,7 @@ class UdpReceiver(threading.Thread):
         self.counters.rcvbuf = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
     def run(self) -> None:
-        c, sock = self.counters, self.sock
+        sock = self.sock
         bufsize = max(2048, self.packet_size + 64)
         while not self.stop_event.is_set():
             try:
@@ -124,8 +124,7 @@ class UdpReceiver(threading.Thread):
             except TimeoutError:
                 continue
             except OSError as err:  # a socket error must not end the recording: count, back off, go on
-                c.errors += 1
-                c.last_error = str(err)
+                self._error(str(err))
                 time.sleep(0.05)
         self._drain(bufsize)
         sock.close()
@@ -152,9 +151,12 @@ class UdpReceiver(threading.Thread):
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as err:
-                self.counters.errors += 1
-                self.counters.last_error = str(err)
+                self._error(str(err))
                 return
+
+    def _error(self, what: str) -> None:
+        self.counters.errors += 1
+        self.counters.last_error = what
 
     def _take(self, data: bytes, stamp: int | None, addr: tuple) -> None:
         c = self.counters
@@ -174,5 +176,4 @@ class UdpReceiver(threading.Thread):
         try:
             self.sink(stamp, data)
         except Exception as err:  # noqa: BLE001 - reported, the thread keeps receiving
-            c.errors += 1
-            c.last_error = f"{type(err).__name__}: {err}"
+            self._error(f"{type(err).__name__}: {err}")
