@@ -15,8 +15,15 @@ from numba import njit
 _KERNEL = dict(cache=True, nogil=True, error_model="numpy")
 # the arithmetic kernels may contract and reorder float operations, with NaN and infinity kept as IEEE has
 # them: 5-7 % faster on a rotation, the same colours bit for bit on `litmap bench fusion`'s inputs
-_ARITHMETIC = dict(_KERNEL, fastmath={"contract", "reassoc", "nsz", "arcp", "afn"})
+FAST_FLAGS = {"contract", "reassoc", "nsz", "arcp", "afn"}
+_ARITHMETIC = dict(_KERNEL, fastmath=FAST_FLAGS)
 Z_MIN = 0.05  # m: nearer than this in front of a camera is not projected
+# Array indices computed inside a loop are made unsigned (np.uintp) before use: numba checks every signed
+# index for wraparound (a negative one counts from the end), a compare and a select per access that also
+# keeps LLVM from folding the accesses together; an unsigned index it takes as it is. Measured on a
+# rotation: the depth-buffer splat 0.63 → 0.41 ms, the sampling 1.8 → 1.5 ms, the ring pass (`surface.py`)
+# 0.90 → 0.61 ms. Every such index is clamped into the array first (or is in range by construction): a
+# negative one would now read outside the array.
 
 
 @njit(**_ARITHMETIC)
@@ -38,7 +45,7 @@ def project(xyz, seg, transforms, intr, dist, fisheye, r_max, width, height, wed
     m = 0
     for i in range(xyz.shape[0]):
         px, py, pz = np.float64(xyz[i, 0]), np.float64(xyz[i, 1]), np.float64(xyz[i, 2])
-        k = seg[i]
+        k = np.uintp(seg[i])
         if culled:
             qx = px - wedges[k, 0]
             qy = py - wedges[k, 1]
@@ -106,9 +113,9 @@ def splat_min_range(idx, u, v, rng, scale, widen, cell, half_w, half_h, buf):
         y0 = max(int(math.floor((v[j] - hh) / cell)), 0)
         y1 = min(int(math.floor((v[j] + hh) / cell)), gh - 1)
         r = rng[j]
-        for gx in range(x0, x1 + 1):
+        for gx in range(np.uintp(x0), np.uintp(x1 + 1)):  # x1 + 1 ≥ 0: u ≥ −0.5 in the image
             column = buf[gx]
-            for gy in range(y0, y1 + 1):
+            for gy in range(np.uintp(y0), np.uintp(y1 + 1)):
                 column[gy] = min(column[gy], r)
 
 
@@ -120,11 +127,14 @@ def visible(idx, u, v, rng, slack, cell, buf, abs_tol, rel_tol, vis_out, in_view
     surface's own depth changes across a footprint there (a wall seen edge-on must not hide itself).
     Marks every projected point in view and the visible ones in `any_visible` (per point)."""
     test = buf.shape[0] > 0
+    gw, gh = buf.shape
     for j in range(idx.shape[0]):
-        i = idx[j]
+        i = np.uintp(idx[j])
         ok = True
-        if test:
-            near = buf[int(math.floor(u[j] / cell)), int(math.floor(v[j] / cell))]
+        if test:  # a point up to half a pixel left of or above the image is in its first cell
+            gx = np.uintp(min(max(int(math.floor(u[j] / cell)), 0), gw - 1))
+            gy = np.uintp(min(max(int(math.floor(v[j] / cell)), 0), gh - 1))
+            near = buf[gx, gy]
             ok = rng[j] <= near + abs_tol + rel_tol * rng[j] + slack[i]
         vis_out[j] = ok
         in_view[i] = True
@@ -144,7 +154,7 @@ def compete(idx, u, v, vis, cx, cy, half_w, half_h, weight, camera, best_score, 
             du = (u[j] - cx) / half_w
             dv = (v[j] - cy) / half_h
             score = max(1.0 - 0.5 * (du * du + dv * dv), 0.01) * weight
-            i = idx[j]
+            i = np.uintp(idx[j])
             if score > best_score[i]:
                 best_score[i] = score
                 best_camera[i] = camera
@@ -168,7 +178,7 @@ def to_ring_order(order, xyz, azimuth, time, ring, xyz_out, azimuth_out, time_ou
     """Rows `order` of the scan's arrays, in that order (the scan's xyz may be stored by columns: one pass
     reads either layout, where NumPy's `take` into an `out` array buffers and runs 5× slower)."""
     for j in range(order.shape[0]):
-        i = order[j]
+        i = np.uintp(order[j])
         xyz_out[j, 0] = xyz[i, 0]
         xyz_out[j, 1] = xyz[i, 1]
         xyz_out[j, 2] = xyz[i, 2]
@@ -184,7 +194,7 @@ def to_scan_order(order, rgb_r, best_camera, best_score, in_view, any_visible, r
     the counts `ColourStats` holds: (coloured, blind, occluded, no frame)."""
     n_coloured = n_blind = n_occluded = n_no_frame = 0
     for j in range(order.shape[0]):
-        i = order[j]
+        i = np.uintp(order[j])
         c = best_camera[j]
         rgb[i, 0] = rgb_r[j, 0]
         rgb[i, 1] = rgb_r[j, 1]
@@ -207,8 +217,10 @@ SAMPLE_PLAIN, SAMPLE_TABLES, SAMPLE_AFFINE = 0, 1, 2  # how `sample` turns a pix
 
 @njit(**_KERNEL)
 def _lerp(table, x):
+    """`table` at x ≥ 0, linearly interpolated."""
     i = int(x)
-    return table[i] + (x - i) * (table[i + 1] - table[i])
+    k = np.uintp(i)
+    return table[k] + (x - i) * (table[k + np.uintp(1)] - table[k])
 
 
 @njit(**_ARITHMETIC)
@@ -235,8 +247,9 @@ def sample(image, u, v, idx, taps, chroma_limit, mode, tables, steps, affine, ex
         for t in taps:
             tap_lo = min(tap_lo, t)
             tap_hi = max(tap_hi, t)
+    blue, green, red = np.uintp(0), np.uintp(1), np.uintp(2)
     for j in range(idx.shape[0]):
-        i = idx[j]
+        i = np.uintp(idx[j])
         fu = math.floor(u[i])
         fv = math.floor(v[i])
         ax = u[i] - fu
@@ -244,10 +257,10 @@ def sample(image, u, v, idx, taps, chroma_limit, mode, tables, steps, affine, ex
         iu = int(fu)
         iv = int(fv)
         interior = iu >= 1 and iv >= 1 and iu + 2 < w and iv + 2 < h
-        x0 = iu - 1 if interior else min(max(iu - 1, 0), w - 1)
-        x1 = iu if interior else min(max(iu, 0), w - 1)
-        x2 = iu + 1 if interior else min(max(iu + 1, 0), w - 1)
-        x3 = iu + 2 if interior else min(max(iu + 2, 0), w - 1)
+        x0 = np.uintp(iu - 1 if interior else min(max(iu - 1, 0), w - 1))
+        x1 = np.uintp(iu if interior else min(max(iu, 0), w - 1))
+        x2 = np.uintp(iu + 1 if interior else min(max(iu + 1, 0), w - 1))
+        x3 = np.uintp(iu + 2 if interior else min(max(iu + 2, 0), w - 1))
         t0 = 0.0
         t1 = 0.0
         t2 = 0.0
@@ -258,15 +271,15 @@ def sample(image, u, v, idx, taps, chroma_limit, mode, tables, steps, affine, ex
         l1 = 0.0
         l2 = 0.0
         for dy in range(4):
-            y = iv - 1 + dy if interior else min(max(iv - 1 + dy, 0), h - 1)
+            y = np.uintp(iv - 1 + dy if interior else min(max(iv - 1 + dy, 0), h - 1))
             row = image[y]
             # BGR in the image; R, G, B out
-            a0 = np.int32(row[x0, 2])
-            a1 = np.int32(row[x0, 1])
-            a2 = np.int32(row[x0, 0])
-            r0 = a0 + np.int32(row[x1, 2]) + np.int32(row[x2, 2]) + ax * (np.int32(row[x3, 2]) - a0)
-            r1 = a1 + np.int32(row[x1, 1]) + np.int32(row[x2, 1]) + ax * (np.int32(row[x3, 1]) - a1)
-            r2 = a2 + np.int32(row[x1, 0]) + np.int32(row[x2, 0]) + ax * (np.int32(row[x3, 0]) - a2)
+            a0 = np.int32(row[x0, red])
+            a1 = np.int32(row[x0, green])
+            a2 = np.int32(row[x0, blue])
+            r0 = a0 + np.int32(row[x1, red]) + np.int32(row[x2, red]) + ax * (np.int32(row[x3, red]) - a0)
+            r1 = a1 + np.int32(row[x1, green]) + np.int32(row[x2, green]) + ax * (np.int32(row[x3, green]) - a1)
+            r2 = a2 + np.int32(row[x1, blue]) + np.int32(row[x2, blue]) + ax * (np.int32(row[x3, blue]) - a2)
             if dy == 0:
                 f0, f1, f2 = r0, r1, r2
             elif dy == 3:
@@ -286,13 +299,13 @@ def sample(image, u, v, idx, taps, chroma_limit, mode, tables, steps, affine, ex
             s1 = np.int32(0)
             s2 = np.int32(0)
             for ty in range(n_taps):
-                y = rv + taps[ty] if inside else min(max(rv + taps[ty], 0), h - 1)
+                y = np.uintp(rv + taps[ty] if inside else min(max(rv + taps[ty], 0), h - 1))
                 row = image[y]
                 for tx in range(n_taps):
-                    x = ru + taps[tx] if inside else min(max(ru + taps[tx], 0), w - 1)
-                    s0 += np.int32(row[x, 2])
-                    s1 += np.int32(row[x, 1])
-                    s2 += np.int32(row[x, 0])
+                    x = np.uintp(ru + taps[tx] if inside else min(max(ru + taps[tx], 0), w - 1))
+                    s0 += np.int32(row[x, red])
+                    s1 += np.int32(row[x, green])
+                    s2 += np.int32(row[x, blue])
             nt = n_taps * n_taps
             w0 = s0 / nt
             w1 = s1 / nt
@@ -314,6 +327,6 @@ def sample(image, u, v, idx, taps, chroma_limit, mode, tables, steps, affine, ex
             for ch in range(3):
                 e = affine[ch, 0] * c0 + affine[ch, 1] * c1 + affine[ch, 2] * c2 + affine[ch, 3]
                 e = min(max(e, 0.0), 1.0)
-                lin = decode_lut[int(e * n_lut + 0.5)] * exposure
+                lin = decode_lut[np.uintp(int(e * n_lut + 0.5))] * exposure
                 lin = min(max(lin, 0.0), 1.0)
-                rgb_out[i, ch] = np.uint8(encode_lut[int(math.sqrt(lin) * n_lut + 0.5)])
+                rgb_out[i, ch] = np.uint8(encode_lut[np.uintp(int(math.sqrt(lin) * n_lut + 0.5))])

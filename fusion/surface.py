@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .kernels import FAST_FLAGS
 from .parallel import run_all, split_even, workers_for
 
 DEFAULT_HALF_WINDOW = 6
@@ -137,7 +138,7 @@ def _ring_passes(p, starts, azimuth, k, max_residual2, snap, max_gap, snapped, a
     run_all(lambda rr: _rings_across(starts, max_gap, rr[0], rr[1], az, rng, across), parts, workers)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=FAST_FLAGS)
 def _rings_along(p, starts, azimuth, k, max_residual2, snap, r0, r1, az, rng, snapped, along, edge):
     """Rings r0..r1: the unwrapped azimuth (as `_unwrapped_azimuth`: increasing along each ring across the
     wrap), the snap, the ranges, the steps along the ring and the depth edges."""
@@ -147,21 +148,22 @@ def _rings_along(p, starts, azimuth, k, max_residual2, snap, r0, r1, az, rng, sn
         longest = max(longest, starts[r + 1] - starts[r])
     s1 = np.empty((longest + 1, 3))  # the snap's prefix sums, shared by the rings
     s2 = np.empty((longest + 1, 6))
+    one = np.uintp(1)  # unsigned indices throughout (see `kernels.py`)
     for r in range(r0, r1):
-        a, b = starts[r], starts[r + 1]
+        a, b = np.uintp(starts[r]), np.uintp(starts[r + 1])
         turns = 0.0
         for i in range(a, b):
-            if i > a and float(azimuth[i]) - float(azimuth[i - 1]) < -18000.0:
+            if i > a and float(azimuth[i]) - float(azimuth[i - one]) < -18000.0:
                 turns += 36000.0
             az[i] = float(azimuth[i]) + turns
         if snap:
-            _snap_ring(p, a, b, k, n_win, max_residual2, snapped, s1, s2)
+            _snap_ring(p, a, b, np.uintp(k), np.uintp(n_win), max_residual2, snapped, s1, s2)
         for i in range(a, b):
-            q = snapped[i]
-            rng[i] = math.sqrt(float(q[0]) * float(q[0]) + float(q[1]) * float(q[1]) + float(q[2]) * float(q[2]))
+            x, y, z = float(snapped[i, 0]), float(snapped[i, 1]), float(snapped[i, 2])
+            rng[i] = math.sqrt(x * x + y * y + z * z)
         for i in range(a, b):
-            left = abs(rng[i] - rng[i - 1]) if i > a else np.inf
-            right = abs(rng[i + 1] - rng[i]) if i + 1 < b else np.inf
+            left = abs(rng[i] - rng[i - one]) if i > a else np.inf
+            right = abs(rng[i + one] - rng[i]) if i + one < b else np.inf
             best = min(left, right)
             along[i] = best if best < np.inf else 0.0
             worst = max(left if left < np.inf else 0.0, right if right < np.inf else 0.0)
@@ -173,60 +175,62 @@ def _rings_across(starts, max_gap, r0, r1, az, rng, across):
     """Rings r0..r1: the smaller range step to the nearest return of the rings below and above (every ring's
     `az` and `rng` written before)."""
     n_rings = starts.shape[0] - 1
+    one = np.uintp(1)  # unsigned indices throughout (see `kernels.py`)
     for r in range(r0, r1):
-        a, b = starts[r], starts[r + 1]
-        # the rings below and above (an empty or missing one: no candidates); c: the last of that ring at or
-        # before point i's azimuth (its start - 1: none yet). The two walks are written out: one helper for
-        # both, returning (c, best), measured twice as slow here.
-        lo_a = starts[r - 1] if r > 0 else 0
-        lo_b = starts[r] if r > 0 else 0
-        hi_a = starts[r + 1] if r + 1 < n_rings else 0
-        hi_b = starts[r + 2] if r + 1 < n_rings else 0
-        c_lo = lo_a - 1
-        c_hi = hi_a - 1
+        a, b = np.uintp(starts[r]), np.uintp(starts[r + 1])
+        # the rings below and above (an empty or missing one: no candidates); c: the first of that ring past
+        # point i's azimuth (its start: none passed yet), so c − 1 is the last at or before it. The two walks
+        # are written out: one helper for both, returning (c, best), measured twice as slow here.
+        lo_a = np.uintp(starts[r - 1] if r > 0 else 0)
+        lo_b = np.uintp(starts[r] if r > 0 else 0)
+        hi_a = np.uintp(starts[r + 1] if r + 1 < n_rings else 0)
+        hi_b = np.uintp(starts[r + 2] if r + 1 < n_rings else 0)
+        c_lo = lo_a
+        c_hi = hi_a
         for i in range(a, b):
             ai = az[i]
             best = np.inf
             if lo_b > lo_a:
-                while c_lo + 1 < lo_b and az[c_lo + 1] <= ai:
-                    c_lo += 1
-                if c_lo >= lo_a and ai - az[c_lo] <= max_gap:
+                while c_lo < lo_b and az[c_lo] <= ai:
+                    c_lo += one
+                if c_lo > lo_a and ai - az[c_lo - one] <= max_gap:
+                    best = min(best, abs(rng[c_lo - one] - rng[i]))
+                if c_lo < lo_b and az[c_lo] - ai <= max_gap:
                     best = min(best, abs(rng[c_lo] - rng[i]))
-                if c_lo + 1 < lo_b and az[c_lo + 1] - ai <= max_gap:
-                    best = min(best, abs(rng[c_lo + 1] - rng[i]))
             if hi_b > hi_a:
-                while c_hi + 1 < hi_b and az[c_hi + 1] <= ai:
-                    c_hi += 1
-                if c_hi >= hi_a and ai - az[c_hi] <= max_gap:
+                while c_hi < hi_b and az[c_hi] <= ai:
+                    c_hi += one
+                if c_hi > hi_a and ai - az[c_hi - one] <= max_gap:
+                    best = min(best, abs(rng[c_hi - one] - rng[i]))
+                if c_hi < hi_b and az[c_hi] - ai <= max_gap:
                     best = min(best, abs(rng[c_hi] - rng[i]))
-                if c_hi + 1 < hi_b and az[c_hi + 1] - ai <= max_gap:
-                    best = min(best, abs(rng[c_hi + 1] - rng[i]))
             across[i] = best if best < np.inf else 0.0
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always", fastmath=FAST_FLAGS)
 def _snap_ring(p, a, b, k, n_win, max_residual2, out, s1, s2):
     """One ring's points (a..b) onto their window's line; `s1`, `s2` hold its prefix sums (rows 0..b-a,
     every row after the first written here)."""
-    m = b - a
+    m = b - a  # a, b, k, n_win unsigned (see `kernels.py`)
     if m < n_win:
         return
+    one = np.uintp(1)
     s1[0] = 0.0
     s2[0] = 0.0
     for i in range(m):
         x, y, z = float(p[a + i, 0]), float(p[a + i, 1]), float(p[a + i, 2])
-        s1[i + 1, 0] = s1[i, 0] + x
-        s1[i + 1, 1] = s1[i, 1] + y
-        s1[i + 1, 2] = s1[i, 2] + z
-        s2[i + 1, 0] = s2[i, 0] + x * x
-        s2[i + 1, 1] = s2[i, 1] + x * y
-        s2[i + 1, 2] = s2[i, 2] + x * z
-        s2[i + 1, 3] = s2[i, 3] + y * y
-        s2[i + 1, 4] = s2[i, 4] + y * z
-        s2[i + 1, 5] = s2[i, 5] + z * z
-    inv_n = 1.0 / n_win
+        s1[i + one, 0] = s1[i, 0] + x
+        s1[i + one, 1] = s1[i, 1] + y
+        s1[i + one, 2] = s1[i, 2] + z
+        s2[i + one, 0] = s2[i, 0] + x * x
+        s2[i + one, 1] = s2[i, 1] + x * y
+        s2[i + one, 2] = s2[i, 2] + x * z
+        s2[i + one, 3] = s2[i, 3] + y * y
+        s2[i + one, 4] = s2[i, 4] + y * z
+        s2[i + one, 5] = s2[i, 5] + z * z
+    inv_n = 1.0 / float(n_win)
     for j in range(k, m - k):
-        hi, lo = j + k + 1, j - k
+        hi, lo = j + k + one, j - k
         cx = (s1[hi, 0] - s1[lo, 0]) * inv_n
         cy = (s1[hi, 1] - s1[lo, 1]) * inv_n
         cz = (s1[hi, 2] - s1[lo, 2]) * inv_n
@@ -237,9 +241,9 @@ def _snap_ring(p, a, b, k, n_win, max_residual2, out, s1, s2):
         yz = (s2[hi, 4] - s2[lo, 4]) * inv_n - cy * cz
         zz = (s2[hi, 5] - s2[lo, 5]) * inv_n - cz * cz
         # the direction from the left half's mean to the right half's (the scale does not matter)
-        tx = (s1[hi, 0] - s1[j + 1, 0]) - (s1[j, 0] - s1[lo, 0])
-        ty = (s1[hi, 1] - s1[j + 1, 1]) - (s1[j, 1] - s1[lo, 1])
-        tz = (s1[hi, 2] - s1[j + 1, 2]) - (s1[j, 2] - s1[lo, 2])
+        tx = (s1[hi, 0] - s1[j + one, 0]) - (s1[j, 0] - s1[lo, 0])
+        ty = (s1[hi, 1] - s1[j + one, 1]) - (s1[j, 1] - s1[lo, 1])
+        tz = (s1[hi, 2] - s1[j + one, 2]) - (s1[j, 2] - s1[lo, 2])
         inv = 1.0 / max(math.sqrt(tx * tx + ty * ty + tz * tz), 1e-12)
         tx, ty, tz = tx * inv, ty * inv, tz * inv
         along = (tx * (xx * tx + xy * ty + xz * tz) + ty * (xy * tx + yy * ty + yz * tz)
