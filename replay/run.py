@@ -34,6 +34,11 @@ class ReplaySummary:
     map_points: int = 0
     trajectory_m: float = 0.0
     rotations_with_cameras: int = 0  # rotations whose pose the cameras helped find (degenerate scans)
+    # the LiDAR's own clock against the host's receive stamps, fitted over the whole recording (None: too few
+    # packets for a fit, and the points are timed by their receive stamps)
+    clock_offset_ms: float | None = None
+    clock_drift_ppm: float | None = None
+    clock_scatter_ms: float | None = None  # how far the earliest arrivals scatter about the fitted line (RMS)
     recording_s: float = 0.0
     wall_s: float = 0.0
     stage_ms: dict[str, float] = field(default_factory=dict)  # total per stage
@@ -73,6 +78,9 @@ class ReplaySummary:
             ("map points (voxels)", f"{self.map_points:,}"),
             ("trajectory", f"{self.trajectory_m:.2f} m"),
             ("odometry: LiDAR + cameras", f"{self.rotations_with_cameras} of {self.rotations} rotations"),
+            ("LiDAR clock", "receive stamps (too few packets for a clock fit)" if self.clock_offset_ms is None else
+             f"{self.clock_offset_ms:+.2f} ms ahead of the host's, {self.clock_drift_ppm:+.1f} ppm fast "
+             f"(scatter {self.clock_scatter_ms:.2f} ms)"),
             ("recording / replay time", f"{self.recording_s:.1f} s / {self.wall_s:.1f} s"),
             ("real-time factor", f"{self.realtime:.2f}×"),
             (".rrd size", f"{self.rrd_bytes / 1e6:.1f} MB ({mb_min:.1f} MB per minute of recording)"),
@@ -163,6 +171,10 @@ def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None
     finally:
         log.close()
     summary.skipped_messages = pipeline.streams.skipped_messages
+    clock = pipeline.streams.clock
+    if clock is not None:
+        summary.clock_offset_ms, summary.clock_drift_ppm = clock.offset_s * 1e3, clock.drift_ppm
+        summary.clock_scatter_ms = clock.residual_s * 1e3
     if pipeline.odometry is not None:
         summary.trajectory_m = pipeline.odometry.trajectory.length_m()
     summary.recording_s = (last - first + 0.1) if first is not None else 0.0

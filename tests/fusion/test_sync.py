@@ -126,6 +126,21 @@ def test_the_lidar_clock_is_recovered(clock_lidar):
     assert sensor_t - epoch > -1e-3 and sensor_t - epoch < 0.1 + RECEIVE_LATENCY_S
 
 
+def test_the_replay_reports_the_lidar_clock(clock_lidar, tmp_path):
+    """`litmap replay`'s summary gives the clock fit it timed the points by (table and --json)."""
+    from replay.run import ReplaySummary, replay_recording
+
+    truth, _ = load_truth(clock_lidar.mcap)
+    summary = replay_recording([clock_lidar.mcap], tmp_path / "clock.rrd", rig=default_rig(4).rig.with_cameras([]))
+    assert abs(summary.clock_offset_ms - truth["lidar"]["clock_offset_s"] * 1e3) < 0.5
+    assert abs(summary.clock_drift_ppm - truth["lidar"]["clock_drift_ppm"]) < 5.0
+    assert 0.0 <= summary.clock_scatter_ms < 2.0
+    assert f"{summary.clock_offset_ms:+.2f} ms ahead of the host's, {summary.clock_drift_ppm:+.1f} ppm fast" \
+        in summary.table()
+    assert summary.as_dict()["clock_drift_ppm"] == summary.clock_drift_ppm
+    assert "receive stamps (too few packets for a clock fit)" in ReplaySummary().table()
+
+
 @pytest.mark.parametrize("jitter", [2e-3])
 def test_clock_fit_shrugs_off_late_packets(jitter):
     from fusion.clock import fit_clock
