@@ -8,7 +8,7 @@ one colour whichever camera sees it, at whatever exposure. Applied only at the s
 whole images: a per-channel calibration as one interpolated table per channel and frame
 (`FrameColour.tables`), a 3×3 one through lookup tables of the sRGB curve (`DECODE_LUT`, `ENCODE_LUT`).
 
-Cameras that report no exposure are balanced from the points two cameras both see (`overlap_gains`).
+Cameras that report no exposure are balanced from the points two cameras both see (`overlap.overlap_gains`).
 """
 
 from __future__ import annotations
@@ -102,7 +102,7 @@ def frame_colour(camera: CameraConfig, frame: CameraFrame, reference: float | No
                  fallback_gain: float = 1.0) -> FrameColour:
     """The correction of one frame: the camera's calibration, then its exposure normalised to the exposure
     its calibration was made at (`colour.exposure_s` in the rig), else to the recording's `reference`; or
-    `fallback_gain` (e.g. from `overlap_gains`) when the frame carries no exposure."""
+    `fallback_gain` (e.g. from `overlap.overlap_gains`) when the frame carries no exposure."""
     product = exposure_product(frame)
     target = camera.colour_exposure_s if camera.colour_exposure_s is not None else reference
     scale = target / product if target is not None and product is not None else fallback_gain

@@ -373,19 +373,30 @@ def _ring_ordered(scan: Scan, options: ColouriseOptions, backend: str, workers: 
 def camera_view(scan: Scan, camera: CameraConfig, options: ColouriseOptions = ColouriseOptions(),
                 frame_time: float | None = None, poses: PoseFn | None = None, backend: str = "numba") -> CameraView:
     """One camera's view of a scan, as `colourise` computes it (for overlays and checks)."""
+    return camera_views(scan, [camera], options, [frame_time], poses, backend)[0]
+
+
+def camera_views(scan: Scan, cameras: Sequence[CameraConfig], options: ColouriseOptions = ColouriseOptions(),
+                 frame_times: Sequence[float | None] | None = None, poses: PoseFn | None = None,
+                 backend: str = "numba") -> list[CameraView]:
+    """Each camera's view of a scan (`camera_view`), the ring pass shared."""
     ordered = _ring_ordered(scan, options, backend)
     slack, widen = depth_slack(ordered.geometry, options.edge_footprint, backend)
-    transforms, seg = camera_transforms(camera, ordered.time, frame_time, poses, options.motion_segments)
+    placed = rig_transforms(cameras, ordered.time, frame_times or [None] * len(cameras), poses,
+                            options.motion_segments)
     n = len(scan)
-    in_view, any_visible = np.zeros(n, bool), np.zeros(n, bool)
-    seen = _view(ordered.geometry.snapped, slack, widen, camera, transforms, seg, options, backend, in_view,
-                 any_visible)
-    at = ordered.order[seen.index]  # scan index of each entry
-    u, v, rng = (np.zeros(n, np.float32) for _ in range(3))
-    u[at], v[at], rng[at] = seen.u, seen.v, seen.rng
-    shown, visible = np.zeros(n, bool), np.zeros(n, bool)
-    shown[at], visible[at] = True, seen.visible
-    return CameraView(u, v, rng, shown, visible)
+    out = []
+    for camera, (transforms, seg) in zip(cameras, placed):
+        in_view, any_visible = np.zeros(n, bool), np.zeros(n, bool)
+        seen = _view(ordered.geometry.snapped, slack, widen, camera, transforms, seg, options, backend, in_view,
+                     any_visible)
+        at = ordered.order[seen.index]  # scan index of each entry
+        u, v, rng = (np.zeros(n, np.float32) for _ in range(3))
+        u[at], v[at], rng[at] = seen.u, seen.v, seen.rng
+        shown, visible = np.zeros(n, bool), np.zeros(n, bool)
+        shown[at], visible[at] = True, seen.visible
+        out.append(CameraView(u, v, rng, shown, visible))
+    return out
 
 
 def sharpness_weight(frame: CameraFrame, threshold: float) -> float:

@@ -4,7 +4,8 @@ read (rotations on the host clock, frames per camera: `streams`) → odometry (t
 needs the motion; the candidate frames decode meanwhile, then help where the scan is degenerate) → sync
 (the sharp frame nearest each camera's sweep; unscored while the odometry says the rig is still) →
 colour correction and
-exposure normalisation → enhancement (dark frames through our model) → temporal smoothing (per camera) →
+exposure normalisation (cameras that report no exposure balanced from the points they share with others)
+→ enhancement (dark frames through our model) → temporal smoothing (per camera) →
 fusion (occlusion-aware colouring) → map → log/export (`run.py`). An enhanced frame looks as if lit like
 the frames the camera's colour was calibrated on, so it takes the calibration without the exposure step.
 KISS-ICP registers in a process of its own (`mapping.registration`): while rotation k's scan registers
@@ -13,6 +14,7 @@ there, rotation k−1 is coloured, mapped and logged here, and the corners of it
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
@@ -21,15 +23,18 @@ from pathlib import Path
 import numpy as np
 
 from calib.rig import Rig
-from calib.types import CameraFrame, ColouredScan
-from fusion.colour import FrameColour, frame_colour, reference_exposure
+from calib.types import CameraFrame, ColouredScan, Scan
+from fusion.colour import FrameColour, exposure_product, frame_colour, reference_exposure
 from fusion.colourise import ColouriseOptions, ColourStats, colourise, options_for_scan
 from fusion.enhance.stage import EnhanceStage
+from fusion.overlap import overlap_gains
 from fusion.sync import STILL_BLUR_PX, expected_blur_px
 from mapping.colour_map import ColourMap
 from mapping.odometry import Odometry, OdometryConfig, OdometryStep
 
 from .streams import RecordingStreams, Rotation
+
+BALANCE_SMOOTHING = 0.5  # share of a rotation's own overlap estimate in a camera's balancing gain
 
 
 @dataclass
@@ -58,6 +63,8 @@ class Pipeline:
     enhancement: EnhanceStage | None = None  # low-light enhancement and its temporal smoothing
     exposure_step: bool = True
     reference: float | None = field(default=None, init=False)
+    # log gains of the cameras that report no exposure, from the points they share with others, smoothed
+    balance: dict[str, float] = field(default_factory=dict, init=False)
 
     @staticmethod
     def open(paths: str | Path | list, rig: Rig | None = None, model: str | None = None, *, mapping: bool = True,
@@ -89,6 +96,28 @@ class Pipeline:
         if not self.exposure_step:
             return {n: FrameColour.for_camera(self.rig.camera(n)) for n in frames}
         return {n: frame_colour(self.rig.camera(n), f, self.reference) for n, f in frames.items()}
+
+    def balanced(self, scan: Scan, frames: dict[str, CameraFrame], colours: dict[str, FrameColour]
+                 ) -> dict[str, FrameColour]:
+        """`colours` with the frames that carry no exposure balanced against the other cameras from the points
+        they share (`fusion.overlap`), each camera's gain smoothed over rotations (a rotation's estimate
+        comes from a few hundred points; a camera that shares none this time keeps its last gain)."""
+        bare = [n for n, f in frames.items() if exposure_product(f) is None]
+        if not self.exposure_step or not bare:
+            return colours
+        poses = self.odometry.trajectory if self.odometry else None
+        for name, gain in overlap_gains(scan, self.rig.cameras, frames, colours, self.options, poses).items():
+            if name not in self.balance:
+                self.streams.problems.append(f"{name}: the camera reports no exposure; its brightness is "
+                                             "balanced against the other cameras' from the points they share")
+            old = self.balance.get(name, math.log(gain))
+            self.balance[name] = old + BALANCE_SMOOTHING * (math.log(gain) - old)
+        out = dict(colours)
+        for name in bare:
+            if name in self.balance and name in out:
+                fc = out[name]
+                out[name] = FrameColour(fc.affine, fc.exposure_scale * math.exp(self.balance[name]))
+        return out
 
     def still(self, frames: dict[str, CameraFrame]) -> bool:
         """Whether the rig moves too little for any camera's exposure to be motion-blurred (so that the
@@ -153,7 +182,7 @@ class Pipeline:
         scan = rotation.scan
         if self.options is None:  # the beam spacing as this recording's LiDAR spun
             self.options = options_for_scan(scan)
-        colours = self.colours(rotation.frames)
+        colours = self.balanced(scan, rotation.frames, self.colours(rotation.frames))
         frames, enhanced = self.enhance(rotation.frames)
         for name in enhanced:
             colours[name] = FrameColour.for_camera(rig.camera(name))

@@ -78,3 +78,108 @@ def test_a_change_of_exposure_leaves_the_colours(light_rotations):
           f"exposure step, {np.median(results[False]):.2f} without")
     assert np.median(results[True]) < 3.0  # noise, JPEG and 8-bit steps differ between the two frames
     assert np.median(results[False]) > 5 * np.median(results[True])
+
+
+def _between_cameras(rig, options, rotation, colours) -> np.ndarray:
+    """ΔE00 between the colours two cameras give the same points (every pair, the points both see)."""
+    from fusion.colourise import _sample, camera_views
+
+    scan, frames = rotation.scan, rotation.frames
+    cams = [c for c in rig.cameras if c.name in frames]
+    views = camera_views(scan, cams, options, [frames[c.name].stamp for c in cams])
+    rgb = []
+    for cam, view in zip(cams, views):
+        out = np.zeros((len(scan), 3), np.uint8)
+        _sample(frames[cam.name].image, view.u, view.v, np.flatnonzero(view.visible), None, np.inf,
+                colours[cam.name], "numba", out)
+        rgb.append(out)
+    found = [ciede2000(rgb[a][both] / 255.0, rgb[b][both] / 255.0)
+             for a in range(len(cams)) for b in range(a + 1, len(cams))
+             if (both := views[a].visible & views[b].visible).sum() >= 50]
+    return np.concatenate(found) if found else np.zeros(0)
+
+
+@pytest.mark.parametrize("which", ["light", "field_light"])
+def test_cameras_without_exposure_are_balanced_by_what_they_share(request, which):
+    """Frames with their exposure taken away: the gains found from the points two cameras share are the
+    ratios their exposures give (ideal profile: within 3 %; the field's webcams, whose white balance and
+    vignetting differ, within 25 %), and the cameras' colours of the same points agree about as well as
+    with the exposures themselves, far better than with nothing where auto-exposure sets the cameras
+    apart (the field's webcams; the ideal cameras' exposures differ by a few per cent)."""
+    from dataclasses import replace
+
+    from fusion.overlap import overlap_gains
+
+    recording = request.getfixturevalue(which)
+    rig = default_rig(ColourScorer(recording.mcap).doc["seed"]).rig
+    streams = RecordingStreams(recording.mcap, rig=rig)
+    options = ColouriseOptions.for_model(streams.model)
+    rotations = [r for r in streams.rotations() if len(r.frames) >= 2][:4]
+    worst, spread = 0.0, {"exposure": [], "overlap": [], "nothing": []}
+    for rot in rotations:
+        exposed = {n: frame_colour(rig.camera(n), f, None) for n, f in rot.frames.items()}
+        bare = {n: replace(f, exposure_s=None, gain=None) for n, f in rot.frames.items()}
+        nothing = {n: FrameColour.for_camera(rig.camera(n)) for n in bare}
+        gains = overlap_gains(rot.scan, rig.cameras, bare, nothing, options)
+        assert len(gains) >= 2
+        names = sorted(gains)
+        for a in names:
+            for b in names:  # the ratio of two gains is what the exposures say it is
+                found = np.log(gains[a] / gains[b])
+                truth = np.log(exposed[a].exposure_scale / exposed[b].exposure_scale)
+                worst = max(worst, abs(found - truth))
+        balanced = {n: FrameColour.for_camera(rig.camera(n), gains.get(n, 1.0)) for n in bare}
+        bare_rotation = replace(rot, frames=bare)
+        for key, colours in (("exposure", exposed), ("overlap", balanced), ("nothing", nothing)):
+            spread[key].append(_between_cameras(rig, options, bare_rotation, colours))
+    med = {k: float(np.median(np.concatenate(v))) for k, v in spread.items()}
+    print(f"{which}: gains from shared points within {100 * (np.exp(worst) - 1):.1f} % of the exposures' ratios; "
+          f"median ΔE00 between cameras on shared points: exposures {med['exposure']:.2f}, shared points "
+          f"{med['overlap']:.2f}, nothing {med['nothing']:.2f}")
+    assert worst < (np.log(1.03) if which == "light" else np.log(1.25))
+    assert med["overlap"] <= 1.1 * med["exposure"] + 0.2
+    assert med["overlap"] <= med["nothing"]
+    if which == "field_light":  # webcams' auto-exposure: the same wall 1.5× brighter in one camera
+        assert med["overlap"] < 0.7 * med["nothing"]
+
+
+def test_a_recording_without_exposures_is_balanced_in_the_replay(field_light, tmp_path):
+    """The pipeline on a copy of a recording without its exposure messages (as a bag from another recorder
+    comes): each camera's balancing gain settles at the ratio the exposures would have given, it says so
+    once per camera, and colours as many points."""
+    from recorder.recording import RecordingReader, RecordingWriter
+    from recorder.recording.schemas import EXPOSURE_TOPIC_SUFFIX
+    from replay.pipeline import Pipeline
+
+    bare = tmp_path / "no_exposure.mcap"
+    with RecordingReader(field_light.mcap) as reader, RecordingWriter(bare) as writer:
+        for name, data in reader.metadata().items():
+            writer.add_metadata(name, data)
+        for m in reader.messages():
+            if not m.topic.endswith(EXPOSURE_TOPIC_SUFFIX):
+                writer.write_raw(m.topic, m.schema_name, bytes(m.data), m.log_time_ns, m.publish_time_ns)
+    rig = default_rig(3).rig
+    runs = {}
+    for label, path in (("exposures", field_light.mcap), ("none", bare)):
+        pipeline = Pipeline.open(path, rig, mapping=False)
+        steps = list(pipeline.run())
+        runs[label] = (pipeline, steps)
+    pipeline, steps = runs["none"]
+    assert all(f.exposure_s is None for s in steps for f in s.rotation.frames.values())
+    assert len(pipeline.balance) >= 3
+    told = [p for p in pipeline.streams.problems if "reports no exposure" in p]
+    assert len(told) == len(pipeline.balance)
+    # the exposures' own ratios, over the recording (geometric mean per camera)
+    scales: dict[str, list[float]] = {}
+    for step in runs["exposures"][1]:
+        for n, f in step.rotation.frames.items():
+            scales.setdefault(n, []).append(np.log(frame_colour(rig.camera(n), f, None).exposure_scale))
+    names = sorted(pipeline.balance)
+    found = np.array([pipeline.balance[n] for n in names])
+    truth = np.array([np.mean(scales[n]) for n in names])
+    found, truth = found - found.mean(), truth - truth.mean()
+    print("balancing gains " + ", ".join(f"{n} {np.exp(a):.3f} (exposures {np.exp(b):.3f})"
+                                         for n, a, b in zip(names, found, truth)))
+    assert np.abs(found - truth).max() < np.log(1.25)
+    coloured = [sum(s.stats.coloured for s in runs[k][1]) for k in ("exposures", "none")]
+    assert coloured[1] == coloured[0]
