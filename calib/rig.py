@@ -71,6 +71,9 @@ class CameraConfig:
     colour_offsets: np.ndarray = field(default_factory=lambda: np.zeros(3))
     colour_matrix: np.ndarray | None = None  # optional 3×3 applied before the offsets (replaces the gains)
     colour_exposure_s: float | None = None  # exposure time × gain of the frames the correction was fitted on
+    # the device's gain control value that means 1× (V4L2 leaves gain's units to the device): the recorder
+    # stores a frame's gain as a multiple of it, and no gain without it
+    gain_unity: float | None = None
 
     @property
     def T_lidar_cam(self) -> np.ndarray:
@@ -233,7 +236,7 @@ def camera_name_problem(name: str) -> str | None:
 
 def _camera(source: str, where: str, value: Any) -> CameraConfig:
     f = _Fields(source, where, value, ("name", "source", "width", "height", "fps", "model", "K", "D",
-                                       "T_cam_lidar", "colour"))
+                                       "T_cam_lidar", "colour", "gain_unity"))
     name = f.text("name")
     bad = camera_name_problem(name)
     if bad:
@@ -271,7 +274,8 @@ def _camera(source: str, where: str, value: Any) -> CameraConfig:
         fps=f.number("fps", lo=0.1, hi=1000.0), model=model, K=K, D=D, T_cam_lidar=T,
         colour_gains=gains, colour_offsets=c.array("offsets", (3,), [0, 0, 0]),
         colour_matrix=c.array("matrix", (3, 3)),
-        colour_exposure_s=c.number("exposure_s", lo=0.0, hi=100.0, lo_open=True) if c.has("exposure_s") else None)
+        colour_exposure_s=c.number("exposure_s", lo=0.0, hi=100.0, lo_open=True) if c.has("exposure_s") else None,
+        gain_unity=f.number("gain_unity", lo=0.0, hi=1e6, lo_open=True) if f.has("gain_unity") else None)
 
 
 def _fusion(source: str, value: Any) -> FusionSettings:
@@ -352,6 +356,7 @@ def rig_to_dict(rig: Rig) -> dict[str, Any]:
                 "colour": {k2: v2 for k2, v2 in {"gains": _plain(c.colour_gains), "offsets": _plain(c.colour_offsets),
                                                  "matrix": _plain(c.colour_matrix),
                                                  "exposure_s": c.colour_exposure_s}.items() if v2 is not None},
+                "gain_unity": c.gain_unity,
             }.items() if v is not None}
             for c in rig.cameras
         ],

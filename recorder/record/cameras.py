@@ -57,7 +57,14 @@ class FrameSource(Protocol):
     def read(self) -> tuple[bytes, int]:
         """Next JPEG and its capture time (ns); raises CameraFailure."""
 
+    def exposure(self) -> tuple[float, float] | None:
+        """(exposure time s, gain as a multiple of unity, 0 when unknown) the device reported for the frame
+        just read; None when it reports no exposure."""
+
     def close(self) -> None: ...
+
+
+V4L2_EXPOSURE_UNIT_S = 100e-6  # V4L2's exposure_time_absolute counts 100 µs steps
 
 
 def _encode(image: np.ndarray) -> bytes:
@@ -78,6 +85,9 @@ class PatternCamera:
     def __init__(self, cfg: CameraConfig, options: dict[str, str]) -> None:
         self.cfg = cfg
         self.fail_after = int(options["fail_after"]) if "fail_after" in options else None
+        # a pattern may stand for a device that reports its exposure, so that the recorder's path for it runs
+        self.reported = (float(options["exposure"]), float(options.get("gain", "1"))) if "exposure" in options \
+            else None
         down_s = float(options.get("down", "inf"))
         failed_at = _PATTERN_FAILED_AT.get(cfg.name)
         if failed_at is not None:
@@ -119,6 +129,9 @@ class PatternCamera:
         self.count += 1
         _PATTERN_DELIVERED[name] += 1
         return _encode(frame), stamp
+
+    def exposure(self) -> tuple[float, float] | None:
+        return self.reported
 
     def close(self) -> None:
         pass
@@ -172,6 +185,20 @@ class OpenCvSource:
         self.passthrough = False
         return _encode(frame), stamp
 
+    def exposure(self) -> tuple[float, float] | None:
+        """A V4L2 device's exposure_time_absolute (OpenCV's CAP_PROP_EXPOSURE, 100 µs steps) and gain (as a
+        multiple of the rig's `gain_unity`; 0 without it), read after each frame; None for files, URLs and
+        devices that give no exposure. (Many UVC drivers report the last value set by hand while their
+        auto-exposure runs: fusion then balances the cameras from what they share instead.)"""
+        if not self.is_device:
+            return None
+        raw = float(self.cap.get(cv2.CAP_PROP_EXPOSURE))
+        if not np.isfinite(raw) or raw <= 0:
+            return None
+        gain = float(self.cap.get(cv2.CAP_PROP_GAIN))
+        unity = self.cfg.gain_unity
+        return raw * V4L2_EXPOSURE_UNIT_S, gain / unity if unity and np.isfinite(gain) and gain > 0 else 0.0
+
     def close(self) -> None:
         self.cap.release()
 
@@ -184,17 +211,21 @@ def open_source(cfg: CameraConfig) -> FrameSource:
 
 
 def pattern_options(source: str) -> dict[str, str]:
-    """The options of ``testpattern:NAME?fail_after=N&down=S``."""
+    """The options of ``testpattern:NAME?fail_after=N&down=S&exposure=S&gain=G`` (exposure and gain: what the
+    pattern reports with each frame, as a device that gives them would)."""
     _name, _, query = source[len(TEST_PATTERN_SCHEME):].partition("?")
     options = {k: v[-1] for k, v in parse_qs(query).items()}
-    unknown = set(options) - {"fail_after", "down"}
+    unknown = set(options) - {"fail_after", "down", "exposure", "gain"}
     if unknown:
         raise CameraFailure(f"unknown test pattern option(s) {', '.join(sorted(unknown))} in {source!r}")
     try:
         int(options.get("fail_after", "0"))
         float(options.get("down", "0"))
+        reported = [float(options.get(k, "1")) for k in ("exposure", "gain")]
     except ValueError:
         raise CameraFailure(f"test pattern options must be numbers in {source!r}") from None
+    if not all(np.isfinite(x) and x > 0 for x in reported):
+        raise CameraFailure(f"test pattern exposure and gain must be positive in {source!r}")
     return options
 
 
@@ -221,7 +252,7 @@ class CameraThread(threading.Thread):
     def __init__(
         self,
         cfg: CameraConfig,
-        sink: Callable[[str, bytes, int], bool],
+        sink: Callable[[str, bytes, int, tuple[float, float] | None], bool],
         report: Callable[[str, int, str], None],
         stop: threading.Event,
     ) -> None:
@@ -253,7 +284,7 @@ class CameraThread(threading.Thread):
                 try:
                     while not self.stop_event.is_set():
                         jpeg, stamp = source.read()
-                        if self.sink(self.cfg.name, jpeg, stamp):
+                        if self.sink(self.cfg.name, jpeg, stamp, source.exposure()):
                             c.frames += 1
                             c.bytes += len(jpeg)
                         else:

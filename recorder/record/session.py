@@ -107,13 +107,13 @@ class Recorder:
         self.problems: list[str] = []
         self.live: LiveFeed | None = None
 
-    def _image_sink(self, camera: str, jpeg: bytes, stamp: int) -> bool:
+    def _image_sink(self, camera: str, jpeg: bytes, stamp: int, exposure: tuple[float, float] | None = None) -> bool:
         w = self.writer
         with w.pending_lock:
             if w.image_bytes_pending > MAX_PENDING_IMAGE_BYTES:
                 return False
             w.image_bytes_pending += len(jpeg)
-        self.q.put((IMAGE, camera, jpeg, stamp))
+        self.q.put((IMAGE, camera, jpeg, stamp, exposure))
         if self.live is not None:
             self.live.image(camera, jpeg, stamp)
         return True

@@ -178,10 +178,12 @@ class Writer(threading.Thread):
             self._writer.write_position_packet(item[2], item[1])
             self.counters.position_packets += 1
         elif kind == IMAGE:
-            _k, camera, jpeg, stamp = item
+            _k, camera, jpeg, stamp, exposure = item
             with self.pending_lock:
                 self.image_bytes_pending -= len(jpeg)
             self._writer.write_compressed_image(camera, jpeg, stamp)
+            if exposure is not None:  # what the device reported with the frame (`cameras.FrameSource.exposure`)
+                self._writer.write_camera_exposure(camera, stamp, *exposure)
             self.counters.images[camera] = self.counters.images.get(camera, 0) + 1
         elif kind == DIAGNOSTICS:
             self._writer.write_diagnostics(item[1], item[2])

@@ -22,6 +22,7 @@ from record_harness import (
 )
 
 from recorder.recording import RecordingReader
+from recorder.recording.schemas import EXPOSURE_TOPIC_SUFFIX
 from recorder.velodyne import synthetic_puck
 from recorder.velodyne.health import stream_stats
 
@@ -91,6 +92,7 @@ def test_camera_that_dies_leaves_other_streams_complete(tmp_path):
     counts = topic_counts(files)
     assert counts["/left/image_raw/compressed"] == 20
     assert counts["/file/image_raw/compressed"] == 12
+    assert not any(t.endswith(EXPOSURE_TOPIC_SUFFIX) for t in counts)  # neither a file nor these patterns give one
     with RecordingReader(files[0]) as r:
         front = np.array([i.stamp_ns for i in r.images("front")]) * 1e-9
         diag = b"\n".join(bytes(m.data) for m in r.messages(["/diagnostics"]))
@@ -124,6 +126,8 @@ def test_bad_rig_file(tmp_path):
         ("cameras: [{name: a, width: 64, height: 48, fps: 30}]\n", ("cameras[0].source: missing",)),
         ("cameras: [{name: a, source: 'testpattern:a?fail_after=x', width: 64, height: 48, fps: 30}]\n",
          ("cameras[0].source: test pattern options must be numbers",)),
+        ("cameras: [{name: a, source: 'testpattern:a?exposure=-0.01', width: 64, height: 48, fps: 30}]\n",
+         ("cameras[0].source: test pattern exposure and gain must be positive",)),
     ]:
         rig.write_text(text)
         _one_error_line(litmap("record", "--rig", rig, "--out", tmp_path / "out", ok=False), str(rig), *needles)

@@ -27,7 +27,9 @@ K = [[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]]
 def _cameras():
     return [
         {"name": "front", "source": "testpattern:front", "width": 320, "height": 240, "fps": 30, "K": K, "D": [0] * 5},
-        {"name": "left", "source": "testpattern:left", "width": 320, "height": 240, "fps": 15},
+        # a pattern that reports its exposure, as a V4L2 device that gives one does
+        {"name": "left", "source": "testpattern:left?exposure=0.008&gain=2.5", "width": 320, "height": 240,
+         "fps": 15},
     ]
 
 
@@ -52,6 +54,8 @@ def test_lidar_and_two_cameras_at_their_rates(tmp_path):
         diag = [m.log_time_ns for m in r.messages(["/diagnostics"])]
         scans = [len(s) for _p, s, _t in r.velodyne_messages()]
         positions = list(r.position_packets())
+        exposures = list(r.exposures())
+        left_ns = [i.stamp_ns for i in r.images("left")]
     for stamps_s, fps in ((front, 30), (left, 15)):
         stats = stream_stats(stamps_s)
         assert abs(stats["rate_hz"] - fps) < fps * 0.05, stats
@@ -61,6 +65,10 @@ def test_lidar_and_two_cameras_at_their_rates(tmp_path):
     assert len(periods) >= 2 and np.all(np.abs(periods - 1.0) < 0.2), periods
     assert np.median(scans) == 75 or abs(np.median(scans) - 75.4) < 2  # ~0.1 s of packets per VelodyneScan
     assert len(positions) == sender.positions_sent
+    # each frame of the camera that reports its exposure has it, stamped as the frame; the other has none
+    assert {e.camera for e in exposures} == {"left"}
+    assert sorted(e.stamp_ns for e in exposures) == sorted(left_ns)
+    assert all(e.exposure_s == 0.008 and e.gain == 2.5 for e in exposures)
 
 
 def test_split_by_duration_is_seamless(tmp_path):
