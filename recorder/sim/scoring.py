@@ -5,6 +5,13 @@ time × gain (the linear signal an albedo of 1 gives). To score where a colour c
 the right camera, not an occluder) rather than how well the camera's colour was corrected, the camera's
 true response and the frame's exposure are undone first; then the colour is compared with
 `Scene.true_colour` (the albedo as an ideal camera sees it) by CIEDE2000.
+
+Under the field profile a webcam records `response(srgb(awb × mixing(albedo × E) × flicker × vignetting ×
+signal))`, E the lamps' light at the surface (`lighting`): the scorer undoes each of those as the truth
+file has them for the frame (white balance, flicker, the sensor's channel mixing) and where the point
+lies (the light at the surface nearest it, with its shadows and the headlamp at the rig's pose; the
+vignetting at its true pixel). What stays is the sensor's pixel-to-pixel response and noise, the ISP's
+denoising and sharpening, and JPEG: the same for every method scored on the same points.
 """
 
 from __future__ import annotations
@@ -28,6 +35,31 @@ def undo_response(rgb: np.ndarray, truth: CameraTruth, exposure_s: float, gain: 
     encoded = np.clip((out - o) / g, 0.0, 1.0) ** (1.0 / y)
     signal = lux * truth.sensor.sensitivity * exposure_s * gain
     return srgb_encode(srgb_decode(encoded) / signal)
+
+
+def undo_field_camera(rgb: np.ndarray, truth: CameraTruth, exposure_s: float, gain: float, lux: float,
+                      awb: np.ndarray, flicker: float, vignetting: np.ndarray, light: np.ndarray) -> np.ndarray:
+    """sRGB 0..1 of the albedo behind a field webcam's colours (N, 3) uint8 RGB: `undo_response`, then the
+    frame's white balance `awb` (R, G, B) and mean `flicker`, the `vignetting` (N,) at each point's pixel,
+    the sensor's channel mixing and the `light` (N, 3) at each point."""
+    r = truth.response
+    out = np.asarray(rgb, np.float64) / 255.0
+    g, o, y = (np.asarray(a, np.float64) for a in (r.gain, r.offset, r.gamma))
+    encoded = np.clip((out - o) / g, 0.0, 1.0) ** (1.0 / y)
+    signal = lux * truth.sensor.sensitivity * exposure_s * gain * flicker
+    mixed = srgb_decode(encoded) / np.asarray(awb, np.float64)[None] / (signal * vignetting[:, None])
+    linear = mixed @ np.linalg.inv(np.asarray(truth.field.mixing, np.float64)).T
+    return srgb_encode(np.clip(linear / np.maximum(light, 1e-6), 0.0, 1.0))
+
+
+def _barycentric(vertices: np.ndarray, triangles: np.ndarray, points: np.ndarray, prim: np.ndarray) -> np.ndarray:
+    """(N, 2) weights (u, v) of vertices 1 and 2 of each point's triangle (as `Scene.smooth_normals` takes)."""
+    tri = vertices[triangles[prim]].astype(np.float64)
+    e1, e2, d = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], points - tri[:, 0]
+    d11, d12, d22 = (np.einsum("ij,ij->i", a, b) for a, b in ((e1, e1), (e1, e2), (e2, e2)))
+    p1, p2 = np.einsum("ij,ij->i", d, e1), np.einsum("ij,ij->i", d, e2)
+    den = np.maximum(d11 * d22 - d12 * d12, 1e-18)
+    return np.stack([(d22 * p1 - d12 * p2) / den, (d11 * p2 - d12 * p1) / den], 1)
 
 
 def ciede2000(srgb_a: np.ndarray, srgb_b: np.ndarray) -> np.ndarray:
@@ -72,21 +104,68 @@ class ColourScorer:
         """The true surface colour (sRGB 0..1) at every point of the scan."""
         return self.scene.true_colour(self.world(scan))
 
+    def _frame_index(self, camera: str, stamp: float) -> int:
+        stamps = self.arrays[f"{camera}/stamp_t"]
+        return int(np.nanargmin(np.abs(stamps - (stamp - self.epoch_s))))
+
     def frame(self, camera: str, stamp: float) -> tuple[float, float]:
         """(exposure s, gain) of the camera's frame stamped `stamp` (host s)."""
-        k = int(np.argmin(np.abs(self.arrays[f"{camera}/stamp_t"] - (stamp - self.epoch_s))))
+        k = self._frame_index(camera, stamp)
         return float(self.arrays[f"{camera}/exposure_s"][k]), float(self.arrays[f"{camera}/gain"][k])
 
+    def light(self, scan: Scan) -> np.ndarray | None:
+        """(N, 3) the lamps' light (relative irradiance) at the surface nearest each point, shadows and the
+        headlamp at the rig's pose at the scan's stamp included; None under uniform light (ideal profile)."""
+        lighting = self.scene.lighting
+        if lighting is None:
+            return None
+        surface, prim = self.scene.closest(self.world(scan))
+        bary = _barycentric(self.scene.vertices, self.scene.triangles, surface, prim)
+        normals = self.scene.smooth_normals(prim, bary)
+        pose = self.trajectory.poses(float(np.clip(scan.stamp - self.epoch_s, 0.0, self.trajectory.duration)))
+        return (lighting.static(self.scene, prim, bary)
+                + lighting.headlamp_irradiance(self.scene, surface, normals, pose)).astype(np.float64)
+
+    def _vignetting(self, camera: str, scan: Scan, sel: np.ndarray, stamp: float) -> np.ndarray:
+        """The lens's relative illumination at the true pixel of points `sel` in the camera's frame."""
+        from calib.camera import project
+
+        truth = self.cameras[camera]
+        cam = truth.camera
+        world = self.world(scan)[sel]
+        pose = self.trajectory.poses(float(np.clip(stamp - self.epoch_s, 0.0, self.trajectory.duration)))
+        t = cam.T_cam_lidar @ np.linalg.inv(pose)
+        pc = world @ t[:3, :3].T + t[:3, 3]
+        uv = project(np.where(pc[:, 2:3] > 1e-6, pc, 1e-6), cam.K, np.asarray(cam.D, np.float64), cam.model)
+        cx, cy = float(cam.K[0, 2]), float(cam.K[1, 2])
+        r_max = max(np.hypot(cx - a, cy - b) for a in (0, cam.width - 1) for b in (0, cam.height - 1))
+        r2 = np.clip(((uv[:, 0] - cx) ** 2 + (uv[:, 1] - cy) ** 2) / r_max ** 2, 0.0, 1.0)
+        return 1.0 + (truth.field.vignetting - 1.0) * r2
+
     def albedo_colour(self, rgb: np.ndarray, camera_of: np.ndarray, cameras: tuple[str, ...],
-                      stamps: dict[str, float]) -> np.ndarray:
+                      stamps: dict[str, float], scan: Scan | None = None, light: np.ndarray | None = None
+                      ) -> np.ndarray:
         """Recorded colours (N, 3) uint8 with each camera's true response and its frame's exposure undone
-        (sRGB 0..1; NaN where `camera_of` is −1)."""
+        (sRGB 0..1; NaN where `camera_of` is −1). Field webcams need the `scan` the colours belong to (for
+        the light at each point, `light(scan)` unless given, and each point's pixel)."""
         out = np.full((len(rgb), 3), np.nan)
         for i, name in enumerate(cameras):
             sel = camera_of == i
-            if sel.any():
-                exposure, gain = self.frame(name, stamps[name])
-                out[sel] = undo_response(rgb[sel], self.cameras[name], exposure, gain, self.lux)
+            if not sel.any():
+                continue
+            exposure, gain = self.frame(name, stamps[name])
+            truth = self.cameras[name]
+            if truth.field is None or self.scene.lighting is None:
+                out[sel] = undo_response(rgb[sel], truth, exposure, gain, self.lux)
+                continue
+            if scan is None:
+                raise ValueError("a field recording's colours are scored with their scan (the light at each point)")
+            light = self.light(scan) if light is None else light
+            k = self._frame_index(name, stamps[name])
+            awb = [float(self.arrays[f"{name}/awb_{c}"][k]) for c in "rgb"]
+            out[sel] = undo_field_camera(rgb[sel], truth, exposure, gain, self.lux, np.asarray(awb),
+                                         float(self.arrays[f"{name}/flicker"][k]),
+                                         self._vignetting(name, scan, sel, stamps[name]), light[sel])
         return out
 
 

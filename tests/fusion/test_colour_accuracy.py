@@ -1,8 +1,9 @@
 """Colour accuracy against the simulator's truth, beside the paper's Algorithm 1 on the same points.
 
 Both methods' colours have each camera's true response and the frame's exposure undone before scoring
-(`recorder.sim.scoring`), so what is compared is where a colour came from: the right pixel of the right
-camera, and not an occluder's.
+(`recorder.sim.scoring`; on the field profile also the lamps' light at each point, the webcam's white
+balance, flicker, vignetting and channel mixing), so what is compared is where a colour came from: the
+right pixel of the right camera, and not an occluder's.
 """
 
 from __future__ import annotations
@@ -15,17 +16,21 @@ import pytest
 from calib.coverage import blind_radius
 from fusion.algorithm1 import algorithm1
 from fusion.colour import FrameColour
-from fusion.colourise import ColouriseOptions, colourise
+from fusion.colourise import ColouriseOptions, camera_views, colourise
 from recorder.sim import default_rig
+from recorder.sim.profile import profile_of
 from recorder.sim.scoring import ColourScorer, ciede2000
 from replay.streams import RecordingStreams
 
 
-def colour_errors(recording, options_change=None) -> dict[str, np.ndarray | float]:
+def colour_errors(recording, options_change=None, every_camera: bool = True) -> dict[str, np.ndarray | float]:
     """Per-point CIEDE2000 of ours and of Algorithm 1 on points both coloured, and our coverage beyond the
-    blind radius, over every full rotation of a recording made with the true rig."""
+    blind radius, over every full rotation of a recording made with the true rig. With `every_camera`
+    False (the field profile's webcams, whose frames a rotation often lacks), every rotation with a frame
+    counts, and the coverage is of the points a camera with a frame has in view; `missing` is then the
+    share of rotations × cameras without a frame."""
     scorer = ColourScorer(recording)
-    rig = default_rig(scorer.doc["seed"]).rig
+    rig = default_rig(scorer.doc["seed"], profile=profile_of(scorer.doc)).rig
     streams = RecordingStreams(recording, rig=rig)
     options = ColouriseOptions.for_model(streams.model)
     if options_change:
@@ -33,23 +38,31 @@ def colour_errors(recording, options_change=None) -> dict[str, np.ndarray | floa
     plain = {c.name: FrameColour() for c in rig.cameras}
     names = tuple(c.name for c in rig.cameras)
     radius = blind_radius(rig)
-    ours, anchor, far_coloured, far_total = [], [], 0, 0
+    ours, anchor, far_coloured, far_total, slots, missing = [], [], 0, 0, 0, 0
     for rotation in streams.rotations():
-        if len(rotation.frames) < len(rig.cameras):
-            continue  # the last, partial rotation after the cameras stopped
+        if not rotation.frames or (every_camera and len(rotation.frames) < len(rig.cameras)):
+            continue  # (the last, partial rotation after the cameras stopped)
         scan = rotation.scan
         coloured, _ = colourise(scan, rig.cameras, rotation.frames, colour=plain, options=options)
         rgb1, col1, cam1 = algorithm1(scan, rig.cameras, rotation.frames)
         truth = scorer.truth(scan)
+        light = scorer.light(scan)
         stamps = {n: f.stamp for n, f in rotation.frames.items()}
         both = coloured.coloured & col1
-        ours.append(ciede2000(scorer.albedo_colour(coloured.rgb, coloured.camera, coloured.cameras, stamps)[both],
-                              truth[both]))
-        anchor.append(ciede2000(scorer.albedo_colour(rgb1, cam1, names, stamps)[both], truth[both]))
+        ours.append(ciede2000(scorer.albedo_colour(coloured.rgb, coloured.camera, coloured.cameras, stamps, scan,
+                                                   light)[both], truth[both]))
+        anchor.append(ciede2000(scorer.albedo_colour(rgb1, cam1, names, stamps, scan, light)[both], truth[both]))
         far = np.hypot(scan.xyz[:, 0], scan.xyz[:, 1]) > radius
+        if not every_camera:  # only what a camera with a frame has in view can be coloured
+            cams = [c for c in rig.cameras if c.name in rotation.frames]
+            views = camera_views(scan, cams, options, [rotation.frames[c.name].stamp for c in cams])
+            far &= np.any([v.in_view for v in views], axis=0)
+        slots += len(rig.cameras)
+        missing += len(rig.cameras) - len(rotation.frames)
         far_coloured += int(coloured.coloured[far].sum())
         far_total += int(far.sum())
-    return {"ours": np.concatenate(ours), "anchor": np.concatenate(anchor), "coverage": far_coloured / far_total}
+    return {"ours": np.concatenate(ours), "anchor": np.concatenate(anchor), "coverage": far_coloured / far_total,
+            "missing": missing / slots}
 
 
 @pytest.fixture(scope="module")
@@ -78,3 +91,21 @@ def test_the_limited_wide_chroma_is_what_beats_algorithm1(light, light_errors):
           f"{np.median(unlimited['ours']):.2f}, limited (default) {ours:.2f}; Algorithm 1 {anchor:.2f}")
     assert 0.85 * anchor <= np.median(plain["ours"]) <= 0.93 * anchor
     assert np.median(unlimited["ours"]) <= ours < np.median(plain["ours"]) - 0.5
+
+
+def test_field_colours_beat_algorithm1_too(field_light):
+    """The same figures on the field profile (lamps with falloff and shadows, webcams with ISP, latency and
+    drops, LiDAR dropouts and biases), beside the ideal ones above. The webcams' ISP already blurs chroma,
+    so the wider chroma gains less here; the frames a rotation lacks (the stamps' latency puts many beyond
+    the 16 ms window) leave their points uncoloured, and are counted apart."""
+    field = colour_errors(field_light.mcap, every_camera=False)
+    ours, anchor = field["ours"], field["anchor"]
+    print(f"field LIGHT median ΔE00 ours {np.median(ours):.2f} (p90 {np.percentile(ours, 90):.2f}), Algorithm 1 "
+          f"{np.median(anchor):.2f} (p90 {np.percentile(anchor, 90):.2f}), {np.median(ours) / np.median(anchor):.3f}×; "
+          f"coverage of what cameras with a frame see {field['coverage']:.5f}; "
+          f"rotations × cameras without a frame {field['missing']:.2f}")
+    assert len(ours) > 50_000
+    assert 2.0 < np.median(anchor) < 7.5  # the lamps, white balance and mixing undone: the scoring holds
+    assert np.median(ours) <= 0.97 * np.median(anchor)
+    assert np.percentile(ours, 90) <= np.percentile(anchor, 90)
+    assert field["coverage"] >= 0.995
