@@ -220,3 +220,155 @@ def test_colourise_never_writes_over_an_input_and_asks_before_replacing(shared_d
     litmap("colourise", scan, "--image", image, "--rig", rig_path, "-o", out, "--force")
     result = litmap("colourise", scan, "--image", image, "--rig", rig_path, "-o", tmp_path / "no" / "c.ply", ok=False)
     assert "does not exist" in result.stderr and not (tmp_path / "no").exists()
+
+
+def _room_scan(rng) -> np.ndarray:
+    """A 16-beam sweep (−15…15°, 0.2° steps) of a box room 10 × 10 × 6 m around the sensor."""
+    elev, az = np.meshgrid(np.radians(np.arange(-15, 16, 2.0)), np.radians(np.arange(0, 360, 0.2)), indexing="ij")
+    d = np.stack([np.cos(elev) * np.cos(az), np.cos(elev) * np.sin(az), np.sin(elev)], -1).reshape(-1, 3)
+    with np.errstate(divide="ignore"):
+        t = np.min(np.where(np.abs(d) > 1e-9, np.array([5.0, 5.0, 3.0]) / np.abs(d), np.inf), axis=1)
+    return (d * t[:, None] * (1 + rng.normal(0, 1e-4, len(t)))[:, None]).astype(np.float32)
+
+
+def _looking(forward) -> list:
+    """T_cam_lidar of a level camera at the sensor looking along `forward` (x right, y down, z forward)."""
+    f = np.asarray(forward, float)
+    right = np.cross(f, [0, 0, 1.0])
+    t = np.eye(4)
+    t[:3, :3] = np.stack([right, [0, 0, -1.0], f])
+    t[:3, 3] = [0.0, 0.02, -0.05]
+    return t.tolist()
+
+
+def test_every_scan_format_greyscale_photos_and_what_it_says(tmp_path):
+    """One scan in each format `litmap colourise` reads (npz, PCD ascii and binary, PLY, KITTI .bin) gives the
+    same colours; a greyscale photo gives grey ones; the colours are the photo's; the per-camera lines it
+    prints are the written file's counts; each overlay is the photo with the visible points drawn on it."""
+    import open3d as o3d
+
+    rng = np.random.default_rng(5)
+    xyz = _room_scan(rng)
+    k = [[400.0, 0, 320], [0, 400.0, 240], [0, 0, 1]]
+    rig = {"lidar": {"model": "VLP-16"}, "cameras": [
+        {"name": "front", "width": 640, "height": 480, "fps": 10, "K": k, "D": [0, 0, 0, 0, 0],
+         "T_cam_lidar": _looking([1, 0, 0])},
+        {"name": "left", "width": 640, "height": 480, "fps": 10, "K": k, "D": [0, 0, 0, 0, 0],
+         "T_cam_lidar": _looking([0, 1, 0])}]}
+    rig_path = tmp_path / "rig.yaml"
+    rig_path.write_text(yaml.safe_dump(rig))
+    blocks = rng.integers(0, 256, (12, 16, 3), dtype=np.uint8)
+    colour = cv2.resize(blocks, (640, 480), interpolation=cv2.INTER_NEAREST)  # 40 px blocks
+    grey = cv2.resize(rng.integers(0, 256, (12, 16), dtype=np.uint8), (640, 480), interpolation=cv2.INTER_NEAREST)
+    cv2.imwrite(str(tmp_path / "front.png"), colour)
+    cv2.imwrite(str(tmp_path / "left.png"), grey)
+    photos = {"front": tmp_path / "front.png", "left": tmp_path / "left.png"}
+    intensity = rng.integers(0, 255, len(xyz)).astype(np.float32)
+    np.savez(tmp_path / "scan.npz", xyz=xyz, intensity=intensity.astype(np.uint8))
+    cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(xyz))
+    cloud.point["intensity"] = o3d.core.Tensor(intensity[:, None])
+    o3d.t.io.write_point_cloud(str(tmp_path / "scan.ply"), cloud)
+    o3d.t.io.write_point_cloud(str(tmp_path / "scan_bin.pcd"), cloud)
+    o3d.t.io.write_point_cloud(str(tmp_path / "scan_ascii.pcd"), cloud, write_ascii=True)
+    np.column_stack([xyz, intensity]).astype("<f4").tofile(tmp_path / "scan.bin")
+    results = {}
+    for name in ("scan.npz", "scan_bin.pcd", "scan_ascii.pcd", "scan.ply", "scan.bin"):
+        report = colourise_files(tmp_path / name, photos, load_rig(rig_path), tmp_path / f"{name}.out.npz")
+        results[name] = report
+    first = results["scan.npz"].scan
+    key = lambda p: np.lexsort((p[:, 2], p[:, 1], p[:, 0]))  # noqa: E731 - match points by position
+    a = key(first.scan.xyz)
+    for name, report in results.items():  # the same points (in any order), so the same colours
+        b = key(report.scan.scan.xyz)
+        assert len(b) == len(xyz), name
+        np.testing.assert_allclose(report.scan.scan.xyz[b], first.scan.xyz[a], atol=1e-5, err_msg=name)
+        np.testing.assert_array_equal(report.scan.coloured[b], first.coloured[a], err_msg=name)
+        assert (np.abs(report.scan.rgb[b].astype(int) - first.rgb[a].astype(int)) <= 1).all(), name
+    cams = first.cameras
+    by_left = first.coloured & (first.camera == cams.index("left"))
+    by_front = first.coloured & (first.camera == cams.index("front"))
+    assert by_left.sum() > 1000 and by_front.sum() > 1000
+    assert (first.rgb[by_left] == first.rgb[by_left][:, :1]).all()  # grey photo, grey colours
+    # the front camera's colours are its photo's, away from the blocks' edges
+    from fusion.colourise import camera_view, options_for_scan
+
+    cam = load_rig(rig_path).camera("front")
+    view = camera_view(first.scan, cam, options_for_scan(first.scan))
+    u, v = view.u[by_front], view.v[by_front]
+    inner = (np.abs((u + 0.5) % 40 - 20) < 14) & (np.abs((v + 0.5) % 40 - 20) < 14)
+    expected = colour[np.rint(v[inner]).astype(int), np.rint(u[inner]).astype(int), ::-1]
+    assert (np.abs(first.rgb[by_front][inner].astype(int) - expected).max(1) <= 3).mean() > 0.98
+    # what the command prints is what it wrote
+    out = tmp_path / "cli.npz"
+    result = litmap("colourise", tmp_path / "scan_bin.pcd", "--image", f"front={photos['front']}", "--image",
+                    f"left={photos['left']}", "--rig", rig_path, "-o", out)
+    with np.load(out) as z:
+        written_coloured, written_camera = z["coloured"], z["camera"]
+    stats = results["scan_bin.pcd"].stats
+    assert f"{written_coloured.sum()} of {len(xyz)} points coloured" in result.stdout
+    for i, name in enumerate(cams):
+        count = int((written_coloured & (written_camera == i)).sum())
+        in_view = results["scan_bin.pcd"].in_view[name]
+        assert f"  {name}: {count} points coloured of {in_view} in its image ({100 * count / in_view:.1f} %)" \
+            in result.stdout
+        assert stats.per_camera[name] == count
+        # the overlay: the photo, changed only where visible points are drawn
+        drawn = cv2.imread(str(tmp_path / f"cli.{name}.png"))
+        photo = cv2.imread(str(photos[name]))
+        changed = (drawn != photo).any(2)
+        assert 0.01 < changed.mean() < 0.6
+        view = camera_view(first.scan, load_rig(rig_path).camera(name), options_for_scan(first.scan))
+        ys, xs = np.nonzero(changed)
+        pu, pv = view.u[view.visible], view.v[view.visible]
+        assert xs.min() >= pu.min() - 4 and xs.max() <= pu.max() + 4 and ys.min() >= pv.min() - 4 \
+            and ys.max() <= pv.max() + 4
+    # where every point went: the blind ones are those no camera's image holds (projected independently)
+    from calib.camera import project
+
+    blind = np.ones(len(xyz), bool)
+    for cam in load_rig(rig_path).cameras:
+        t = cam.T_cam_lidar
+        pc = first.scan.xyz.astype(np.float64) @ t[:3, :3].T + t[:3, 3]
+        uv = project(np.where(pc[:, 2:3] > 0.05, pc, 1.0), cam.K, cam.D)
+        blind &= ~((pc[:, 2] > 0.05) & (uv[:, 0] >= -0.5) & (uv[:, 0] < 639.5) & (uv[:, 1] >= -0.5)
+                   & (uv[:, 1] < 479.5))
+    s = results["scan.npz"].stats
+    assert abs(s.blind - blind.sum()) <= 2
+    assert s.coloured + s.blind + s.occluded + s.no_frame == s.points
+    assert s.occluded <= 0.001 * s.points and s.no_frame == 0  # an empty room hides nothing
+
+
+def test_a_point_two_cameras_see_takes_the_view_nearer_the_centre():
+    """Two cameras 40° apart over one wall: each point goes to the camera that has it nearer its image
+    centre, whichever order the rig lists them in (not the one that ran last), and takes that camera's
+    colour."""
+    from calib.types import CameraFrame
+    from fusion.colourise import camera_view, colourise, options_for_scan
+    from replay.pointclouds import _scan
+
+    rng = np.random.default_rng(2)
+    xyz = _room_scan(rng)
+    scan = _scan(xyz, None, None, None)
+    k = [[400.0, 0, 320], [0, 400.0, 240], [0, 0, 1]]
+    turned = [np.cos(np.radians(40)), np.sin(np.radians(40)), 0.0]
+    cams = [{"name": n, "width": 640, "height": 480, "fps": 10, "K": k, "D": [0, 0, 0, 0, 0],
+             "T_cam_lidar": _looking(f)} for n, f in (("a", [1, 0, 0]), ("b", turned))]
+    frames = {n: CameraFrame(n, 0.0, np.full((480, 640, 3), 100 if n == "a" else 200, np.uint8)) for n in "ab"}
+    options = options_for_scan(scan)
+    picks = []
+    for order in (cams, cams[::-1]):
+        rig = rig_from_dict({"lidar": {"model": "VLP-16"}, "cameras": order})
+        coloured, _ = colourise(scan, rig.cameras, frames, options=options)
+        picks.append(np.where(coloured.coloured, np.array(coloured.cameras)[np.maximum(coloured.camera, 0)], ""))
+    rig = rig_from_dict({"lidar": {"model": "VLP-16"}, "cameras": cams})
+    views = {c.name: camera_view(scan, c, options) for c in rig.cameras}
+    both = views["a"].visible & views["b"].visible
+    centre = {n: np.hypot((v.u - 320) / 320, (v.v - 240) / 240) for n, v in views.items()}
+    nearer = np.where(centre["a"] < centre["b"], "a", "b")
+    clear = both & (np.abs(centre["a"] - centre["b"]) > 0.02)
+    assert clear.sum() > 500
+    assert (picks[0][clear] == nearer[clear]).mean() > 0.99
+    assert (picks[0] == picks[1])[clear].all()  # (an exact tie, halfway between the two, goes to the first)
+    got = np.array([frames[n].image[0, 0, 0] if n else 0 for n in picks[0]])  # each took its camera's colour
+    coloured_rgb = colourise(scan, rig.cameras, frames, options=options)[0].rgb[:, 0]
+    assert (coloured_rgb[picks[0] != ""] == got[picks[0] != ""]).all()
