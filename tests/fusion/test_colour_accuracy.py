@@ -109,3 +109,32 @@ def test_field_colours_beat_algorithm1_too(field_light):
     assert np.median(ours) <= 0.97 * np.median(anchor)
     assert np.percentile(ours, 90) <= np.percentile(anchor, 90)
     assert field["coverage"] >= 0.995
+
+
+def test_points_the_lens_folds_back_into_the_image_are_not_painted(light):
+    """Through a strong lens's polynomial (OpenCV's `projectPoints` with the camera's D) points far outside
+    the field of view land back inside the image; litmap culls them at the radius where the polynomial
+    stops growing, so no camera colours a point from where its lens cannot see."""
+    import cv2
+
+    from calib.camera import max_valid_radius
+
+    rig = default_rig(ColourScorer(light.mcap).doc["seed"]).rig
+    streams = RecordingStreams(light.mcap, rig=rig)
+    rotation = next(r for r in streams.rotations() if len(r.frames) == len(rig.cameras))
+    scan = rotation.scan
+    coloured, _ = colourise(scan, rig.cameras, rotation.frames, options=ColouriseOptions.for_model(streams.model))
+    folded_total = 0
+    for i, cam in enumerate(rig.cameras):
+        t = cam.T_cam_lidar
+        pc = scan.xyz.astype(np.float64) @ t[:3, :3].T + t[:3, 3]
+        front = pc[:, 2] > 0.05
+        uv = cv2.projectPoints(pc[front], np.zeros(3), np.zeros(3), cam.K, cam.D)[0].reshape(-1, 2)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        radius = np.hypot(pc[front, 0], pc[front, 1]) / pc[front, 2]
+        folded = np.flatnonzero(front)[inside & (radius > max_valid_radius(cam.D, cam.model))]
+        print(f"{cam.name}: {len(folded)} points beyond the lens's valid radius that its polynomial puts in the "
+              f"image; litmap colours {int((coloured.camera[folded] == i).sum())} of them from it")
+        assert not (coloured.camera[folded] == i).any()
+        folded_total += len(folded)
+    assert folded_total > 50  # the rig's lenses do fold points back (the issue counted 405 for cam_front)
