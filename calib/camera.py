@@ -195,6 +195,9 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
 
+LUMA = np.array([0.2126, 0.7152, 0.0722])  # linear sRGB (BT.709 primaries) → luminance Y
+
+
 def srgb_decode(encoded: np.ndarray) -> np.ndarray:
     """sRGB-encoded 0..1 → linear 0..1."""
     x = np.clip(encoded, 0.0, 1.0)

@@ -20,7 +20,8 @@ _ARITHMETIC = dict(_KERNEL, fastmath=FAST_FLAGS)
 Z_MIN = 0.05  # m: nearer than this in front of a camera is not projected
 # Array indices computed inside a loop are made unsigned (np.uintp) before use: numba checks every signed
 # index for wraparound (a negative one counts from the end), a compare and a select per access that also
-# keeps LLVM from folding the accesses together; an unsigned index it takes as it is. Measured on a
+# keeps LLVM from folding the accesses together; an unsigned index it takes as it is (a NaN point never
+# gets this far: `project` keeps only points it can place inside the image). Measured on a
 # rotation: the depth-buffer splat 0.63 → 0.41 ms, the sampling 1.8 → 1.5 ms, the ring pass (`surface.py`)
 # 0.90 → 0.61 ms. Every such index is clamped into the array first (or is in range by construction): a
 # negative one would now read outside the array.
@@ -85,7 +86,7 @@ def project(xyz, seg, transforms, intr, dist, fisheye, r_max, width, height, wed
             yd = b * radial + p1 * (r2 + 2.0 * b * b) + 2.0 * p2 * a * b
         u = fx * xd + skew * yd + cx
         v = fy * yd + cy
-        if u < -0.5 or v < -0.5 or u >= width - 0.5 or v >= height - 0.5:
+        if not (u >= -0.5 and v >= -0.5 and u < width - 0.5 and v < height - 0.5):  # (NaN too)
             continue
         idx_out[m] = i
         u_out[m] = u
@@ -112,8 +113,10 @@ def splat_min_range(idx, u, v, rng, scale, widen, cell, half_w, half_h, buf):
         x1 = min(int(math.floor((u[j] + hw) / cell)), gw - 1)
         y0 = max(int(math.floor((v[j] - hh) / cell)), 0)
         y1 = min(int(math.floor((v[j] + hh) / cell)), gh - 1)
+        if x1 < x0 or y1 < y0:  # (a footprint wholly outside the buffer: nothing to write)
+            continue
         r = rng[j]
-        for gx in range(np.uintp(x0), np.uintp(x1 + 1)):  # x1 + 1 ≥ 0: u ≥ −0.5 in the image
+        for gx in range(np.uintp(x0), np.uintp(x1 + 1)):
             column = buf[gx]
             for gy in range(np.uintp(y0), np.uintp(y1 + 1)):
                 column[gy] = min(column[gy], r)

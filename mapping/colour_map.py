@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from calib.camera import srgb_decode, srgb_encode
+from calib.camera import LUMA, srgb_decode, srgb_encode
 
 MAX_CAMERAS = 8
 MIN_SAMPLES_TO_REJECT = 3
@@ -236,8 +236,8 @@ def update_numpy(m: ColourMap, keys: np.ndarray, world: np.ndarray, linear: np.n
     old = idx < n0
     w_old = m._wsum[idx]
     samples = m._votes[idx].sum(1)
-    luma = linear[ok] @ np.array([0.2126, 0.7152, 0.0722])
-    mean = (m._rgb[idx] @ np.array([0.2126, 0.7152, 0.0722])) / np.where(w_old > 0, w_old, 1.0)
+    luma = linear[ok] @ LUMA
+    mean = (m._rgb[idx] @ LUMA) / np.where(w_old > 0, w_old, 1.0)
     var = np.maximum(m._sq[idx] / np.where(w_old > 0, w_old, 1.0) - mean * mean, 0.0)
     judge = coloured[ok] & old & (w_old > 0) & (samples >= MIN_SAMPLES_TO_REJECT)
     outlier = judge & (np.abs(luma - mean) > np.maximum(REJECT_FLOOR, REJECT_SIGMA * np.sqrt(var)))

@@ -101,17 +101,25 @@ class Pipeline:
                  ) -> dict[str, FrameColour]:
         """`colours` with the frames that carry no exposure balanced against the other cameras from the points
         they share (`fusion.overlap`), each camera's gain smoothed over rotations (a rotation's estimate
-        comes from a few hundred points; a camera that shares none this time keeps its last gain)."""
+        comes from a few hundred points; a camera that shares none this time keeps its last gain). Where
+        no frame has an exposure only the gains' ratios are known: each rotation's are set at the level the
+        cameras had before, so that the map's brightness does not wander with which pairs overlapped."""
         bare = [n for n, f in frames.items() if exposure_product(f) is None]
         if not self.exposure_step or not bare:
             return colours
         poses = self.odometry.trajectory if self.odometry else None
-        for name, gain in overlap_gains(scan, self.rig.cameras, frames, colours, self.options, poses).items():
+        found = {n: math.log(g) for n, g in
+                 overlap_gains(scan, self.rig.cameras, frames, colours, self.options, poses).items()}
+        known = [n for n in found if n in self.balance]
+        if len(bare) == len(frames) and known:
+            shift = sum(self.balance[n] - found[n] for n in known) / len(known)
+            found = {n: x + shift for n, x in found.items()}
+        for name, x in found.items():
             if name not in self.balance:
                 self.streams.problems.append(f"{name}: the camera reports no exposure; its brightness is "
                                              "balanced against the other cameras' from the points they share")
-            old = self.balance.get(name, math.log(gain))
-            self.balance[name] = old + BALANCE_SMOOTHING * (math.log(gain) - old)
+            old = self.balance.get(name, x)
+            self.balance[name] = old + BALANCE_SMOOTHING * (x - old)
         out = dict(colours)
         for name in bare:
             if name in self.balance and name in out:
@@ -182,7 +190,10 @@ class Pipeline:
         scan = rotation.scan
         if self.options is None:  # the beam spacing as this recording's LiDAR spun
             self.options = options_for_scan(scan)
-        colours = self.balanced(scan, rotation.frames, self.colours(rotation.frames))
+        colours = self.colours(rotation.frames)
+        if any(exposure_product(f) is None for f in rotation.frames.values()):
+            colours = self.balanced(scan, rotation.frames, colours)
+            clock.lap("balance")
         frames, enhanced = self.enhance(rotation.frames)
         for name in enhanced:
             colours[name] = FrameColour.for_camera(rig.camera(name))

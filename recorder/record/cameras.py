@@ -65,6 +65,8 @@ class FrameSource(Protocol):
 
 
 V4L2_EXPOSURE_UNIT_S = 100e-6  # V4L2's exposure_time_absolute counts 100 µs steps
+MAX_BUFFER_AGE_MS = 1000.0  # a V4L2 buffer stamp older than this is on another clock: the arrival time is used
+V4L2_EXPOSURE_MANUAL = 1  # V4L2's exposure_auto menu: 0 auto, 1 manual, 2 shutter priority, 3 aperture priority
 
 
 def _encode(image: np.ndarray) -> bytes:
@@ -174,7 +176,7 @@ class OpenCvSource:
                 time.sleep(delay)
             self.next_t = max(self.next_t + self.interval, time.monotonic() - self.interval)
         ok, frame = self.cap.read()
-        stamp = time.time_ns()
+        stamp = self._device_stamp() if self.is_device else time.time_ns()
         if not ok or frame is None:
             if self.is_file:
                 raise SourceEnded(f"video file {self.cfg.source} ended after {self.count} frames")
@@ -185,12 +187,25 @@ class OpenCvSource:
         self.passthrough = False
         return _encode(frame), stamp
 
+    def _device_stamp(self) -> int:
+        """The frame's time on the host clock (ns) from its V4L2 buffer timestamp (OpenCV's
+        CAP_PROP_POS_MSEC: the kernel's CLOCK_MONOTONIC when the frame began to arrive, before the USB
+        transfer, the JPEG's copy and this thread's wake-up), or the time it was handed over when the
+        driver gives no such stamp (or one on another clock)."""
+        now_ns, mono_ms = time.time_ns(), time.monotonic() * 1e3
+        buffer_ms = float(self.cap.get(cv2.CAP_PROP_POS_MSEC))
+        age_ms = mono_ms - buffer_ms
+        if buffer_ms > 0 and 0.0 <= age_ms < MAX_BUFFER_AGE_MS:
+            return now_ns - int(age_ms * 1e6)
+        return now_ns
+
     def exposure(self) -> tuple[float, float] | None:
         """A V4L2 device's exposure_time_absolute (OpenCV's CAP_PROP_EXPOSURE, 100 µs steps) and gain (as a
-        multiple of the rig's `gain_unity`; 0 without it), read after each frame; None for files, URLs and
-        devices that give no exposure. (Many UVC drivers report the last value set by hand while their
-        auto-exposure runs: fusion then balances the cameras from what they share instead.)"""
-        if not self.is_device:
+        multiple of the rig's `gain_unity`; 0 without it), read after each frame while the device's
+        exposure is manual; None for files, URLs, devices that give no exposure, and devices whose
+        auto-exposure runs (UVC drivers report the last value set by hand then, not the one used: fusion
+        balances such cameras from the points they share instead)."""
+        if not self.is_device or int(self.cap.get(cv2.CAP_PROP_AUTO_EXPOSURE)) != V4L2_EXPOSURE_MANUAL:
             return None
         raw = float(self.cap.get(cv2.CAP_PROP_EXPOSURE))
         if not np.isfinite(raw) or raw <= 0:
@@ -226,6 +241,8 @@ def pattern_options(source: str) -> dict[str, str]:
         raise CameraFailure(f"test pattern options must be numbers in {source!r}") from None
     if not all(np.isfinite(x) and x > 0 for x in reported):
         raise CameraFailure(f"test pattern exposure and gain must be positive in {source!r}")
+    if "gain" in options and "exposure" not in options:
+        raise CameraFailure(f"test pattern gain needs an exposure too (…&exposure=S&gain=G) in {source!r}")
     return options
 
 

@@ -49,13 +49,18 @@ class SensorMaps:
 
 
 def vignetting_map(width: int, height: int, k: np.ndarray, corner: float) -> np.ndarray:
-    """Relative illumination (H, W): 1 + (corner - 1) r², r = distance from the principal point over its
-    distance to the farthest image corner."""
+    """Relative illumination (H, W) of every pixel (`vignetting_at`)."""
     y, x = np.mgrid[0:height, 0:width].astype(np.float64)
+    return vignetting_at(x, y, width, height, k, corner).astype(np.float32)
+
+
+def vignetting_at(x: np.ndarray, y: np.ndarray, width: int, height: int, k: np.ndarray, corner: float) -> np.ndarray:
+    """Relative illumination at pixels (x, y): 1 + (corner - 1) r², r = distance from the principal point
+    over its distance to the farthest image corner."""
     cx, cy = float(k[0, 2]), float(k[1, 2])
     r_max = max(np.hypot(cx - a, cy - b) for a in (0, width - 1) for b in (0, height - 1))
     r2 = ((x - cx) ** 2 + (y - cy) ** 2) / r_max ** 2
-    return (1 + (corner - 1) * r2).astype(np.float32)
+    return 1 + (corner - 1) * r2
 
 
 def sensor_maps(truth: CameraTruth, seed: int, index: int) -> SensorMaps:

@@ -25,10 +25,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from calib.camera import LUMA
+
 if TYPE_CHECKING:
     from .scene import Scene
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])  # linear sRGB → luminance Y
 _XYZ_TO_SRGB = np.array([[3.2406, -1.5372, -0.4986], [-0.9689, 1.8758, 0.0415], [0.0557, -0.2040, 1.0570]])
 REFERENCE_RADIUS_M = 5.0  # the reference illuminance: the mean over the floor this close to the crossing's centre
 SHADOW_BIAS_M = 0.01

@@ -27,14 +27,16 @@ from calib.types import Scan
 from .rig import CameraTruth
 
 
+def _undo_tone(rgb: np.ndarray, truth: CameraTruth) -> np.ndarray:
+    """Linear light (before the response and the sRGB curve) of a camera's colours (N, 3) uint8 RGB."""
+    r = truth.response
+    g, o, y = (np.asarray(a, np.float64) for a in (r.gain, r.offset, r.gamma))
+    return srgb_decode(np.clip((np.asarray(rgb, np.float64) / 255.0 - o) / g, 0.0, 1.0) ** (1.0 / y))
+
+
 def undo_response(rgb: np.ndarray, truth: CameraTruth, exposure_s: float, gain: float, lux: float) -> np.ndarray:
     """sRGB 0..1 of the albedo behind recorded colours (N, 3) uint8 RGB of one camera's frame."""
-    r = truth.response
-    out = np.asarray(rgb, np.float64) / 255.0
-    g, o, y = (np.asarray(a, np.float64) for a in (r.gain, r.offset, r.gamma))
-    encoded = np.clip((out - o) / g, 0.0, 1.0) ** (1.0 / y)
-    signal = lux * truth.sensor.sensitivity * exposure_s * gain
-    return srgb_encode(srgb_decode(encoded) / signal)
+    return srgb_encode(_undo_tone(rgb, truth) / (lux * truth.sensor.sensitivity * exposure_s * gain))
 
 
 def undo_field_camera(rgb: np.ndarray, truth: CameraTruth, exposure_s: float, gain: float, lux: float,
@@ -42,12 +44,8 @@ def undo_field_camera(rgb: np.ndarray, truth: CameraTruth, exposure_s: float, ga
     """sRGB 0..1 of the albedo behind a field webcam's colours (N, 3) uint8 RGB: `undo_response`, then the
     frame's white balance `awb` (R, G, B) and mean `flicker`, the `vignetting` (N,) at each point's pixel,
     the sensor's channel mixing and the `light` (N, 3) at each point."""
-    r = truth.response
-    out = np.asarray(rgb, np.float64) / 255.0
-    g, o, y = (np.asarray(a, np.float64) for a in (r.gain, r.offset, r.gamma))
-    encoded = np.clip((out - o) / g, 0.0, 1.0) ** (1.0 / y)
     signal = lux * truth.sensor.sensitivity * exposure_s * gain * flicker
-    mixed = srgb_decode(encoded) / np.asarray(awb, np.float64)[None] / (signal * vignetting[:, None])
+    mixed = _undo_tone(rgb, truth) / np.asarray(awb, np.float64)[None] / (signal * vignetting[:, None])
     linear = mixed @ np.linalg.inv(np.asarray(truth.field.mixing, np.float64)).T
     return srgb_encode(np.clip(linear / np.maximum(light, 1e-6), 0.0, 1.0))
 
@@ -105,8 +103,16 @@ class ColourScorer:
         return self.scene.true_colour(self.world(scan))
 
     def _frame_index(self, camera: str, stamp: float) -> int:
+        """The truth row of the capture the camera's frame stamped `stamp` shows (a repeated frame shows an
+        earlier capture: its exposure, white balance and time)."""
         stamps = self.arrays[f"{camera}/stamp_t"]
-        return int(np.nanargmin(np.abs(stamps - (stamp - self.epoch_s))))
+        k = int(np.nanargmin(np.abs(stamps - (stamp - self.epoch_s))))
+        content = self.arrays.get(f"{camera}/content_of")
+        return int(content[k]) if content is not None else k
+
+    def _pose(self, t: float) -> np.ndarray:
+        """world_T_lidar at truth time t (s since the recording's start), clamped to the trajectory."""
+        return self.trajectory.poses(float(np.clip(t, 0.0, self.trajectory.duration)))
 
     def frame(self, camera: str, stamp: float) -> tuple[float, float]:
         """(exposure s, gain) of the camera's frame stamped `stamp` (host s)."""
@@ -122,25 +128,26 @@ class ColourScorer:
         surface, prim = self.scene.closest(self.world(scan))
         bary = _barycentric(self.scene.vertices, self.scene.triangles, surface, prim)
         normals = self.scene.smooth_normals(prim, bary)
-        pose = self.trajectory.poses(float(np.clip(scan.stamp - self.epoch_s, 0.0, self.trajectory.duration)))
+        pose = self._pose(scan.stamp - self.epoch_s)
         return (lighting.static(self.scene, prim, bary)
                 + lighting.headlamp_irradiance(self.scene, surface, normals, pose)).astype(np.float64)
 
-    def _vignetting(self, camera: str, scan: Scan, sel: np.ndarray, stamp: float) -> np.ndarray:
-        """The lens's relative illumination at the true pixel of points `sel` in the camera's frame."""
+    def _vignetting(self, camera: str, scan: Scan, sel: np.ndarray, k: int) -> np.ndarray:
+        """The lens's relative illumination at the true pixel of points `sel` in the camera's capture `k`
+        (the rig posed at its capture time, not its stamp, which runs the camera's latency late)."""
         from calib.camera import project
+
+        from .isp import vignetting_at
 
         truth = self.cameras[camera]
         cam = truth.camera
         world = self.world(scan)[sel]
-        pose = self.trajectory.poses(float(np.clip(stamp - self.epoch_s, 0.0, self.trajectory.duration)))
-        t = cam.T_cam_lidar @ np.linalg.inv(pose)
+        t = cam.T_cam_lidar @ np.linalg.inv(self._pose(float(self.arrays[f"{camera}/capture_t"][k])))
         pc = world @ t[:3, :3].T + t[:3, 3]
         uv = project(np.where(pc[:, 2:3] > 1e-6, pc, 1e-6), cam.K, np.asarray(cam.D, np.float64), cam.model)
-        cx, cy = float(cam.K[0, 2]), float(cam.K[1, 2])
-        r_max = max(np.hypot(cx - a, cy - b) for a in (0, cam.width - 1) for b in (0, cam.height - 1))
-        r2 = np.clip(((uv[:, 0] - cx) ** 2 + (uv[:, 1] - cy) ** 2) / r_max ** 2, 0.0, 1.0)
-        return 1.0 + (truth.field.vignetting - 1.0) * r2
+        u = np.clip(uv[:, 0], 0, cam.width - 1)
+        v = np.clip(uv[:, 1], 0, cam.height - 1)
+        return vignetting_at(u, v, cam.width, cam.height, cam.K, truth.field.vignetting)
 
     def albedo_colour(self, rgb: np.ndarray, camera_of: np.ndarray, cameras: tuple[str, ...],
                       stamps: dict[str, float], scan: Scan | None = None, light: np.ndarray | None = None
@@ -165,7 +172,7 @@ class ColourScorer:
             awb = [float(self.arrays[f"{name}/awb_{c}"][k]) for c in "rgb"]
             out[sel] = undo_field_camera(rgb[sel], truth, exposure, gain, self.lux, np.asarray(awb),
                                          float(self.arrays[f"{name}/flicker"][k]),
-                                         self._vignetting(name, scan, sel, stamps[name]), light[sel])
+                                         self._vignetting(name, scan, sel, k), light[sel])
         return out
 
 

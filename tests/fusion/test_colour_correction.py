@@ -82,17 +82,10 @@ def test_a_change_of_exposure_leaves_the_colours(light_rotations):
 
 def _between_cameras(rig, options, rotation, colours) -> np.ndarray:
     """ΔE00 between the colours two cameras give the same points (every pair, the points both see)."""
-    from fusion.colourise import _sample, camera_views
+    from fusion.overlap import shared_colours
 
-    scan, frames = rotation.scan, rotation.frames
-    cams = [c for c in rig.cameras if c.name in frames]
-    views = camera_views(scan, cams, options, [frames[c.name].stamp for c in cams])
-    rgb = []
-    for cam, view in zip(cams, views):
-        out = np.zeros((len(scan), 3), np.uint8)
-        _sample(frames[cam.name].image, view.u, view.v, np.flatnonzero(view.visible), None, np.inf,
-                colours[cam.name], "numba", out)
-        rgb.append(out)
+    cams = [c for c in rig.cameras if c.name in rotation.frames]
+    views, rgb = shared_colours(rotation.scan, cams, rotation.frames, colours, options)
     found = [ciede2000(rgb[a][both] / 255.0, rgb[b][both] / 255.0)
              for a in range(len(cams)) for b in range(a + 1, len(cams))
              if (both := views[a].visible & views[b].visible).sum() >= 50]
@@ -158,7 +151,7 @@ def test_a_recording_without_exposures_is_balanced_in_the_replay(field_light, tm
         for m in reader.messages():
             if not m.topic.endswith(EXPOSURE_TOPIC_SUFFIX):
                 writer.write_raw(m.topic, m.schema_name, bytes(m.data), m.log_time_ns, m.publish_time_ns)
-    rig = default_rig(3).rig
+    rig = default_rig(ColourScorer(field_light.mcap).doc["seed"]).rig
     runs = {}
     for label, path in (("exposures", field_light.mcap), ("none", bare)):
         pipeline = Pipeline.open(path, rig, mapping=False)

@@ -301,3 +301,20 @@ def test_threads_give_the_same_colours_and_counts(scan, frames):
         assert s1 == s2 and s1.coloured > 0.5 * s1.points
         for f in ("rgb", "coloured", "camera", "occluded", "score"):
             np.testing.assert_array_equal(getattr(one, f), getattr(two, f))
+
+
+def test_a_nan_pose_projects_nothing_and_colours_nothing(scan):
+    """A NaN in a pose (a broken trajectory) makes every coordinate NaN: the projection must refuse those
+    points (they pass every `<` test), or the depth buffer's unsigned indices would write outside it."""
+    cam = default_rig(3).rig.camera("cam_front")
+    bad = np.ascontiguousarray(cam.T_cam_lidar[None, :3, :].copy())
+    bad[0, 0, 3] = np.nan
+    intr, d, fisheye, r_max = _intrinsics(cam)
+    out = [np.empty(len(scan), np.int32)] + [np.empty(len(scan), np.float32) for _ in range(4)]
+    m = kernels.project(np.ascontiguousarray(scan.xyz), np.zeros(len(scan), np.int32), bad, intr, d, fisheye, r_max,
+                        cam.width, cam.height, np.zeros((0, 6)), *out)
+    assert m == 0
+    frame = CameraFrame("cam_front", scan.stamp, np.full((cam.height, cam.width, 3), 90, np.uint8))
+    coloured, stats = colourise(scan, [cam], {"cam_front": frame},
+                                poses=lambda t: np.full((len(np.atleast_1d(t)), 4, 4), np.nan))
+    assert stats.coloured == 0 and not coloured.coloured.any()

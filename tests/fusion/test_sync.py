@@ -127,14 +127,15 @@ def test_the_lidar_clock_is_recovered(clock_lidar):
 
 
 def test_the_replay_reports_the_lidar_clock(clock_lidar, tmp_path):
-    """`litmap replay`'s summary gives the clock fit it timed the points by (table and --json)."""
+    """`litmap replay`'s summary gives the clock fit it timed the points by (the one tested against the
+    truth above), in its table and --json."""
     from replay.run import ReplaySummary, replay_recording
 
-    truth, _ = load_truth(clock_lidar.mcap)
-    summary = replay_recording([clock_lidar.mcap], tmp_path / "clock.rrd", rig=default_rig(4).rig.with_cameras([]))
-    assert abs(summary.clock_offset_ms - truth["lidar"]["clock_offset_s"] * 1e3) < 0.5
-    assert abs(summary.clock_drift_ppm - truth["lidar"]["clock_drift_ppm"]) < 5.0
-    assert 0.0 <= summary.clock_scatter_ms < 2.0
+    rig = default_rig(4).rig.with_cameras([])
+    clock = RecordingStreams(clock_lidar.mcap, rig=rig).clock
+    summary = replay_recording([clock_lidar.mcap], tmp_path / "clock.rrd", rig=rig)
+    assert summary.clock_offset_ms == clock.offset_s * 1e3 and summary.clock_drift_ppm == clock.drift_ppm
+    assert summary.clock_scatter_ms == clock.residual_s * 1e3
     assert f"{summary.clock_offset_ms:+.2f} ms ahead of the host's, {summary.clock_drift_ppm:+.1f} ppm fast" \
         in summary.table()
     assert summary.as_dict()["clock_drift_ppm"] == summary.clock_drift_ppm

@@ -333,7 +333,7 @@ def test_every_scan_format_greyscale_photos_and_what_it_says(tmp_path):
         blind &= ~((pc[:, 2] > 0.05) & (uv[:, 0] >= -0.5) & (uv[:, 0] < 639.5) & (uv[:, 1] >= -0.5)
                    & (uv[:, 1] < 479.5))
     s = results["scan.npz"].stats
-    assert abs(s.blind - blind.sum()) <= 2
+    assert abs(s.blind - blind.sum()) <= 0.001 * len(xyz)  # (colourise projects the snapped points)
     assert s.coloured + s.blind + s.occluded + s.no_frame == s.points
     assert s.occluded <= 0.001 * s.points and s.no_frame == 0  # an empty room hides nothing
 

@@ -49,7 +49,8 @@ def test_field_scene_geometry():
 def test_fixture_shadows_and_reference_illuminance():
     """The baked light on the floor under an object is darker than beside it; the reference illuminance
     (the floor around the crossing, unshadowed) is 1 by construction."""
-    from recorder.sim.lighting import LUMA, reference_points
+    from calib.camera import LUMA
+    from recorder.sim.lighting import reference_points
 
     scene = build_scene(3, FIELD)
     light = scene.lighting
