@@ -74,6 +74,9 @@ class CameraConfig:
     # the device's gain control value that means 1× (V4L2 leaves gain's units to the device): the recorder
     # stores a frame's gain as a multiple of it, and no gain without it
     gain_unity: float | None = None
+    # how long after its capture (mid-exposure) the camera's frames are stamped (USB transfer, the driver,
+    # the recorder's wake-up): subtracted from every frame's stamp where the replay reads them
+    latency_s: float = 0.0
 
     @property
     def T_lidar_cam(self) -> np.ndarray:
@@ -236,7 +239,7 @@ def camera_name_problem(name: str) -> str | None:
 
 def _camera(source: str, where: str, value: Any) -> CameraConfig:
     f = _Fields(source, where, value, ("name", "source", "width", "height", "fps", "model", "K", "D",
-                                       "T_cam_lidar", "colour", "gain_unity"))
+                                       "T_cam_lidar", "colour", "gain_unity", "latency_s"))
     name = f.text("name")
     bad = camera_name_problem(name)
     if bad:
@@ -275,7 +278,8 @@ def _camera(source: str, where: str, value: Any) -> CameraConfig:
         colour_gains=gains, colour_offsets=c.array("offsets", (3,), [0, 0, 0]),
         colour_matrix=c.array("matrix", (3, 3)),
         colour_exposure_s=c.number("exposure_s", lo=0.0, hi=100.0, lo_open=True) if c.has("exposure_s") else None,
-        gain_unity=f.number("gain_unity", lo=0.0, hi=1e6, lo_open=True) if f.has("gain_unity") else None)
+        gain_unity=f.number("gain_unity", lo=0.0, hi=1e6, lo_open=True) if f.has("gain_unity") else None,
+        latency_s=f.number("latency_s", lo=0.0, hi=1.0) if f.has("latency_s") else 0.0)
 
 
 def _fusion(source: str, value: Any) -> FusionSettings:
@@ -356,7 +360,7 @@ def rig_to_dict(rig: Rig) -> dict[str, Any]:
                 "colour": {k2: v2 for k2, v2 in {"gains": _plain(c.colour_gains), "offsets": _plain(c.colour_offsets),
                                                  "matrix": _plain(c.colour_matrix),
                                                  "exposure_s": c.colour_exposure_s}.items() if v2 is not None},
-                "gain_unity": c.gain_unity,
+                "gain_unity": c.gain_unity, "latency_s": float(c.latency_s) if c.latency_s else None,
             }.items() if v is not None}
             for c in rig.cameras
         ],

@@ -12,7 +12,7 @@ however long the recording.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -151,8 +151,10 @@ class CameraFrames:
     """Frames of the rig's cameras in capture order, over all files of a recording, read ahead of the
     rotation being coloured."""
 
-    def __init__(self, paths: Sequence[Path], cameras: list[str]) -> None:
+    def __init__(self, paths: Sequence[Path], cameras: list[str], latency_s: Mapping[str, float] | None = None
+                 ) -> None:
         self.readers = [RecordingReader(p) for p in paths]
+        self.latency_s = dict(latency_s or {})  # per camera: a frame's stamp less this is its capture time
         have = set().union(*(r.cameras() for r in self.readers)) if self.readers else set()
         self.cameras = [c for c in cameras if c in have]
         topics = [camera_image_topic(c) for c in self.cameras] + [camera_exposure_topic(c) for c in self.cameras]
@@ -187,7 +189,7 @@ class CameraFrames:
             stamp_ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
             camera = camera_of_topic(msg.topic) or camera_of_topic(msg.topic, EXPOSURE_TOPIC_SUFFIX) or ""
             if msg.schema_name == COMPRESSED_IMAGE:
-                record = FrameRecord(camera, stamp_ns * 1e-9, bytes(m.data))
+                record = FrameRecord(camera, stamp_ns * 1e-9 - self.latency_s.get(camera, 0.0), bytes(m.data))
                 exp = self._exposures.pop((camera, stamp_ns), None)
                 if exp is not None:
                     record.exposure_s, record.gain = exp
@@ -281,7 +283,8 @@ class RecordingStreams:
         """Every rotation with its frames; `resolved=False` yields each as soon as its frames are being
         decoded (call `Rotation.resolve()` before using them) so that other work can run meanwhile."""
         mcaps = [src.path for src in self.sources if src.kind == "mcap"]
-        frames = CameraFrames(mcaps, [c.name for c in self.rig.cameras if c.calibrated])
+        frames = CameraFrames(mcaps, [c.name for c in self.rig.cameras if c.calibrated],
+                              {c.name: c.latency_s for c in self.rig.cameras})
         window = self.rig.fusion.sync_window_s
         pool = ThreadPoolExecutor(DECODE_THREADS, thread_name_prefix="decode") if frames.cameras else None
         try:

@@ -14,6 +14,7 @@ GOOD = {
     "lidar": {"model": "puck hi-res", "data_port": 2368, "sensor_ip": "192.168.1.201"},
     "cameras": [
         {"name": "front", "source": "/dev/video0", "width": 1280, "height": 720, "fps": 30, "gain_unity": 64,
+         "latency_s": 0.04,
          "K": [[900, 0, 640], [0, 900, 360], [0, 0, 1]], "D": [0.1, -0.05, 0, 0, 0.01],
          "T_cam_lidar": [[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, -0.05], [0, 0, 0, 1]],
          "colour": {"gains": [1.1, 1.0, 0.9], "offsets": [0.01, 0, -0.02]}},
@@ -37,6 +38,7 @@ def test_round_trip(tmp_path: Path) -> None:
     np.testing.assert_array_equal(again.camera("fish").colour_matrix, GOOD["cameras"][2]["colour"]["matrix"])
     assert again.camera("front").calibrated and not again.camera("left").calibrated
     assert again.camera("front").gain_unity == 64 and again.camera("left").gain_unity is None
+    assert again.camera("front").latency_s == 0.04 and again.camera("left").latency_s == 0.0
     assert again.fusion.sync_window_s == 0.016 and again.fusion.blur_threshold == 150.0
     with pytest.raises(KeyError, match="no camera 'rear'"):
         rig.camera("rear")
@@ -87,6 +89,7 @@ BAD = [
      "cameras[0].T_cam_lidar: holds NaN or infinite values"),
     (lambda d: d["cameras"][0].update(fps="fast"), "cameras[0].fps: expected a number"),
     (lambda d: d["cameras"][0].update(gain_unity=0), "cameras[0].gain_unity: must be in (0, 1e+06]"),
+    (lambda d: d["cameras"][0].update(latency_s=2), "cameras[0].latency_s: must be in [0, 1]"),
     (lambda d: d["cameras"][0].update(fps=-30), "cameras[0].fps: must be in [0.1, 1000]"),
     (lambda d: d["cameras"][0].update(fps=float("inf")), "cameras[0].fps: expected a finite number"),
     (lambda d: d["cameras"][0].update(fps=float("nan")), "cameras[0].fps: expected a finite number"),

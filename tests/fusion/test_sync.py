@@ -154,3 +154,30 @@ def test_clock_fit_shrugs_off_late_packets(jitter):
     host[late] += rng.uniform(0.01, 0.2, late.sum())  # the receive thread descheduled now and then
     clock = fit_clock(sensor, host)
     assert abs(clock.offset_s - (0.2 - 5e-5)) < 0.2e-3 and abs(clock.drift_ppm - 25.0) < 2.0
+
+
+def test_a_cameras_latency_in_the_rig_brings_its_frames_back(field_light):
+    """The field webcams stamp their frames 20–70 ms after capture; with a 16 ms window half the rotation ×
+    camera pairs then find no frame. With each camera's latency in the rig (`latency_s`, measured as the
+    README says) the stamps become capture times again and nearly every rotation has its frames."""
+    from recorder.sim.profile import profile_of
+
+    truth, arrays = load_truth(field_light.mcap)
+    rig = default_rig(truth["seed"], profile=profile_of(truth)).rig
+    latency = {c["name"]: c["field"]["latency_s"] for c in truth["cameras"]}
+    timed = replace(rig, cameras=tuple(replace(c, latency_s=latency[c.name]) for c in rig.cameras))
+    epoch = truth["epoch_ns"] * 1e-9
+    share, off = {}, []
+    for label, r in (("stamps", rig), ("latency", timed)):
+        rotations = list(RecordingStreams(field_light.mcap, rig=r).rotations())
+        slots = len(rotations) * len(r.cameras)
+        share[label] = sum(str(why).startswith("no frame within") for rot in rotations
+                           for why in rot.missing.values()) / slots
+        if label == "latency":  # the frames' times are their captures' now
+            for rot in rotations:
+                for name, frame in rot.frames.items():
+                    off.append(np.nanmin(np.abs(arrays[f"{name}/capture_t"] - (frame.stamp - epoch))))
+    print(f"rotation × camera pairs with no frame within the window: {share['stamps']:.2f} by the stamps, "
+          f"{share['latency']:.2f} with the latencies; frame time − capture: median {1e3 * np.median(off):.1f} ms")
+    assert share["stamps"] > 0.3 and share["latency"] <= 0.15  # (a frame dropped, or jitter past the window)
+    assert np.median(off) < 5e-3  # what is left is the stamps' jitter (σ 2–5 ms)
