@@ -13,6 +13,7 @@ Cameras that report no exposure are balanced from the points two cameras both se
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
@@ -28,6 +29,7 @@ DECODE_LUT = srgb_decode(np.linspace(0.0, 1.0, LUT_SIZE)).astype(np.float64)
 ENCODE_LUT = np.rint(srgb_encode(np.linspace(0.0, 1.0, LUT_SIZE) ** 2) * 255).astype(np.float64)  # by √linear
 _IDENTITY = np.hstack([np.eye(3), np.zeros((3, 1))])
 TABLE_STEPS = 2  # a per-channel correction is tabulated every half level of a pixel mean, and interpolated
+MIN_EXPOSURE_S = 1e-6  # a reported exposure shorter than this is a fault, not an exposure
 
 
 @dataclass(frozen=True)
@@ -85,10 +87,13 @@ def correct_means(mean: np.ndarray, affine: np.ndarray, exposure: float) -> np.n
 
 
 def exposure_product(frame: CameraFrame) -> float | None:
-    """Exposure time × gain of a frame (s), None when the camera reported neither."""
-    if frame.exposure_s is None or frame.exposure_s <= 0:
+    """Exposure time × gain of a frame (s), None when the camera reported none (or one that cannot be: not
+    finite, or under a microsecond); a gain that is 0 (unknown) or not finite counts as 1."""
+    e = frame.exposure_s
+    if e is None or not math.isfinite(e) or e < MIN_EXPOSURE_S:
         return None
-    return float(frame.exposure_s) * float(frame.gain if frame.gain and frame.gain > 0 else 1.0)
+    g = frame.gain
+    return float(e) * (float(g) if g is not None and math.isfinite(g) and g > 0 else 1.0)
 
 
 def reference_exposure(frames: Mapping[str, CameraFrame]) -> float | None:

@@ -331,5 +331,5 @@ def sample(image, u, v, idx, taps, chroma_limit, mode, tables, steps, affine, ex
                 e = affine[ch, 0] * c0 + affine[ch, 1] * c1 + affine[ch, 2] * c2 + affine[ch, 3]
                 e = min(max(e, 0.0), 1.0)
                 lin = decode_lut[np.uintp(int(e * n_lut + 0.5))] * exposure
-                lin = min(max(lin, 0.0), 1.0)
+                lin = min(max(lin, 0.0), 1.0) if lin >= 0.0 else 0.0  # (NaN: numba's max keeps it)
                 rgb_out[i, ch] = np.uint8(encode_lut[np.uintp(int(math.sqrt(lin) * n_lut + 0.5))])

@@ -49,12 +49,13 @@ def shared_colours(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[
 
 
 def overlap_gains(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, CameraFrame],
-                  colours: Mapping[str, FrameColour], options: ColouriseOptions, poses: PoseFn | None = None
-                  ) -> dict[str, float]:
+                  colours: Mapping[str, FrameColour], options: ColouriseOptions, poses: PoseFn | None = None,
+                  prior: Mapping[str, float] | None = None) -> dict[str, float]:
     """Linear-light gains for the frames in `frames` that carry no exposure, to be applied on top of their
     `colours` (the correction each frame has so far), so that the points they share with other cameras
     take the same brightness; cameras that share too few points are left out (gain 1). {} when every
-    frame has its exposure."""
+    frame has its exposure. `prior` (log gains, e.g. the last rotations') sets the level of a group of
+    cameras no exposure ties down; without it such a group averages gain 1."""
     cams = [c for c in cameras if c.calibrated and c.name in frames]
     free = [c.name for c in cams if exposure_product(frames[c.name]) is None]
     if not free or len(cams) < 2:
@@ -88,7 +89,7 @@ def overlap_gains(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[s
     if not rows:
         return {}
     rows += list(np.eye(len(column)))
-    rhs += [0.0] * len(column)
+    rhs += [(prior or {}).get(name, 0.0) for name in column]
     weights += [_GAUGE] * len(column)
     w = np.asarray(weights)
     x, *_ = np.linalg.lstsq(np.asarray(rows) * w[:, None], np.asarray(rhs) * w, rcond=None)

@@ -68,8 +68,10 @@ def sampled_brightness(path: Path, cameras: list[str], every: int = 30, per_came
     return out
 
 
-def hold_images(path: Path, holds, cameras: list[str]) -> list[HoldCapture]:
-    """Per hold, each camera's frames inside it (minus the margins) averaged, up to MAX_FRAMES_PER_HOLD."""
+def hold_images(path: Path, holds, cameras: list[str], latency_s: dict[str, float] | None = None
+                ) -> list[HoldCapture]:
+    """Per hold, each camera's frames inside it (minus the margins) averaged, up to MAX_FRAMES_PER_HOLD; a
+    frame's time is its stamp less its camera's `latency_s` (the rig's)."""
     from recorder.recording import RecordingReader
 
     sums: dict[tuple[str, int], np.ndarray] = {}
@@ -78,7 +80,7 @@ def hold_images(path: Path, holds, cameras: list[str]) -> list[HoldCapture]:
         for m in reader.images():
             if m.camera not in cameras:
                 continue
-            t = m.stamp_ns * 1e-9
+            t = m.stamp_ns * 1e-9 - (latency_s or {}).get(m.camera, 0.0)
             for h in holds:
                 if h.t0 + HOLD_MARGIN_S[0] <= t <= h.t1 - HOLD_MARGIN_S[1]:
                     key = (m.camera, h.index)
@@ -135,7 +137,7 @@ def read_capture(path: Path, rig: Rig | None = None, progress: Callable[[str], N
     seconds["lidar_map"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     say(f"{len(holds)} holds; averaging their frames")
-    captured = hold_images(path, holds, names)
+    captured = hold_images(path, holds, names, {c.name: c.latency_s for c in rig.cameras})
     seconds["frames"] = time.perf_counter() - t0
     return Capture(rig, scans, captured, still, planes, max(moving, 0.0), seconds)
 

@@ -102,18 +102,14 @@ class Pipeline:
         """`colours` with the frames that carry no exposure balanced against the other cameras from the points
         they share (`fusion.overlap`), each camera's gain smoothed over rotations (a rotation's estimate
         comes from a few hundred points; a camera that shares none this time keeps its last gain). Where
-        no frame has an exposure only the gains' ratios are known: each rotation's are set at the level the
+        no exposure ties a group of cameras down only their ratios are known: the group keeps the level its
         cameras had before, so that the map's brightness does not wander with which pairs overlapped."""
         bare = [n for n, f in frames.items() if exposure_product(f) is None]
         if not self.exposure_step or not bare:
             return colours
         poses = self.odometry.trajectory if self.odometry else None
         found = {n: math.log(g) for n, g in
-                 overlap_gains(scan, self.rig.cameras, frames, colours, self.options, poses).items()}
-        known = [n for n in found if n in self.balance]
-        if len(bare) == len(frames) and known:
-            shift = sum(self.balance[n] - found[n] for n in known) / len(known)
-            found = {n: x + shift for n, x in found.items()}
+                 overlap_gains(scan, self.rig.cameras, frames, colours, self.options, poses, self.balance).items()}
         for name, x in found.items():
             if name not in self.balance:
                 self.streams.problems.append(f"{name}: the camera reports no exposure; its brightness is "

@@ -308,7 +308,8 @@ class RecordingStreams:
         times = {c.name: sweep_time(scan, c) for c in self.rig.cameras if c.calibrated}
         still = self.still
         if times:
-            frames.advance(max(times.values()) + max(window, MAX_WINDOW_S) + READ_AHEAD_S)
+            frames.advance(max(times.values()) + max(window, MAX_WINDOW_S) + READ_AHEAD_S
+                           + max(frames.latency_s.values(), default=0.0))  # (a frame is logged that late)
             frames.drop_before(min(times.values()) - KEEP_BEHIND_S)
         rotation = Rotation(scan, {})
         pending: list[tuple[str, float, list[FrameRecord], float]] = []

@@ -103,8 +103,9 @@ class ColourScorer:
         return self.scene.true_colour(self.world(scan))
 
     def _frame_index(self, camera: str, stamp: float) -> int:
-        """The truth row of the capture the camera's frame stamped `stamp` shows (a repeated frame shows an
-        earlier capture: its exposure, white balance and time)."""
+        """The truth row of the capture the camera's frame stamped `stamp` (as recorded: a rig's `latency_s`
+        not taken off) shows; a repeated frame shows an earlier capture, its exposure, white balance and
+        time."""
         stamps = self.arrays[f"{camera}/stamp_t"]
         k = int(np.nanargmin(np.abs(stamps - (stamp - self.epoch_s))))
         content = self.arrays.get(f"{camera}/content_of")

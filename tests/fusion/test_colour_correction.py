@@ -176,3 +176,16 @@ def test_a_recording_without_exposures_is_balanced_in_the_replay(field_light, tm
     assert np.abs(found - truth).max() < np.log(1.25)
     coloured = [sum(s.stats.coloured for s in runs[k][1]) for k in ("exposures", "none")]
     assert coloured[1] == coloured[0]
+
+
+def test_an_exposure_that_cannot_be_is_no_exposure():
+    """A NaN, infinite or sub-microsecond exposure from a faulty driver or file is taken as none reported
+    (the camera is then balanced from what it shares), never turned into a NaN colour scale."""
+    from calib.types import CameraFrame
+    from fusion.colour import exposure_product
+
+    image = np.zeros((4, 4, 3), np.uint8)
+    for bad in (float("nan"), float("inf"), 1e-9, 0.0, -0.01):
+        assert exposure_product(CameraFrame("c", 0.0, image, bad, 2.0)) is None
+    assert exposure_product(CameraFrame("c", 0.0, image, 0.01, float("nan"))) == 0.01  # gain unknown: 1×
+    assert exposure_product(CameraFrame("c", 0.0, image, 0.01, 4.0)) == 0.04

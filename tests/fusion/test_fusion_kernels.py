@@ -318,3 +318,16 @@ def test_a_nan_pose_projects_nothing_and_colours_nothing(scan):
     coloured, stats = colourise(scan, [cam], {"cam_front": frame},
                                 poses=lambda t: np.full((len(np.atleast_1d(t)), 4, 4), np.nan))
     assert stats.coloured == 0 and not coloured.coloured.any()
+
+
+def test_a_nan_exposure_scale_samples_black_not_garbage():
+    """The 3×3 path looks its result up in a table by the linear value: a NaN scale must not index it."""
+    from fusion.colour import DECODE_LUT, ENCODE_LUT, FrameColour
+
+    image = np.full((20, 20, 3), 120, np.uint8)
+    fc = FrameColour(np.array([[1.0, 0.1, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]]), float("nan"))
+    out = np.full((5, 3), 7, np.uint8)
+    u = v = np.full(5, 10.0, np.float32)
+    kernels.sample(image, u, v, np.arange(5), None, np.inf, kernels.SAMPLE_AFFINE, fc.tables, 2, fc.affine,
+                   fc.exposure_scale, DECODE_LUT, ENCODE_LUT, out)
+    assert (out == 0).all()
