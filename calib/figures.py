@@ -257,3 +257,19 @@ def reprojection_histogram(per_camera: dict[str, np.ndarray], path: Path) -> Pat
     ax.set_xlabel("reprojection error (px, clipped at 3)")
     ax.legend()
     return _save(fig, path)
+
+
+def latency_scores(results: dict, path: Path) -> Path:
+    """Per camera, the score of the LiDAR against its frames at each trial lag, and the latency found."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for name, res in results.items():
+        (line,) = ax.plot(res.lags_s * 1e3, res.scores, ".-", label=name)
+        if res.latency_s is not None:
+            ax.axvline(res.latency_s * 1e3, color=line.get_color(), ls=":", lw=1)
+    ax.set_xlabel("lag before the frame's stamp (ms)")
+    ax.set_ylabel("LiDAR–image agreement (1 at lag 0)")
+    ax.set_title("camera latency: the lag where the LiDAR, posed then, agrees best with each frame")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return _save(fig, path)

@@ -640,6 +640,81 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
              "rig": str(target) if improved else None}, lines, folder, as_json, started)
 
 
+@calib.command("latency")
+@click.argument("recording", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--cameras", default=None, help="Comma-separated cameras (default: every calibrated camera).")
+@click.option("--max-lag", default=150.0, show_default=True, type=click.FloatRange(10.0, 1000.0),
+              help="Longest latency searched (ms).")
+@_common
+def latency_cmd(recording: Path, cameras: str | None, max_lag: float, rig_path: Path | None, out: Path | None,
+                report: Path | None, as_json: bool, force: bool) -> None:
+    """Each camera's stamp latency (the rig's latency_s) from a recording of the rig moving (a walk, a turn):
+    the LiDAR, posed by the odometry at trial lags before each frame's stamp, is scored against the image;
+    the best lag is how late the camera stamps its frames. Needs a calibrated rig (K, D, T_cam_lidar)."""
+    import cv2
+
+    from calib.figures import latency_scores
+    from calib.latency import FRAME_STRIDE, Rotation, estimate
+    from recorder.recording import RecordingReader
+
+    from .pipeline import Pipeline
+
+    started = time.perf_counter()
+    rig = load_rig(rig_path) if rig_path is not None else _recording_rig(recording)
+    if rig is None:
+        raise CalibCommandError(f"{recording}: the recording carries no rig of its own: give --rig rig.yaml")
+    _need_calibrated(rig)
+    target = _rig_target(rig_path, out, [recording], force)
+    wanted = [c.strip() for c in cameras.split(",")] if cameras else [c.name for c in rig.cameras if c.calibrated]
+    for name in wanted:
+        if not _rig_camera(rig, name).calibrated:
+            raise CalibCommandError(f"rig camera {name} has no K, D and T_cam_lidar")
+    # the odometry over the whole recording, the frames' stamps as recorded (any latency in the rig is what
+    # is being measured)
+    plain = replace(rig, cameras=tuple(replace(c, latency_s=0.0) for c in rig.cameras))
+    pipeline = Pipeline.open(recording, plain, enhance="off", colour_map=None)
+    rotations = []
+    with _progress(None, "odometry", "rotation") as bar:
+        for step in pipeline.run():
+            scan = step.rotation.scan
+            rotations.append(Rotation(scan.ring, scan.azimuth, scan.intensity.astype(np.float64),
+                                      pipeline.odometry.world_points(scan).copy(), float(scan.time.min()),
+                                      float(scan.time.max())))
+            bar.update(1)
+    if len(rotations) < 3:
+        raise CalibCommandError(f"{recording}: {len(rotations)} LiDAR rotations; a latency needs a few seconds "
+                                "of the rig moving")
+    poses = pipeline.odometry.trajectory
+    folder = _report_dir(report, target, "latency", [recording])
+    results, new_rig = {}, rig
+    with RecordingReader(recording) as reader, _progress(len(wanted), "latency", "camera") as bar:
+        for name in wanted:
+            cam = _rig_camera(rig, name)
+            frames = ((m.stamp_ns * 1e-9, cv2.imdecode(np.frombuffer(m.data, np.uint8), cv2.IMREAD_COLOR))
+                      for k, m in enumerate(reader.images(name)) if k % FRAME_STRIDE == 0)
+            res = estimate(cam, ((t, img) for t, img in frames if img is not None), rotations, poses,
+                           max_lag * 1e-3)
+            results[name] = res
+            if res.latency_s is not None:
+                new_rig = _replace_camera(new_rig, replace(cam, latency_s=res.latency_s))
+            bar.update(1)
+    latency_scores(results, folder / "latency.png")
+    found = [n for n, r in results.items() if r.latency_s is not None]
+    lines = [f"{recording.name}: {len(rotations)} rotations registered"]
+    for name, res in results.items():
+        lines.append(f"  {name}: {res.latency_s * 1e3:.1f} ms (from {res.frames} frames while the rig moved)"
+                     if res.latency_s is not None else f"  {name}: not found: {res.why}")
+    if found:
+        _write_rig(new_rig, target)
+        lines.append(f"rig: {target} ({len(found)} camera{'s' if len(found) != 1 else ''} updated)")
+    else:
+        lines.append("rig: unchanged (no latency found)")
+    _finish({"command": "latency", "rig": str(target) if found else None,
+             "cameras": {n: {"latency_ms": None if r.latency_s is None else r.latency_s * 1e3, "frames": r.frames,
+                             "why": r.why or None, "lags_ms": (r.lags_s * 1e3).tolist(), "scores": r.scores.tolist()}
+                         for n, r in results.items()}}, lines, folder, as_json, started)
+
+
 def _streams(recording: Path, rig: Rig, unscored: bool = False):
     """The recording's rotations with their synced frames; `unscored`: the nearest frames without the blur test
     (said on stderr), for when no frame passed it (webcams whose ISP smooths every frame below the threshold)."""

@@ -168,6 +168,13 @@ def field_dark_walk(sim_dir: Path):
 
 
 @pytest.fixture(scope="session")
+def field_walk(sim_dir: Path):
+    """The walk's first 2.5 s at 480 lx on the field profile, the two side webcams (their stamps 20–70 ms
+    late): for the cameras' latency."""
+    return recording(sim_dir, "field_walk")
+
+
+@pytest.fixture(scope="session")
 def field_lidar_flat(sim_dir: Path):
     """The field LiDAR in a tunnel with flat walls (box profile, no relief), LiDAR only."""
     return recording(sim_dir, "field_lidar_flat")

@@ -52,6 +52,8 @@ RECORDINGS: dict[str, tuple[str, dict[str, Any]]] = {
     "field_lidar_flat": ("field_lidar_flat.mcap", dict(
         scenario="eval", duration=0.5, seed=3, cameras=(),
         field={"scene": {"tunnel": "box", "relief_m": 0.0, "floor_relief_m": 0.0}})),
+    "field_walk": ("field_walk.mcap", dict(scenario="walk", lux=480, duration=2.5, seed=1,
+                                           cameras=("cam_left", "cam_right"), field={})),
     "field_walk_lidar": ("field_walk_lidar.mcap", dict(scenario="walk", duration=1.0, seed=1, cameras=(),
                                                        field={})),
 }

@@ -1,0 +1,115 @@
+"""A camera's stamp latency from a recording of the rig moving: when were its frames really taken?
+
+A webcam's frame is stamped when it reaches the host, tens of milliseconds after its exposure. On a moving
+rig the LiDAR, posed by the odometry at the frame's true time, lands on the image where the scene is; at
+the stamp's time it lands where the scene has moved past. So for each trial lag δ every frame's LiDAR view
+is scored against its image (`edges.terms`: mutual information of intensity and brightness, depth and
+intensity edges against image edges) with the LiDAR posed at stamp − δ, and the lag that scores best over
+the moving frames is the latency (a parabola through the best lag and its neighbours refines it between
+the grid's steps). A still rig says nothing about timing: frames while the rig moves too little are left
+out, and too few of them is refused with the reason.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .edges import View, image_levels, lidar_points, terms
+from .rig import CameraConfig
+
+LAG_STEP_S = 0.01
+MAX_LAG_S = 0.15  # UVC webcams stamp 20–70 ms late; the search goes somewhat beyond
+SCORE_LEVEL = 2  # the edge fields' τ = 4 px at 1280 px: a lag of 10 ms moves a side camera's view ~3 px at a walk
+MIN_SPEED_M_S = 0.1  # a frame counts when the rig moves at least this fast …
+MIN_TURN_DEG_S = 5.0  # … or turns at least this fast
+MIN_FRAMES = 10
+MIN_GAIN = 1.05  # the best lag's mean score over the worst's: less, and the frames did not see the motion
+FRAME_STRIDE = 3  # every third frame: consecutive frames say nearly the same
+
+
+@dataclass
+class Rotation:
+    """A registered LiDAR rotation: its scan's rings (for the edges), its points in the world, its time span."""
+
+    ring: np.ndarray
+    azimuth: np.ndarray
+    intensity: np.ndarray
+    world: np.ndarray  # (N, 3), deskewed
+    t0: float
+    t1: float
+
+
+@dataclass
+class LatencyResult:
+    camera: str
+    latency_s: float | None  # None: not found (`why`)
+    lags_s: np.ndarray
+    scores: np.ndarray  # mean score over the frames used, per lag (1 at lag 0)
+    frames: int
+    why: str = ""
+
+
+def motion(poses: Callable[[np.ndarray], np.ndarray], t: float, dt: float = 0.05) -> tuple[float, float]:
+    """(speed m/s, turn rate °/s) of the rig at time t."""
+    a, b = poses(np.array([t - dt, t + dt]))
+    rel = np.linalg.inv(a) @ b
+    angle = np.degrees(np.arccos(np.clip((np.trace(rel[:3, :3]) - 1) / 2, -1.0, 1.0)))
+    return float(np.linalg.norm(rel[:3, 3]) / (2 * dt)), float(angle / (2 * dt))
+
+
+def lag_scores(camera: CameraConfig, frames: Iterable[tuple[float, np.ndarray]], rotations: Sequence[Rotation],
+               poses: Callable[[np.ndarray], np.ndarray], lags: np.ndarray) -> tuple[np.ndarray, int]:
+    """Each lag's score summed over the moving frames (every frame's scores over its score at lag 0), and
+    how many frames counted. `frames`: (stamp on the host clock, BGR image)."""
+    centres = np.array([0.5 * (r.t0 + r.t1) for r in rotations])
+    total, used = np.zeros(len(lags)), 0
+    for stamp, image in frames:
+        times = stamp - lags
+        near = [int(np.argmin(np.abs(centres - t))) for t in times]
+        if any(not (rotations[k].t0 - 0.05 <= t <= rotations[k].t1 + 0.05) for k, t in zip(near, times)):
+            continue  # a lag before the first rotation or after the last
+        speed, turn = motion(poses, float(times.mean()))
+        if speed < MIN_SPEED_M_S and turn < MIN_TURN_DEG_S:
+            continue
+        levels = image_levels(image)
+        world_T_lidar = poses(times)
+        found = []
+        for k, pose in zip(near, world_T_lidar):
+            r = rotations[k]
+            inv = np.linalg.inv(pose)
+            points = lidar_points(r.world @ inv[:3, :3].T + inv[:3, 3], r.ring, r.azimuth, r.intensity)
+            found.append(terms([View(points, levels)], camera.T_cam_lidar, camera, SCORE_LEVEL))
+        total += np.array([t.total(found[0]) for t in found])
+        used += 1
+    return total, used
+
+
+def estimate(camera: CameraConfig, frames: Iterable[tuple[float, np.ndarray]], rotations: Sequence[Rotation],
+             poses: Callable[[np.ndarray], np.ndarray], max_lag_s: float = MAX_LAG_S) -> LatencyResult:
+    """The camera's latency: the best-scoring lag, refined between grid steps, or None with the reason."""
+    lags = np.arange(0.0, max_lag_s + 1e-9, LAG_STEP_S)
+    total, used = lag_scores(camera, frames, rotations, poses, lags)
+    scores = total / max(used, 1)
+    result = LatencyResult(camera.name, None, lags, scores, used)
+    if used < MIN_FRAMES:
+        result.why = (f"{used} frames while the rig moved (at least {MIN_FRAMES} needed): walk or turn the rig "
+                      f"for a few seconds in view of structure")
+        return result
+    k = int(np.argmax(scores))
+    if scores[k] < MIN_GAIN * scores.min():
+        result.why = (f"no lag scores clearly best (best {scores[k]:.3f} against {scores.min():.3f}): the frames "
+                      "do not show the motion (too dark, too far, too little structure)")
+        return result
+    if k == len(lags) - 1:
+        result.why = f"the best lag is the longest searched ({lags[k] * 1e3:.0f} ms): search further (--max-lag)"
+        return result
+    shift = 0.0
+    if 0 < k:
+        a, b, c = scores[k - 1], scores[k], scores[k + 1]
+        den = a - 2 * b + c
+        shift = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den < 0 else 0.0
+    result.latency_s = round(float(lags[k] + shift * LAG_STEP_S), 4)  # to 0.1 ms: the frames' jitter is ms
+    return result
