@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .edges import View, image_levels, lidar_points, terms
+from .edges import MIN_POINTS, View, image_levels, lidar_points, terms
 from .rig import CameraConfig
 
 LAG_STEP_S = 0.01
@@ -27,7 +27,7 @@ MIN_SPEED_M_S = 0.1  # a frame counts when the rig moves at least this fast …
 MIN_TURN_DEG_S = 5.0  # … or turns at least this fast
 MIN_FRAMES = 10
 MIN_GAIN = 1.05  # the best lag's mean score over the worst's: less, and the frames did not see the motion
-FRAME_STRIDE = 3  # every third frame: consecutive frames say nearly the same
+FRAME_STRIDE = 2  # every other frame (on the field walk: 2.1 / 1.6 ms off against 1.9 / 2.5 with every third)
 
 
 @dataclass
@@ -47,7 +47,7 @@ class LatencyResult:
     camera: str
     latency_s: float | None  # None: not found (`why`)
     lags_s: np.ndarray
-    scores: np.ndarray  # mean score over the frames used, per lag (1 at lag 0)
+    scores: np.ndarray  # mean score over the frames used, per lag (each frame's score over its own at lag 0)
     frames: int
     why: str = ""
 
@@ -61,37 +61,42 @@ def motion(poses: Callable[[np.ndarray], np.ndarray], t: float, dt: float = 0.05
 
 
 def lag_scores(camera: CameraConfig, frames: Iterable[tuple[float, np.ndarray]], rotations: Sequence[Rotation],
-               poses: Callable[[np.ndarray], np.ndarray], lags: np.ndarray) -> tuple[np.ndarray, int]:
-    """Each lag's score summed over the moving frames (every frame's scores over its score at lag 0), and
-    how many frames counted. `frames`: (stamp on the host clock, BGR image)."""
+               poses: Callable[[np.ndarray], np.ndarray], span: tuple[float, float], lags: np.ndarray
+               ) -> tuple[np.ndarray, int]:
+    """Each lag's score summed over the moving frames (every frame's scores over its own at lag 0), and
+    how many frames counted. `frames`: (stamp on the host clock, BGR image); `span`: the times the poses
+    hold (outside it they would be extrapolated)."""
     centres = np.array([0.5 * (r.t0 + r.t1) for r in rotations])
     total, used = np.zeros(len(lags)), 0
     for stamp, image in frames:
         times = stamp - lags
-        near = [int(np.argmin(np.abs(centres - t))) for t in times]
-        if any(not (rotations[k].t0 - 0.05 <= t <= rotations[k].t1 + 0.05) for k, t in zip(near, times)):
-            continue  # a lag before the first rotation or after the last
+        if times.min() < span[0] or times.max() > span[1]:
+            continue  # a lag before the first pose or after the last
         speed, turn = motion(poses, float(times.mean()))
         if speed < MIN_SPEED_M_S and turn < MIN_TURN_DEG_S:
             continue
         levels = image_levels(image)
         world_T_lidar = poses(times)
         found = []
-        for k, pose in zip(near, world_T_lidar):
-            r = rotations[k]
+        for t, pose in zip(times, world_T_lidar):
+            r = rotations[int(np.argmin(np.abs(centres - t)))]
             inv = np.linalg.inv(pose)
             points = lidar_points(r.world @ inv[:3, :3].T + inv[:3, 3], r.ring, r.azimuth, r.intensity)
             found.append(terms([View(points, levels)], camera.T_cam_lidar, camera, SCORE_LEVEL))
-        total += np.array([t.total(found[0]) for t in found])
+        if found[0].points < MIN_POINTS:
+            continue  # too little of the scan in view to score
+        total += np.array([t.total(found[0]) for t in found]) / found[0].neutral()
         used += 1
     return total, used
 
 
 def estimate(camera: CameraConfig, frames: Iterable[tuple[float, np.ndarray]], rotations: Sequence[Rotation],
-             poses: Callable[[np.ndarray], np.ndarray], max_lag_s: float = MAX_LAG_S) -> LatencyResult:
-    """The camera's latency: the best-scoring lag, refined between grid steps, or None with the reason."""
+             poses: Callable[[np.ndarray], np.ndarray], span: tuple[float, float], max_lag_s: float = MAX_LAG_S
+             ) -> LatencyResult:
+    """The camera's latency: the best-scoring lag, refined between grid steps (a best lag of 0 is reported as
+    0: at most half a step), or None with the reason."""
     lags = np.arange(0.0, max_lag_s + 1e-9, LAG_STEP_S)
-    total, used = lag_scores(camera, frames, rotations, poses, lags)
+    total, used = lag_scores(camera, frames, rotations, poses, span, lags)
     scores = total / max(used, 1)
     result = LatencyResult(camera.name, None, lags, scores, used)
     if used < MIN_FRAMES:

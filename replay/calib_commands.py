@@ -210,7 +210,8 @@ def _common(fn: Callable) -> Callable:
 
 @click.group("calib")
 def calib() -> None:
-    """Calibrate the rig: intrinsics, colour, extrinsic (targetless, all cameras), refine, coverage, check."""
+    """Calibrate the rig: intrinsics, colour, extrinsic (targetless, all cameras), refine, latency, coverage,
+    check."""
 
 
 # ------------------------------------------------------------------------------------------- intrinsics
@@ -643,7 +644,7 @@ def refine_cmd(source: Path, images: tuple[str, ...], cameras: str | None, rotat
 @calib.command("latency")
 @click.argument("recording", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--cameras", default=None, help="Comma-separated cameras (default: every calibrated camera).")
-@click.option("--max-lag", default=150.0, show_default=True, type=click.FloatRange(10.0, 1000.0),
+@click.option("--max-lag", default=150.0, show_default=True, type=click.FloatRange(30.0, 1000.0),
               help="Longest latency searched (ms).")
 @_common
 def latency_cmd(recording: Path, cameras: str | None, max_lag: float, rig_path: Path | None, out: Path | None,
@@ -654,10 +655,8 @@ def latency_cmd(recording: Path, cameras: str | None, max_lag: float, rig_path: 
     import cv2
 
     from calib.figures import latency_scores
-    from calib.latency import FRAME_STRIDE, Rotation, estimate
+    from calib.latency import FRAME_STRIDE, estimate
     from recorder.recording import RecordingReader
-
-    from .pipeline import Pipeline
 
     started = time.perf_counter()
     rig = load_rig(rig_path) if rig_path is not None else _recording_rig(recording)
@@ -665,41 +664,38 @@ def latency_cmd(recording: Path, cameras: str | None, max_lag: float, rig_path: 
         raise CalibCommandError(f"{recording}: the recording carries no rig of its own: give --rig rig.yaml")
     _need_calibrated(rig)
     target = _rig_target(rig_path, out, [recording], force)
-    wanted = [c.strip() for c in cameras.split(",")] if cameras else [c.name for c in rig.cameras if c.calibrated]
+    with RecordingReader(recording) as reader:
+        recorded = set(reader.cameras())
+    wanted = [c.strip() for c in cameras.split(",")] if cameras else \
+        [c.name for c in rig.cameras if c.calibrated and c.name in recorded]
+    if not wanted:
+        raise CalibCommandError(f"{recording}: no image topic of a calibrated rig camera in the recording")
     for name in wanted:
         if not _rig_camera(rig, name).calibrated:
             raise CalibCommandError(f"rig camera {name} has no K, D and T_cam_lidar")
-    # the odometry over the whole recording, the frames' stamps as recorded (any latency in the rig is what
-    # is being measured)
-    plain = replace(rig, cameras=tuple(replace(c, latency_s=0.0) for c in rig.cameras))
-    pipeline = Pipeline.open(recording, plain, enhance="off", colour_map=None)
-    rotations = []
-    with _progress(None, "odometry", "rotation") as bar:
-        for step in pipeline.run():
-            scan = step.rotation.scan
-            rotations.append(Rotation(scan.ring, scan.azimuth, scan.intensity.astype(np.float64),
-                                      pipeline.odometry.world_points(scan).copy(), float(scan.time.min()),
-                                      float(scan.time.max())))
-            bar.update(1)
-    if len(rotations) < 3:
-        raise CalibCommandError(f"{recording}: {len(rotations)} LiDAR rotations; a latency needs a few seconds "
-                                "of the rig moving")
-    poses = pipeline.odometry.trajectory
+        if name not in recorded:
+            raise CalibCommandError(f"{recording}: no image topic of camera {name} in the recording")
     folder = _report_dir(report, target, "latency", [recording])
-    results, new_rig = {}, rig
+    # the camera-aided odometry, its frames timed by their stamps as recorded: the LiDAR alone drifts along a
+    # corridor, which is where the side cameras see the motion (a second pass with the latencies found
+    # measured no better: 1.6–4.3 against 0.4–2.5 ms off on the field walk)
+    plain = replace(rig, cameras=tuple(replace(c, latency_s=0.0) for c in rig.cameras))
+    rotations, poses = _latency_odometry(recording, plain)
+    span = (max(poses.times[0], rotations[0].t0), poses.times[-1])
+    results = {}
     with RecordingReader(recording) as reader, _progress(len(wanted), "latency", "camera") as bar:
         for name in wanted:
             cam = _rig_camera(rig, name)
             frames = ((m.stamp_ns * 1e-9, cv2.imdecode(np.frombuffer(m.data, np.uint8), cv2.IMREAD_COLOR))
                       for k, m in enumerate(reader.images(name)) if k % FRAME_STRIDE == 0)
-            res = estimate(cam, ((t, img) for t, img in frames if img is not None), rotations, poses,
-                           max_lag * 1e-3)
-            results[name] = res
-            if res.latency_s is not None:
-                new_rig = _replace_camera(new_rig, replace(cam, latency_s=res.latency_s))
+            results[name] = estimate(cam, ((t, img) for t, img in frames if img is not None), rotations, poses,
+                                     span, max_lag * 1e-3)
             bar.update(1)
+    found = {n: r.latency_s for n, r in results.items() if r.latency_s is not None}
+    new_rig = rig
+    for name, latency in found.items():
+        new_rig = _replace_camera(new_rig, replace(_rig_camera(rig, name), latency_s=latency))
     latency_scores(results, folder / "latency.png")
-    found = [n for n, r in results.items() if r.latency_s is not None]
     lines = [f"{recording.name}: {len(rotations)} rotations registered"]
     for name, res in results.items():
         lines.append(f"  {name}: {res.latency_s * 1e3:.1f} ms (from {res.frames} frames while the rig moved)"
@@ -709,10 +705,33 @@ def latency_cmd(recording: Path, cameras: str | None, max_lag: float, rig_path: 
         lines.append(f"rig: {target} ({len(found)} camera{'s' if len(found) != 1 else ''} updated)")
     else:
         lines.append("rig: unchanged (no latency found)")
-    _finish({"command": "latency", "rig": str(target) if found else None,
-             "cameras": {n: {"latency_ms": None if r.latency_s is None else r.latency_s * 1e3, "frames": r.frames,
+    _finish({"command": "latency", "rig": str(target) if found else None, "rotations": len(rotations),
+             "cameras": {n: {"latency_ms": None if r.latency_s is None else round(r.latency_s * 1e3, 1),
+                             "frames": r.frames,
                              "why": r.why or None, "lags_ms": (r.lags_s * 1e3).tolist(), "scores": r.scores.tolist()}
                          for n, r in results.items()}}, lines, folder, as_json, started)
+
+
+def _latency_odometry(recording: Path, rig: Rig):
+    """The recording's rotations registered (points in the world, deskewed) and the trajectory."""
+    from calib.latency import Rotation
+
+    from .pipeline import Pipeline
+
+    pipeline = Pipeline.open(recording, rig, enhance="off", colour_map=None)
+    rotations = []
+    with _progress(None, "odometry", "rotation") as bar:
+        for step in pipeline.run():
+            scan = step.rotation.scan
+            if len(scan) and scan.index > 0:  # (the first is registered against nothing)
+                rotations.append(Rotation(scan.ring, scan.azimuth, scan.intensity.astype(np.float64),
+                                          pipeline.odometry.world_points(scan).copy(), float(scan.time.min()),
+                                          float(scan.time.max())))
+            bar.update(1)
+    if len(rotations) < 3:
+        raise CalibCommandError(f"{recording}: {len(rotations)} LiDAR rotations; a latency needs a few seconds "
+                                "of the rig moving")
+    return rotations, pipeline.odometry.trajectory
 
 
 def _streams(recording: Path, rig: Rig, unscored: bool = False):

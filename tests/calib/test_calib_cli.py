@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from litmap_cli import litmap
 
-SUBCOMMANDS = ("intrinsics", "colour", "extrinsic", "refine", "coverage", "check")
+SUBCOMMANDS = ("intrinsics", "colour", "extrinsic", "refine", "latency", "coverage", "check")
 
 
 def test_every_subcommand_has_help() -> None:

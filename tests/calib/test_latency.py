@@ -61,3 +61,15 @@ def test_a_still_rig_tells_no_latency(field_light, tmp_path):
     assert "not found: 0 frames while the rig moved" in result.stdout
     assert "rig: unchanged" in result.stdout
     assert (tmp_path / "rig.yaml").read_text() == before
+
+
+def test_a_latency_beyond_the_search_is_refused_not_clipped(field_walk, tmp_path):
+    """cam_right stamps 54 ms late: searched up to 30 ms only, its best lag is the last one tried, which is no
+    latency; cam_left's 21 ms is found as before."""
+    _true_rig(field_walk.mcap, tmp_path / "rig.yaml")
+    result = litmap("calib", "latency", field_walk.mcap, "--rig", tmp_path / "rig.yaml", "-o", tmp_path / "out.yaml",
+                    "--max-lag", "30")
+    assert "cam_right: not found: the best lag is the longest searched (30 ms): search further (--max-lag)" \
+        in result.stdout
+    timed = load_rig(tmp_path / "out.yaml")
+    assert timed.camera("cam_right").latency_s == 0.0 and 0.015 < timed.camera("cam_left").latency_s < 0.026
