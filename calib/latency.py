@@ -15,14 +15,16 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
-from .edges import MIN_POINTS, View, image_levels, lidar_points, terms
+from .camera import rotation_angle_deg
+from .edges import BLUR_SCALES_PX, MIN_POINTS, Terms, View, image_levels, lidar_points, terms
 from .rig import CameraConfig
 
 LAG_STEP_S = 0.01
 MAX_LAG_S = 0.15  # UVC webcams stamp 20–70 ms late; the search goes somewhat beyond
-SCORE_LEVEL = 2  # the edge fields' τ = 4 px at 1280 px: a lag of 10 ms moves a side camera's view ~3 px at a walk
+SCORE_LEVEL = 2  # of `edges.BLUR_SCALES_PX`, τ = 4 px at 1280 px: 10 ms moves a side camera's view ~3 px at a walk
 MIN_SPEED_M_S = 0.1  # a frame counts when the rig moves at least this fast …
 MIN_TURN_DEG_S = 5.0  # … or turns at least this fast
 MIN_FRAMES = 10
@@ -56,41 +58,47 @@ def motion(poses: Callable[[np.ndarray], np.ndarray], t: float, dt: float = 0.05
     """(speed m/s, turn rate °/s) of the rig at time t."""
     a, b = poses(np.array([t - dt, t + dt]))
     rel = np.linalg.inv(a) @ b
-    angle = np.degrees(np.arccos(np.clip((np.trace(rel[:3, :3]) - 1) / 2, -1.0, 1.0)))
-    return float(np.linalg.norm(rel[:3, 3]) / (2 * dt)), float(angle / (2 * dt))
+    return float(np.linalg.norm(rel[:3, 3]) / (2 * dt)), rotation_angle_deg(rel) / (2 * dt)
 
 
-def lag_scores(camera: CameraConfig, frames: Iterable[tuple[float, np.ndarray]], rotations: Sequence[Rotation],
+def lag_scores(camera: CameraConfig, frames: Iterable[tuple[float, bytes]], rotations: Sequence[Rotation],
                poses: Callable[[np.ndarray], np.ndarray], span: tuple[float, float], lags: np.ndarray
                ) -> tuple[np.ndarray, int]:
-    """Each lag's score summed over the moving frames (every frame's scores over its own at lag 0), and
-    how many frames counted. `frames`: (stamp on the host clock, BGR image); `span`: the times the poses
-    hold (outside it they would be extrapolated)."""
+    """Each lag's score summed over every `FRAME_STRIDE`-th frame taken while the rig moved (every frame's
+    scores over its own at lag 0), and how many frames counted. `frames`: (stamp on the host clock, JPEG),
+    decoded only when they count; `span`: the times the poses hold (outside it they would be
+    extrapolated)."""
     centres = np.array([0.5 * (r.t0 + r.t1) for r in rotations])
     total, used = np.zeros(len(lags)), 0
-    for stamp, image in frames:
+    for k, (stamp, jpeg) in enumerate(frames):
         times = stamp - lags
-        if times.min() < span[0] or times.max() > span[1]:
-            continue  # a lag before the first pose or after the last
+        if k % FRAME_STRIDE or times.min() < span[0] or times.max() > span[1]:
+            continue  # (a lag before the first pose or after the last)
         speed, turn = motion(poses, float(times.mean()))
         if speed < MIN_SPEED_M_S and turn < MIN_TURN_DEG_S:
             continue
-        levels = image_levels(image)
-        world_T_lidar = poses(times)
-        found = []
-        for t, pose in zip(times, world_T_lidar):
+        image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+        if image is None:
+            continue
+        levels = image_levels(image, (BLUR_SCALES_PX[SCORE_LEVEL],))
+
+        def score(t: float, pose: np.ndarray, levels=levels) -> Terms:
             r = rotations[int(np.argmin(np.abs(centres - t)))]
             inv = np.linalg.inv(pose)
             points = lidar_points(r.world @ inv[:3, :3].T + inv[:3, 3], r.ring, r.azimuth, r.intensity)
-            found.append(terms([View(points, levels)], camera.T_cam_lidar, camera, SCORE_LEVEL))
-        if found[0].points < MIN_POINTS:
+            return terms([View(points, levels)], camera.T_cam_lidar, camera, 0)
+
+        world_T_lidar = poses(times)
+        at_stamp = score(times[0], world_T_lidar[0])
+        if at_stamp.points < MIN_POINTS:
             continue  # too little of the scan in view to score
-        total += np.array([t.total(found[0]) for t in found]) / found[0].neutral()
+        found = [at_stamp] + [score(t, pose) for t, pose in zip(times[1:], world_T_lidar[1:])]
+        total += np.array([t.total(at_stamp) for t in found]) / at_stamp.neutral()
         used += 1
     return total, used
 
 
-def estimate(camera: CameraConfig, frames: Iterable[tuple[float, np.ndarray]], rotations: Sequence[Rotation],
+def estimate(camera: CameraConfig, frames: Iterable[tuple[float, bytes]], rotations: Sequence[Rotation],
              poses: Callable[[np.ndarray], np.ndarray], span: tuple[float, float], max_lag_s: float = MAX_LAG_S
              ) -> LatencyResult:
     """The camera's latency: the best-scoring lag, refined between grid steps (a best lag of 0 is reported as

@@ -87,13 +87,17 @@ def correct_means(mean: np.ndarray, affine: np.ndarray, exposure: float) -> np.n
 
 
 def exposure_product(frame: CameraFrame) -> float | None:
-    """Exposure time × gain of a frame (s), None when the camera reported none (or one that cannot be: not
+    """Exposure time × gain of a frame (s), as `exposure_times_gain` has it."""
+    return exposure_times_gain(frame.exposure_s, frame.gain)
+
+
+def exposure_times_gain(exposure_s: float | None, gain: float | None) -> float | None:
+    """Exposure time × gain (s), None when the camera reported no exposure (or one that cannot be: not
     finite, or under a microsecond); a gain that is 0 (unknown) or not finite counts as 1."""
-    e = frame.exposure_s
-    if e is None or not math.isfinite(e) or e < MIN_EXPOSURE_S:
+    if exposure_s is None or not math.isfinite(exposure_s) or exposure_s < MIN_EXPOSURE_S:
         return None
-    g = frame.gain
-    return float(e) * (float(g) if g is not None and math.isfinite(g) and g > 0 else 1.0)
+    g = gain
+    return float(exposure_s) * (float(g) if g is not None and math.isfinite(g) and g > 0 else 1.0)
 
 
 def reference_exposure(frames: Mapping[str, CameraFrame]) -> float | None:
@@ -103,12 +107,11 @@ def reference_exposure(frames: Mapping[str, CameraFrame]) -> float | None:
     return float(np.median(products)) if products else None
 
 
-def frame_colour(camera: CameraConfig, frame: CameraFrame, reference: float | None,
-                 fallback_gain: float = 1.0) -> FrameColour:
+def frame_colour(camera: CameraConfig, frame: CameraFrame, reference: float | None) -> FrameColour:
     """The correction of one frame: the camera's calibration, then its exposure normalised to the exposure
-    its calibration was made at (`colour.exposure_s` in the rig), else to the recording's `reference`; or
-    `fallback_gain` (e.g. from `overlap.overlap_gains`) when the frame carries no exposure."""
+    its calibration was made at (`colour.exposure_s` in the rig), else to the recording's `reference`; none
+    when the frame carries no exposure (the replay then balances it: `overlap.overlap_gains`)."""
     product = exposure_product(frame)
     target = camera.colour_exposure_s if camera.colour_exposure_s is not None else reference
-    scale = target / product if target is not None and product is not None else fallback_gain
+    scale = target / product if target is not None and product is not None else 1.0
     return FrameColour.for_camera(camera, scale)

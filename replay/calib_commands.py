@@ -652,11 +652,11 @@ def latency_cmd(recording: Path, cameras: str | None, max_lag: float, rig_path: 
     """Each camera's stamp latency (the rig's latency_s) from a recording of the rig moving (a walk, a turn):
     the LiDAR, posed by the odometry at trial lags before each frame's stamp, is scored against the image;
     the best lag is how late the camera stamps its frames. Needs a calibrated rig (K, D, T_cam_lidar)."""
-    import cv2
-
     from calib.figures import latency_scores
-    from calib.latency import FRAME_STRIDE, estimate
+    from calib.latency import estimate
     from recorder.recording import RecordingReader
+
+    from .calib_recording import camera_frames
 
     started = time.perf_counter()
     rig = load_rig(rig_path) if rig_path is not None else _recording_rig(recording)
@@ -683,13 +683,10 @@ def latency_cmd(recording: Path, cameras: str | None, max_lag: float, rig_path: 
     rotations, poses = _latency_odometry(recording, plain)
     span = (max(poses.times[0], rotations[0].t0), poses.times[-1])
     results = {}
-    with RecordingReader(recording) as reader, _progress(len(wanted), "latency", "camera") as bar:
+    with _progress(len(wanted), "latency", "camera") as bar:
         for name in wanted:
-            cam = _rig_camera(rig, name)
-            frames = ((m.stamp_ns * 1e-9, cv2.imdecode(np.frombuffer(m.data, np.uint8), cv2.IMREAD_COLOR))
-                      for k, m in enumerate(reader.images(name)) if k % FRAME_STRIDE == 0)
-            results[name] = estimate(cam, ((t, img) for t, img in frames if img is not None), rotations, poses,
-                                     span, max_lag * 1e-3)
+            frames = ((t, jpeg) for t, jpeg, _exposure in camera_frames(recording, name))
+            results[name] = estimate(_rig_camera(rig, name), frames, rotations, poses, span, max_lag * 1e-3)
             bar.update(1)
     found = {n: r.latency_s for n, r in results.items() if r.latency_s is not None}
     new_rig = rig

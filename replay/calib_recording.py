@@ -36,13 +36,14 @@ def read_scans(path: Path, rig: Rig | None) -> tuple[RecordingStreams, list[Scan
 
 def camera_frames(path: Path, camera: str) -> Iterator[tuple[float, bytes, float | None]]:
     """(stamp, JPEG, exposure time × gain) of every frame of one camera, in recording order."""
+    from fusion.colour import exposure_times_gain
     from recorder.recording import RecordingReader
 
     with RecordingReader(path) as reader:
         if camera not in reader.cameras():
             have = ", ".join(reader.cameras()) or "none"
             raise ValueError(f"{path}: no frames of camera {camera!r} (cameras with frames: {have})")
-        exposures = {m.stamp_ns: m.exposure_s * (m.gain or 1.0) for m in reader.exposures(camera)}
+        exposures = {m.stamp_ns: exposure_times_gain(m.exposure_s, m.gain) for m in reader.exposures(camera)}
         for m in reader.images(camera):
             yield m.stamp_ns * 1e-9, m.data, exposures.get(m.stamp_ns)
 

@@ -118,7 +118,7 @@ class Pipeline:
             self.balance[name] = old + BALANCE_SMOOTHING * (x - old)
         out = dict(colours)
         for name in bare:
-            if name in self.balance and name in out:
+            if name in self.balance:
                 fc = out[name]
                 out[name] = FrameColour(fc.affine, fc.exposure_scale * math.exp(self.balance[name]))
         return out

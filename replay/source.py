@@ -25,6 +25,7 @@ from recorder.velodyne import (
 from recorder.velodyne.packet import valid_packets
 
 BATCH_PACKETS = 8192
+NAMED_MODEL_BATCHES = 4  # a model named is checked against this many batches of packets, no more
 
 
 class SourceError(Exception):
@@ -123,10 +124,11 @@ class LidarSource:
         meta_model = self.metadata.get(METADATA_NAME, {}).get(META_LIDAR_MODEL)
         # a model named is checked against the first few batches only: a file of garbage is not read
         # through once more before it is read for real
-        raw = self._first_valid(None if not (name or meta_model) else 4)
+        chosen = name or meta_model
+        raw = self._first_valid(NAMED_MODEL_BATCHES if chosen else None)
         fields = None if raw is None else PacketFields(raw)
-        if name or meta_model:
-            model = get_model(name or meta_model)
+        if chosen:
+            model = get_model(chosen)
             source, claim = ("--model", "") if name else ("recording metadata", "the recording says")
         elif raw is None:
             found = f"; found {self.found}" if self.kind == "capture" and self.found else ""

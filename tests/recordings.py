@@ -93,13 +93,13 @@ def _locked(sim_dir: Path, name: str, wait: bool = True) -> Iterator[Path | None
 
 
 def _make(sim_dir: Path, name: str, kept: Path):
+    from recorder.recording.output import replacing
     from recorder.sim import simulate
 
     file, spec = RECORDINGS[name]
     result = simulate(sim_dir / file, **_arguments(spec))
-    partial = kept.with_suffix(".partial")
-    partial.write_bytes(pickle.dumps(result))
-    partial.replace(kept)
+    with replacing(kept) as partial:
+        partial.write_bytes(pickle.dumps(result))
     return result
 
 
@@ -134,21 +134,19 @@ def _prefetch(sim_dir: Path, names: list[str]) -> None:
                 if kept is None or kept.is_file():
                     log.write(f"{time.monotonic() - start:7.1f} {name}: made by a test\n")
                     continue
-                began = time.monotonic() - start
+                began = time.monotonic()
                 try:
                     _make(sim_dir, name, kept)
                 except Exception as err:  # the fixture makes it again and reports the error itself
-                    log.write(f"{began:7.1f} {name}: failed ({err})\n")
+                    log.write(f"{began - start:7.1f} {name}: failed ({err})\n")
                     continue
-                log.write(f"{began:7.1f} {name}: made in {time.monotonic() - start - began:.1f} s\n")
+                log.write(f"{began - start:7.1f} {name}: made in {time.monotonic() - began:.1f} s\n")
 
 
 def start_prefetch(sim_dir: Path, items: list) -> mp.process.BaseProcess | None:
     """A lowest-priority process making the recordings `items` (the collected tests) use, first needed
     first; None when they use none."""
-    names: list[str] = []
-    for item in items:
-        names += [n for n in getattr(item, "fixturenames", ()) if n in RECORDINGS and n not in names]
+    names = list(dict.fromkeys(n for item in items for n in getattr(item, "fixturenames", ()) if n in RECORDINGS))
     if not names:
         return None
     # not a daemon: the simulator starts processes of its own

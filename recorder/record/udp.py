@@ -143,8 +143,8 @@ class UdpReceiver(threading.Thread):
         for this thread before it closes the file)."""
         self.sock.settimeout(0.0)
         deadline = time.monotonic() + DRAIN_S
-        for k in range(self.counters.rcvbuf // self.packet_size + 16):
-            if k % 256 == 255 and time.monotonic() > deadline:
+        for _ in range(self.counters.rcvbuf // self.packet_size + 16):
+            if time.monotonic() > deadline:
                 return
             try:
                 self._take(*self._receive(bufsize))

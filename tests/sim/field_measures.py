@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import yaml
 
-from calib.camera import project, srgb_decode
+from calib.camera import LUMA, project, srgb_decode
 from recorder.recording import RecordingReader
 from recorder.sim import CameraSim, build_scene, load_truth, make_trajectory
 from recorder.sim.isp import vignetting_map
@@ -25,8 +25,6 @@ from recorder.sim.record import EPOCH_US
 from recorder.sim.rig import default_rig
 from recorder.sim.uvc import UvcCamera
 from recorder.velodyne import beam_geometry, decode_packets, get_model
-
-LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 def images(path, camera):
