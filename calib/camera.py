@@ -14,6 +14,7 @@ their own pixel centres, or every calibration test measures the simulator's erro
 
 from __future__ import annotations
 
+import sys
 from functools import lru_cache
 
 import cv2
@@ -82,7 +83,8 @@ def _normalised_distorted(pixels: np.ndarray, k: np.ndarray) -> np.ndarray:
                      (pixels[:, 1] - k[1, 2]) / fy], 1)
 
 
-KERNEL_MIN_POINTS = 4096  # fewer points than this are not worth importing numba for
+KERNEL_MIN_POINTS = 4096  # fewer points than this are not worth importing numba for (once it is loaded, any
+# number is: the replay's odometry undistorts a few hundred corners per camera and rotation, 1 ms each way)
 
 
 def undistort(pixels: np.ndarray, k: np.ndarray, d: np.ndarray, model: str = "pinhole",
@@ -92,7 +94,7 @@ def undistort(pixels: np.ndarray, k: np.ndarray, d: np.ndarray, model: str = "pi
     pixels = np.asarray(pixels, np.float64).reshape(-1, 2)
     if model == "fisheye":
         return _fisheye_undistort(pixels, k, d)
-    if backend == "numba" and len(pixels) >= KERNEL_MIN_POINTS:
+    if backend == "numba" and (len(pixels) >= KERNEL_MIN_POINTS or "numba" in sys.modules):
         from .camera_kernels import undistort_pinhole
 
         out = np.empty_like(pixels)

@@ -85,7 +85,8 @@ def surface_normals(xyz: np.ndarray, k: int = NEIGHBOURS, max_m: float = MAX_NEI
     p = np.ascontiguousarray(xyz, np.float64)
     if len(p) < k:
         return np.zeros((0, 3)), np.zeros(0, np.int64)
-    _, idx = cKDTree(p).query(p, k=k, distance_upper_bound=max_m)
+    # queried once: a tree built without balancing builds in half the time and answers the same
+    _, idx = cKDTree(p, balanced_tree=False, compact_nodes=False).query(p, k=k, distance_upper_bound=max_m)
     normals = np.empty((len(p), 3))
     keep = _planar_normals(p, np.ascontiguousarray(idx, np.int64), min_planarity, normals)
     return normals[keep], np.flatnonzero(keep)

@@ -61,6 +61,27 @@ def se3_exp(xi: np.ndarray) -> np.ndarray:
     return out
 
 
+def se3_exp_many(xi: np.ndarray) -> np.ndarray:
+    """Twists (K, 6) → their motions (K, 4, 4), `se3_exp` of each at once (the odometry's solver asks for
+    seven at a time)."""
+    xi = np.asarray(xi, np.float64).reshape(-1, 6)
+    k = skew(xi[:, 3:])
+    kk = k @ k
+    theta2 = np.einsum("ki,ki->k", xi[:, 3:], xi[:, 3:])
+    small = theta2 < 1e-12
+    t2 = np.where(small, 1.0, theta2)
+    theta = np.sqrt(t2)
+    s, c = np.sin(theta), np.cos(theta)
+    a = np.where(small, 0.5, (1 - c) / t2)[:, None, None]
+    rot = np.where(small, 1.0, s / theta)[:, None, None]
+    b = np.where(small, 1.0 / 6.0, (theta - s) / (t2 * theta))[:, None, None]
+    v = np.where(small[:, None, None], 0.5, a) * k + b * kk + np.eye(3)
+    out = np.broadcast_to(np.eye(4), (len(xi), 4, 4)).copy()
+    out[:, :3, :3] = np.eye(3) + rot * k + a * kk
+    out[:, :3, 3] = (v @ xi[:, :3, None])[..., 0]
+    return out
+
+
 def se3_log(m: np.ndarray) -> np.ndarray:
     """A 4×4 motion → its twist (v, ω) (6,), the inverse of `se3_exp`."""
     m = np.asarray(m, np.float64)

@@ -29,9 +29,10 @@ from calib.rig import CameraConfig
 from calib.types import CameraFrame
 
 from .degeneracy import neighbourhood_plane
-from .lie import se3_exp
+from .lie import se3_exp_many
 
 MASK_POINTS = 3000
+CROP_MARGIN_PX = 8  # around the corner mask: beyond what the corner measure (Sobel 3, block 5) and its 3×3 maximum see
 REPEAT_GREY_LEVELS = 0.2  # mean absolute difference at tracking resolution
 REST_PX = 0.1  # median corner motion (tracking resolution) below which a camera saw nothing move
 REST_M_S = 0.005  # and the rig's speed from all cameras below which it stands still
@@ -176,7 +177,9 @@ def plane_depths(rays: np.ndarray, points: np.ndarray, cfg: VisualConfig, focal:
     if len(pts) < cfg.min_neighbours or len(rays) == 0:
         return out
     norm = pts[:, :2] / pts[:, 2:3]
-    _, idx = cKDTree(norm).query(rays, k=cfg.depth_neighbours, distance_upper_bound=cfg.depth_radius_px / focal)
+    # queried once: a tree built without balancing builds in half the time and answers the same
+    tree = cKDTree(norm, balanced_tree=False, compact_nodes=False)
+    _, idx = tree.query(rays, k=cfg.depth_neighbours, distance_upper_bound=cfg.depth_radius_px / focal)
     _plane_fit(np.ascontiguousarray(rays, np.float64), pts, np.ascontiguousarray(idx, np.int64), cfg.min_neighbours,
                cfg.max_plane_rms_m, cfg.min_spread_m, out)
     return out
@@ -275,11 +278,19 @@ def detect(frame: CameraFrame, camera: CameraConfig, points_cam: np.ndarray, cfg
     k, d = camera.K, camera.D
     uv_full = project(front[:: max(1, len(front) // MASK_POINTS)], k, d, camera.model)  # the mask is coarse
     mask = lidar_mask((uv_full + 0.5) * cfg.scale - 0.5, grey.shape)
-    corners = cv2.goodFeaturesToTrack(grey, cfg.max_corners, cfg.corner_quality, cfg.corner_spacing_px, mask=mask,
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    if not len(rows):
+        return empty
+    # only the part of the image the mask covers (the LiDAR's band is a strip of it): every masked pixel's corner
+    # measure is the same there, its neighbourhood reaching 3 px, so the corners are the same, at a third of the cost
+    r0, c0 = max(int(rows[0]) - CROP_MARGIN_PX, 0), max(int(cols[0]) - CROP_MARGIN_PX, 0)
+    r1, c1 = int(rows[-1]) + 1 + CROP_MARGIN_PX, int(cols[-1]) + 1 + CROP_MARGIN_PX
+    corners = cv2.goodFeaturesToTrack(np.ascontiguousarray(grey[r0:r1, c0:c1]), cfg.max_corners, cfg.corner_quality,
+                                      cfg.corner_spacing_px, mask=np.ascontiguousarray(mask[r0:r1, c0:c1]),
                                       blockSize=5)
     if corners is None:
         return empty
-    pixels = corners.reshape(-1, 2).astype(np.float32)
+    pixels = corners.reshape(-1, 2).astype(np.float32) + np.array([c0, r0], np.float32)
     rays = undistort(_to_full(pixels, cfg.scale), k, d, camera.model)
     z = plane_depths(rays, front, cfg, float(k[0, 0]))
     ok = np.isfinite(z)
@@ -318,13 +329,19 @@ def repeated(previous: np.ndarray, grey: np.ndarray) -> bool:
 
 def _residuals(twist: np.ndarray, tracks: Sequence[Tracks], lidar_T_cam: Sequence[np.ndarray]) -> np.ndarray:
     """Reprojection residuals (pixels, 2 per track) of every camera's tracks under one twist."""
+    return _residuals_at(np.asarray(twist, np.float64)[None], tracks, lidar_T_cam)[0]
+
+
+def _residuals_at(twists: np.ndarray, tracks: Sequence[Tracks], lidar_T_cam: Sequence[np.ndarray]) -> np.ndarray:
+    """`_residuals` under each of several twists (K, 6) at once: (K, 2 per track), a camera's points moved by
+    all K motions in one pass (the solver's finite differences ask for seven twists at a time)."""
     out = []
     for tr, l_c in zip(tracks, lidar_T_cam):
-        motion = tr.camera.T_cam_lidar @ se3_exp(-twist * tr.dt) @ l_c  # camera at the first frame → second
-        p = tr.points @ motion[:3, :3].T + motion[:3, 3]
-        z = np.where(p[:, 2] > 1e-3, p[:, 2], 1e-3)
-        out.append(((p[:, :2] / z[:, None] - tr.seen) * tr.camera.K[0, 0]).ravel())
-    return np.concatenate(out) if out else np.zeros(0)
+        motions = tr.camera.T_cam_lidar @ se3_exp_many(-twists * tr.dt) @ l_c  # the first frame → the second
+        p = tr.points @ motions[:, :3, :3].transpose(0, 2, 1) + motions[:, None, :3, 3]
+        z = np.where(p[..., 2] > 1e-3, p[..., 2], 1e-3)
+        out.append(((p[..., :2] / z[..., None] - tr.seen) * tr.camera.K[0, 0]).reshape(len(twists), -1))
+    return np.concatenate(out, axis=1) if out else np.zeros((len(twists), 0))
 
 
 def solve_twist(tracks: Sequence[Tracks], guess: np.ndarray, cfg: VisualConfig = VisualConfig(),
@@ -341,12 +358,13 @@ def solve_twist(tracks: Sequence[Tracks], guess: np.ndarray, cfg: VisualConfig =
     steps = np.array([1e-4] * 3 + [1e-5] * 3)
     h = np.eye(6)
     for it in range(iterations):
-        r = _residuals(xi, tracks, l_c)
+        at = _residuals_at(np.vstack([xi, xi + np.diag(steps)]), tracks, l_c)  # the twist, then each step off it
+        r = at[0]
         if it == iterations // 2:
             keep = np.repeat(np.hypot(r[0::2], r[1::2]) < cfg.reject_px, 2)
             if keep.sum() < 2 * max(cfg.min_tracks, cfg.min_inlier_share * n):
                 return None
-        jac = np.stack([(_residuals(xi + np.eye(6)[j] * steps[j], tracks, l_c) - r) / steps[j] for j in range(6)], 1)
+        jac = ((at[1:] - r) / steps[:, None]).T
         a = np.abs(r)
         w = np.where(a <= cfg.huber_px, 1.0, cfg.huber_px / np.maximum(a, 1e-12)) * keep
         h = jac.T @ (jac * w[:, None])
@@ -377,6 +395,8 @@ class VisualOdometry:
         self.landmarks: dict[str, Landmarks] = {}
         self._grey: dict[str, np.ndarray] = {}
         self._repeats: set[str] = set()
+        self._tracked: dict[str, Tracks | None] = {}  # per camera, its frame's tracks (`prepare`, `motion`)
+        self._prepared: Mapping[str, CameraFrame] | None = None  # the frames `prepare` tracked
         self._axes = {n: np.linalg.inv(c.T_cam_lidar)[:3, 2] for n, c in self.cameras.items()}  # in the LiDAR frame
         self.chosen: tuple[str, ...] = tuple(self.cameras)
         self.at_rest = False  # the last motion: every chosen camera's corners stood still
@@ -391,32 +411,48 @@ class VisualOdometry:
         across = tuple(n for n, a in self._axes.items() if abs(float(a @ v)) / speed <= self.config.max_axis_cos)
         return across if len(across) >= 2 else tuple(self.cameras)
 
+    def prepare(self, frames: Mapping[str, CameraFrame], guess: np.ndarray) -> None:
+        """Track these frames for the cameras `choose` picks for `guess` (the motion so far) ahead of `motion`:
+        tracks need no scan, so they can be found while it registers. `motion` then chooses again with the
+        LiDAR's estimate and tracks only a camera the guess left out; the answer is what it would be without."""
+        self._grey, self._repeats, self._tracked, self._prepared = {}, set(), {}, frames
+        self._track(frames, self.choose(guess))
+
     def motion(self, frames: Mapping[str, CameraFrame], guess: np.ndarray) -> tuple[VisualMotion | None, int]:
         """(the rig's twist from these frames, or None with too few tracks; the number of tracks found),
         from the cameras `choose` picks for the LiDAR's estimate `guess`."""
-        self._grey, self._repeats = {}, set()
+        if frames is not self._prepared:
+            self._grey, self._repeats, self._tracked = {}, set(), {}
+        self._prepared = None
         self.chosen = self.choose(guess)
-        work = [(name, frame, self.cameras[name]) for name, frame in frames.items()
-                if name in self.chosen and frame.image is not None]
-
-        def one(item) -> Tracks | None:
-            name, frame, camera = item
-            grey = self._grey[name] = grey_for_tracking(frame, self.config.scale)
-            last = self.landmarks.get(name)
-            if last is None:
-                return None
-            if repeated(last.grey, grey):
-                self._repeats.add(name)  # the camera sent its last picture again: it says nothing of motion
-                return None
-            return track(last, frame, camera, self.config, grey)
-
-        tracks = [t for t in self._map(one, work) if t is not None]
+        self._track(frames, self.chosen)
+        work = [name for name, frame in frames.items() if name in self.chosen and frame.image is not None]
+        tracks = [t for name in work if (t := self._tracked[name]) is not None]
         found = sum(len(t.points) for t in tracks)
         motion = solve_twist(tracks, guess, self.config)
         self.at_rest = (motion is not None and len(tracks) == len(work)
                         and ((all(t.moved_px < REST_PX for t in tracks)
                               and float(np.linalg.norm(motion.twist[:3])) < REST_M_S) or motion.indistinct))
         return motion, found
+
+    def _track(self, frames: Mapping[str, CameraFrame], names: Sequence[str]) -> None:
+        """Each of these cameras' frame tracked from its landmarks (None: nothing to track from, or the
+        camera sent its last picture again), once per set of frames."""
+        work = [(name, frame, self.cameras[name]) for name, frame in frames.items()
+                if name in names and frame.image is not None and name not in self._tracked]
+
+        def one(item) -> tuple[str, Tracks | None]:
+            name, frame, camera = item
+            grey = self._grey[name] = grey_for_tracking(frame, self.config.scale)
+            last = self.landmarks.get(name)
+            if last is None:
+                return name, None
+            if repeated(last.grey, grey):
+                self._repeats.add(name)  # the camera sent its last picture again: it says nothing of motion
+                return name, None
+            return name, track(last, frame, camera, self.config, grey)
+
+        self._tracked.update(self._map(one, work))
 
     def skip_tracking(self, guess: np.ndarray) -> None:
         """This rotation's frames are not tracked (the cameras rest), only remembered: the cameras `choose`

@@ -40,6 +40,19 @@ def test_transform_fast_path_matches_per_point_poses():
     assert np.abs(fast - exact).max() < 7e-4  # (rotation in 100 ms)³ / 6 × range: 0.67 mm at 28 m
 
 
+def test_transform_kernel_matches_its_reference():
+    """The numba pass of `transform` against its numpy form, on a scan's float32 points and on float64."""
+    rng = np.random.default_rng(4)
+    traj = Trajectory()
+    traj.append(0.0, _pose(0.3, (1.0, -2.0, 0.5)))
+    traj.append(0.1, _pose(0.3 + np.radians(3.0), (1.12, -1.99, 0.51)))
+    t = rng.uniform(0.0, 0.1, 3000)
+    for xyz in (rng.uniform(-30, 30, (3000, 3)).astype(np.float32), rng.uniform(-30, 30, (3000, 3))):
+        ours, ref = traj.transform(xyz, t), traj.transform(xyz, t, backend="numpy")
+        assert np.abs(ours - ref).max() < 1e-9
+        assert np.abs(ref - traj.transform(xyz, None)).max() > 0.1  # the times matter: the test can fail
+
+
 def test_trajectory_error_of_a_drift_along_x():
     truth_t = np.linspace(0, 10, 101)
     truth = np.stack([_pose(0.0, (1.0 + 0.8 * t, 2.0, 0.0)) for t in truth_t])  # starts away from the origin
