@@ -7,6 +7,7 @@ and mapping can all hand these around without pulling in each other's code.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -50,6 +51,14 @@ class CameraFrame:
     def size(self) -> tuple[int, int]:
         """(width, height) in pixels."""
         return int(self.image.shape[1]), int(self.image.shape[0])
+
+    @cached_property
+    def brightness(self) -> float:
+        """`calib.camera.brightness` of the image, found once: the replay asks for it several times a frame (a
+        frame with another image is another `CameraFrame`: `dataclasses.replace` does not carry it over)."""
+        from .camera import brightness
+
+        return brightness(self.image)
 
 
 @dataclass

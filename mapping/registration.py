@@ -20,6 +20,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import traceback
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
@@ -138,11 +139,8 @@ class RegistrationProcess:
         except OSError:
             pass
         self._conn.close()
-        try:
-            self._process.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            self._process.kill()
-            self._process.wait()
+        # the process winds down on its own (its interpreter's exit takes ~0.2 s): reaped on a thread, not waited for
+        threading.Thread(target=_reap, args=(self._process,), daemon=True, name="registration-reaper").start()
 
     def _send(self, message: tuple) -> None:
         try:
@@ -160,6 +158,14 @@ class RegistrationProcess:
         if kind == "error":
             raise RegistrationError(f"the LiDAR registration failed: {value}")
         return value
+
+
+def _reap(process: subprocess.Popen, timeout_s: float = 5.0) -> None:
+    try:
+        process.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
 
 
 def serve(fd: int) -> None:

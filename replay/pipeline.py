@@ -1,7 +1,8 @@
 """The one place that drives every stage, one line per stage, like KISS-ICP's `register_frame`.
 
 read (rotations on the host clock, frames per camera: `streams`) → odometry (the rotation's pose: fusion
-needs the motion; the candidate frames decode meanwhile, then help where the scan is degenerate) → sync
+needs the motion; the candidate frames decode and their corners are tracked meanwhile, then help where the
+scan is degenerate) → sync
 (the sharp frame nearest each camera's sweep; unscored while the odometry says the rig is still) →
 colour correction and
 exposure normalisation (cameras that report no exposure balanced from the points they share with others)

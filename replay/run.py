@@ -11,7 +11,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from calib.camera import brightness
 from calib.rig import Rig
 
 from .export import TRAJECTORY_SUFFIXES, write_map, write_tum
@@ -138,8 +137,7 @@ def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None
             bright = {}
             for n, raw in r.frames.items():
                 used_frame = step.frames.get(n, raw)
-                b = brightness(raw.image)
-                bright[n] = (b, b if used_frame.image is raw.image else brightness(used_frame.image))
+                bright[n] = (raw.brightness, used_frame.brightness)
             blur = {n: f.sharpness for n, f in r.frames.items() if f.sharpness is not None}
             share = {"coloured": 100 * step.stats.share("coloured"), "occluded": 100 * step.stats.share("occluded")}
             log.rotation(r.scan.index, r.scan.stamp, step.pose, step.scan, jpegs, share, bright, blur,
