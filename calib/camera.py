@@ -14,7 +14,6 @@ their own pixel centres, or every calibration test measures the simulator's erro
 
 from __future__ import annotations
 
-import sys
 from functools import lru_cache
 
 import cv2
@@ -83,18 +82,19 @@ def _normalised_distorted(pixels: np.ndarray, k: np.ndarray) -> np.ndarray:
                      (pixels[:, 1] - k[1, 2]) / fy], 1)
 
 
-KERNEL_MIN_POINTS = 4096  # fewer points than this are not worth importing numba for (once it is loaded, any
-# number is: the replay's odometry undistorts a few hundred corners per camera and rotation, 1 ms each way)
+KERNEL_MIN_POINTS = 4096  # "auto": fewer points than this are not worth importing numba for
 
 
 def undistort(pixels: np.ndarray, k: np.ndarray, d: np.ndarray, model: str = "pinhole",
-              newton_steps: int = 4, backend: str = "numba") -> np.ndarray:
-    """Pixels (N, 2) → normalised undistorted coordinates (N, 2) with project(undistort(p)) == p. Large
-    pinhole inputs go through `camera_kernels.undistort_pinhole`; `backend="numpy"` is its reference."""
+              newton_steps: int = 4, backend: str = "auto") -> np.ndarray:
+    """Pixels (N, 2) → normalised undistorted coordinates (N, 2) with project(undistort(p)) == p. Pinhole
+    inputs go through `camera_kernels.undistort_pinhole` with `backend="numba"`, and with "auto" from
+    `KERNEL_MIN_POINTS` up (a caller that has numba loaded anyway asks for it: 160 corners take 0.04 ms
+    against 0.6); `backend="numpy"` is its reference."""
     pixels = np.asarray(pixels, np.float64).reshape(-1, 2)
     if model == "fisheye":
         return _fisheye_undistort(pixels, k, d)
-    if backend == "numba" and (len(pixels) >= KERNEL_MIN_POINTS or "numba" in sys.modules):
+    if backend == "numba" or (backend == "auto" and len(pixels) >= KERNEL_MIN_POINTS):
         from .camera_kernels import undistort_pinhole
 
         out = np.empty_like(pixels)

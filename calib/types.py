@@ -54,8 +54,9 @@ class CameraFrame:
 
     @cached_property
     def brightness(self) -> float:
-        """`calib.camera.brightness` of the image, found once: the replay asks for it several times a frame (a
-        frame with another image is another `CameraFrame`: `dataclasses.replace` does not carry it over)."""
+        """`calib.camera.brightness` of the image, found once: the replay asks for it several times a frame. A
+        frame's image is not changed in place: a frame with another image is another `CameraFrame`
+        (`dataclasses.replace` does not carry this over)."""
         from .camera import brightness
 
         return brightness(self.image)

@@ -39,7 +39,7 @@ def exp_rotation(v: np.ndarray) -> np.ndarray:
 
 def _exp_and_jacobian(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """exp(φ) and SO(3)'s left Jacobian V(φ) (the translation of se3_exp((ρ, φ)) is V ρ) of one rotation
-    vector, without the batch machinery: the solvers call this often."""
+    vector, without the batch machinery (`se3_exp` and `se3_log` take one at a time)."""
     x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
     theta2 = x * x + y * y + z * z
     k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
@@ -74,8 +74,8 @@ def se3_exp_many(xi: np.ndarray) -> np.ndarray:
     s, c = np.sin(theta), np.cos(theta)
     a = np.where(small, 0.5, (1 - c) / t2)[:, None, None]
     rot = np.where(small, 1.0, s / theta)[:, None, None]
-    b = np.where(small, 1.0 / 6.0, (theta - s) / (t2 * theta))[:, None, None]
-    v = np.where(small[:, None, None], 0.5, a) * k + b * kk + np.eye(3)
+    b = ((theta - s) / (t2 * theta))[:, None, None]
+    v = np.eye(3) + a * k + np.where(small[:, None, None], kk / 6.0, b * kk)  # as `se3_exp` sums it
     out = np.broadcast_to(np.eye(4), (len(xi), 4, 4)).copy()
     out[:, :3, :3] = np.eye(3) + rot * k + a * kk
     out[:, :3, 3] = (v @ xi[:, :3, None])[..., 0]

@@ -140,7 +140,7 @@ class Trajectory:
         for all when `times` is None). Within one segment of the trajectory (a rotation) the rotation is
         expanded to second order about the segment's start: exact to (rotation in 100 ms)³ / 6 × range,
         a fraction of a millimetre even turning at 30°/s. That path is a numba pass (`_segment_points`;
-        `backend="numpy"` is its reference): 0.2 against 2.4 ms a rotation."""
+        `backend="numpy"` is its reference): 0.35 against 2.4 ms a rotation."""
         p = np.asarray(xyz, np.float64)
         if times is None or len(self.times) < 2:
             pose = self.poses[-1] if self.poses else np.eye(4)
@@ -158,7 +158,7 @@ class Trajectory:
         move = p1[:3, 3] - p0[:3, 3]
         if backend == "numba":
             out = np.empty((len(p), 3))
-            _segment_points(np.ascontiguousarray(xyz), np.ascontiguousarray(a), omega, np.ascontiguousarray(p0),
+            _segment_points(np.ascontiguousarray(p), np.ascontiguousarray(a), omega, np.ascontiguousarray(p0),
                             move, out)
             return out
         wp = np.cross(omega, p)
@@ -186,7 +186,7 @@ def _segment_points(xyz, a, omega, p0, move, out):
     by the segment's start pose `p0`, plus `a` of the segment's translation `move`."""
     ox, oy, oz = omega[0], omega[1], omega[2]
     for i in range(xyz.shape[0]):
-        x, y, z = float(xyz[i, 0]), float(xyz[i, 1]), float(xyz[i, 2])
+        x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
         wx, wy, wz = oy * z - oz * y, oz * x - ox * z, ox * y - oy * x
         h = 0.5 * a[i] * a[i]
         lx = x + a[i] * wx + h * (oy * wz - oz * wy)
@@ -240,8 +240,9 @@ class Odometry:
 
     def register(self, scan: Scan, frames: Callable[[], Mapping[str, CameraFrame]] | None = None) -> np.ndarray:
         """The LiDAR's pose (world_T_lidar) at the rotation's last point; the trajectory grows by it.
-        `frames` gives the rotation's camera frames once the LiDAR's registration is done (so that they
-        can decode meanwhile). The three steps, for callers with work to do between them: `begin`,
+        `frames` gives the rotation's camera frames when `finish` asks for them (so that they can decode
+        while the scan registers; with the registration in its own process the frames' corners are tracked
+        while it runs too). The three steps, for callers with work to do between them: `begin`,
         `finish`, `remember`."""
         self.begin(scan)
         pose = self.finish(frames)
@@ -269,8 +270,8 @@ class Odometry:
         asked = frames is not None and self.visual is not None
         wanted = cameras_wanted(self._unhelped, self.config) if asked else "track"
         seen = frames() if asked and wanted != "rest" else {}
-        if wanted == "track" and seen and len(self.trajectory):  # tracked while KISS-ICP registers (own process)
-            self.visual.prepare(seen, self._twist(self._predicted(), t))
+        if wanted == "track" and seen and len(self.trajectory) and isinstance(self.registration, RegistrationProcess):
+            self.visual.prepare(seen, self._twist(self._predicted(), t))  # tracked while KISS-ICP registers
         aligned = self.registration.result()
         if wanted == "track":
             pose, step = self._with_cameras(aligned.pose, aligned.constraints, seen, t)
@@ -311,7 +312,7 @@ class Odometry:
         self.registration.close()
 
     def _predicted(self) -> np.ndarray:
-        """The next pose at constant velocity (KISS-ICP's own guess): the last motion once more."""
+        """The next pose at constant velocity: the last motion once more."""
         poses = self.trajectory.poses
         if len(poses) < 2:
             return poses[-1] if poses else np.eye(4)

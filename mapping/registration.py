@@ -101,7 +101,9 @@ class RegistrationProcess:
     """`LidarRegistration` in a process of its own, behind the same calls: `begin` returns at once,
     `result` waits for it; `commit` returns at once too. The process is a fresh interpreter that imports
     this module alone (not the caller's main script, as multiprocessing's spawn would) and talks over a
-    socket pair; it ignores Ctrl-C (the caller stops it) and ends when the caller's end of the socket closes."""
+    socket pair; it ignores Ctrl-C (the caller stops it) and ends when the caller's end of the socket closes.
+    `close` does not wait for it to end (its interpreter takes ~0.16 s to exit): a thread reaps it, killing it
+    after 5 s; a caller that exits first leaves it to end on its own, which it does on the closed socket."""
 
     def __init__(self, kiss_config: Any, quick_iterations: int) -> None:
         ours, theirs = socket.socketpair()
@@ -139,7 +141,6 @@ class RegistrationProcess:
         except OSError:
             pass
         self._conn.close()
-        # the process winds down on its own (its interpreter's exit takes ~0.2 s): reaped on a thread, not waited for
         threading.Thread(target=_reap, args=(self._process,), daemon=True, name="registration-reaper").start()
 
     def _send(self, message: tuple) -> None:

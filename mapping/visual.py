@@ -32,7 +32,7 @@ from .degeneracy import neighbourhood_plane
 from .lie import se3_exp_many
 
 MASK_POINTS = 3000
-CROP_MARGIN_PX = 8  # around the corner mask: beyond what the corner measure (Sobel 3, block 5) and its 3×3 maximum see
+CROP_MARGIN_PX = 8  # round the corner mask: beyond what the corner measure (Sobel 3, block 5) and its 3×3 maximum see
 REPEAT_GREY_LEVELS = 0.2  # mean absolute difference at tracking resolution
 REST_PX = 0.1  # median corner motion (tracking resolution) below which a camera saw nothing move
 REST_M_S = 0.005  # and the rig's speed from all cameras below which it stands still
@@ -282,7 +282,7 @@ def detect(frame: CameraFrame, camera: CameraConfig, points_cam: np.ndarray, cfg
     if not len(rows):
         return empty
     # only the part of the image the mask covers (the LiDAR's band is a strip of it): every masked pixel's corner
-    # measure is the same there, its neighbourhood reaching 3 px, so the corners are the same, at a third of the cost
+    # measure and its 3×3 maximum reach 4 px, so the corners are the same, at about half the cost
     r0, c0 = max(int(rows[0]) - CROP_MARGIN_PX, 0), max(int(cols[0]) - CROP_MARGIN_PX, 0)
     r1, c1 = int(rows[-1]) + 1 + CROP_MARGIN_PX, int(cols[-1]) + 1 + CROP_MARGIN_PX
     corners = cv2.goodFeaturesToTrack(np.ascontiguousarray(grey[r0:r1, c0:c1]), cfg.max_corners, cfg.corner_quality,
@@ -291,7 +291,7 @@ def detect(frame: CameraFrame, camera: CameraConfig, points_cam: np.ndarray, cfg
     if corners is None:
         return empty
     pixels = corners.reshape(-1, 2).astype(np.float32) + np.array([c0, r0], np.float32)
-    rays = undistort(_to_full(pixels, cfg.scale), k, d, camera.model)
+    rays = undistort(_to_full(pixels, cfg.scale), k, d, camera.model, backend="numba")
     z = plane_depths(rays, front, cfg, float(k[0, 0]))
     ok = np.isfinite(z)
     return Landmarks(frame.stamp, grey, pixels[ok], np.column_stack([rays[ok] * z[ok, None], z[ok]]))
@@ -314,7 +314,7 @@ def track(previous: Landmarks, frame: CameraFrame, camera: CameraConfig, cfg: Vi
             & (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1))
     if not good.any():
         return None
-    seen = undistort(_to_full(p1[good], cfg.scale), camera.K, camera.D, camera.model)
+    seen = undistort(_to_full(p1[good], cfg.scale), camera.K, camera.D, camera.model, backend="numba")
     moved = float(np.median(np.linalg.norm(p1[good] - previous.pixels[good], axis=1)))
     return Tracks(camera, previous.stamp, frame.stamp - previous.stamp, previous.points[good], seen, moved)
 
@@ -415,14 +415,15 @@ class VisualOdometry:
         """Track these frames for the cameras `choose` picks for `guess` (the motion so far) ahead of `motion`:
         tracks need no scan, so they can be found while it registers. `motion` then chooses again with the
         LiDAR's estimate and tracks only a camera the guess left out; the answer is what it would be without."""
-        self._grey, self._repeats, self._tracked, self._prepared = {}, set(), {}, frames
+        self._forget()
+        self._prepared = frames
         self._track(frames, self.choose(guess))
 
     def motion(self, frames: Mapping[str, CameraFrame], guess: np.ndarray) -> tuple[VisualMotion | None, int]:
         """(the rig's twist from these frames, or None with too few tracks; the number of tracks found),
         from the cameras `choose` picks for the LiDAR's estimate `guess`."""
         if frames is not self._prepared:
-            self._grey, self._repeats, self._tracked = {}, set(), {}
+            self._forget()
         self._prepared = None
         self.chosen = self.choose(guess)
         self._track(frames, self.chosen)
@@ -457,9 +458,13 @@ class VisualOdometry:
     def skip_tracking(self, guess: np.ndarray) -> None:
         """This rotation's frames are not tracked (the cameras rest), only remembered: the cameras `choose`
         picks for `guess` lift their corners, from these frames' own grey images."""
-        self._grey, self._repeats = {}, set()
+        self._forget()
         self.chosen = self.choose(guess)
         self.at_rest = False
+
+    def _forget(self) -> None:
+        """A new set of frames: nothing of the last one's grey images, repeats and tracks carries over."""
+        self._grey, self._repeats, self._tracked, self._prepared = {}, set(), {}, None
 
     def remember(self, frames: Mapping[str, CameraFrame], world_T_lidar_at, world_points: np.ndarray) -> None:
         """Corners of these frames lifted with `world_points` (M, 3) seen from the rig's pose at each frame's

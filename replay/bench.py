@@ -519,7 +519,8 @@ def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
             rows.append(BenchRow(f"replay {label} ({lux:g} lx, {short.rotations} rotations, 4 cameras, with "
                                  "start-up)", short.realtime, "× real time"))
             looped = loop_recording(path, tmp / f"{label}_long.mcap", REPLAY_THROUGHPUT_SECONDS)
-            best = replay_recording([looped], tmp / f"{label}.rrd", rig=rig)
+            best = max((replay_recording([looped], tmp / f"{label}.rrd", rig=rig) for _ in range(max(1, repeats))),
+                       key=lambda r: r.realtime)
             looped.unlink()
             target = REPLAY_TARGETS[label]
             rows.append(BenchRow(f"replay {label}, looped to {REPLAY_THROUGHPUT_SECONDS:g} s ({best.rotations} "

@@ -16,6 +16,7 @@ from typing import TypeVar
 import cv2
 import numpy as np
 
+from calib.camera import brightness
 from fusion.enhance import Enhancer, TemporalSmoother
 from fusion.enhance.runtime import is_dark
 from recorder.recording import RecordingReader
@@ -33,7 +34,7 @@ class EnhanceReport:
 
 
 def _wanted(image: np.ndarray, mode: str, threshold: float) -> bool:
-    return image.ndim == 3 and (mode == "on" or (mode == "auto" and is_dark(image, threshold)))
+    return image.ndim == 3 and (mode == "on" or (mode == "auto" and is_dark(brightness(image), threshold)))
 
 
 def enhance_images(inputs: list[Path], out: Path, mode: str, threshold: float, enhancer: Enhancer,

@@ -20,8 +20,6 @@ from pathlib import Path
 
 import numpy as np
 
-from calib.camera import brightness
-
 from .compose import compose
 
 MODEL_PATH = Path(__file__).with_name("litnet.onnx")
@@ -105,6 +103,7 @@ class Enhancer:
         return cv2.LUT(frame, lut)
 
 
-def is_dark(image: np.ndarray, threshold: float) -> bool:
-    """Whether a frame is dark enough to enhance: mean brightness (0..1) below the rig's `dark_threshold`."""
-    return brightness(image) < threshold
+def is_dark(level: float, threshold: float) -> bool:
+    """Whether a frame of mean brightness `level` (0..1, `calib.camera.brightness`) is dark enough to enhance:
+    below the rig's `dark_threshold`."""
+    return level < threshold

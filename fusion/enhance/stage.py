@@ -7,7 +7,7 @@ from dataclasses import dataclass, field, replace
 
 from calib.types import CameraFrame
 
-from .runtime import Enhancer
+from .runtime import Enhancer, is_dark
 from .smoothing import TemporalSmoother
 
 MODES = ("auto", "on", "off")
@@ -27,7 +27,7 @@ class EnhanceStage:
     def wanted(self, frame: CameraFrame) -> bool:
         if frame.image.ndim != 3:  # the model is for colour cameras
             return False
-        return self.mode == "on" or (self.mode == "auto" and frame.brightness < self.dark_threshold)
+        return self.mode == "on" or (self.mode == "auto" and is_dark(frame.brightness, self.dark_threshold))
 
     def enhance(self, frames: dict[str, CameraFrame]) -> tuple[dict[str, CameraFrame], tuple[str, ...]]:
         """The frames with the dark ones enhanced (side by side, on all cores) and their names."""

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from mapping.evaluation import trajectory_error
-from mapping.lie import exp_rotation, se3_exp, se3_log
+from mapping.lie import exp_rotation, se3_exp, se3_exp_many, se3_log
 from mapping.odometry import Trajectory
 
 
@@ -51,6 +51,14 @@ def test_transform_kernel_matches_its_reference():
         ours, ref = traj.transform(xyz, t), traj.transform(xyz, t, backend="numpy")
         assert np.abs(ours - ref).max() < 1e-9
         assert np.abs(ref - traj.transform(xyz, None)).max() > 0.1  # the times matter: the test can fail
+
+
+def test_se3_exp_many_is_se3_exp_of_each():
+    """The batch against the one-at-a-time exponential, through its small-angle series and beyond."""
+    rng = np.random.default_rng(5)
+    xs = np.vstack([np.zeros((1, 6))] + [rng.normal(0, s, (20, 6)) for s in (1e-9, 1e-6, 1e-3, 0.3, 2.0)])
+    for x, m in zip(xs, se3_exp_many(xs)):
+        np.testing.assert_allclose(m, se3_exp(x), rtol=0, atol=1e-14)
 
 
 def test_trajectory_error_of_a_drift_along_x():

@@ -110,3 +110,34 @@ def test_too_few_tracks_give_no_motion():
     tracks = _tracks(np.zeros(6), rng, 0.3, 0.0)
     few = [Tracks(t.camera, t.start, t.dt, t.points[:8], t.seen[:8]) for t in tracks]  # 32 < 40
     assert solve_twist(few, np.zeros(6)) is None
+
+
+def test_tracks_found_ahead_give_the_same_motion(field_walk):
+    """`prepare` (the tracks found while the scan registers, for the cameras the motion so far picks) then
+    `motion` against `motion` alone: the same twist to the bit, whether the guess picked the cameras the
+    LiDAR's estimate picks or others (then `motion` tracks those itself)."""
+    import copy
+
+    from replay.streams import RecordingStreams
+
+    streams = RecordingStreams(field_walk.mcap)
+    rotations = []
+    for rotation in streams.rotations():
+        rotations.append(rotation)
+        if len(rotations) == 8:
+            break
+    cameras = {c.name: c for c in streams.rig.cameras if c.calibrated}
+    first, second = rotations[-2], rotations[-1]
+    vo = VisualOdometry(cameras)
+    vo.remember(first.motion_frames, lambda t: np.eye(4), first.scan.xyz.astype(np.float64))
+    frames = second.motion_frames
+    forward, sideways = np.array([0.6, 0, 0, 0, 0, 0.0]), np.array([0, -0.6, 0, 0, 0, 0.0])
+    alone = copy.deepcopy(vo)
+    motion, found = alone.motion(frames, forward)
+    assert motion is not None and found >= CFG.min_tracks  # tracks were found: the comparison says something
+    for guess in (forward, sideways):
+        ahead = copy.deepcopy(vo)
+        ahead.prepare(frames, guess)
+        again, found_again = ahead.motion(frames, forward)
+        assert found_again == found and np.array_equal(again.twist, motion.twist)
+        assert ahead.chosen == alone.chosen
