@@ -370,6 +370,45 @@ def _ring_ordered(scan: Scan, options: ColouriseOptions, backend: str, workers: 
     return _RingOrdered(order, xyz, times, geometry)
 
 
+@dataclass
+class ScanViews:
+    """Every camera's view of one scan in ring order (`None` for a camera not placed), and the two masks over
+    the points: in view of some camera, seen by some camera. What `colourise` finds before it compares the
+    cameras, and what the replay's overlap balance reads first (`scan_views` once, both given it)."""
+
+    ordered: _RingOrdered
+    cameras: tuple[str, ...]
+    seen: list[_Seen]
+    in_view: np.ndarray
+    any_visible: np.ndarray
+
+    def view(self, name: str) -> CameraView:
+        """Camera `name`'s view in the scan's own order."""
+        seen, n = self.seen[self.cameras.index(name)], len(self.ordered.order)
+        at = self.ordered.order[seen.index]  # scan index of each entry
+        u, v, rng = (np.zeros(n, np.float32) for _ in range(3))
+        u[at], v[at], rng[at] = seen.u, seen.v, seen.rng
+        shown, visible = np.zeros(n, bool), np.zeros(n, bool)
+        shown[at], visible[at] = True, seen.visible
+        return CameraView(u, v, rng, shown, visible)
+
+
+def scan_views(scan: Scan, cameras: Sequence[CameraConfig], options: ColouriseOptions = ColouriseOptions(),
+               frame_times: Sequence[float | None] | None = None, poses: PoseFn | None = None,
+               backend: str = "numba", workers: int = 1) -> ScanViews:
+    """Each camera's view of a scan, the ring pass shared (`workers` threads share the rings and the cameras;
+    the result does not depend on it)."""
+    n = len(scan)
+    ordered = _ring_ordered(scan, options, backend, workers)  # everything below is in ring order
+    slack, widen = depth_slack(ordered.geometry, options.edge_footprint, backend, workers)
+    placed = rig_transforms(cameras, ordered.time, frame_times or [None] * len(cameras), poses,
+                            options.motion_segments)
+    in_view, any_visible = np.zeros(n, bool), np.zeros(n, bool)  # (each camera's view only adds to them)
+    seen = run_all(lambda cp: _view(ordered.geometry.snapped, slack, widen, cp[0], cp[1][0], cp[1][1], options,
+                                    backend, in_view, any_visible), list(zip(cameras, placed)), workers)
+    return ScanViews(ordered, tuple(c.name for c in cameras), seen, in_view, any_visible)
+
+
 def camera_view(scan: Scan, camera: CameraConfig, options: ColouriseOptions = ColouriseOptions(),
                 frame_time: float | None = None, poses: PoseFn | None = None, backend: str = "numba") -> CameraView:
     """One camera's view of a scan, as `colourise` computes it (for overlays and checks)."""
@@ -379,24 +418,9 @@ def camera_view(scan: Scan, camera: CameraConfig, options: ColouriseOptions = Co
 def camera_views(scan: Scan, cameras: Sequence[CameraConfig], options: ColouriseOptions = ColouriseOptions(),
                  frame_times: Sequence[float | None] | None = None, poses: PoseFn | None = None,
                  backend: str = "numba") -> list[CameraView]:
-    """Each camera's view of a scan (`camera_view`), the ring pass shared."""
-    ordered = _ring_ordered(scan, options, backend)
-    slack, widen = depth_slack(ordered.geometry, options.edge_footprint, backend)
-    placed = rig_transforms(cameras, ordered.time, frame_times or [None] * len(cameras), poses,
-                            options.motion_segments)
-    n = len(scan)
-    out = []
-    for camera, (transforms, seg) in zip(cameras, placed):
-        in_view, any_visible = np.zeros(n, bool), np.zeros(n, bool)
-        seen = _view(ordered.geometry.snapped, slack, widen, camera, transforms, seg, options, backend, in_view,
-                     any_visible)
-        at = ordered.order[seen.index]  # scan index of each entry
-        u, v, rng = (np.zeros(n, np.float32) for _ in range(3))
-        u[at], v[at], rng[at] = seen.u, seen.v, seen.rng
-        shown, visible = np.zeros(n, bool), np.zeros(n, bool)
-        shown[at], visible[at] = True, seen.visible
-        out.append(CameraView(u, v, rng, shown, visible))
-    return out
+    """Each camera's view of a scan (`camera_view`) in the scan's own order, the ring pass shared."""
+    views = scan_views(scan, cameras, options, frame_times, poses, backend)
+    return [views.view(c.name) for c in cameras]
 
 
 def sharpness_weight(frame: CameraFrame, threshold: float) -> float:
@@ -406,14 +430,21 @@ def sharpness_weight(frame: CameraFrame, threshold: float) -> float:
     return float(frame.sharpness / (frame.sharpness + threshold))
 
 
+def frame_stamps(cameras: Sequence[CameraConfig], frames: Mapping[str, CameraFrame]) -> list[float | None]:
+    """Each camera's frame time (None without a frame): where `scan_views` places the cameras."""
+    return [f.stamp if (f := frames.get(c.name)) is not None else None for c in cameras]
+
+
 def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, CameraFrame], *,
               colour: Mapping[str, FrameColour] | None = None, poses: PoseFn | None = None,
               options: ColouriseOptions = ColouriseOptions(), blur_threshold: float = 150.0,
-              backend: str = "numba", workers: int | None = None) -> tuple[ColouredScan, ColourStats]:
+              backend: str = "numba", workers: int | None = None,
+              views: ScanViews | None = None) -> tuple[ColouredScan, ColourStats]:
     """Colour `scan` with the cameras' `frames` (by camera name; a camera without one leaves its points
     uncoloured and counted). Cameras without intrinsics or mounting are skipped. `workers`: threads that
     share the rings and the cameras (`parallel.workers_for`: one for a rotation, every core for a frame of
-    60,000 points or more); the result does not depend on it."""
+    60,000 points or more); the result does not depend on it. `views`: the cameras' views already found
+    (`scan_views` of the calibrated cameras at these frames' stamps), so that they are not found again."""
     n = len(scan)
     workers = workers_for(n, workers) if backend == "numba" else 1
     cams = [c for c in cameras if c.calibrated]
@@ -421,22 +452,17 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
     best_score = np.full(n, -1.0, np.float32)
     best_camera = np.full(n, -1, np.int8)
     best_u, best_v = np.empty(n, np.float32), np.empty(n, np.float32)  # where the winning camera sees it
-    in_view = np.zeros(n, bool)
-    any_visible = np.zeros(n, bool)
-    ordered = _ring_ordered(scan, options, backend, workers)  # everything below is in ring order
-    xyz = ordered.geometry.snapped
     taps = tuple(int(t) for t in options.chroma_taps) or None
-    slack, widen = depth_slack(ordered.geometry, options.edge_footprint, backend, workers)
-    placed = rig_transforms(cams, ordered.time, [f.stamp if (f := frames.get(c.name)) is not None else None
-                                                 for c in cams], poses, options.motion_segments)
-    # each camera's view on its own (the masks only gain True), then the best view per point in camera order
-    views = run_all(lambda cp: _view(xyz, slack, widen, cp[0], cp[1][0], cp[1][1], options, backend, in_view,
-                                     any_visible), list(zip(cams, placed)), workers)
+    if views is None:  # each camera's view on its own, then the best view per point in camera order
+        views = scan_views(scan, cams, options, frame_stamps(cams, frames), poses, backend, workers)
+    elif views.cameras != names:
+        raise ValueError(f"views of {views.cameras} given to colour with {names}")
+    ordered, in_view, any_visible = views.ordered, views.in_view, views.any_visible
     weights = [-1.0 if (f := frames.get(c.name)) is None else sharpness_weight(f, blur_threshold) for c in cams]
     compete = kernels.compete if backend == "numba" else compete_numpy
 
     def best_views(ab: tuple[int, int]) -> None:  # points ab[0]..ab[1]: their entries, camera by camera
-        for i, (cam, seen) in enumerate(zip(cams, views)):
+        for i, (cam, seen) in enumerate(zip(cams, views.seen)):
             j0, j1 = np.searchsorted(seen.index, ab) if workers > 1 else (0, len(seen.index))
             compete(seen.index[j0:j1], seen.u[j0:j1], seen.v[j0:j1], seen.visible[j0:j1], float(cam.K[0, 2]),
                     float(cam.K[1, 2]), 0.5 * cam.width, 0.5 * cam.height, weights[i], i, best_score, best_camera,

@@ -23,7 +23,7 @@ from calib.rig import CameraConfig
 from calib.types import CameraFrame, Scan
 
 from .colour import FrameColour, exposure_product
-from .colourise import CameraView, ColouriseOptions, PoseFn, _sample, camera_views
+from .colourise import CameraView, ColouriseOptions, PoseFn, ScanViews, _sample, scan_views
 
 MIN_SHARED_POINTS = 50  # fewer shared points than this say nothing about a pair
 LUMINANCE_RANGE = (0.01, 0.85)  # linear light: darker is mostly noise, brighter may be clipped
@@ -32,11 +32,14 @@ _GAUGE = 1e-3  # weight of "stays at gain 1" per camera balanced: sets the level
 
 
 def shared_colours(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, CameraFrame],
-                   colours: Mapping[str, FrameColour], options: ColouriseOptions, poses: PoseFn | None = None
-                   ) -> tuple[list[CameraView], list[np.ndarray]]:
+                   colours: Mapping[str, FrameColour], options: ColouriseOptions, poses: PoseFn | None = None,
+                   found: ScanViews | None = None) -> tuple[list[CameraView], list[np.ndarray]]:
     """Each camera's view of the scan and the colour (N, 3) uint8, 0 where it does not see the point) its
-    frame gives every point it sees, corrected by `colours` (3×3 box, as fusion samples)."""
-    views = camera_views(scan, cameras, options, [frames[c.name].stamp for c in cameras], poses)
+    frame gives every point it sees, corrected by `colours` (3×3 box, as fusion samples). `found`: the views
+    already found at these frames' stamps (`scan_views`, for these cameras or more)."""
+    if found is None:
+        found = scan_views(scan, cameras, options, [frames[c.name].stamp for c in cameras], poses)
+    views = [found.view(c.name) for c in cameras]
     out = []
     for cam, view in zip(cameras, views):
         rgb = np.zeros((len(scan), 3), np.uint8)
@@ -50,17 +53,17 @@ def shared_colours(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[
 
 def overlap_gains(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, CameraFrame],
                   colours: Mapping[str, FrameColour], options: ColouriseOptions, poses: PoseFn | None = None,
-                  prior: Mapping[str, float] | None = None) -> dict[str, float]:
+                  prior: Mapping[str, float] | None = None, found: ScanViews | None = None) -> dict[str, float]:
     """Linear-light gains for the frames in `frames` that carry no exposure, to be applied on top of their
     `colours` (the correction each frame has so far), so that the points they share with other cameras
     take the same brightness; cameras that share too few points are left out (gain 1). {} when every
     frame has its exposure. `prior` (log gains, e.g. the last rotations') sets the level of a group of
-    cameras no exposure ties down; without it such a group averages gain 1."""
+    cameras no exposure ties down; without it such a group averages gain 1. `found`: as `shared_colours`."""
     cams = [c for c in cameras if c.calibrated and c.name in frames]
     free = [c.name for c in cams if exposure_product(frames[c.name]) is None]
     if not free or len(cams) < 2:
         return {}
-    views, rgb = shared_colours(scan, cams, frames, colours, options, poses)
+    views, rgb = shared_colours(scan, cams, frames, colours, options, poses, found)
     lum = np.full((len(cams), len(scan)), np.nan)
     for k, view in enumerate(views):
         y = srgb_decode(rgb[k] / 255.0) @ LUMA

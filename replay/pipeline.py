@@ -26,9 +26,18 @@ import numpy as np
 from calib.rig import Rig
 from calib.types import CameraFrame, ColouredScan, Scan
 from fusion.colour import FrameColour, exposure_product, frame_colour, reference_exposure
-from fusion.colourise import ColouriseOptions, ColourStats, colourise, options_for_scan
+from fusion.colourise import (
+    ColouriseOptions,
+    ColourStats,
+    ScanViews,
+    colourise,
+    frame_stamps,
+    options_for_scan,
+    scan_views,
+)
 from fusion.enhance.stage import EnhanceStage
 from fusion.overlap import overlap_gains
+from fusion.parallel import workers_for
 from fusion.sync import STILL_BLUR_PX, expected_blur_px
 from mapping.colour_map import ColourMap
 from mapping.odometry import Odometry, OdometryConfig, OdometryStep
@@ -98,19 +107,17 @@ class Pipeline:
             return {n: FrameColour.for_camera(self.rig.camera(n)) for n in frames}
         return {n: frame_colour(self.rig.camera(n), f, self.reference) for n, f in frames.items()}
 
-    def balanced(self, scan: Scan, frames: dict[str, CameraFrame], colours: dict[str, FrameColour]
-                 ) -> dict[str, FrameColour]:
+    def balanced(self, scan: Scan, frames: dict[str, CameraFrame], colours: dict[str, FrameColour],
+                 views: ScanViews) -> dict[str, FrameColour]:
         """`colours` with the frames that carry no exposure balanced against the other cameras from the points
-        they share (`fusion.overlap`), each camera's gain smoothed over rotations (a rotation's estimate
-        comes from a few hundred points; a camera that shares none this time keeps its last gain). Where
-        no exposure ties a group of cameras down only their ratios are known: the group keeps the level its
-        cameras had before, so that the map's brightness does not wander with which pairs overlapped."""
-        bare = [n for n, f in frames.items() if exposure_product(f) is None]
-        if not self.exposure_step or not bare:
-            return colours
+        they share (`fusion.overlap`, from the cameras' `views` that fusion then takes too), each camera's
+        gain smoothed over rotations (a rotation's estimate comes from a few hundred points; a camera that
+        shares none this time keeps its last gain). Where no exposure ties a group of cameras down only
+        their ratios are known: the group keeps the level its cameras had before, so that the map's
+        brightness does not wander with which pairs overlapped."""
         poses = self.odometry.trajectory if self.odometry else None
-        found = {n: math.log(g) for n, g in
-                 overlap_gains(scan, self.rig.cameras, frames, colours, self.options, poses, self.balance).items()}
+        found = {n: math.log(g) for n, g in overlap_gains(scan, self.rig.cameras, frames, colours, self.options,
+                                                          poses, self.balance, views).items()}
         for name, x in found.items():
             if name not in self.balance:
                 self.streams.problems.append(f"{name}: the camera reports no exposure; its brightness is "
@@ -118,7 +125,7 @@ class Pipeline:
             old = self.balance.get(name, x)
             self.balance[name] = old + BALANCE_SMOOTHING * (x - old)
         out = dict(colours)
-        for name in bare:
+        for name in (n for n, f in frames.items() if exposure_product(f) is None):
             if name in self.balance:
                 fc = out[name]
                 out[name] = FrameColour(fc.affine, fc.exposure_scale * math.exp(self.balance[name]))
@@ -188,8 +195,13 @@ class Pipeline:
         if self.options is None:  # the beam spacing as this recording's LiDAR spun
             self.options = options_for_scan(scan)
         colours = self.colours(rotation.frames)
-        if any(exposure_product(f) is None for f in rotation.frames.values()):
-            colours = self.balanced(scan, rotation.frames, colours)
+        poses = self.odometry.trajectory if self.odometry else None
+        views = None  # the cameras' views, found once where the balance needs them before fusion
+        if self.exposure_step and any(exposure_product(f) is None for f in rotation.frames.values()):
+            cams = [c for c in rig.cameras if c.calibrated]
+            views = scan_views(scan, cams, self.options, frame_stamps(cams, rotation.frames), poses,
+                               workers=workers_for(len(scan)))
+            colours = self.balanced(scan, rotation.frames, colours, views)
             clock.lap("balance")
         frames, enhanced = self.enhance(rotation.frames)
         for name in enhanced:
@@ -197,9 +209,8 @@ class Pipeline:
         clock.lap("enhance")
         frames = self.smooth(rotation.frames, frames, enhanced)
         clock.lap("smooth")
-        coloured, stats = colourise(scan, rig.cameras, frames, colour=colours,
-                                    poses=self.odometry.trajectory if self.odometry else None,
-                                    options=self.options, blur_threshold=rig.fusion.blur_threshold)
+        coloured, stats = colourise(scan, rig.cameras, frames, colour=colours, poses=poses, options=self.options,
+                                    blur_threshold=rig.fusion.blur_threshold, views=views)
         clock.lap("fusion")
         if self.colour_map is not None:
             world = self.odometry.world_points(scan) if self.odometry else scan.xyz
