@@ -104,6 +104,11 @@ class Rig:
         have = ", ".join(c.name for c in self.cameras) or "none"
         raise KeyError(f"rig has no camera {name!r}; it has {have}")
 
+    @property
+    def latencies(self) -> dict[str, float]:
+        """Per camera, seconds its frames' stamps lag their capture (`CameraConfig.latency_s`)."""
+        return {c.name: c.latency_s for c in self.cameras}
+
     def with_cameras(self, names: tuple[str, ...] | list[str]) -> Rig:
         """The same rig with only the named cameras, in that order."""
         return replace(self, cameras=tuple(self.camera(n) for n in names))

@@ -96,8 +96,7 @@ def exposure_times_gain(exposure_s: float | None, gain: float | None) -> float |
     finite, or under a microsecond); a gain that is 0 (unknown) or not finite counts as 1."""
     if exposure_s is None or not math.isfinite(exposure_s) or exposure_s < MIN_EXPOSURE_S:
         return None
-    g = gain
-    return float(exposure_s) * (float(g) if g is not None and math.isfinite(g) and g > 0 else 1.0)
+    return float(exposure_s) * (float(gain) if gain is not None and math.isfinite(gain) and gain > 0 else 1.0)
 
 
 def reference_exposure(frames: Mapping[str, CameraFrame]) -> float | None:

@@ -226,6 +226,7 @@ class Odometry:
         """`own_process`: KISS-ICP registers in a process of its own (`registration`), so that `begin` returns
         at once and the caller's other work runs meanwhile; the poses are the same."""
         self.config = config
+        self.own_process = own_process
         kind = RegistrationProcess if own_process else LidarRegistration
         self.registration = kind(config.kiss(), config.icp_iterations_with_cameras)
         self.trajectory = Trajectory()
@@ -270,8 +271,8 @@ class Odometry:
         asked = frames is not None and self.visual is not None
         wanted = cameras_wanted(self._unhelped, self.config) if asked else "track"
         seen = frames() if asked and wanted != "rest" else {}
-        if wanted == "track" and seen and len(self.trajectory) and isinstance(self.registration, RegistrationProcess):
-            self.visual.prepare(seen, self._twist(self._predicted(), t))  # tracked while KISS-ICP registers
+        if wanted == "track" and seen and len(self.trajectory) and self.own_process:
+            self.visual.prepare(seen, self._steady_twist())  # tracked while KISS-ICP registers
         aligned = self.registration.result()
         if wanted == "track":
             pose, step = self._with_cameras(aligned.pose, aligned.constraints, seen, t)
@@ -311,12 +312,12 @@ class Odometry:
     def close(self) -> None:
         self.registration.close()
 
-    def _predicted(self) -> np.ndarray:
-        """The next pose at constant velocity: the last motion once more."""
-        poses = self.trajectory.poses
+    def _steady_twist(self) -> np.ndarray:
+        """The last rotation's twist: the motion so far, before the LiDAR's answer (zero before two poses)."""
+        poses, times = self.trajectory.poses, self.trajectory.times
         if len(poses) < 2:
-            return poses[-1] if poses else np.eye(4)
-        return poses[-1] @ np.linalg.inv(poses[-2]) @ poses[-1]
+            return np.zeros(6)
+        return se3_log(np.linalg.inv(poses[-2]) @ poses[-1]) / max(times[-1] - times[-2], 1e-3)
 
     def _with_cameras(self, lidar_pose: np.ndarray, constraints: Constraints, frames: Mapping[str, CameraFrame],
                       t: float) -> tuple[np.ndarray, OdometryStep]:

@@ -511,16 +511,19 @@ def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
         tmp = Path(tmp_name)
         rig = default_rig(3).rig
         rig_path = save_rig(rig, tmp / "rig.yaml")
+
+        def fastest(path: Path):  # the least disturbed of `repeats` replays
+            return max((replay_recording([path], tmp / "replay.rrd", rig=rig) for _ in range(max(1, repeats))),
+                       key=lambda r: r.realtime)
+
         for label, lux in (("LIGHT", 480.0), ("DARK", 0.5)):
             path = tmp / f"{label}.mcap"
             simulate(path, "eval", lux=lux, duration=REPLAY_SECONDS, seed=3)
-            short = max((replay_recording([path], tmp / f"{label}.rrd", rig=rig) for _ in range(max(1, repeats))),
-                        key=lambda r: r.realtime)
+            short = fastest(path)
             rows.append(BenchRow(f"replay {label} ({lux:g} lx, {short.rotations} rotations, 4 cameras, with "
                                  "start-up)", short.realtime, "× real time"))
             looped = loop_recording(path, tmp / f"{label}_long.mcap", REPLAY_THROUGHPUT_SECONDS)
-            best = max((replay_recording([looped], tmp / f"{label}.rrd", rig=rig) for _ in range(max(1, repeats))),
-                       key=lambda r: r.realtime)
+            best = fastest(looped)
             looped.unlink()
             target = REPLAY_TARGETS[label]
             rows.append(BenchRow(f"replay {label}, looped to {REPLAY_THROUGHPUT_SECONDS:g} s ({best.rotations} "

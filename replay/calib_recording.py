@@ -77,11 +77,12 @@ def hold_images(path: Path, holds, cameras: list[str], latency_s: dict[str, floa
 
     sums: dict[tuple[str, int], np.ndarray] = {}
     counts: dict[tuple[str, int], int] = {}
+    latency = latency_s or {}
     with RecordingReader(path) as reader:
         for m in reader.images():
             if m.camera not in cameras:
                 continue
-            t = m.stamp_ns * 1e-9 - (latency_s or {}).get(m.camera, 0.0)
+            t = m.stamp_ns * 1e-9 - latency.get(m.camera, 0.0)
             for h in holds:
                 if h.t0 + HOLD_MARGIN_S[0] <= t <= h.t1 - HOLD_MARGIN_S[1]:
                     key = (m.camera, h.index)
@@ -138,7 +139,7 @@ def read_capture(path: Path, rig: Rig | None = None, progress: Callable[[str], N
     seconds["lidar_map"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     say(f"{len(holds)} holds; averaging their frames")
-    captured = hold_images(path, holds, names, {c.name: c.latency_s for c in rig.cameras})
+    captured = hold_images(path, holds, names, rig.latencies)
     seconds["frames"] = time.perf_counter() - t0
     return Capture(rig, scans, captured, still, planes, max(moving, 0.0), seconds)
 

@@ -16,9 +16,8 @@ from typing import TypeVar
 import cv2
 import numpy as np
 
-from calib.camera import brightness
 from fusion.enhance import Enhancer, TemporalSmoother
-from fusion.enhance.runtime import is_dark
+from fusion.enhance.runtime import wants_enhancing
 from recorder.recording import RecordingReader
 
 T = TypeVar("T")
@@ -31,10 +30,6 @@ class EnhanceReport:
     frames: int = 0
     enhanced: int = 0
     skipped: list[str] = field(default_factory=list)  # unreadable inputs, one line each
-
-
-def _wanted(image: np.ndarray, mode: str, threshold: float) -> bool:
-    return image.ndim == 3 and (mode == "on" or (mode == "auto" and is_dark(brightness(image), threshold)))
 
 
 def enhance_images(inputs: list[Path], out: Path, mode: str, threshold: float, enhancer: Enhancer,
@@ -136,7 +131,7 @@ def _enhanced_side_by_side(enhancer: Enhancer, images: list[np.ndarray], mode: s
                            threshold: float) -> list[np.ndarray | None]:
     """Each image's enhanced version (None where it is not wanted), the wanted ones run side by side on all
     cores (a frame alone runs on one), so consecutive frames of a camera stream share the machine."""
-    wanted = [k for k, image in enumerate(images) if _wanted(image, mode, threshold)]
+    wanted = [k for k, image in enumerate(images) if wants_enhancing(image, mode, threshold)]
     out: list[np.ndarray | None] = [None] * len(images)
     for k, image in zip(wanted, enhancer([images[k] for k in wanted])):
         out[k] = image

@@ -72,6 +72,7 @@ class Pipeline:
     colour_map: ColourMap | None = None
     enhancement: EnhanceStage | None = None  # low-light enhancement and its temporal smoothing
     exposure_step: bool = True
+    colouring: bool = True  # False: rotations with their poses only (no colour, fusion or map), for calib latency
     reference: float | None = field(default=None, init=False)
     # log gains of the cameras that report no exposure, from the points they share with others, smoothed
     balance: dict[str, float] = field(default_factory=dict, init=False)
@@ -165,14 +166,14 @@ class Pipeline:
                 if self.odometry is None:
                     rotation.resolve()
                     stage_ms["decode_sync"] = clock.lap_ms()
-                    yield self._colour(Coloured(None, None, rotation, np.eye(4), {}, stage_ms=stage_ms))
+                    yield self._finished(Coloured(None, None, rotation, np.eye(4), {}, stage_ms=stage_ms))
                     clock.lap_ms()
                     continue
                 self.odometry.begin(rotation.scan)
                 self.odometry.remember()  # the last rotation's corners, found while this scan registers
                 odometry_ms = clock.lap_ms()
                 if pending is not None:
-                    yield self._colour(pending)
+                    yield self._finished(pending)
                     clock.lap_ms()
                 pose = self.odometry.finish(lambda r=rotation: r.resolve().motion_frames)
                 stage_ms["odometry"] = odometry_ms + clock.lap_ms()
@@ -182,10 +183,13 @@ class Pipeline:
                 # (the coloured scan, its stats and the frames used are `_colour`'s to fill in)
                 pending = Coloured(None, None, rotation, pose, {}, stage_ms=stage_ms, odometry=self.odometry.step)
             if pending is not None:
-                yield self._colour(pending)
+                yield self._finished(pending)
         finally:
             if self.odometry is not None:
                 self.odometry.close()
+
+    def _finished(self, result: Coloured) -> Coloured:
+        return self._colour(result) if self.colouring else result
 
     def _colour(self, result: Coloured) -> Coloured:
         """Colour correction, enhancement, smoothing, fusion and the map for a rotation whose pose is known."""

@@ -155,6 +155,7 @@ class CameraFrames:
                  ) -> None:
         self.readers = [RecordingReader(p) for p in paths]
         self.latency_s = dict(latency_s or {})  # per camera: a frame's stamp less this is its capture time
+        self.max_latency_s = max(self.latency_s.values(), default=0.0)
         have = set().union(*(r.cameras() for r in self.readers)) if self.readers else set()
         self.cameras = [c for c in cameras if c in have]
         topics = [camera_image_topic(c) for c in self.cameras] + [camera_exposure_topic(c) for c in self.cameras]
@@ -283,8 +284,7 @@ class RecordingStreams:
         """Every rotation with its frames; `resolved=False` yields each as soon as its frames are being
         decoded (call `Rotation.resolve()` before using them) so that other work can run meanwhile."""
         mcaps = [src.path for src in self.sources if src.kind == "mcap"]
-        frames = CameraFrames(mcaps, [c.name for c in self.rig.cameras if c.calibrated],
-                              {c.name: c.latency_s for c in self.rig.cameras})
+        frames = CameraFrames(mcaps, [c.name for c in self.rig.cameras if c.calibrated], self.rig.latencies)
         window = self.rig.fusion.sync_window_s
         pool = ThreadPoolExecutor(DECODE_THREADS, thread_name_prefix="decode") if frames.cameras else None
         try:
@@ -309,7 +309,7 @@ class RecordingStreams:
         still = self.still
         if times:
             frames.advance(max(times.values()) + max(window, MAX_WINDOW_S) + READ_AHEAD_S
-                           + max(frames.latency_s.values(), default=0.0))  # (a frame is logged that late)
+                           + frames.max_latency_s)  # (a frame is logged that late)
             frames.drop_before(min(times.values()) - KEEP_BEHIND_S)
         rotation = Rotation(scan, {})
         pending: list[tuple[str, float, list[FrameRecord], float]] = []

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.camera import brightness
+
 from .compose import compose
 
 MODEL_PATH = Path(__file__).with_name("litnet.onnx")
@@ -103,7 +105,10 @@ class Enhancer:
         return cv2.LUT(frame, lut)
 
 
-def is_dark(level: float, threshold: float) -> bool:
-    """Whether a frame of mean brightness `level` (0..1, `calib.camera.brightness`) is dark enough to enhance:
-    below the rig's `dark_threshold`."""
-    return level < threshold
+def wants_enhancing(image: np.ndarray, mode: str, threshold: float, level: float | None = None) -> bool:
+    """Whether a frame goes through the model: a colour frame (the model is for colour cameras), always with
+    `mode` "on", with "auto" when dark enough (its mean brightness `level`, 0..1, `calib.camera.brightness`,
+    found here when not given, below the rig's `dark_threshold`)."""
+    if image.ndim != 3:
+        return False
+    return mode == "on" or (mode == "auto" and (brightness(image) if level is None else level) < threshold)

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field, replace
 
 from calib.types import CameraFrame
 
-from .runtime import Enhancer, is_dark
+from .runtime import Enhancer, wants_enhancing
 from .smoothing import TemporalSmoother
 
 MODES = ("auto", "on", "off")
@@ -25,9 +25,7 @@ class EnhanceStage:
             raise ValueError(f"enhancement mode must be one of {', '.join(MODES)}, got {self.mode!r}")
 
     def wanted(self, frame: CameraFrame) -> bool:
-        if frame.image.ndim != 3:  # the model is for colour cameras
-            return False
-        return self.mode == "on" or (self.mode == "auto" and is_dark(frame.brightness, self.dark_threshold))
+        return wants_enhancing(frame.image, self.mode, self.dark_threshold, frame.brightness)
 
     def enhance(self, frames: dict[str, CameraFrame]) -> tuple[dict[str, CameraFrame], tuple[str, ...]]:
         """The frames with the dark ones enhanced (side by side, on all cores) and their names."""

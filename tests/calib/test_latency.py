@@ -15,14 +15,14 @@ from replay.streams import RecordingStreams
 
 
 def _true_rig(recording, path):
-    truth, _ = load_truth(recording)
+    truth, arrays = load_truth(recording)
     rig = default_rig(truth["seed"], profile=profile_of(truth)).rig.with_cameras([c["name"] for c in truth["cameras"]])
     save_rig(rig, path)
-    return truth, rig
+    return truth, arrays, rig
 
 
 def test_latency_of_the_field_webcams_within_5_ms(field_walk, tmp_path):
-    truth, rig = _true_rig(field_walk.mcap, tmp_path / "rig.yaml")
+    truth, arrays, rig = _true_rig(field_walk.mcap, tmp_path / "rig.yaml")
     result = litmap("calib", "latency", field_walk.mcap, "--rig", tmp_path / "rig.yaml", "-o", tmp_path / "timed.yaml",
                     "--json")
     summary = json.loads(result.stdout)
@@ -38,7 +38,6 @@ def test_latency_of_the_field_webcams_within_5_ms(field_walk, tmp_path):
         assert scores.max() > 1.2 * scores[0]  # a clear peak, not noise
     assert (tmp_path / "timed-report" / "latency" / "latency.png").stat().st_size > 10_000
     # with what it found, the frames the replay uses are timed at their capture, not at their arrival
-    _, arrays = load_truth(field_walk.mcap)
     epoch = truth["epoch_ns"] * 1e-9
     off = {}
     for label, r in (("stamps", rig), ("found", timed)):

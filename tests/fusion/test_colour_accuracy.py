@@ -17,7 +17,7 @@ from calib.coverage import blind_radius
 from fusion.algorithm1 import algorithm1
 from fusion.colour import FrameColour
 from fusion.colourise import ColouriseOptions, camera_views, colourise
-from recorder.sim import default_rig
+from recorder.sim import default_rig, load_truth
 from recorder.sim.profile import profile_of
 from recorder.sim.scoring import ColourScorer, ciede2000
 from replay.streams import RecordingStreams
@@ -119,7 +119,7 @@ def test_points_the_lens_folds_back_into_the_image_are_not_painted(light):
 
     from calib.camera import max_valid_radius
 
-    rig = default_rig(ColourScorer(light.mcap).doc["seed"]).rig
+    rig = default_rig(load_truth(light.mcap)[0]["seed"]).rig
     streams = RecordingStreams(light.mcap, rig=rig)
     rotation = next(r for r in streams.rotations() if len(r.frames) == len(rig.cameras))
     scan = rotation.scan

@@ -8,7 +8,7 @@ import pytest
 
 from fusion.colour import FrameColour, frame_colour
 from fusion.colourise import ColouriseOptions, colourise
-from recorder.sim import default_rig
+from recorder.sim import default_rig, load_truth
 from recorder.sim.scoring import ColourScorer, ciede2000
 from replay.streams import RecordingStreams
 
@@ -104,7 +104,7 @@ def test_cameras_without_exposure_are_balanced_by_what_they_share(request, which
     from fusion.overlap import overlap_gains
 
     recording = request.getfixturevalue(which)
-    rig = default_rig(ColourScorer(recording.mcap).doc["seed"]).rig
+    rig = default_rig(load_truth(recording.mcap)[0]["seed"]).rig
     streams = RecordingStreams(recording.mcap, rig=rig)
     options = ColouriseOptions.for_model(streams.model)
     rotations = [r for r in streams.rotations() if len(r.frames) >= 2][:4]
@@ -151,7 +151,7 @@ def test_a_recording_without_exposures_is_balanced_in_the_replay(field_light, tm
         for m in reader.messages():
             if not m.topic.endswith(EXPOSURE_TOPIC_SUFFIX):
                 writer.write_raw(m.topic, m.schema_name, bytes(m.data), m.log_time_ns, m.publish_time_ns)
-    rig = default_rig(ColourScorer(field_light.mcap).doc["seed"]).rig
+    rig = default_rig(load_truth(field_light.mcap)[0]["seed"]).rig
     runs = {}
     for label, path in (("exposures", field_light.mcap), ("none", bare)):
         pipeline = Pipeline.open(path, rig, mapping=False)

@@ -49,13 +49,13 @@ def test_lidar_and_two_cameras_at_their_rates(tmp_path):
     assert np.all(np.diff(stamps) >= 0)
     with RecordingReader(files[0]) as r:
         front = np.array([i.stamp_ns for i in r.images("front")]) * 1e-9
-        left = np.array([i.stamp_ns for i in r.images("left")]) * 1e-9
+        left_ns = [i.stamp_ns for i in r.images("left")]
+        left = np.array(left_ns) * 1e-9
         infos = list(r.camera_infos("front"))
         diag = [m.log_time_ns for m in r.messages(["/diagnostics"])]
         scans = [len(s) for _p, s, _t in r.velodyne_messages()]
         positions = list(r.position_packets())
         exposures = list(r.exposures())
-        left_ns = [i.stamp_ns for i in r.images("left")]
     for stamps_s, fps in ((front, 30), (left, 15)):
         stats = stream_stats(stamps_s)
         assert abs(stats["rate_hz"] - fps) < fps * 0.05, stats

@@ -30,6 +30,11 @@ def _pjlab_rig(shared_data, name: str, tmp_path):
     return folder, path, image
 
 
+def _by_position(xyz: np.ndarray) -> np.ndarray:
+    """An order of the points by position: the same points in two files, whatever their order, match."""
+    return np.lexsort((xyz[:, 2], xyz[:, 1], xyz[:, 0]))
+
+
 def _plain_reference(scan, cam, image):
     """OpenCV's own projection through K, D, T and the 3×3 mean at the projected (sub-pixel) position."""
     t = cam.T_cam_lidar
@@ -133,8 +138,7 @@ def test_same_colours_as_the_recording_path(shared_data, tmp_path):
     with np.load(tmp_path / "cli.npz") as z:
         cli_xyz, cli_rgb, cli_col = z["xyz"], z["rgb"], z["coloured"]
     rec_scan = coloured.scan.scan
-    key = lambda xyz: np.lexsort((xyz[:, 2], xyz[:, 1], xyz[:, 0]))  # noqa: E731 - match points by position
-    a, b = key(rec_scan.xyz), key(cli_xyz)
+    a, b = _by_position(rec_scan.xyz), _by_position(cli_xyz)
     np.testing.assert_array_equal(rec_scan.xyz[a], cli_xyz[b])
     np.testing.assert_array_equal(coloured.scan.coloured[a], cli_col[b])
     np.testing.assert_array_equal(coloured.scan.rgb[a], cli_rgb[b])
@@ -271,15 +275,13 @@ def test_every_scan_format_greyscale_photos_and_what_it_says(tmp_path):
     o3d.t.io.write_point_cloud(str(tmp_path / "scan_bin.pcd"), cloud)
     o3d.t.io.write_point_cloud(str(tmp_path / "scan_ascii.pcd"), cloud, write_ascii=True)
     np.column_stack([xyz, intensity]).astype("<f4").tofile(tmp_path / "scan.bin")
-    results = {}
-    for name in ("scan.npz", "scan_bin.pcd", "scan_ascii.pcd", "scan.ply", "scan.bin"):
-        report = colourise_files(tmp_path / name, photos, load_rig(rig_path), tmp_path / f"{name}.out.npz")
-        results[name] = report
+    loaded = load_rig(rig_path)
+    results = {name: colourise_files(tmp_path / name, photos, loaded, tmp_path / f"{name}.out.npz")
+               for name in ("scan.npz", "scan_bin.pcd", "scan_ascii.pcd", "scan.ply", "scan.bin")}
     first = results["scan.npz"].scan
-    key = lambda p: np.lexsort((p[:, 2], p[:, 1], p[:, 0]))  # noqa: E731 - match points by position
-    a = key(first.scan.xyz)
+    a = _by_position(first.scan.xyz)
     for name, report in results.items():  # the same points (in any order), so the same colours
-        b = key(report.scan.scan.xyz)
+        b = _by_position(report.scan.scan.xyz)
         assert len(b) == len(xyz), name
         np.testing.assert_allclose(report.scan.scan.xyz[b], first.scan.xyz[a], atol=1e-5, err_msg=name)
         np.testing.assert_array_equal(report.scan.coloured[b], first.coloured[a], err_msg=name)
@@ -290,10 +292,10 @@ def test_every_scan_format_greyscale_photos_and_what_it_says(tmp_path):
     assert by_left.sum() > 1000 and by_front.sum() > 1000
     assert (first.rgb[by_left] == first.rgb[by_left][:, :1]).all()  # grey photo, grey colours
     # the front camera's colours are its photo's, away from the blocks' edges
-    from fusion.colourise import camera_view, options_for_scan
+    from fusion.colourise import camera_views, options_for_scan
 
-    cam = load_rig(rig_path).camera("front")
-    view = camera_view(first.scan, cam, options_for_scan(first.scan))
+    views = dict(zip(cams, camera_views(first.scan, [loaded.camera(n) for n in cams], options_for_scan(first.scan))))
+    view = views["front"]
     u, v = view.u[by_front], view.v[by_front]
     inner = (np.abs((u + 0.5) % 40 - 20) < 14) & (np.abs((v + 0.5) % 40 - 20) < 14)
     expected = colour[np.rint(v[inner]).astype(int), np.rint(u[inner]).astype(int), ::-1]
@@ -317,21 +319,15 @@ def test_every_scan_format_greyscale_photos_and_what_it_says(tmp_path):
         photo = cv2.imread(str(photos[name]))
         changed = (drawn != photo).any(2)
         assert 0.01 < changed.mean() < 0.6
-        view = camera_view(first.scan, load_rig(rig_path).camera(name), options_for_scan(first.scan))
+        view = views[name]
         ys, xs = np.nonzero(changed)
         pu, pv = view.u[view.visible], view.v[view.visible]
         assert xs.min() >= pu.min() - 4 and xs.max() <= pu.max() + 4 and ys.min() >= pv.min() - 4 \
             and ys.max() <= pv.max() + 4
     # where every point went: the blind ones are those no camera's image holds (projected independently)
-    from calib.camera import project
-
     blind = np.ones(len(xyz), bool)
-    for cam in load_rig(rig_path).cameras:
-        t = cam.T_cam_lidar
-        pc = first.scan.xyz.astype(np.float64) @ t[:3, :3].T + t[:3, 3]
-        uv = project(np.where(pc[:, 2:3] > 0.05, pc, 1.0), cam.K, cam.D)
-        blind &= ~((pc[:, 2] > 0.05) & (uv[:, 0] >= -0.5) & (uv[:, 0] < 639.5) & (uv[:, 1] >= -0.5)
-                   & (uv[:, 1] < 479.5))
+    for cam in loaded.cameras:
+        blind &= ~_plain_reference(first.scan, cam, cv2.imread(str(photos[cam.name])))[0]
     s = results["scan.npz"].stats
     assert abs(s.blind - blind.sum()) <= 0.001 * len(xyz)  # (colourise projects the snapped points)
     assert s.coloured + s.blind + s.occluded + s.no_frame == s.points
@@ -355,12 +351,13 @@ def test_a_point_two_cameras_see_takes_the_view_nearer_the_centre():
              "T_cam_lidar": _looking(f)} for n, f in (("a", [1, 0, 0]), ("b", turned))]
     frames = {n: CameraFrame(n, 0.0, np.full((480, 640, 3), 100 if n == "a" else 200, np.uint8)) for n in "ab"}
     options = options_for_scan(scan)
-    picks = []
+    picks, runs = [], []
     for order in (cams, cams[::-1]):
         rig = rig_from_dict({"lidar": {"model": "VLP-16"}, "cameras": order})
         coloured, _ = colourise(scan, rig.cameras, frames, options=options)
+        runs.append((rig, coloured))
         picks.append(np.where(coloured.coloured, np.array(coloured.cameras)[np.maximum(coloured.camera, 0)], ""))
-    rig = rig_from_dict({"lidar": {"model": "VLP-16"}, "cameras": cams})
+    rig, first = runs[0]
     views = {c.name: camera_view(scan, c, options) for c in rig.cameras}
     both = views["a"].visible & views["b"].visible
     centre = {n: np.hypot((v.u - 320) / 320, (v.v - 240) / 240) for n, v in views.items()}
@@ -370,5 +367,4 @@ def test_a_point_two_cameras_see_takes_the_view_nearer_the_centre():
     assert (picks[0][clear] == nearer[clear]).mean() > 0.99
     assert (picks[0] == picks[1])[clear].all()  # (an exact tie, halfway between the two, goes to the first)
     got = np.array([frames[n].image[0, 0, 0] if n else 0 for n in picks[0]])  # each took its camera's colour
-    coloured_rgb = colourise(scan, rig.cameras, frames, options=options)[0].rgb[:, 0]
-    assert (coloured_rgb[picks[0] != ""] == got[picks[0] != ""]).all()
+    assert (first.rgb[:, 0][picks[0] != ""] == got[picks[0] != ""]).all()
