@@ -21,9 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from calib.camera import srgb_decode, srgb_encode
+from calib.camera import project, srgb_decode, srgb_encode
 from calib.types import Scan
 
+from .isp import vignetting_at
 from .rig import CameraTruth
 
 
@@ -120,29 +121,25 @@ class ColourScorer:
         k = self._frame_index(camera, stamp)
         return float(self.arrays[f"{camera}/exposure_s"][k]), float(self.arrays[f"{camera}/gain"][k])
 
-    def light(self, scan: Scan) -> np.ndarray | None:
+    def light(self, scan: Scan, world: np.ndarray | None = None) -> np.ndarray | None:
         """(N, 3) the lamps' light (relative irradiance) at the surface nearest each point, shadows and the
-        headlamp at the rig's pose at the scan's stamp included; None under uniform light (ideal profile)."""
+        headlamp at the rig's pose at the scan's stamp included; None under uniform light (ideal profile).
+        `world`: the scan's points in the world (`world(scan)`), when already found."""
         lighting = self.scene.lighting
         if lighting is None:
             return None
-        surface, prim = self.scene.closest(self.world(scan))
+        surface, prim = self.scene.closest(self.world(scan) if world is None else world)
         bary = _barycentric(self.scene.vertices, self.scene.triangles, surface, prim)
         normals = self.scene.smooth_normals(prim, bary)
         pose = self._pose(scan.stamp - self.epoch_s)
         return (lighting.static(self.scene, prim, bary)
                 + lighting.headlamp_irradiance(self.scene, surface, normals, pose)).astype(np.float64)
 
-    def _vignetting(self, camera: str, scan: Scan, sel: np.ndarray, k: int) -> np.ndarray:
-        """The lens's relative illumination at the true pixel of points `sel` in the camera's capture `k`
-        (the rig posed at its capture time, not its stamp, which runs the camera's latency late)."""
-        from calib.camera import project
-
-        from .isp import vignetting_at
-
+    def _vignetting(self, camera: str, world: np.ndarray, k: int) -> np.ndarray:
+        """The lens's relative illumination at the true pixel of points `world` (in the world) in the camera's
+        capture `k` (the rig posed at its capture time, not its stamp, which runs the camera's latency late)."""
         truth = self.cameras[camera]
         cam = truth.camera
-        world = self.world(scan)[sel]
         t = cam.T_cam_lidar @ np.linalg.inv(self._pose(float(self.arrays[f"{camera}/capture_t"][k])))
         pc = world @ t[:3, :3].T + t[:3, 3]
         uv = project(np.where(pc[:, 2:3] > 1e-6, pc, 1e-6), cam.K, np.asarray(cam.D, np.float64), cam.model)
@@ -157,23 +154,25 @@ class ColourScorer:
         (sRGB 0..1; NaN where `camera_of` is −1). Field webcams need the `scan` the colours belong to (for
         the light at each point, `light(scan)` unless given, and each point's pixel)."""
         out = np.full((len(rgb), 3), np.nan)
+        world = None  # the scan's points in the world, found once for the light and every camera's lens
         for i, name in enumerate(cameras):
             sel = camera_of == i
             if not sel.any():
                 continue
-            exposure, gain = self.frame(name, stamps[name])
+            k = self._frame_index(name, stamps[name])
+            exposure, gain = float(self.arrays[f"{name}/exposure_s"][k]), float(self.arrays[f"{name}/gain"][k])
             truth = self.cameras[name]
             if truth.field is None or self.scene.lighting is None:
                 out[sel] = undo_response(rgb[sel], truth, exposure, gain, self.lux)
                 continue
             if scan is None:
                 raise ValueError("a field recording's colours are scored with their scan (the light at each point)")
-            light = self.light(scan) if light is None else light
-            k = self._frame_index(name, stamps[name])
+            world = self.world(scan) if world is None else world
+            light = self.light(scan, world) if light is None else light
             awb = [float(self.arrays[f"{name}/awb_{c}"][k]) for c in "rgb"]
             out[sel] = undo_field_camera(rgb[sel], truth, exposure, gain, self.lux, np.asarray(awb),
                                          float(self.arrays[f"{name}/flicker"][k]),
-                                         self._vignetting(name, scan, sel, k), light[sel])
+                                         self._vignetting(name, world[sel], k), light[sel])
         return out
 
 
