@@ -64,10 +64,12 @@ def overlap_gains(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[s
     if not free or len(cams) < 2:
         return {}
     views, rgb = shared_colours(scan, cams, frames, colours, options, poses, found)
-    lum = np.full((len(cams), len(scan)), np.nan)
+    log_lum = np.full((len(cams), len(scan)), np.nan)  # log luminance of the points each camera sees well
     for k, view in enumerate(views):
-        y = srgb_decode(rgb[k] / 255.0) @ LUMA
-        lum[k] = np.where(view.visible & (y >= LUMINANCE_RANGE[0]) & (y <= LUMINANCE_RANGE[1]), y, np.nan)
+        idx = np.flatnonzero(view.visible)
+        y = srgb_decode(rgb[k][idx] / 255.0) @ LUMA
+        ok = (y >= LUMINANCE_RANGE[0]) & (y <= LUMINANCE_RANGE[1])
+        log_lum[k, idx[ok]] = np.log(y[ok])
     # unknowns: the log gains of the cameras without exposure; a camera with one is held at gain 1
     column = {c.name: j for j, c in enumerate(c for c in cams if c.name in free)}
     rows, rhs, weights, paired = [], [], [], set()
@@ -76,7 +78,7 @@ def overlap_gains(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[s
             ja, jb = column.get(cams[a].name), column.get(cams[b].name)
             if ja is None and jb is None:
                 continue  # two held cameras: nothing to learn
-            both = np.isfinite(lum[a]) & np.isfinite(lum[b])
+            both = np.isfinite(log_lum[a]) & np.isfinite(log_lum[b])
             n = int(both.sum())
             if n < MIN_SHARED_POINTS:
                 continue
@@ -86,7 +88,7 @@ def overlap_gains(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[s
             if jb is not None:
                 row[jb] = -1.0
             rows.append(row)
-            rhs.append(-float(np.median(np.log(lum[a, both]) - np.log(lum[b, both]))))
+            rhs.append(-float(np.median(log_lum[a, both] - log_lum[b, both])))
             weights.append(np.sqrt(n))
             paired.update(name for name in (cams[a].name, cams[b].name) if name in column)
     if not rows:
