@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -35,7 +35,7 @@ from fusion.colourise import (
     options_for_scan,
     scan_views,
 )
-from fusion.enhance.stage import EnhanceStage
+from fusion.enhance.stage import EnhanceStage, band_rows
 from fusion.overlap import overlap_gains
 from fusion.parallel import workers_for
 from fusion.sync import STILL_BLUR_PX, expected_blur_px
@@ -73,6 +73,9 @@ class Pipeline:
     enhancement: EnhanceStage | None = None  # low-light enhancement and its temporal smoothing
     exposure_step: bool = True
     colouring: bool = True  # False: rotations with their poses only (no colour, fusion or map), for calib latency
+    # whether camera NAME's frame at rotation STAMP will be shown (its enhanced frame is then made whole;
+    # fusion needs only the rows the points land in): the review file's camera images
+    shown: Callable[[str, float], bool] | None = None
     reference: float | None = field(default=None, init=False)
     # log gains of the cameras that report no exposure, from the points they share with others, smoothed
     balance: dict[str, float] = field(default_factory=dict, init=False)
@@ -147,12 +150,26 @@ class Pipeline:
                 return False
         return True
 
-    def enhance(self, frames: dict[str, CameraFrame]) -> tuple[dict[str, CameraFrame], tuple[str, ...]]:
-        return self.enhancement.enhance(frames) if self.enhancement else (frames, ())
+    def enhance(self, frames: dict[str, CameraFrame], rows: dict[str, tuple[int, int]] | None,
+                stamp: float) -> tuple[dict[str, CameraFrame], tuple[str, ...]]:
+        if not self.enhancement:
+            return frames, ()
+        whole = (lambda name: self.shown(name, stamp)) if self.shown else None
+        return self.enhancement.enhance(frames, rows, whole)
 
     def smooth(self, raw: dict[str, CameraFrame], frames: dict[str, CameraFrame],
                enhanced: tuple[str, ...]) -> dict[str, CameraFrame]:
         return self.enhancement.smooth(raw, frames, enhanced) if self.enhancement else frames
+
+    def frame_rows(self, views: ScanViews) -> dict[str, tuple[int, int]]:
+        """Per camera, the band of its frame that the scan's points land in (`band_rows`): all that fusion
+        samples, so all that needs enhancing."""
+        out = {}
+        for name, seen in zip(views.cameras, views.seen):
+            rows = band_rows(seen.v, self.rig.camera(name).height)
+            if rows is not None:
+                out[name] = rows
+        return out
 
     def run(self) -> Iterator[Coloured]:
         """Every rotation, coloured and mapped, in order. With odometry, a rotation is coloured (and the
@@ -199,15 +216,21 @@ class Pipeline:
         if self.options is None:  # the beam spacing as this recording's LiDAR spun
             self.options = options_for_scan(scan)
         colours = self.colours(rotation.frames)
+        clock.lap("colour")
         poses = self.odometry.trajectory if self.odometry else None
-        views = None  # the cameras' views, found once where the balance needs them before fusion
-        if self.exposure_step and any(exposure_product(f) is None for f in rotation.frames.values()):
+        views = rows = None  # the cameras' views: found here once where the balance or the enhancement needs them
+        balance = self.exposure_step and any(exposure_product(f) is None for f in rotation.frames.values())
+        dark = self.enhancement is not None and any(self.enhancement.wanted(f) for f in rotation.frames.values())
+        if balance or dark:
             cams = [c for c in rig.cameras if c.calibrated]
             views = scan_views(scan, cams, self.options, frame_stamps(cams, rotation.frames), poses,
                                workers=workers_for(len(scan)))
+            rows = self.frame_rows(views) if dark else None
+            clock.lap("views")
+        if balance:
             colours = self.balanced(scan, rotation.frames, colours, views)
             clock.lap("balance")
-        frames, enhanced = self.enhance(rotation.frames)
+        frames, enhanced = self.enhance(rotation.frames, rows, scan.stamp)
         for name in enhanced:
             colours[name] = FrameColour.for_camera(rig.camera(name))
         clock.lap("enhance")

@@ -133,7 +133,7 @@ class ReplayLog:
                               UNCOLOURED)
             s.log("world/rig/lidar/by_camera", rr.Points3D(scan.xyz[keep], colors=by_cam, radii=0.02))
         for name, jpeg in jpegs.items():
-            if stamp - self._last_image.get(name, -np.inf) >= sz.image_every_s:
+            if self.image_due(name, stamp):
                 s.log(f"world/rig/{name}/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
                 if name in enhanced:
                     s.log(f"world/rig/{name}/enhanced", rr.Image(enhanced[name], color_model="BGR").compress(85))
@@ -149,6 +149,10 @@ class ReplayLog:
             s.log(f"plots/time/{stage}", rr.Scalars(ms))
         if odometry is not None:
             self._odometry(odometry)
+
+    def image_due(self, name: str, stamp: float) -> bool:
+        """Whether camera `name`'s images of the rotation at `stamp` go into the file."""
+        return stamp - self._last_image.get(name, -np.inf) >= self.sizes.image_every_s
 
     def _odometry(self, step: OdometryStep) -> None:
         """What the scan constrains (the translation eigenvalues' shares), the cameras' tracks and how far

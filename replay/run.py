@@ -110,6 +110,7 @@ def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None
     used: dict[str, int] = {}
     why_not: dict[str, str] = {}
     log = ReplayLog(out, rig, Path(paths[0]).stem, ReviewSizes.full() if full else ReviewSizes())
+    pipeline.shown = log.image_due  # the enhanced frames the file shows are made whole
     first = last = None
     try:
         for step in pipeline.run():

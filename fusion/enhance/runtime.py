@@ -11,6 +11,13 @@ model learnt from were all exposed by the webcams' auto-exposure to about the sa
 network sees too little of the frame to know (its view is local). The model's metadata carries that level
 (`output_level`, the training targets' mean brightness); each enhanced frame is scaled towards it by one
 lookup table, by at most ±25 % (`LEVEL_RANGE`), so a saturated or a black frame stays what it is.
+
+A frame can be enhanced in a band of its rows only (`rows`): the replay's fusion samples a frame only where
+the LiDAR's points land, a band across the middle of each camera's view. The exposure step then needs the
+whole frame's level, which the band does not have: it is given the band's share of the whole frame's
+brightness (`share`, learnt by the caller from a frame of that camera enhanced whole), and the rows outside
+the band are brightened by one plain gain (the band's own, input to output), enough for a look at the
+frame's brightness but not for sampling.
 """
 
 from __future__ import annotations
@@ -66,25 +73,44 @@ class Enhancer:
         self.input = self.session.get_inputs()[0].name
         self._pool = None
 
-    def __call__(self, frames: np.ndarray | list[np.ndarray]) -> np.ndarray | list[np.ndarray]:
+    def __call__(self, frames: np.ndarray | list[np.ndarray], rows: list[tuple[int, int] | None] | None = None,
+                 shares: list[float] | None = None) -> np.ndarray | list[np.ndarray]:
         """Enhance one BGR uint8 frame (H, W, 3), or a list of frames (of any sizes: each runs on its own, the
-        frames of a list side by side on all cores)."""
+        frames of a list side by side on all cores). `rows`: per frame of a list, the rows (start, stop) to
+        enhance, None for all of them; `shares`: per frame given rows, their share of the whole frame's
+        brightness after enhancement (module docstring)."""
         single = isinstance(frames, np.ndarray)
         batch = [frames] if single else list(frames)
         if not batch:
             return []
         if any(f.dtype != np.uint8 or f.ndim != 3 for f in batch):
             raise ValueError("frames must be uint8 BGR images (H, W, 3)")
+        jobs = list(zip(batch, rows or [None] * len(batch), shares or [1.0] * len(batch)))
         if len(batch) > 1 and self.threads > 1:
             if self._pool is None:
                 from concurrent.futures import ThreadPoolExecutor
 
                 self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="enhance")
-            return list(self._pool.map(self._one, batch))  # onnxruntime lets go of the GIL while it runs
-        y = [self._one(f) for f in batch]
+            return list(self._pool.map(lambda job: self._one(*job), jobs))  # onnxruntime lets go of the GIL
+        y = [self._one(*job) for job in jobs]
         return y[0] if single else y
 
-    def _one(self, frame: np.ndarray) -> np.ndarray:
+    def _one(self, frame: np.ndarray, rows: tuple[int, int] | None = None, share: float = 1.0) -> np.ndarray:
+        h = frame.shape[0]
+        r0, r1 = (max(0, rows[0]), min(h, rows[1])) if rows else (0, h)
+        y = self._network(frame[r0:r1])
+        if self.level:
+            y = _lut(y, self.exposure_gain(float(y[::4, ::4].mean()) / max(share, 1e-3)))
+        if (r0, r1) == (0, h):
+            return y
+        out = np.empty_like(frame)
+        out[r0:r1] = y
+        plain = _lut(frame, float(y[::4, ::4].mean()) / max(float(frame[r0:r1:4, ::4].mean()), 1.0))
+        out[:r0], out[r1:] = plain[:r0], plain[r1:]
+        return out
+
+    def _network(self, frame: np.ndarray) -> np.ndarray:
+        """The model's frame, before the exposure step."""
         h, w = frame.shape[:2]
         ph, pw = -h % self.block, -w % self.block
         x = frame[None]
@@ -93,16 +119,17 @@ class Enhancer:
         frame_gain, quarter, eighth, residual = (m[0] for m in self.session.run(None, {self.input: x}))
         y = np.empty_like(x[0])
         compose(x[0], frame_gain, quarter, eighth, residual, y)
-        y = y[:h, :w]
-        return self._exposed(y) if self.level else y
+        return y[:h, :w]
 
-    def _exposed(self, frame: np.ndarray) -> np.ndarray:
-        import cv2
+    def exposure_gain(self, mean: float) -> float:
+        """The exposure step's gain for an enhanced frame whose mean level (0..255) is `mean`."""
+        return float(np.clip(self.level * 255.0 / max(mean, 1e-3), *LEVEL_RANGE))
 
-        mean = float(frame[::4, ::4].mean())
-        gain = float(np.clip(self.level * 255.0 / max(mean, 1e-3), *LEVEL_RANGE))
-        lut = np.clip(np.arange(256) * gain + 0.5, 0, 255).astype(np.uint8)
-        return cv2.LUT(frame, lut)
+
+def _lut(frame: np.ndarray, gain: float) -> np.ndarray:
+    import cv2
+
+    return cv2.LUT(frame, np.clip(np.arange(256) * gain + 0.5, 0, 255).astype(np.uint8))
 
 
 def wants_enhancing(image: np.ndarray, mode: str, threshold: float, level: float | None = None) -> bool:

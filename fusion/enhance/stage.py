@@ -1,16 +1,28 @@
 """Enhancement as a stage over one rotation's frames: which frames are enhanced (dark ones, or all, or
-none), the model run once for all of them, and each camera's temporal smoothing."""
+none), the model run once for all of them, and each camera's temporal smoothing.
+
+Fusion samples a frame only in the rows the scan's points land in (`rows`, from the cameras' views), so a
+frame is enhanced in those rows only (a band of the smoother's whole cell rows, `cell_rows`), about half
+the model's work on the rig's cameras. A camera's frame is enhanced whole the first time (which teaches the
+stage the band's share of the frame's brightness, for the exposure step: `Enhancer`), whenever its band
+grows, and whenever the caller will show it (`whole`, e.g. the review file's camera images).
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
+import numpy as np
+
 from calib.types import CameraFrame
+from fusion.parallel import available_cores, run_all
 
 from .runtime import Enhancer, wants_enhancing
-from .smoothing import TemporalSmoother
+from .smoothing import TemporalSmoother, cell_rows
 
 MODES = ("auto", "on", "off")
+ROW_MARGIN_PX = 16  # beyond the points' rows: fusion's sampling window (±6 px) and the network's view of it
 
 
 @dataclass
@@ -19,6 +31,10 @@ class EnhanceStage:
     mode: str = "auto"  # auto: frames darker than `dark_threshold`; on: every frame; off: none
     dark_threshold: float = 0.12
     smoothers: dict[str, TemporalSmoother] = field(default_factory=dict)
+    # per camera: the band its frames are enhanced in (it only grows: a band that moved would restart the
+    # smoothing), and that band's share of the whole frame's brightness after enhancement
+    bands: dict[str, tuple[int, int]] = field(default_factory=dict)
+    shares: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -27,25 +43,55 @@ class EnhanceStage:
     def wanted(self, frame: CameraFrame) -> bool:
         return wants_enhancing(frame.image, self.mode, self.dark_threshold, frame.brightness)
 
-    def enhance(self, frames: dict[str, CameraFrame]) -> tuple[dict[str, CameraFrame], tuple[str, ...]]:
-        """The frames with the dark ones enhanced (side by side, on all cores) and their names."""
+    def enhance(self, frames: dict[str, CameraFrame], rows: dict[str, tuple[int, int]] | None = None,
+                whole: Callable[[str], bool] | None = None) -> tuple[dict[str, CameraFrame], tuple[str, ...]]:
+        """The frames with the dark ones enhanced (side by side, on all cores) and their names. `rows`: per
+        camera, the band of its frame that is needed (`band_rows`); a camera without one, or that `whole`
+        names, or whose band grew, is enhanced whole."""
         names = tuple(n for n, f in frames.items() if self.wanted(f))
         if not names:
             return frames, ()
+        part = {}
+        for n in (n for n in names if n in (rows or {})):
+            old, new = self.bands.get(n), rows[n]
+            band = self.bands[n] = new if old is None else (min(old[0], new[0]), max(old[1], new[1]))
+            if band == old and n in self.shares and not (whole and whole(n)):
+                part[n] = band
+            else:
+                self.shares.pop(n, None)
+        images = self.enhancer([frames[n].image for n in names], [part.get(n) for n in names],
+                               [self.shares.get(n, 1.0) for n in names])
         out = dict(frames)
-        for n, image in zip(names, self.enhancer([frames[n].image for n in names])):
+        for n, image in zip(names, images):
             out[n] = replace(frames[n], image=image)
+            if n in self.bands and n not in part:  # enhanced whole: what its band's share of the brightness is
+                r0, r1 = self.bands[n]
+                self.shares[n] = float(image[r0:r1:4, ::4].mean()) / max(float(image[::4, ::4].mean()), 1e-3)
         return out, names
 
     def smooth(self, raw: dict[str, CameraFrame], frames: dict[str, CameraFrame],
                enhanced: tuple[str, ...]) -> dict[str, CameraFrame]:
-        """Each enhanced frame smoothed against its camera's recent frames; a camera whose frames are not
-        enhanced (it became bright) starts afresh next time."""
+        """Each enhanced frame smoothed against its camera's recent frames (in its band, where it has one); a
+        camera whose frames are not enhanced (it became bright) starts afresh next time."""
         out = dict(frames)
         for name in frames:
             smoother = self.smoothers.setdefault(name, TemporalSmoother())
-            if name in enhanced:
-                out[name] = replace(frames[name], image=smoother(raw[name].image, frames[name].image))
-            else:
+            if name not in enhanced:
                 smoother.reset()
+                self.bands.pop(name, None)
+                self.shares.pop(name, None)
+
+        def smoothed(name: str) -> np.ndarray:  # OpenCV lets go of the GIL: the cameras side by side
+            return self.smoothers[name](raw[name].image, frames[name].image, self.bands.get(name))
+
+        for name, image in zip(enhanced, run_all(smoothed, enhanced, available_cores())):
+            out[name] = replace(frames[name], image=image)
         return out
+
+
+def band_rows(v: np.ndarray, height: int) -> tuple[int, int] | None:
+    """The band of a frame `height` rows high that holds the image rows `v` of the points a camera sees,
+    with a margin, as whole cell rows of the smoother's grid; None when it sees none."""
+    if not len(v):
+        return None
+    return cell_rows(float(v.min()) - ROW_MARGIN_PX, float(v.max()) + 1 + ROW_MARGIN_PX, height)

@@ -76,6 +76,26 @@ def test_bright_frames_are_left_alone_in_auto_mode(enhancer, held_out):
     assert not np.array_equal(out["dark"].image, held_out.dark[k])
 
 
+def test_a_band_of_rows_is_enhanced_as_in_the_whole_frame(enhancer, held_out):
+    """The replay enhances only the rows its points land in: given the band's share of the whole frame's
+    brightness (learnt from a whole frame), the band comes out as in the whole frame, up to the network's
+    view of the rows beyond it; the rows outside are brightened by a plain gain to about the same level."""
+    r0, r1 = 160, 640  # the rig's cameras see the LiDAR's points in rows 242–570
+    errors, levels = [], []
+    for dark in held_out.dark:
+        whole = enhancer(dark)
+        share = float(whole[r0:r1:4, ::4].mean()) / float(whole[::4, ::4].mean())
+        band = enhancer([dark], [(r0, r1)], [share])[0]
+        assert band.shape == dark.shape and band.dtype == np.uint8
+        inner = slice(r0 + 16, r1 - 16)
+        errors.append(np.abs(band[inner].astype(int) - whole[inner]).mean())
+        levels.append(brightness(band) / brightness(whole))
+    print(f"band against whole: mean |difference| {np.mean(errors):.2f} levels (worst frame {max(errors):.2f}); "
+          f"brightness {min(levels):.2f}–{max(levels):.2f} of the whole frame's")
+    assert np.mean(errors) < 2.5 and max(errors) < 5.0
+    assert 0.85 < min(levels) and max(levels) < 1.15
+
+
 @pytest.mark.parametrize("value", [0, 255])
 def test_black_and_saturated_frames(enhancer, value):
     frame = np.full((720, 1280, 3), value, np.uint8)

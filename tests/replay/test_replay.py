@@ -112,6 +112,53 @@ def test_map_colours_against_the_truth(light, tmp_path):
     assert coloured.mean() > 0.95
 
 
+def test_dark_frames_are_enhanced_where_the_points_land(field_dark):
+    """The replay enhances a dark frame only in the band of rows its camera's points land in (a camera's
+    first frame, and those the file shows, whole): the map's colours come out as with every frame enhanced
+    whole, up to a level or two, on the still 0.5 lx field recording."""
+    from replay.pipeline import Pipeline
+
+    def coloured(shown):
+        pipeline = Pipeline.open(field_dark.mcap, enhance="on")
+        pipeline.shown = shown
+        steps = [(step.scan.rgb.copy(), step.scan.coloured.copy(), step.enhanced,
+                  {n: step.frames[n].image for n in step.enhanced}) for step in pipeline.run()]
+        errors.append(np.median(np.concatenate([ciede2000(rgb[col] / 255.0, truth[col])
+                                                for (rgb, col, *_), truth in zip(steps, truths)])))
+        return steps, pipeline.enhancement
+
+    from recorder.sim.scoring import ColourScorer, ciede2000
+    from replay.streams import RecordingStreams
+
+    scorer = ColourScorer(field_dark.mcap)
+    truths = [scorer.truth(scan) for scan in RecordingStreams(field_dark.mcap).scans()]
+    errors = []
+
+    whole, _ = coloured(lambda name, stamp: True)
+    band, stage = coloured(None)
+    assert len(whole) == len(band) >= 8
+    assert len(stage.bands) == 4 and all(0.5 < s < 2.0 for s in stage.shares.values())
+    diff, seen, in_band = [], set(), 0
+    for (rgb_w, col_w, names_w, frames_w), (rgb_b, col_b, names_b, frames_b) in zip(whole, band):
+        assert names_w == names_b and np.array_equal(col_w, col_b)
+        diff.append(np.abs(rgb_w[col_w].astype(int) - rgb_b[col_b]).max(axis=1))
+        for name in names_b:  # a camera's first frame whole; later ones mostly in their band only
+            top = stage.bands[name][0]
+            same_top = np.array_equal(frames_w[name][:top], frames_b[name][:top])
+            assert same_top or name in seen, name
+            in_band += not same_top
+            seen.add(name)
+    frames = sum(len(step[2]) for step in band)
+    diff = np.concatenate(diff)
+    print(f"{in_band} of {frames} frames enhanced in their band; {len(diff)} coloured points: colours against "
+          f"whole frames mean {diff.mean():.2f} levels, {100 * (diff > 4).mean():.2f} % more than 4 levels "
+          f"apart, at most {diff.max()}; median CIEDE2000 against the truth {errors[1]:.2f} (whole frames "
+          f"{errors[0]:.2f})")
+    assert in_band >= frames // 2
+    assert diff.mean() < 2.0 and (diff > 4).mean() < 0.1 and diff.max() <= 32
+    assert errors[1] < errors[0] + 0.3
+
+
 def test_rrd_verifies_and_holds_the_review_entities(walk_replay):
     _, out, _ = walk_replay
     verify = subprocess.run([RERUN, "rrd", "verify", str(out / "out.rrd")], capture_output=True, text=True)
