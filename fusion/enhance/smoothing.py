@@ -8,8 +8,8 @@ through, a lamp switched on, the camera turning) restarts from the new frame, so
 moving object.
 
 A frame enhanced in a band of its rows only (the replay's, `Enhancer(..., rows=)`) is smoothed in that band,
-on the grid's cells there: the band is made of whole cell rows (`cell_rows`), so that its cells are the
-whole frame's. A band of other cells than the last one restarts the camera.
+on the grid's cells cut to it (the first and last cell rows may be part-cells), so that its cells are the
+whole frame's wherever they lie inside it; a band of other rows than the last one restarts the camera.
 """
 
 from __future__ import annotations
@@ -28,12 +28,30 @@ def _cells(image: np.ndarray, grid: tuple[int, int] = GRID) -> np.ndarray:
     return cv2.resize(grey.astype(np.float32), grid, interpolation=cv2.INTER_AREA)
 
 
-def cell_rows(top: float, bottom: float, height: int) -> tuple[int, int]:
-    """The rows (start, stop) of the fewest whole cell rows of the grid that hold rows `top`..`bottom`."""
+def _band_cells(image: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """The grid's cells of a band whose cell rows end at `edges` (band rows, from 0): (rows, GRID[0])."""
+    grey = (cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image).astype(np.float32)
+    return np.vstack([cv2.resize(grey[a:b], (GRID[0], 1), interpolation=cv2.INTER_AREA)
+                      for a, b in zip(edges[:-1], edges[1:])])
+
+
+def band_edges(r0: int, r1: int, height: int) -> np.ndarray:
+    """Where the grid's cell rows start and end inside rows r0..r1 of a frame `height` rows high, in band
+    rows (0 .. r1 − r0)."""
     edges = np.round(np.arange(GRID[1] + 1) * height / GRID[1]).astype(int)
-    k0 = int(np.clip(np.searchsorted(edges, top, side="right") - 1, 0, GRID[1] - 1))
-    k1 = int(np.clip(np.searchsorted(edges, bottom, side="left"), k0 + 1, GRID[1]))
-    return int(edges[k0]), int(edges[k1])
+    return np.concatenate([[r0], edges[(edges > r0) & (edges < r1)], [r1]]) - r0
+
+
+def _row_taps(edges: np.ndarray, rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Linear interpolation between the cells' centres for each of `rows` rows (held flat beyond the first
+    and last centres), as OpenCV's resize interpolates the whole frame's grid."""
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    pos = np.arange(rows) + 0.5
+    i0 = np.clip(np.searchsorted(centres, pos) - 1, 0, len(centres) - 1)
+    i1 = np.minimum(i0 + 1, len(centres) - 1)
+    span = np.maximum(centres[i1] - centres[i0], 1e-9)
+    w = np.clip((pos - centres[i0]) / span, 0.0, 1.0).astype(np.float32)
+    return i0, i1, w
 
 
 class TemporalSmoother:
@@ -50,28 +68,40 @@ class TemporalSmoother:
         self._input = self._state = self._rows = None
 
     def __call__(self, raw: np.ndarray, enhanced: np.ndarray, rows: tuple[int, int] | None = None) -> np.ndarray:
-        """`rows`: the band (start, stop) of whole cell rows (`cell_rows`) that was enhanced; None: the frame."""
+        """`rows`: the band (start, stop) that was enhanced; None: the whole frame."""
         h = enhanced.shape[0]
         if rows is None or tuple(rows) == (0, h):
-            return self._smoothed(raw, enhanced, None, GRID)
-        r0, r1 = rows
+            cells_in, cells_out = _cells(raw), _cells(enhanced)
+            gain = self._gain(cells_in, cells_out, None)
+            if gain is None:
+                return enhanced
+            w = enhanced.shape[1]
+            if enhanced.ndim == 3:  # the grid made 3-channel before enlarging: one full-size pass, not two (0.7×)
+                gain = np.ascontiguousarray(np.repeat(gain[:, :, None], enhanced.shape[2], axis=2))
+            return cv2.multiply(enhanced, cv2.resize(gain, (w, h), interpolation=cv2.INTER_LINEAR), dtype=cv2.CV_8U)
+        r0, r1 = int(rows[0]), int(rows[1])
+        edges = band_edges(r0, r1, h)
+        band = enhanced[r0:r1]
+        gain = self._gain(_band_cells(raw[r0:r1], edges), _band_cells(band, edges), (r0, r1))
+        if gain is None:
+            return enhanced
+        i0, i1, wt = _row_taps(edges, r1 - r0)
+        per_row = gain[i0] * (1 - wt[:, None]) + gain[i1] * wt[:, None]  # (band rows, GRID[0])
+        if enhanced.ndim == 3:
+            per_row = np.repeat(per_row[:, :, None], enhanced.shape[2], axis=2)
         out = enhanced.copy()
-        out[r0:r1] = self._smoothed(raw[r0:r1], enhanced[r0:r1], (r0, r1),
-                                    (GRID[0], max(1, round(GRID[1] * (r1 - r0) / h))))
+        out[r0:r1] = cv2.multiply(band, cv2.resize(np.ascontiguousarray(per_row, np.float32),
+                                                   (enhanced.shape[1], r1 - r0), interpolation=cv2.INTER_LINEAR),
+                                  dtype=cv2.CV_8U)
         return out
 
-    def _smoothed(self, raw: np.ndarray, enhanced: np.ndarray, rows: tuple[int, int] | None,
-                  grid: tuple[int, int]) -> np.ndarray:
-        cells_in, cells_out = _cells(raw, grid), _cells(enhanced, grid)
+    def _gain(self, cells_in: np.ndarray, cells_out: np.ndarray, rows: tuple[int, int] | None) -> np.ndarray | None:
+        """Each cell's gain towards its running average (None: the camera starts afresh with this frame)."""
         if self._state is None or self._rows != rows or self._state.shape != cells_out.shape or self.keep <= 0:
             self._input, self._state, self._rows = cells_in, cells_out, rows
-            return enhanced
+            return None
         changed = np.abs(cells_in - self._input) > self.change * np.maximum(self._input, FLOOR)
         self.restarted += int(changed.sum())
         self._state = np.where(changed, cells_out, self.keep * self._state + (1 - self.keep) * cells_out)
         self._input = cells_in
-        gain = np.clip(self._state / np.maximum(cells_out, 1.0), 0.5, 2.0).astype(np.float32)
-        h, w = enhanced.shape[:2]
-        if enhanced.ndim == 3:  # the grid made 3-channel before enlarging: one full-size pass, not two (0.7×)
-            gain = np.ascontiguousarray(np.repeat(gain[:, :, None], enhanced.shape[2], axis=2))
-        return cv2.multiply(enhanced, cv2.resize(gain, (w, h), interpolation=cv2.INTER_LINEAR), dtype=cv2.CV_8U)
+        return np.clip(self._state / np.maximum(cells_out, 1.0), 0.5, 2.0).astype(np.float32)

@@ -2,8 +2,8 @@
 none), the model run once for all of them, and each camera's temporal smoothing.
 
 Fusion samples a frame only in the rows the scan's points land in (`rows`, from the cameras' views), so a
-frame is enhanced in those rows only (a band of the smoother's whole cell rows, `cell_rows`), about half
-the model's work on the rig's cameras. A camera's frame is enhanced whole the first time (which teaches the
+frame is enhanced in those rows only (a band of whole 8-row blocks, with a margin), about half the model's
+work on the rig's cameras. A camera's frame is enhanced whole the first time (which teaches the
 stage the band's share of the frame's brightness, for the exposure step: `Enhancer`), whenever its band
 grows, and whenever the caller will show it (`whole`, e.g. the review file's camera images).
 """
@@ -19,7 +19,7 @@ from calib.types import CameraFrame
 from fusion.parallel import available_cores, run_all
 
 from .runtime import Enhancer, wants_enhancing
-from .smoothing import TemporalSmoother, cell_rows
+from .smoothing import TemporalSmoother
 
 MODES = ("auto", "on", "off")
 ROW_MARGIN_PX = 16  # beyond the points' rows: fusion's sampling window (±6 px) and the network's view of it
@@ -89,9 +89,11 @@ class EnhanceStage:
         return out
 
 
-def band_rows(v: np.ndarray, height: int) -> tuple[int, int] | None:
+def band_rows(v: np.ndarray, height: int, block: int = 8) -> tuple[int, int] | None:
     """The band of a frame `height` rows high that holds the image rows `v` of the points a camera sees,
-    with a margin, as whole cell rows of the smoother's grid; None when it sees none."""
+    with a margin, in whole `block`s of rows (the network's); None when it sees none."""
     if not len(v):
         return None
-    return cell_rows(float(v.min()) - ROW_MARGIN_PX, float(v.max()) + 1 + ROW_MARGIN_PX, height)
+    top = int(np.floor((float(v.min()) - ROW_MARGIN_PX) / block)) * block
+    bottom = int(np.ceil((float(v.max()) + 1 + ROW_MARGIN_PX) / block)) * block
+    return max(0, top), min(height, bottom)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
 from fusion.enhance import TemporalSmoother
 from fusion.enhance.smoothing import GRID
@@ -65,32 +66,32 @@ def test_smoothing_keeps_uint8_and_shape_and_resets():
     assert np.array_equal(smoother(img // 4, img), img)  # after a reset the first frame passes unchanged
 
 
-def test_cell_rows_are_the_grids_whole_rows():
-    from fusion.enhance.smoothing import cell_rows
+def test_band_edges_cut_the_grids_cells():
+    from fusion.enhance.smoothing import band_edges
 
-    assert cell_rows(210, 603, 720) == (160, 640)  # cells of 80 rows
-    assert cell_rows(160, 240, 720) == (160, 240)
-    assert cell_rows(-50, 900, 720) == (0, 720)
-    assert cell_rows(700, 700.5, 720) == (640, 720)
-    top, bottom = cell_rows(100, 300, 480)  # cells of 53⅓ rows: the rounded edges
-    assert (top, bottom) == (53, 320)
+    assert band_edges(224, 592, 720).tolist() == [0, 16, 96, 176, 256, 336, 368]  # cells of 80 rows, cut
+    assert band_edges(160, 640, 720).tolist() == [0, 80, 160, 240, 320, 400, 480]
+    assert band_edges(0, 720, 720).tolist() == list(range(0, 721, 80))
+    assert band_edges(100, 300, 480).tolist() == [0, 7, 60, 113, 167, 200]  # cells of 53⅓ rows: rounded edges
 
 
-def test_a_band_is_smoothed_as_the_whole_frame_is_there():
-    """A band of whole cell rows (the replay's enhanced band) smoothed on its own: between its first and last
-    cells' centres every pixel is what smoothing the whole frame gives (the same cells, the same state);
+@pytest.mark.parametrize("rows", [(160, 640), (224, 592)])
+def test_a_band_is_smoothed_as_the_whole_frame_is_there(rows):
+    """A band of rows (the replay's enhanced band) smoothed on its own: between the centres of its first and
+    last whole cells every pixel is what smoothing the whole frame gives (the same cells, the same state);
     the rows outside the band are left as they are."""
     rng = np.random.default_rng(1)
     h, w = 720, 1280
     base = cv2.resize(_scene(), (w, h))
     whole, band = TemporalSmoother(), TemporalSmoother()
-    r0, r1 = 160, 640
+    r0, r1 = rows
     cell = h // GRID[1]
+    inner = slice(-(-r0 // cell) * cell + cell // 2, (r1 // cell) * cell - cell // 2)
     for _ in range(6):
         enhanced = np.clip(base * rng.normal(1.0, 0.06) + rng.normal(0, 2, base.shape), 0, 255).astype(np.uint8)
         raw = np.clip(base * 0.1 + rng.normal(0, 0.5, base.shape), 0, 255).astype(np.uint8)
         a, b = whole(raw, enhanced), band(raw, enhanced, (r0, r1))
-        inner = slice(r0 + cell // 2, r1 - cell // 2)
         assert np.abs(a[inner].astype(int) - b[inner]).max() <= 1
         assert np.array_equal(b[:r0], enhanced[:r0]) and np.array_equal(b[r1:], enhanced[r1:])
     assert not np.array_equal(b[r0:r1], enhanced[r0:r1])  # it did smooth
+    assert band.restarted == whole.restarted == 0
