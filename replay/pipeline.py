@@ -6,7 +6,8 @@ scan is degenerate) → sync
 (the sharp frame nearest each camera's sweep; unscored while the odometry says the rig is still) →
 colour correction and
 exposure normalisation (cameras that report no exposure balanced from the points they share with others)
-→ enhancement (dark frames through our model) → temporal smoothing (per camera) →
+→ enhancement (dark frames through our model, in the band of rows the scan's points land in: the
+cameras' views are found first where a frame is dark) → temporal smoothing (per camera) →
 fusion (occlusion-aware colouring) → map → log/export (`run.py`). An enhanced frame looks as if lit like
 the frames the camera's colour was calibrated on, so it takes the calibration without the exposure step.
 KISS-ICP registers in a process of its own (`mapping.registration`): while rotation k's scan registers

@@ -100,13 +100,15 @@ class Enhancer:
         r0, r1 = (max(0, rows[0]), min(h, rows[1])) if rows else (0, h)
         y = self._network(frame[r0:r1])
         if self.level:
-            y = _lut(y, self.exposure_gain(float(y[::4, ::4].mean()) / max(share, 1e-3)))
+            y = _lut(y, self._exposure_gain(float(y[::4, ::4].mean()) / max(share, 1e-3)))
         if (r0, r1) == (0, h):
             return y
         out = np.empty_like(frame)
         out[r0:r1] = y
-        plain = _lut(frame, float(y[::4, ::4].mean()) / max(float(frame[r0:r1:4, ::4].mean()), 1.0))
-        out[:r0], out[r1:] = plain[:r0], plain[r1:]
+        plain = float(y[::4, ::4].mean()) / max(float(frame[r0:r1:4, ::4].mean()), 1.0)
+        for rest in (slice(0, r0), slice(r1, h)):
+            if rest.stop > rest.start:
+                out[rest] = _lut(frame[rest], plain)
         return out
 
     def _network(self, frame: np.ndarray) -> np.ndarray:
@@ -121,7 +123,7 @@ class Enhancer:
         compose(x[0], frame_gain, quarter, eighth, residual, y)
         return y[:h, :w]
 
-    def exposure_gain(self, mean: float) -> float:
+    def _exposure_gain(self, mean: float) -> float:
         """The exposure step's gain for an enhanced frame whose mean level (0..255) is `mean`."""
         return float(np.clip(self.level * 255.0 / max(mean, 1e-3), *LEVEL_RANGE))
 
