@@ -59,6 +59,7 @@ class Coloured:
     pose: np.ndarray  # world_T_lidar at the rotation's last point
     frames: dict[str, CameraFrame]  # the frames fusion used (enhanced where they were)
     enhanced: tuple[str, ...] = ()  # cameras whose frame was enhanced
+    whole: tuple[str, ...] = ()  # of those, the ones enhanced whole (the others in their band of rows only)
     stage_ms: dict[str, float] = field(default_factory=dict)
     odometry: OdometryStep | None = None  # how the pose was found
 
@@ -155,20 +156,20 @@ class Pipeline:
                 stamp: float) -> tuple[dict[str, CameraFrame], tuple[str, ...]]:
         if not self.enhancement:
             return frames, ()
-        whole = (lambda name: self.shown(name, stamp)) if self.shown else None
-        return self.enhancement.enhance(frames, rows, whole)
+        shown = (lambda name: self.shown(name, stamp)) if self.shown else None
+        return self.enhancement.enhance(frames, rows, shown)
 
     def smooth(self, raw: dict[str, CameraFrame], frames: dict[str, CameraFrame],
                enhanced: tuple[str, ...]) -> dict[str, CameraFrame]:
         return self.enhancement.smooth(raw, frames, enhanced) if self.enhancement else frames
 
-    def frame_rows(self, views: ScanViews) -> dict[str, tuple[int, int]]:
+    @staticmethod
+    def frame_rows(views: ScanViews, frames: dict[str, CameraFrame]) -> dict[str, tuple[int, int]]:
         """Per camera, the band of its frame that the scan's points land in (`band_rows`): all that fusion
         samples, so all that needs enhancing."""
         out = {}
         for name, seen in zip(views.cameras, views.seen):
-            rows = band_rows(seen.v, self.rig.camera(name).height)
-            if rows is not None:
+            if name in frames and (rows := band_rows(seen.v, frames[name].image.shape[0])) is not None:
                 out[name] = rows
         return out
 
@@ -226,7 +227,7 @@ class Pipeline:
             cams = [c for c in rig.cameras if c.calibrated]
             views = scan_views(scan, cams, self.options, frame_stamps(cams, rotation.frames), poses,
                                workers=workers_for(len(scan)))
-            rows = self.frame_rows(views) if dark else None
+            rows = self.frame_rows(views, rotation.frames) if dark else None
             clock.lap("views")
         if balance:
             colours = self.balanced(scan, rotation.frames, colours, views)
@@ -244,7 +245,8 @@ class Pipeline:
             world = self.odometry.world_points(scan) if self.odometry else scan.xyz
             self.colour_map.update(world, coloured.rgb, coloured.coloured, coloured.camera, coloured.score)
             clock.lap("map")
-        return replace(result, scan=coloured, stats=stats, frames=frames, enhanced=enhanced,
+        whole = self.enhancement.whole if enhanced else ()
+        return replace(result, scan=coloured, stats=stats, frames=frames, enhanced=enhanced, whole=whole,
                        stage_ms={**result.stage_ms, **clock.ms})
 
 

@@ -142,7 +142,7 @@ def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None
             blur = {n: f.sharpness for n, f in r.frames.items() if f.sharpness is not None}
             share = {"coloured": 100 * step.stats.share("coloured"), "occluded": 100 * step.stats.share("occluded")}
             log.rotation(r.scan.index, r.scan.stamp, step.pose, step.scan, jpegs, share, bright, blur,
-                         step.stage_ms, {n: step.frames[n].image for n in step.enhanced}, step.odometry)
+                         step.stage_ms, {n: step.frames[n].image for n in step.whole}, step.odometry)
             if pipeline.colour_map is not None and log.map_due(r.scan.stamp):
                 log.map(r.scan.stamp, pipeline.colour_map.points())
             summary.stage_ms["log"] = summary.stage_ms.get("log", 0.0) + (time.perf_counter() - t0) * 1e3

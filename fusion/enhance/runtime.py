@@ -85,7 +85,7 @@ class Enhancer:
             return []
         if any(f.dtype != np.uint8 or f.ndim != 3 for f in batch):
             raise ValueError("frames must be uint8 BGR images (H, W, 3)")
-        jobs = list(zip(batch, rows or [None] * len(batch), shares or [1.0] * len(batch)))
+        jobs = list(zip(batch, rows or [None] * len(batch), shares or [1.0] * len(batch), strict=True))
         if len(batch) > 1 and self.threads > 1:
             if self._pool is None:
                 from concurrent.futures import ThreadPoolExecutor

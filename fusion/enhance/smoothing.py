@@ -9,7 +9,8 @@ moving object.
 
 A frame enhanced in a band of its rows only (the replay's, `Enhancer(..., rows=)`) is smoothed in that band,
 on the grid's cells cut to it (the first and last cell rows may be part-cells), so that its cells are the
-whole frame's wherever they lie inside it; a band of other rows than the last one restarts the camera.
+whole frame's wherever they lie inside it; a band of other rows than the last one restarts the camera. A
+frame of such a camera enhanced whole (one the replay shows) is scaled all over by the band's gains.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ GRID = (16, 9)  # cells across, down
 KEEP = 0.7  # weight of the running average (0: no smoothing)
 CHANGE = 0.2  # relative change of a cell's input brightness that restarts it
 FLOOR = 4.0  # grey levels: changes in cells darker than this are judged against it
+MIN_PART_ROWS = 8  # a band's part-cell thinner than this joins the next cell (its mean would be noise)
 
 
 def _cells(image: np.ndarray, grid: tuple[int, int] = GRID) -> np.ndarray:
@@ -37,16 +39,16 @@ def _band_cells(image: np.ndarray, edges: np.ndarray) -> np.ndarray:
 
 def band_edges(r0: int, r1: int, height: int) -> np.ndarray:
     """Where the grid's cell rows start and end inside rows r0..r1 of a frame `height` rows high, in band
-    rows (0 .. r1 − r0)."""
+    rows (0 .. r1 − r0); a part-cell of fewer than `MIN_PART_ROWS` rows at either end joins its neighbour."""
     edges = np.round(np.arange(GRID[1] + 1) * height / GRID[1]).astype(int)
-    return np.concatenate([[r0], edges[(edges > r0) & (edges < r1)], [r1]]) - r0
+    inner = edges[(edges >= r0 + MIN_PART_ROWS) & (edges <= r1 - MIN_PART_ROWS)]
+    return np.concatenate([[r0], inner, [r1]]) - r0
 
 
-def _row_taps(edges: np.ndarray, rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Linear interpolation between the cells' centres for each of `rows` rows (held flat beyond the first
-    and last centres), as OpenCV's resize interpolates the whole frame's grid."""
+def _row_taps(edges: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Linear interpolation between the cells' centres at the rows' centres `pos` (band rows; held flat
+    beyond the first and last centres), as OpenCV's resize interpolates the whole frame's grid."""
     centres = 0.5 * (edges[:-1] + edges[1:])
-    pos = np.arange(rows) + 0.5
     i0 = np.clip(np.searchsorted(centres, pos) - 1, 0, len(centres) - 1)
     i1 = np.minimum(i0 + 1, len(centres) - 1)
     span = np.maximum(centres[i1] - centres[i0], 1e-9)
@@ -67,10 +69,14 @@ class TemporalSmoother:
     def reset(self) -> None:
         self._input = self._state = self._rows = None
 
-    def __call__(self, raw: np.ndarray, enhanced: np.ndarray, rows: tuple[int, int] | None = None) -> np.ndarray:
-        """`rows`: the band (start, stop) that was enhanced; None: the whole frame."""
+    def __call__(self, raw: np.ndarray, enhanced: np.ndarray, rows: tuple[int, int] | None = None,
+                 whole: bool = False) -> np.ndarray:
+        """`rows`: the band (start, stop) its cells are found in (the replay's enhanced band); None: the whole
+        frame. `whole`: the frame was enhanced whole all the same (one the replay shows), so the band's gains
+        scale all of it (held flat beyond the band's first and last cells), leaving no seam."""
         h = enhanced.shape[0]
-        if rows is None or tuple(rows) == (0, h):
+        r0, r1 = (max(0, int(rows[0])), min(h, int(rows[1]))) if rows is not None else (0, h)
+        if (r0, r1) == (0, h) or r1 <= r0:
             cells_in, cells_out = _cells(raw), _cells(enhanced)
             gain = self._gain(cells_in, cells_out, None)
             if gain is None:
@@ -79,20 +85,19 @@ class TemporalSmoother:
             if enhanced.ndim == 3:  # the grid made 3-channel before enlarging: one full-size pass, not two (0.7×)
                 gain = np.ascontiguousarray(np.repeat(gain[:, :, None], enhanced.shape[2], axis=2))
             return cv2.multiply(enhanced, cv2.resize(gain, (w, h), interpolation=cv2.INTER_LINEAR), dtype=cv2.CV_8U)
-        r0, r1 = int(rows[0]), int(rows[1])
         edges = band_edges(r0, r1, h)
-        band = enhanced[r0:r1]
-        gain = self._gain(_band_cells(raw[r0:r1], edges), _band_cells(band, edges), (r0, r1))
+        gain = self._gain(_band_cells(raw[r0:r1], edges), _band_cells(enhanced[r0:r1], edges), (r0, r1))
         if gain is None:
             return enhanced
-        i0, i1, wt = _row_taps(edges, r1 - r0)
-        per_row = gain[i0] * (1 - wt[:, None]) + gain[i1] * wt[:, None]  # (band rows, GRID[0])
+        a, b = (0, h) if whole else (r0, r1)
+        i0, i1, wt = _row_taps(edges, np.arange(a - r0, b - r0) + 0.5)
+        per_row = gain[i0] * (1 - wt[:, None]) + gain[i1] * wt[:, None]  # (rows a..b, GRID[0])
         if enhanced.ndim == 3:
             per_row = np.repeat(per_row[:, :, None], enhanced.shape[2], axis=2)
-        out = enhanced.copy()
-        out[r0:r1] = cv2.multiply(band, cv2.resize(np.ascontiguousarray(per_row, np.float32),
-                                                   (enhanced.shape[1], r1 - r0), interpolation=cv2.INTER_LINEAR),
-                                  dtype=cv2.CV_8U)
+        scale = cv2.resize(np.ascontiguousarray(per_row, np.float32), (enhanced.shape[1], b - a),
+                           interpolation=cv2.INTER_LINEAR)
+        out = enhanced.copy() if not whole else np.empty_like(enhanced)
+        out[a:b] = cv2.multiply(enhanced[a:b], scale, dtype=cv2.CV_8U)
         return out
 
     def _gain(self, cells_in: np.ndarray, cells_out: np.ndarray, rows: tuple[int, int] | None) -> np.ndarray | None:

@@ -80,7 +80,7 @@ def test_a_band_of_rows_is_enhanced_as_in_the_whole_frame(enhancer, held_out):
     """The replay enhances only the rows its points land in: given the band's share of the whole frame's
     brightness (learnt from a whole frame), the band comes out as in the whole frame, up to the network's
     view of the rows beyond it; the rows outside are brightened by a plain gain to about the same level."""
-    r0, r1 = 224, 592  # the rig's cameras see the LiDAR's points in rows 242–570
+    r0, r1 = 224, 608  # the rig's cameras see the LiDAR's points in rows 242–570 (`band_rows`)
     errors, levels = [], []
     for dark in held_out.dark:
         whole = enhancer(dark)

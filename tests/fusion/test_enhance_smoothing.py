@@ -72,7 +72,8 @@ def test_band_edges_cut_the_grids_cells():
     assert band_edges(224, 592, 720).tolist() == [0, 16, 96, 176, 256, 336, 368]  # cells of 80 rows, cut
     assert band_edges(160, 640, 720).tolist() == [0, 80, 160, 240, 320, 400, 480]
     assert band_edges(0, 720, 720).tolist() == list(range(0, 721, 80))
-    assert band_edges(100, 300, 480).tolist() == [0, 7, 60, 113, 167, 200]  # cells of 53⅓ rows: rounded edges
+    assert band_edges(236, 592, 720).tolist() == [0, 84, 164, 244, 324, 356]  # 4 rows to 240: one cell
+    assert band_edges(100, 300, 480).tolist() == [0, 60, 113, 167, 200]  # cells of 53⅓ rows: rounded edges
 
 
 @pytest.mark.parametrize("rows", [(160, 640), (224, 592)])
@@ -95,3 +96,9 @@ def test_a_band_is_smoothed_as_the_whole_frame_is_there(rows):
         assert np.array_equal(b[:r0], enhanced[:r0]) and np.array_equal(b[r1:], enhanced[r1:])
     assert not np.array_equal(b[r0:r1], enhanced[r0:r1])  # it did smooth
     assert band.restarted == whole.restarted == 0
+    # a frame enhanced whole all the same (one the replay shows): the band's gains scale all of it, no seam
+    enhanced = np.clip(base * 1.1, 0, 255).astype(np.uint8)
+    c = band(raw, enhanced, (r0, r1), whole=True)
+    scale = c.astype(np.float32).mean(axis=(1, 2)) / enhanced.astype(np.float32).mean(axis=(1, 2))
+    assert np.abs(np.diff(scale)).max() < 0.01 and scale.max() < 0.97  # pulled back towards the average
+    assert np.abs(scale[:r0] - scale[r0]).max() < 0.02 and np.abs(scale[r1:] - scale[r1 - 1]).max() < 0.02

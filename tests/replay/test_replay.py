@@ -122,7 +122,7 @@ def test_dark_frames_are_enhanced_where_the_points_land(field_dark):
         pipeline = Pipeline.open(field_dark.mcap, enhance="on")
         pipeline.shown = shown
         steps = [(step.scan.rgb.copy(), step.scan.coloured.copy(), step.enhanced,
-                  {n: step.frames[n].image for n in step.enhanced}) for step in pipeline.run()]
+                  {n: step.frames[n].image for n in step.enhanced}, step.whole) for step in pipeline.run()]
         errors.append(np.median(np.concatenate([ciede2000(rgb[col] / 255.0, truth[col])
                                                 for (rgb, col, *_), truth in zip(steps, truths)])))
         return steps, pipeline.enhancement
@@ -139,14 +139,15 @@ def test_dark_frames_are_enhanced_where_the_points_land(field_dark):
     assert len(whole) == len(band) >= 8
     assert len(stage.bands) == 4 and all(0.5 < s < 2.0 for s in stage.shares.values())
     diff, seen, in_band = [], set(), 0
-    for (rgb_w, col_w, names_w, frames_w), (rgb_b, col_b, names_b, frames_b) in zip(whole, band):
+    for (rgb_w, col_w, names_w, frames_w, _), (rgb_b, col_b, names_b, frames_b, whole_b) in zip(whole, band):
         assert names_w == names_b and np.array_equal(col_w, col_b)
         diff.append(np.abs(rgb_w[col_w].astype(int) - rgb_b[col_b]).max(axis=1))
         for name in names_b:  # a camera's first frame whole; later ones mostly in their band only
             top = stage.bands[name][0]
-            same_top = np.array_equal(frames_w[name][:top], frames_b[name][:top])
-            assert same_top or name in seen, name
-            in_band += not same_top
+            above = np.abs(frames_w[name][:top].astype(int) - frames_b[name][:top]).mean()
+            assert name in whole_b or name in seen, name
+            assert (above < 3.0) == (name in whole_b), (name, above)  # the rows above: the network's or plain
+            in_band += name not in whole_b
             seen.add(name)
     frames = sum(len(step[2]) for step in band)
     diff = np.concatenate(diff)
