@@ -6,7 +6,7 @@ frame is enhanced in those rows only (with a margin, in whole blocks of the netw
 about half the model's work on the rig's cameras. A camera's frame is enhanced whole the first time (which
 teaches the stage the band's share of the frame's brightness, for the exposure step: `Enhancer`), whenever
 its band grows, every `WHOLE_EVERY` frames (the share follows the scene), and whenever the caller will
-show it (`whole`, e.g. the review file's camera images).
+show it (`shown`, e.g. the review file's camera images).
 """
 
 from __future__ import annotations
