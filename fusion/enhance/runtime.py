@@ -100,12 +100,12 @@ class Enhancer:
         r0, r1 = (max(0, rows[0]), min(h, rows[1])) if rows else (0, h)
         y = self._network(frame[r0:r1])
         if self.level:
-            y = _lut(y, self._exposure_gain(float(y[::4, ::4].mean()) / max(share, 1e-3)))
+            y = _lut(y, self._exposure_gain(frame_level(y) / max(share, 1e-3)))
         if (r0, r1) == (0, h):
             return y
         out = np.empty_like(frame)
         out[r0:r1] = y
-        plain = float(y[::4, ::4].mean()) / max(float(frame[r0:r1:4, ::4].mean()), 1.0)
+        plain = frame_level(y) / max(frame_level(frame[r0:r1]), 1.0)
         for rest in (slice(0, r0), slice(r1, h)):
             if rest.stop > rest.start:
                 out[rest] = _lut(frame[rest], plain)
@@ -126,6 +126,11 @@ class Enhancer:
     def _exposure_gain(self, mean: float) -> float:
         """The exposure step's gain for an enhanced frame whose mean level (0..255) is `mean`."""
         return float(np.clip(self.level * 255.0 / max(mean, 1e-3), *LEVEL_RANGE))
+
+
+def frame_level(image: np.ndarray) -> float:
+    """The mean level (0..255) the exposure step judges a frame by: every 4th pixel of every 4th row."""
+    return float(image[::4, ::4].mean())
 
 
 def _lut(frame: np.ndarray, gain: float) -> np.ndarray:

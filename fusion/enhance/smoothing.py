@@ -25,16 +25,29 @@ FLOOR = 4.0  # grey levels: changes in cells darker than this are judged against
 MIN_PART_ROWS = 8  # a band's part-cell thinner than this joins the next cell (its mean would be noise)
 
 
-def _cells(image: np.ndarray, grid: tuple[int, int] = GRID) -> np.ndarray:
-    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
-    return cv2.resize(grey.astype(np.float32), grid, interpolation=cv2.INTER_AREA)
+def _grey(image: np.ndarray) -> np.ndarray:
+    return (cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image).astype(np.float32)
+
+
+def _cells(image: np.ndarray) -> np.ndarray:
+    return cv2.resize(_grey(image), GRID, interpolation=cv2.INTER_AREA)
 
 
 def _band_cells(image: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """The grid's cells of a band whose cell rows end at `edges` (band rows, from 0): (rows, GRID[0])."""
-    grey = (cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image).astype(np.float32)
+    grey = _grey(image)
     return np.vstack([cv2.resize(grey[a:b], (GRID[0], 1), interpolation=cv2.INTER_AREA)
                       for a, b in zip(edges[:-1], edges[1:])])
+
+
+def _scaled(image: np.ndarray, gain: np.ndarray) -> np.ndarray:
+    """`image` times `gain` (rows, columns of cells) enlarged to its size; the grid made 3-channel before
+    enlarging: one full-size pass, not two (0.7×)."""
+    if image.ndim == 3:
+        gain = np.repeat(gain[:, :, None], image.shape[2], axis=2)
+    h, w = image.shape[:2]
+    return cv2.multiply(image, cv2.resize(np.ascontiguousarray(gain, np.float32), (w, h),
+                                          interpolation=cv2.INTER_LINEAR), dtype=cv2.CV_8U)
 
 
 def band_edges(r0: int, r1: int, height: int) -> np.ndarray:
@@ -45,15 +58,15 @@ def band_edges(r0: int, r1: int, height: int) -> np.ndarray:
     return np.concatenate([[r0], inner, [r1]]) - r0
 
 
-def _row_taps(edges: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Linear interpolation between the cells' centres at the rows' centres `pos` (band rows; held flat
-    beyond the first and last centres), as OpenCV's resize interpolates the whole frame's grid."""
+def _per_row(gain: np.ndarray, edges: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """The cells' gains (rows of cells, columns) interpolated linearly between the cells' centres to the
+    rows' centres `pos` (band rows; held flat beyond the first and last centres), as OpenCV's resize
+    interpolates the whole frame's grid: (len(pos), columns)."""
     centres = 0.5 * (edges[:-1] + edges[1:])
     i0 = np.clip(np.searchsorted(centres, pos) - 1, 0, len(centres) - 1)
     i1 = np.minimum(i0 + 1, len(centres) - 1)
-    span = np.maximum(centres[i1] - centres[i0], 1e-9)
-    w = np.clip((pos - centres[i0]) / span, 0.0, 1.0).astype(np.float32)
-    return i0, i1, w
+    w = np.clip((pos - centres[i0]) / np.maximum(centres[i1] - centres[i0], 1e-9), 0.0, 1.0).astype(np.float32)
+    return gain[i0] * (1 - w[:, None]) + gain[i1] * w[:, None]
 
 
 class TemporalSmoother:
@@ -77,27 +90,15 @@ class TemporalSmoother:
         h = enhanced.shape[0]
         r0, r1 = (max(0, int(rows[0])), min(h, int(rows[1]))) if rows is not None else (0, h)
         if (r0, r1) == (0, h) or r1 <= r0:
-            cells_in, cells_out = _cells(raw), _cells(enhanced)
-            gain = self._gain(cells_in, cells_out, None)
-            if gain is None:
-                return enhanced
-            w = enhanced.shape[1]
-            if enhanced.ndim == 3:  # the grid made 3-channel before enlarging: one full-size pass, not two (0.7×)
-                gain = np.ascontiguousarray(np.repeat(gain[:, :, None], enhanced.shape[2], axis=2))
-            return cv2.multiply(enhanced, cv2.resize(gain, (w, h), interpolation=cv2.INTER_LINEAR), dtype=cv2.CV_8U)
+            gain = self._gain(_cells(raw), _cells(enhanced), None)
+            return enhanced if gain is None else _scaled(enhanced, gain)
         edges = band_edges(r0, r1, h)
         gain = self._gain(_band_cells(raw[r0:r1], edges), _band_cells(enhanced[r0:r1], edges), (r0, r1))
         if gain is None:
             return enhanced
         a, b = (0, h) if whole else (r0, r1)
-        i0, i1, wt = _row_taps(edges, np.arange(a - r0, b - r0) + 0.5)
-        per_row = gain[i0] * (1 - wt[:, None]) + gain[i1] * wt[:, None]  # (rows a..b, GRID[0])
-        if enhanced.ndim == 3:
-            per_row = np.repeat(per_row[:, :, None], enhanced.shape[2], axis=2)
-        scale = cv2.resize(np.ascontiguousarray(per_row, np.float32), (enhanced.shape[1], b - a),
-                           interpolation=cv2.INTER_LINEAR)
         out = enhanced.copy() if not whole else np.empty_like(enhanced)
-        out[a:b] = cv2.multiply(enhanced[a:b], scale, dtype=cv2.CV_8U)
+        out[a:b] = _scaled(enhanced[a:b], _per_row(gain, edges, np.arange(a - r0, b - r0) + 0.5))
         return out
 
     def _gain(self, cells_in: np.ndarray, cells_out: np.ndarray, rows: tuple[int, int] | None) -> np.ndarray | None:

@@ -19,7 +19,7 @@ import numpy as np
 from calib.types import CameraFrame
 from fusion.parallel import available_cores, run_all
 
-from .runtime import Enhancer, wants_enhancing
+from .runtime import Enhancer, frame_level, wants_enhancing
 from .smoothing import TemporalSmoother
 
 MODES = ("auto", "on", "off")
@@ -75,7 +75,7 @@ class EnhanceStage:
             out[n] = replace(frames[n], image=image)
             if n in self.bands and n not in part:  # enhanced whole: what its band's share of the brightness is
                 r0, r1 = self.bands[n]
-                self.shares[n] = float(image[r0:r1:4, ::4].mean()) / max(float(image[::4, ::4].mean()), 1e-3)
+                self.shares[n] = frame_level(image[r0:r1]) / max(frame_level(image), 1e-3)
                 self.since_whole[n] = 0
         self.whole = tuple(n for n in names if n not in part)
         return out, names
