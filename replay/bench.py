@@ -10,9 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion.parallel import available_cores
 from recorder.recording import RecordingReader
 from recorder.velodyne import assemble_scans, get_model, synthetic_puck
 from recorder.velodyne.decode import numba_error, resolve_backend
+
+from .cpu_use import CpuSampler, CpuUse
 
 DECODE_TARGET_RATIO = 3.0
 # The public recordings next to a checkout (`../shared/data`): the benchmarks' real inputs and the tests'.
@@ -512,18 +515,22 @@ def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
         rig = default_rig(3).rig
         rig_path = save_rig(rig, tmp / "rig.yaml")
 
-        def fastest(path: Path):  # the least disturbed of `repeats` replays
-            return max((replay_recording([path], tmp / "replay.rrd", rig=rig) for _ in range(max(1, repeats))),
-                       key=lambda r: r.realtime)
+        def fastest(path: Path):  # the least disturbed of `repeats` replays, with where its CPU went
+            runs = []
+            for _ in range(max(1, repeats)):
+                with CpuSampler() as cpu:
+                    runs.append((replay_recording([path], tmp / "replay.rrd", rig=rig), cpu))
+            best, cpu = max(runs, key=lambda run: run[0].realtime)
+            return best, cpu.use
 
         for label, lux in (("LIGHT", 480.0), ("DARK", 0.5)):
             path = tmp / f"{label}.mcap"
             simulate(path, "eval", lux=lux, duration=REPLAY_SECONDS, seed=3)
-            short = fastest(path)
+            short, _ = fastest(path)
             rows.append(BenchRow(f"replay {label} ({lux:g} lx, {short.rotations} rotations, 4 cameras, with "
                                  "start-up)", short.realtime, "× real time"))
             looped = loop_recording(path, tmp / f"{label}_long.mcap", REPLAY_THROUGHPUT_SECONDS)
-            best = fastest(looped)
+            best, cpu = fastest(looped)
             looped.unlink()
             target = REPLAY_TARGETS[label]
             rows.append(BenchRow(f"replay {label}, looped to {REPLAY_THROUGHPUT_SECONDS:g} s ({best.rotations} "
@@ -533,6 +540,7 @@ def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
                 rows.append(BenchRow(f"  {label}: {stage}", ms / per, "ms / rotation"))
             rows.append(BenchRow(f"  {label}: review .rrd", best.rrd_bytes / 1e6 / (best.recording_s / 60.0),
                                  "MB / min", "<= 50", best.rrd_bytes / 1e6 / (best.recording_s / 60.0) <= 50))
+            rows += _cpu_rows(label, cpu, per, best.recording_s / per, target)
         for minutes in (1.0, MEMORY_MINUTES):
             long = loop_recording(tmp / "LIGHT.mcap", tmp / f"long{minutes:g}.mcap", 60.0 * minutes)
             peak, wall = _peak_rss_mb(["replay", str(long), "--rig", str(rig_path), "-o", str(tmp / "long.rrd"),
@@ -541,6 +549,22 @@ def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
             rows.append(BenchRow(f"replay of a {minutes:g}-minute recording: × real time", 60.0 * minutes / wall,
                                  "× real time"))
             long.unlink()
+    return rows
+
+
+def _cpu_rows(label: str, cpu: CpuUse, rotations: int, period_s: float, target: float) -> list[BenchRow]:
+    """Processor time per rotation by job (the stages overlap, so these add up to more than the wall time
+    a rotation takes), the cores kept busy, and the most CPU a rotation may take for `target` × real time
+    on this machine's cores even if they were kept busy all the time (`cpu_use`)."""
+    if not cpu.available:
+        return []
+    cores = available_cores()
+    rows = [BenchRow(f"  {label}: CPU, {job}", 1000 * s / rotations, "ms / rotation")
+            for job, s in sorted(cpu.seconds.items(), key=lambda item: -item[1])]
+    total, budget = 1000 * cpu.total_s / rotations, 1000 * cores * period_s / target
+    rows.append(BenchRow(f"  {label}: CPU in all ({target:g}× real time: {cores} cores × {1000 * period_s:.0f} ms "
+                         f"/ {target:g} at most)", total, "ms / rotation", f"<= {budget:.0f}", total <= budget))
+    rows.append(BenchRow(f"  {label}: cores kept busy", cpu.cores_busy, f"of {cores}"))
     return rows
 
 
