@@ -19,6 +19,7 @@ import numpy as np
 
 PARALLEL_MIN_POINTS = 60_000  # frames with fewer points (a VLP-16 rotation: 30,000) use one core
 MAX_WORKERS = 4
+THREAD_PREFIX = "litmap-fusion"  # the pool's threads' names
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -58,7 +59,7 @@ def run_all(fn: Callable[[T], R], items: Iterable[T], workers: int) -> list[R]:
     global _POOL
     with _POOL_LOCK:
         if _POOL is None or _POOL._max_workers < workers - 1:  # noqa: SLF001 - grown only when asked for more
-            _POOL = ThreadPoolExecutor(max_workers=workers - 1, thread_name_prefix="litmap-fusion")
+            _POOL = ThreadPoolExecutor(max_workers=workers - 1, thread_name_prefix=THREAD_PREFIX)
         pool = _POOL
     others = [pool.submit(share, k) for k in range(1, workers)]
     share(0)

@@ -39,6 +39,7 @@ from recorder.velodyne import PacketFields, sensor_time_s
 from .source import LidarSource, SourceError, open_lidar
 
 DECODE_THREADS = 2
+DECODE_THREAD_PREFIX = "decode"  # the decoding threads' names
 READ_AHEAD_S = 0.5  # frames are read this far past the rotation (their log time trails their capture)
 KEEP_BEHIND_S = 1.0
 SLOW_FPS = 20.0  # below this frame rate a camera's sync window is half its frame interval
@@ -286,7 +287,7 @@ class RecordingStreams:
         mcaps = [src.path for src in self.sources if src.kind == "mcap"]
         frames = CameraFrames(mcaps, [c.name for c in self.rig.cameras if c.calibrated], self.rig.latencies)
         window = self.rig.fusion.sync_window_s
-        pool = ThreadPoolExecutor(DECODE_THREADS, thread_name_prefix="decode") if frames.cameras else None
+        pool = ThreadPoolExecutor(DECODE_THREADS, thread_name_prefix=DECODE_THREAD_PREFIX) if frames.cameras else None
         try:
             for scan in self.scans():
                 rotation = self._rotation(scan, frames, window, pool)

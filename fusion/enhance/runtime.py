@@ -33,6 +33,7 @@ from .compose import compose
 
 MODEL_PATH = Path(__file__).with_name("litnet.onnx")
 LEVEL_RANGE = (0.8, 1.25)  # the exposure step's smallest and largest gain
+THREAD_PREFIX = "enhance"  # the names of the threads that run the frames of a batch
 GRAPH_VERSION = "2"  # the graph returns the maps (`compose`); version 1 returned the frame
 
 
@@ -90,7 +91,7 @@ class Enhancer:
             if self._pool is None:
                 from concurrent.futures import ThreadPoolExecutor
 
-                self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="enhance")
+                self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix=THREAD_PREFIX)
             return list(self._pool.map(lambda job: self._one(*job), jobs))  # onnxruntime lets go of the GIL
         y = [self._one(*job) for job in jobs]
         return y[0] if single else y

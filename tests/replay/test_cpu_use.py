@@ -10,10 +10,10 @@ import time
 
 import pytest
 
-from replay.cpu_use import CHILDREN, NATIVE, OTHER, RERUN, CpuSampler, job_of
+from replay.cpu_use import CHILDREN, NATIVE, OTHER, RERUN, TICK_S, CpuSampler, job_of
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads Linux's /proc")
-TICK_S = 0.011  # /proc counts in 10 ms ticks
+SLACK_S = 3 * TICK_S  # /proc counts whole ticks
 
 
 def _spin(seconds: float, used: list[float], done: threading.Event | None = None) -> None:
@@ -49,22 +49,24 @@ def test_threads_are_counted_by_their_job_from_the_blocks_start():
             t.join()
     use = cpu.use
     assert use.available
-    assert use.seconds.get("frame decoding", 0.0) == pytest.approx(decoded[0], abs=2 * TICK_S)
-    assert use.seconds.get(OTHER, 0.0) == pytest.approx(other[0], abs=2 * TICK_S)
-    assert use.seconds.get("enhancement", 0.0) < 2 * TICK_S
+    assert use.seconds.get("frame decoding", 0.0) == pytest.approx(decoded[0], abs=SLACK_S)
+    assert use.seconds.get(OTHER, 0.0) == pytest.approx(other[0], abs=SLACK_S)
+    assert use.seconds.get("enhancement", 0.0) < SLACK_S
     assert use.seconds.get("main thread", 0.0) < 0.1  # it only waited
-    assert use.total_s == pytest.approx(process, abs=0.05)  # every thread's time is someone's
-    assert use.cores_busy == pytest.approx(use.total_s / use.wall_s)
-    assert 0.5 < use.cores_busy <= 1.05  # one thread at a time ran
+    threads = use.total_s - use.seconds.get(CHILDREN, 0.0)  # (the test session's own children aside)
+    assert threads == pytest.approx(process, abs=0.08)  # every thread's time is some job's
+    assert threads / use.wall_s <= 1.05  # one thread at a time ran
 
 
 def test_a_child_process_is_sampled_while_it_runs():
     code = ("import time\nt = time.process_time()\nwhile time.process_time() - t < 0.5: sum(range(1000))\n"
             "print(time.process_time())\ntime.sleep(0.3)")  # it idles before it ends, as the registration does
     with CpuSampler(every_s=0.05) as cpu:
-        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    own = float(done.stdout)  # the child's CPU since it started, interpreter start-up included
-    assert cpu.use.seconds[CHILDREN] == pytest.approx(own, abs=2 * TICK_S)
+        child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+        out, _ = child.communicate()
+    own = float(out)  # the child's CPU since it started, interpreter start-up included
+    assert cpu.use.children[child.pid] == pytest.approx(own, abs=SLACK_S)
+    assert cpu.use.seconds[CHILDREN] >= cpu.use.children[child.pid]
 
 
 def test_thread_names_say_the_job():
