@@ -96,9 +96,10 @@ class TemporalSmoother:
         gain = self._gain(_band_cells(raw[r0:r1], edges), _band_cells(enhanced[r0:r1], edges), (r0, r1))
         if gain is None:
             return enhanced
-        a, b = (0, h) if whole else (r0, r1)
-        out = enhanced.copy() if not whole else np.empty_like(enhanced)
-        out[a:b] = _scaled(enhanced[a:b], _per_row(gain, edges, np.arange(a - r0, b - r0) + 0.5))
+        if whole:
+            return _scaled(enhanced, _per_row(gain, edges, np.arange(-r0, h - r0) + 0.5))
+        out = enhanced.copy()
+        out[r0:r1] = _scaled(enhanced[r0:r1], _per_row(gain, edges, np.arange(r1 - r0) + 0.5))
         return out
 
     def _gain(self, cells_in: np.ndarray, cells_out: np.ndarray, rows: tuple[int, int] | None) -> np.ndarray | None:

@@ -15,6 +15,7 @@ from calib.camera import brightness
 from fusion.enhance import MODEL_PATH, Enhancer
 from fusion.enhance.baselines import gamma_to
 from fusion.enhance.quality import psnr, ssim
+from fusion.enhance.runtime import frame_level
 from fusion.enhance.smoothing import _cells  # the smoother's own cells
 from fusion.enhance.stage import EnhanceStage
 
@@ -84,7 +85,7 @@ def test_a_band_of_rows_is_enhanced_as_in_the_whole_frame(enhancer, held_out):
     errors, levels = [], []
     for dark in held_out.dark:
         whole = enhancer(dark)
-        share = float(whole[r0:r1:4, ::4].mean()) / float(whole[::4, ::4].mean())
+        share = frame_level(whole[r0:r1]) / frame_level(whole)  # as the replay's stage learns it
         band = enhancer([dark], [(r0, r1)], [share])[0]
         assert band.shape == dark.shape and band.dtype == np.uint8
         inner = slice(r0 + 16, r1 - 16)
