@@ -20,6 +20,12 @@ With too few tracks (dark, blurred or missing frames) the pose is the LiDAR's al
 While turning faster than 15°/s pitch and roll stay the LiDAR's: motion blur, rolling shutter and the
 frames' lag behind the rotation make the cameras' angular rates least sure exactly then.
 
+Where every camera sees the scene stand still (`VisualOdometry.at_rest`), the rig stood still and its pose
+is held, in every direction: at rest KISS-ICP's answer wanders by millimetres a rotation (on the still
+evaluation scene 2–24 mm per rotation, 13 mm in 4 s), the cameras' by a tenth of one. While it stands, the
+next rotation's scan is not registered at all unless the cameras see it move (`begin`): registering the
+same scene again tells nothing, and it is half the replay's work on a still rig.
+
 KISS-ICP deskews each rotation to its last point, so a pose is the LiDAR's at the rotation's last point
 time; between two rotations the trajectory is interpolated on SE(3) (slerp of the rotation, linear
 translation), and past the last one extrapolated with the last motion.
@@ -41,6 +47,8 @@ from .degeneracy import Constraints
 from .lie import exp_rotation, log_rotation, se3_exp, se3_log
 from .registration import LidarRegistration, RegistrationProcess
 from .visual import VisualConfig, VisualMotion, VisualOdometry
+
+STANDING_STILL = "the rig stands still"  # a step's reason when the cameras held the pose
 
 
 @dataclass(frozen=True)
@@ -204,13 +212,15 @@ class OdometryStep:
     constraints: Constraints
     source: str  # "lidar" or "lidar+cameras"
     tracks: int = 0
-    reason: str = ""  # why the cameras did not step in
+    reason: str = ""  # why the cameras did not step in, or STANDING_STILL where they held the pose
     correction_m: float = 0.0
     correction_rad: float = 0.0
 
     def line(self) -> str:
         if self.source == "lidar":
             return f"LiDAR alone: {self.reason}" if self.reason else "LiDAR alone"
+        if self.reason == STANDING_STILL:
+            return f"cameras ({self.tracks} tracks): {self.reason}, the pose held"
         return (f"LiDAR + cameras ({self.tracks} tracks): {self.constraints.describe()}, "
                 f"moved {self.correction_m * 1e3:.1f} mm and {np.degrees(self.correction_rad):.2f}°")
 
@@ -238,6 +248,7 @@ class Odometry:
         self._begun: tuple[Scan, bool] | None = None  # the scan registering, and whether quickly
         self._seen: tuple[Scan, Mapping[str, CameraFrame]] | None = None  # the last frames the cameras tracked
         self._unhelped = 0  # rotations in a row the cameras were asked and did not help
+        self._deferred = False  # the begun scan's registration waits for the cameras' word (`begin`)
 
     def register(self, scan: Scan, frames: Callable[[], Mapping[str, CameraFrame]] | None = None) -> np.ndarray:
         """The LiDAR's pose (world_T_lidar) at the rotation's last point; the trajectory grows by it.
@@ -255,13 +266,17 @@ class Odometry:
         While the cameras settle the open directions (they did on the last rotation) it stops after a few
         iterations (see the config); a run of rotations without them is KISS-ICP's own, rotation for rotation."""
         quick = self.visual is not None and self.step is not None and self.step.source == "lidar+cameras"
-        if len(scan):
+        # the rig stood still by every camera's sight: they judge this rotation first (`finish`), and its scan
+        # registers only if they see it move
+        self._deferred = len(scan) > 0 and self.step is not None and self.step.reason == STANDING_STILL
+        if len(scan) and not self._deferred:
             self.registration.begin(scan.xyz, scan.time, quick)
         self._begun = (scan, quick)
 
     def finish(self, frames: Callable[[], Mapping[str, CameraFrame]] | None = None) -> np.ndarray:
         """The begun scan's pose: the LiDAR's, with the cameras' motion along what it leaves open."""
         (scan, quick), self._begun = self._begun, None
+        deferred, self._deferred = self._deferred, False
         if len(scan) == 0:
             pose = self.trajectory.poses[-1] if len(self.trajectory) else np.eye(4)
             self.trajectory.append(scan.stamp, pose)
@@ -271,7 +286,15 @@ class Odometry:
         asked = frames is not None and self.visual is not None
         wanted = cameras_wanted(self._unhelped, self.config) if asked else "track"
         seen = frames() if asked and wanted != "rest" else {}
-        if wanted == "track" and seen and len(self.trajectory) and self.own_process:
+        if deferred:
+            held = self._held(seen, t) if wanted == "track" and seen else None
+            if held is not None:  # still standing: the last pose, and no registration
+                pose, self.step = held
+                self.trajectory.append(t, pose)
+                self._seen = (scan, seen)
+                return pose
+            self.registration.begin(scan.xyz, scan.time, quick)  # it moved: the scan registers after all
+        elif wanted == "track" and seen and len(self.trajectory) and self.own_process:
             self.visual.prepare(seen, self._steady_twist())  # tracked while KISS-ICP registers
         aligned = self.registration.result()
         if wanted == "track":
@@ -291,6 +314,16 @@ class Odometry:
         self.step = step
         self._seen = (scan, seen) if seen else None
         return pose
+
+    def _held(self, frames: Mapping[str, CameraFrame], t: float) -> tuple[np.ndarray, OdometryStep] | None:
+        """(the last pose, its step) when every camera still sees the rig stand still; else None, as if not
+        asked (the frames are judged again against the LiDAR's answer)."""
+        last_motion = self._last_motion
+        pose, step = self._with_cameras(self.trajectory.poses[-1], self.step.constraints, frames, t)
+        if step.reason == STANDING_STILL:
+            return pose, step
+        self._last_motion = last_motion
+        return None
 
     def _resting(self, then: str = "") -> str:
         return f"cameras resting: {self._unhelped} rotations without their help" + (f"; {then}" if then else "")
@@ -343,6 +376,8 @@ class Odometry:
                 return lidar_pose, OdometryStep(constraints, "lidar", motion.tracks,
                                                 f"camera motion implausible (speed changed {jump:.2f} m/s)")
         self._last_motion = motion
+        if self.visual.at_rest:  # every camera saw the scene stand still: so did the rig, whatever the scan says
+            return previous, OdometryStep(constraints, "lidar+cameras", motion.tracks, reason=STANDING_STILL)
         open_, turn = constraints.degenerate, constraints.degenerate_rotation
         if open_.shape[1] == 0 and turn.shape[1] == 0:
             return lidar_pose, OdometryStep(constraints, "lidar", motion.tracks, "the scan constrains every direction")

@@ -41,6 +41,11 @@ REST_M_S = 0.005  # and the rig's speed from all cameras below which it stands s
 # (so that taking a slow start for rest costs at most a few millimetres, once)
 REST_NOISE = 2.5
 REST_NOISY_M_S = 0.02
+# ... or a twist slower than REST_M_S and turning slower than this, however sure: what a lit frame's REST_PX
+# allows of a turn (0.1 px at half resolution of a 96° webcam, over a 0.1 s frame interval); the twist of a
+# still 0.5 lx scene's corners scatters by 0.3–1.8 mm/s and 0.006–0.06°/s, and its own standard deviations
+# say less than that (they count every track as independent), so that every fourth rotation or so fell out of rest
+REST_TURN_RAD_S = 0.0035
 
 
 @dataclass(frozen=True)
@@ -431,9 +436,10 @@ class VisualOdometry:
         tracks = [t for name in work if (t := self._tracked[name]) is not None]
         found = sum(len(t.points) for t in tracks)
         motion = solve_twist(tracks, guess, self.config)
-        self.at_rest = (motion is not None and len(tracks) == len(work)
-                        and ((all(t.moved_px < REST_PX for t in tracks)
-                              and float(np.linalg.norm(motion.twist[:3])) < REST_M_S) or motion.indistinct))
+        speed = float(np.linalg.norm(motion.twist[:3])) if motion is not None else math.inf
+        self.at_rest = (motion is not None and len(tracks) == len(work) and (
+            (all(t.moved_px < REST_PX for t in tracks) and speed < REST_M_S) or motion.indistinct
+            or (speed < REST_M_S and float(np.linalg.norm(motion.twist[3:])) < REST_TURN_RAD_S)))
         return motion, found
 
     def _track(self, frames: Mapping[str, CameraFrame], names: Sequence[str]) -> None:

@@ -170,6 +170,32 @@ def test_a_still_rig_keeps_its_corners(light):
     assert carried >= 0.6 * len(odometry.trajectory.poses)
 
 
+def test_a_still_rig_is_held_where_it_stands_and_not_registered_again(light):
+    """Where every camera sees the scene stand still the pose is held in every direction, and the next scan
+    registers only if the cameras see the rig move: KISS-ICP's own answer wanders by millimetres a rotation
+    at rest (13 mm in the still evaluation scene's 4 s before the hold)."""
+    from mapping.evaluation import trajectory_error
+    from mapping.odometry import STANDING_STILL, Odometry
+    from replay.streams import RecordingStreams
+
+    streams = RecordingStreams(light.mcap, default_rig(3).rig)
+    odometry = Odometry(OdometryConfig(), streams.rig.cameras)
+    registered, begin = [], odometry.registration.begin
+    odometry.registration.begin = lambda *args: (registered.append(1), begin(*args))[1]  # the real one, counted
+    held = 0
+    for rotation in streams.rotations(resolved=False):
+        before = odometry.trajectory.poses[-1] if len(odometry.trajectory) else None
+        pose = odometry.register(rotation.scan, lambda r=rotation: r.resolve().motion_frames)
+        if odometry.step.reason == STANDING_STILL:
+            held += 1
+            assert np.array_equal(pose, before)
+    rotations = len(odometry.trajectory.poses)
+    error = trajectory_error(odometry.trajectory.times, odometry.trajectory.poses, *true_trajectory(light.mcap))
+    print(f"\nstill, 480 lx: {held} of {rotations} rotations held, {len(registered)} registered; {error.line()}")
+    assert held >= 0.8 * rotations and len(registered) <= 0.2 * rotations
+    assert error.ate_m < 0.002
+
+
 def test_a_still_rig_in_the_dark_keeps_its_corners_despite_the_noise(field_dark):
     """At 0.5 lx the webcams' corners jitter by 0.1–0.4 px between frames of a still scene, more than a lit
     frame's rest test allows; a twist the tracks cannot tell from none counts as rest, so the corners are
