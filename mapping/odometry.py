@@ -20,11 +20,11 @@ With too few tracks (dark, blurred or missing frames) the pose is the LiDAR's al
 While turning faster than 15°/s pitch and roll stay the LiDAR's: motion blur, rolling shutter and the
 frames' lag behind the rotation make the cameras' angular rates least sure exactly then.
 
-Where every camera sees the scene stand still (`VisualOdometry.at_rest`), the rig stood still and its pose
-is held, in every direction: at rest KISS-ICP's answer wanders by millimetres a rotation (on the still
-evaluation scene 2–24 mm per rotation, 13 mm in 4 s), the cameras' by a tenth of one. While it stands, the
-next rotation's scan is not registered at all unless the cameras see it move (`begin`): registering the
-same scene again tells nothing, and it is half the replay's work on a still rig.
+Where every camera sees the scene stand still (`VisualOdometry.at_rest`; two cameras or more), the rig
+stood still and its pose is held, in every direction: at rest KISS-ICP's answer wanders by millimetres a
+rotation (on the still evaluation scene 2–24 mm, 13 mm in 4 s), the cameras' by a tenth of one. While it
+stands, the next rotation's scan is not registered at all unless the cameras see it move (`begin`):
+registering the same scene again tells nothing, and it is half the replay's work on a still rig.
 
 KISS-ICP deskews each rotation to its last point, so a pose is the LiDAR's at the rotation's last point
 time; between two rotations the trajectory is interpolated on SE(3) (slerp of the rotation, linear
@@ -376,7 +376,9 @@ class Odometry:
                 return lidar_pose, OdometryStep(constraints, "lidar", motion.tracks,
                                                 f"camera motion implausible (speed changed {jump:.2f} m/s)")
         self._last_motion = motion
-        if self.visual.at_rest:  # every camera saw the scene stand still: so did the rig, whatever the scan says
+        # every camera saw the scene stand still, and two or more looking different ways (one alone barely sees
+        # a move along its own axis): so did the rig, whatever the scan says
+        if self.visual.at_rest and motion.cameras >= 2:
             return previous, OdometryStep(constraints, "lidar+cameras", motion.tracks, reason=STANDING_STILL)
         open_, turn = constraints.degenerate, constraints.degenerate_rotation
         if open_.shape[1] == 0 and turn.shape[1] == 0:

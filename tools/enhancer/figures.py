@@ -1,6 +1,6 @@
 """The README's enhancement figures: the quality table on the held-out pairs and the before/after pictures.
 
-    python -m tools.enhancer.figures [--model fusion/enhance/litnet.onnx] [--docs docs/enhance]
+    python -m tools.enhancer.figures [--model fusion/enhance/litnet.onnx] [--docs docs/enhance] [--ssim-by-scale]
 
 Every method is measured the same way: PSNR and SSIM (Gaussian 11 × 11, `fusion.enhance.quality`) of
 its output against the LIGHT frame, averaged over the 16 held-out field-profile pairs (seeds and scenes the
@@ -64,6 +64,38 @@ def quality_table(enhancer: Enhancer) -> tuple[list[tuple[str, float, float]], d
     return rows, outputs
 
 
+def _coarse(image: np.ndarray, factor: int) -> np.ndarray:
+    """What of `image` (float) lies at scales coarser than `factor` pixels: reduced by area, enlarged back."""
+    h, w = image.shape[:2]
+    small = cv2.resize(image, (w // factor, h // factor), interpolation=cv2.INTER_AREA)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def ssim_by_scale(enhancer: Enhancer, factors: tuple[int, ...] = (2, 4, 8, 16)) -> None:
+    """Where the model's SSIM is lost: per held-out pair, its SSIM beside the dark frame's level; then, over
+    all pairs, the model's output with the LIGHT frame's detail finer than `factor` px put in (what the
+    model gets wrong at coarser scales costs the rest), and the LIGHT frame's coarse part with the model's
+    finer detail (what its detail at finer scales costs)."""
+    pairs = load_pairs(HELD_OUT)
+    u8 = lambda x: np.clip(x + 0.5, 0, 255).astype(np.uint8)  # noqa: E731
+    swaps: dict[tuple[int, str], list[float]] = {}
+    print("| pair | DARK mean level | PSNR (dB) | SSIM |\n|---|---|---|---|")
+    for i, (dark, light) in enumerate(zip(pairs.dark, pairs.light)):
+        ours = enhancer(dark)
+        print(f"| {i} | {dark.mean():.1f} | {psnr(ours, light):.2f} | {ssim(ours, light):.3f} |")
+        o, li = ours.astype(np.float32), light.astype(np.float32)
+        for f in factors:
+            for kind, image in (("ours + LIGHT's finer", _coarse(o, f) + li - _coarse(li, f)),
+                                ("LIGHT + ours finer", _coarse(li, f) + o - _coarse(o, f)),
+                                ("LIGHT's coarser alone", _coarse(li, f))):
+                swaps.setdefault((f, kind), []).append(ssim(u8(image), light))
+    kinds = ("ours + LIGHT's finer", "LIGHT + ours finer", "LIGHT's coarser alone")
+    print("\n| scale f (px) | ours coarser than f, LIGHT's detail finer | LIGHT coarser than f, ours finer "
+          "| LIGHT coarser than f alone |\n|---|---|---|---|")
+    for f in factors:
+        print(f"| {f} | " + " | ".join(f"{np.mean(swaps[f, k]):.3f}" for k in kinds) + " |")
+
+
 def _labelled(image: np.ndarray, text: str, width: int = 640) -> np.ndarray:
     small = cv2.resize(image, (width, round(image.shape[0] * width / image.shape[1])), interpolation=cv2.INTER_AREA)
     cv2.putText(small, text, (10, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 0), 4, cv2.LINE_AA)
@@ -75,8 +107,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=MODEL_PATH)
     parser.add_argument("--docs", type=Path, default=ROOT / "docs" / "enhance")
+    parser.add_argument("--ssim-by-scale", action="store_true", help="where the SSIM is lost, by scale, and stop")
     args = parser.parse_args()
     enhancer = Enhancer(args.model)
+    if args.ssim_by_scale:
+        ssim_by_scale(enhancer)
+        return
     args.docs.mkdir(parents=True, exist_ok=True)
     rows, outputs = quality_table(enhancer)
     print("\n| method | PSNR (dB) | SSIM |\n|---|---|---|")
