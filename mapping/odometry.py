@@ -20,11 +20,12 @@ With too few tracks (dark, blurred or missing frames) the pose is the LiDAR's al
 While turning faster than 15°/s pitch and roll stay the LiDAR's: motion blur, rolling shutter and the
 frames' lag behind the rotation make the cameras' angular rates least sure exactly then.
 
-Where every camera sees the scene stand still (`VisualOdometry.at_rest`; two cameras or more), the rig
-stood still and its pose is held, in every direction: at rest KISS-ICP's answer wanders by millimetres a
-rotation (on the still evaluation scene 2–24 mm, 13 mm in 4 s), the cameras' by a tenth of one. While it
-stands, the next rotation's scan is not registered at all unless the cameras see it move (`begin`):
-registering the same scene again tells nothing, and it is half the replay's work on a still rig.
+Where the cameras see the scene stand still (`VisualOdometry.stands_still`: every camera tracked, their
+tracks sure of every direction of the rig's motion), the rig stood still and its pose is held, in every
+direction: at rest KISS-ICP's answer wanders by millimetres a rotation (on the still evaluation scene
+2–24 mm, 13 mm in 4 s), the cameras' by a tenth of one. While it stands, the next rotation's scan is not
+registered unless the cameras see it move (`begin`), or once a second as a check: registering the same
+scene again tells nothing, and it is half the replay's work on a still rig.
 
 KISS-ICP deskews each rotation to its last point, so a pose is the LiDAR's at the rotation's last point
 time; between two rotations the trajectory is interpolated on SE(3) (slerp of the rotation, linear
@@ -47,8 +48,6 @@ from .degeneracy import Constraints
 from .lie import exp_rotation, log_rotation, se3_exp, se3_log
 from .registration import LidarRegistration, RegistrationProcess
 from .visual import VisualConfig, VisualMotion, VisualOdometry
-
-STANDING_STILL = "the rig stands still"  # a step's reason when the cameras held the pose
 
 
 @dataclass(frozen=True)
@@ -80,6 +79,13 @@ class OdometryConfig:
     camera_rest_after: int = 5
     camera_retry_every: int = 5
     camera_retry_max: int = 40
+    # While the cameras hold a standing rig's pose, its scan still registers every this many rotations, and a
+    # registration that moved it further than KISS-ICP wanders at rest (2–24 mm a rotation on the still
+    # evaluation scene) ends the hold: a scene that moves with the rig, or frames frozen by a camera, would
+    # otherwise hold it while it travels
+    hold_check_every: int = 10
+    hold_check_m: float = 0.05
+    hold_check_rad: float = 0.01
 
     def kiss(self):
         from kiss_icp.config import KISSConfig
@@ -209,18 +215,19 @@ class OdometryStep:
     """How one rotation's pose was found: what the scan constrains, whether the cameras stepped in (and
     if not, why), and how far they moved the LiDAR's answer."""
 
-    constraints: Constraints
+    constraints: Constraints  # a held step's: the last registered scan's (its own was not registered)
     source: str  # "lidar" or "lidar+cameras"
     tracks: int = 0
-    reason: str = ""  # why the cameras did not step in, or STANDING_STILL where they held the pose
+    reason: str = ""  # why the cameras did not step in
     correction_m: float = 0.0
     correction_rad: float = 0.0
+    held: bool = False  # the cameras saw the rig stand still: the last pose, kept
 
     def line(self) -> str:
         if self.source == "lidar":
             return f"LiDAR alone: {self.reason}" if self.reason else "LiDAR alone"
-        if self.reason == STANDING_STILL:
-            return f"cameras ({self.tracks} tracks): {self.reason}, the pose held"
+        if self.held:
+            return f"cameras ({self.tracks} tracks): the rig stands still, the pose held"
         return (f"LiDAR + cameras ({self.tracks} tracks): {self.constraints.describe()}, "
                 f"moved {self.correction_m * 1e3:.1f} mm and {np.degrees(self.correction_rad):.2f}°")
 
@@ -249,6 +256,7 @@ class Odometry:
         self._seen: tuple[Scan, Mapping[str, CameraFrame]] | None = None  # the last frames the cameras tracked
         self._unhelped = 0  # rotations in a row the cameras were asked and did not help
         self._deferred = False  # the begun scan's registration waits for the cameras' word (`begin`)
+        self._held_for = 0  # rotations in a row the cameras held the pose without a registration
 
     def register(self, scan: Scan, frames: Callable[[], Mapping[str, CameraFrame]] | None = None) -> np.ndarray:
         """The LiDAR's pose (world_T_lidar) at the rotation's last point; the trajectory grows by it.
@@ -264,38 +272,39 @@ class Odometry:
     def begin(self, scan: Scan) -> None:
         """KISS-ICP's registration of `scan` starts (and, in its own process, runs on while this returns).
         While the cameras settle the open directions (they did on the last rotation) it stops after a few
-        iterations (see the config); a run of rotations without them is KISS-ICP's own, rotation for rotation."""
+        iterations (see the config); a run of rotations without them is KISS-ICP's own, rotation for rotation.
+        While the cameras hold a standing rig's pose it does not start: `finish` asks them first, and the
+        scan registers only if they see the rig move (or a check is due: `hold_check_every`)."""
         quick = self.visual is not None and self.step is not None and self.step.source == "lidar+cameras"
-        # the rig stood still by every camera's sight: they judge this rotation first (`finish`), and its scan
-        # registers only if they see it move
-        self._deferred = len(scan) > 0 and self.step is not None and self.step.reason == STANDING_STILL
+        self._deferred = (len(scan) > 0 and self.step is not None and self.step.held
+                          and self._held_for + 1 < self.config.hold_check_every)
         if len(scan) and not self._deferred:
             self.registration.begin(scan.xyz, scan.time, quick)
         self._begun = (scan, quick)
 
     def finish(self, frames: Callable[[], Mapping[str, CameraFrame]] | None = None) -> np.ndarray:
-        """The begun scan's pose: the LiDAR's, with the cameras' motion along what it leaves open."""
+        """The begun scan's pose: the LiDAR's, with the cameras' motion along what it leaves open; the last
+        pose where the cameras see the rig stand still."""
         (scan, quick), self._begun = self._begun, None
         deferred, self._deferred = self._deferred, False
         if len(scan) == 0:
             pose = self.trajectory.poses[-1] if len(self.trajectory) else np.eye(4)
-            self.trajectory.append(scan.stamp, pose)
-            self.step = OdometryStep(Constraints(np.zeros(3), np.eye(3), 0), "lidar", reason="empty scan")
-            return pose
+            return self._step(scan.stamp, pose, OdometryStep(Constraints(np.zeros(3), np.eye(3), 0), "lidar",
+                                                             reason="empty scan"))
         t = float(np.max(scan.time))
         asked = frames is not None and self.visual is not None
         wanted = cameras_wanted(self._unhelped, self.config) if asked else "track"
         seen = frames() if asked and wanted != "rest" else {}
-        if deferred:
-            held = self._held(seen, t) if wanted == "track" and seen else None
+        if deferred:  # (after a held step the cameras are asked: they helped, so `wanted` is "track")
+            held = self._held(seen, t) if seen else None
             if held is not None:  # still standing: the last pose, and no registration
-                pose, self.step = held
-                self.trajectory.append(t, pose)
-                self._seen = (scan, seen)
-                return pose
+                self._held_for += 1
+                return self._step(t, *held, seen=seen, scan=scan)
             self.registration.begin(scan.xyz, scan.time, quick)  # it moved: the scan registers after all
+            # (its frames are tracked again against the LiDAR's answer: once, as the rig starts)
         elif wanted == "track" and seen and len(self.trajectory) and self.own_process:
             self.visual.prepare(seen, self._steady_twist())  # tracked while KISS-ICP registers
+        self._held_for = 0
         aligned = self.registration.result()
         if wanted == "track":
             pose, step = self._with_cameras(aligned.pose, aligned.constraints, seen, t)
@@ -310,17 +319,22 @@ class Odometry:
         if asked and step.reason != "first rotation":
             self._unhelped = 0 if step.source == "lidar+cameras" else self._unhelped + 1
         self.registration.commit(pose)
+        return self._step(t, pose, step, seen=seen, scan=scan)
+
+    def _step(self, t: float, pose: np.ndarray, step: OdometryStep, seen: Mapping[str, CameraFrame] | None = None,
+              scan: Scan | None = None) -> np.ndarray:
+        """The rotation's pose and step kept, with the frames the cameras tracked (for `remember`)."""
         self.trajectory.append(t, pose)
         self.step = step
         self._seen = (scan, seen) if seen else None
         return pose
 
     def _held(self, frames: Mapping[str, CameraFrame], t: float) -> tuple[np.ndarray, OdometryStep] | None:
-        """(the last pose, its step) when every camera still sees the rig stand still; else None, as if not
+        """(the last pose, its step) when the cameras still see the rig stand still; else None, as if not
         asked (the frames are judged again against the LiDAR's answer)."""
         last_motion = self._last_motion
         pose, step = self._with_cameras(self.trajectory.poses[-1], self.step.constraints, frames, t)
-        if step.reason == STANDING_STILL:
+        if step.held:
             return pose, step
         self._last_motion = last_motion
         return None
@@ -376,10 +390,10 @@ class Odometry:
                 return lidar_pose, OdometryStep(constraints, "lidar", motion.tracks,
                                                 f"camera motion implausible (speed changed {jump:.2f} m/s)")
         self._last_motion = motion
-        # every camera saw the scene stand still, and two or more looking different ways (one alone barely sees
-        # a move along its own axis): so did the rig, whatever the scan says
-        if self.visual.at_rest and motion.cameras >= 2:
-            return previous, OdometryStep(constraints, "lidar+cameras", motion.tracks, reason=STANDING_STILL)
+        # the cameras saw the scene stand still, sure of every direction: so did the rig, whatever the scan
+        # says, unless it moved the rig further than KISS-ICP wanders at rest (a check: `hold_check_every`)
+        if self.visual.stands_still and _within_wander(lidar_delta, self.config):
+            return previous, OdometryStep(constraints, "lidar+cameras", motion.tracks, held=True)
         open_, turn = constraints.degenerate, constraints.degenerate_rotation
         if open_.shape[1] == 0 and turn.shape[1] == 0:
             return lidar_pose, OdometryStep(constraints, "lidar", motion.tracks, "the scan constrains every direction")
@@ -411,3 +425,9 @@ class Odometry:
         world = self.trajectory.transform(scan.xyz, scan.time if self.config.deskew else None)
         self._world = (scan, world)
         return world
+
+
+def _within_wander(delta: np.ndarray, config: OdometryConfig) -> bool:
+    """Whether the LiDAR's move over a rotation is within what its registration wanders by at rest."""
+    return (float(np.linalg.norm(delta[:3, 3])) <= config.hold_check_m
+            and float(np.linalg.norm(log_rotation(delta[:3, :3]))) <= config.hold_check_rad)

@@ -41,10 +41,11 @@ REST_M_S = 0.005  # and the rig's speed from all cameras below which it stands s
 # (so that taking a slow start for rest costs at most a few millimetres, once)
 REST_NOISE = 2.5
 REST_NOISY_M_S = 0.02
-# ... or a twist slower than REST_M_S and turning slower than this, however sure: what a lit frame's REST_PX
-# allows of a turn (0.1 px at half resolution of a 96° webcam, over a 0.1 s frame interval); the twist of a
-# still 0.5 lx scene's corners scatters by 0.3–1.8 mm/s and 0.006–0.06°/s, and its own standard deviations
-# say less than that (they count every track as independent), so that every fourth rotation or so fell out of rest
+# ... or a twist slower than REST_M_S, turning slower than REST_TURN_RAD_S (what REST_PX allows of a turn: 0.1 px
+# at half resolution of a 96° webcam over a field webcam's 0.1 s frame interval at 0.5 lx), and sure to within
+# REST_M_S in every direction (so that a direction the tracks barely see does not pass for rest): a still
+# 0.5 lx scene's twist scatters by 0.3–1.8 mm/s and 0.006–0.06°/s, more than its own standard deviations say
+# (they count every track as independent), and by `indistinct` alone every fourth rotation fell out of rest
 REST_TURN_RAD_S = 0.0035
 
 
@@ -136,6 +137,24 @@ class VisualMotion:
             if size > 0 and size ** 2 >= REST_NOISE ** 2 * float(x @ cov[part, part] @ x) / size ** 2:
                 return False
         return True
+
+    @property
+    def sure(self) -> bool:
+        """Whether the tracks pin the twist down in every direction: its speed to within REST_M_S and its turn
+        rate to within REST_TURN_RAD_S (one standard deviation), so that no move of the rig goes unseen (one
+        camera alone, or far corners only, leave a direction open)."""
+        try:
+            cov = np.linalg.inv(self.information)
+        except np.linalg.LinAlgError:
+            return False
+        return (float(np.linalg.eigvalsh(cov[:3, :3]).max()) < REST_M_S ** 2
+                and float(np.linalg.eigvalsh(cov[3:, 3:]).max()) < REST_TURN_RAD_S ** 2)
+
+    @property
+    def slow(self) -> bool:
+        """Whether the twist is slower than REST_M_S and REST_TURN_RAD_S, and sure."""
+        return (float(np.linalg.norm(self.twist[:3])) < REST_M_S
+                and float(np.linalg.norm(self.twist[3:])) < REST_TURN_RAD_S and self.sure)
 
     def translation_sigma(self, direction: np.ndarray, dt: float) -> float:
         """Standard deviation (m) of the motion over `dt` along a unit direction."""
@@ -324,6 +343,14 @@ def track(previous: Landmarks, frame: CameraFrame, camera: CameraConfig, cfg: Vi
     return Tracks(camera, previous.stamp, frame.stamp - previous.stamp, previous.points[good], seen, moved)
 
 
+def _still(motion: VisualMotion, tracks: Sequence[Tracks]) -> bool:
+    """Whether the tracks saw the scene stand still: every camera's corners moved less than REST_PX and the
+    rig slower than REST_M_S, or (noisy frames) a twist the tracks cannot tell from none, or one slow and
+    sure enough (`VisualMotion.slow`)."""
+    lit = all(t.moved_px < REST_PX for t in tracks) and float(np.linalg.norm(motion.twist[:3])) < REST_M_S
+    return lit or motion.indistinct or motion.slow
+
+
 def repeated(previous: np.ndarray, grey: np.ndarray) -> bool:
     """Whether a frame is its camera's previous picture again (UVC cameras resend one when a frame is late):
     sensor noise alone keeps two real frames further apart than `REPEAT_GREY_LEVELS`, even of a still scene."""
@@ -404,7 +431,8 @@ class VisualOdometry:
         self._prepared: Mapping[str, CameraFrame] | None = None  # the frames `prepare` tracked
         self._axes = {n: np.linalg.inv(c.T_cam_lidar)[:3, 2] for n, c in self.cameras.items()}  # in the LiDAR frame
         self.chosen: tuple[str, ...] = tuple(self.cameras)
-        self.at_rest = False  # the last motion: every chosen camera's corners stood still
+        self.at_rest = False  # the last motion: every chosen camera that sent a frame saw the scene stand still
+        self.stands_still = False  # ... and their tracks see every direction (`sure`): the rig's pose can be held
 
     def choose(self, twist: np.ndarray) -> tuple[str, ...]:
         """The cameras whose tracks say most about a motion `twist` (v, ω): those looking across the
@@ -436,10 +464,8 @@ class VisualOdometry:
         tracks = [t for name in work if (t := self._tracked[name]) is not None]
         found = sum(len(t.points) for t in tracks)
         motion = solve_twist(tracks, guess, self.config)
-        speed = float(np.linalg.norm(motion.twist[:3])) if motion is not None else math.inf
-        self.at_rest = (motion is not None and len(tracks) == len(work) and (
-            (all(t.moved_px < REST_PX for t in tracks) and speed < REST_M_S) or motion.indistinct
-            or (speed < REST_M_S and float(np.linalg.norm(motion.twist[3:])) < REST_TURN_RAD_S)))
+        self.at_rest = motion is not None and len(tracks) == len(work) and _still(motion, tracks)
+        self.stands_still = self.at_rest and motion.sure
         return motion, found
 
     def _track(self, frames: Mapping[str, CameraFrame], names: Sequence[str]) -> None:
@@ -466,7 +492,7 @@ class VisualOdometry:
         picks for `guess` lift their corners, from these frames' own grey images."""
         self._forget()
         self.chosen = self.choose(guess)
-        self.at_rest = False
+        self.at_rest = self.stands_still = False
 
     def _forget(self) -> None:
         """A new set of frames: nothing of the last one's grey images, repeats and tracks carries over."""

@@ -162,8 +162,9 @@ class ReplayLog:
             s.log(f"plots/odometry/share/{name}", rr.Scalars(float(share)))
         s.log("plots/odometry/tracks", rr.Scalars(float(step.tracks)))
         s.log("plots/odometry/camera_correction_mm", rr.Scalars(1e3 * step.correction_m))
-        if step.source != self._odometry_mode:
-            self._odometry_mode = step.source
+        mode = (step.source, step.held)
+        if mode != self._odometry_mode:
+            self._odometry_mode = mode
             s.log("log", rr.TextLog(f"odometry: {step.line()}"))
 
     def _log_trajectory(self) -> None:

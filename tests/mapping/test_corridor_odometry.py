@@ -171,11 +171,11 @@ def test_a_still_rig_keeps_its_corners(light):
 
 
 def test_a_still_rig_is_held_where_it_stands_and_not_registered_again(light):
-    """Where every camera sees the scene stand still the pose is held in every direction, and the next scan
-    registers only if the cameras see the rig move: KISS-ICP's own answer wanders by millimetres a rotation
-    at rest (13 mm in the still evaluation scene's 4 s before the hold)."""
+    """Where the cameras see the scene stand still the pose is held in every direction, and the next scan
+    registers only if the cameras see the rig move (or once a second, as a check): KISS-ICP's own answer
+    wanders by millimetres a rotation at rest (13 mm in the still evaluation scene's 4 s before the hold)."""
     from mapping.evaluation import trajectory_error
-    from mapping.odometry import STANDING_STILL, Odometry
+    from mapping.odometry import Odometry
     from replay.streams import RecordingStreams
 
     streams = RecordingStreams(light.mcap, default_rig(3).rig)
@@ -186,7 +186,7 @@ def test_a_still_rig_is_held_where_it_stands_and_not_registered_again(light):
     for rotation in streams.rotations(resolved=False):
         before = odometry.trajectory.poses[-1] if len(odometry.trajectory) else None
         pose = odometry.register(rotation.scan, lambda r=rotation: r.resolve().motion_frames)
-        if odometry.step.reason == STANDING_STILL:
+        if odometry.step.held:
             held += 1
             assert np.array_equal(pose, before)
     rotations = len(odometry.trajectory.poses)
