@@ -170,16 +170,13 @@ def test_a_still_rig_keeps_its_corners(light):
     assert carried >= 0.6 * len(odometry.trajectory.poses)
 
 
-def test_a_still_rig_is_held_where_it_stands_and_not_registered_again(light):
-    """Where the cameras see the scene stand still the pose is held in every direction, and the next scan
-    registers only if the cameras see the rig move (or once a second, as a check): KISS-ICP's own answer
-    wanders by millimetres a rotation at rest (13 mm in the still evaluation scene's 4 s before the hold)."""
-    from mapping.evaluation import trajectory_error
+def _held_run(mcap, config: OdometryConfig | None = None):
+    """(the odometry, rotations held, scans registered) of a recording with the simulator's rig."""
     from mapping.odometry import Odometry
     from replay.streams import RecordingStreams
 
-    streams = RecordingStreams(light.mcap, default_rig(3).rig)
-    odometry = Odometry(OdometryConfig(), streams.rig.cameras)
+    streams = RecordingStreams(mcap, default_rig(3).rig)
+    odometry = Odometry(config or OdometryConfig(), streams.rig.cameras)
     registered, begin = [], odometry.registration.begin
     odometry.registration.begin = lambda *args: (registered.append(1), begin(*args))[1]  # the real one, counted
     held = 0
@@ -189,11 +186,26 @@ def test_a_still_rig_is_held_where_it_stands_and_not_registered_again(light):
         if odometry.step.held:
             held += 1
             assert np.array_equal(pose, before)
+    return odometry, held, len(registered)
+
+
+def test_a_still_rig_is_held_where_it_stands_and_not_registered_again(light):
+    """Where the cameras see the scene stand still the pose is held in every direction, and the next scan
+    registers only if the cameras see the rig move, or once a second as a check that ends the hold if the
+    LiDAR saw the rig move: KISS-ICP's own answer wanders by millimetres a rotation at rest (13 mm in the
+    still evaluation scene's 4 s before the hold)."""
+    from mapping.evaluation import trajectory_error
+
+    odometry, held, registered = _held_run(light.mcap)
     rotations = len(odometry.trajectory.poses)
     error = trajectory_error(odometry.trajectory.times, odometry.trajectory.poses, *true_trajectory(light.mcap))
-    print(f"\nstill, 480 lx: {held} of {rotations} rotations held, {len(registered)} registered; {error.line()}")
-    assert held >= 0.8 * rotations and len(registered) <= 0.2 * rotations
+    print(f"\nstill, 480 lx: {held} of {rotations} rotations held, {registered} registered; {error.line()}")
+    assert held >= 0.8 * rotations and registered <= 0.2 * rotations
     assert error.ate_m < 0.002
+    _, held, registered = _held_run(light.mcap, replace(OdometryConfig(), hold_check_every=3))
+    assert registered >= rotations // 3 + 1 and held >= 0.8 * rotations  # checked every third rotation
+    _, held, registered = _held_run(light.mcap, replace(OdometryConfig(), hold_check_m=0.0))
+    assert held == 0 and registered == rotations  # a check that sees the LiDAR move ends (here: forbids) a hold
 
 
 def test_a_still_rig_in_the_dark_keeps_its_corners_despite_the_noise(field_dark):
