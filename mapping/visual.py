@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -121,15 +122,25 @@ class VisualMotion:
         v = self.twist[:3] - np.linalg.solve(h[:3, :3], h[:3, 3:] @ (np.asarray(omega) - self.twist[3:]))
         return np.concatenate([v, omega])
 
+    @cached_property
+    def covariance(self) -> np.ndarray | None:
+        """The twist's covariance (6×6), None where the tracks leave it undetermined; found once (the rest
+        tests, the fusion's sureness along the open directions ask for it)."""
+        try:
+            return np.linalg.inv(self.information)
+        except np.linalg.LinAlgError:
+            return None
+
+    @property
+    def speed_m_s(self) -> float:
+        return float(np.linalg.norm(self.twist[:3]))
+
     @property
     def indistinct(self) -> bool:
         """Whether the tracks cannot tell this twist from none: speed and turn rate both within `REST_NOISE`
         standard deviations of zero, each along its own direction, and the speed below `REST_NOISY_M_S`."""
-        if float(np.linalg.norm(self.twist[:3])) >= REST_NOISY_M_S:
-            return False
-        try:
-            cov = np.linalg.inv(self.information)
-        except np.linalg.LinAlgError:
+        cov = self.covariance
+        if self.speed_m_s >= REST_NOISY_M_S or cov is None:
             return False
         for part in (slice(0, 3), slice(3, 6)):
             x = self.twist[part]
@@ -143,24 +154,19 @@ class VisualMotion:
         """Whether the tracks pin the twist down in every direction: its speed to within REST_M_S and its turn
         rate to within REST_TURN_RAD_S (one standard deviation), so that no move of the rig goes unseen (one
         camera alone, or far corners only, leave a direction open)."""
-        try:
-            cov = np.linalg.inv(self.information)
-        except np.linalg.LinAlgError:
-            return False
-        return (float(np.linalg.eigvalsh(cov[:3, :3]).max()) < REST_M_S ** 2
+        cov = self.covariance
+        return cov is not None and (float(np.linalg.eigvalsh(cov[:3, :3]).max()) < REST_M_S ** 2
                 and float(np.linalg.eigvalsh(cov[3:, 3:]).max()) < REST_TURN_RAD_S ** 2)
 
     @property
     def slow(self) -> bool:
         """Whether the twist is slower than REST_M_S and REST_TURN_RAD_S, and sure."""
-        return (float(np.linalg.norm(self.twist[:3])) < REST_M_S
-                and float(np.linalg.norm(self.twist[3:])) < REST_TURN_RAD_S and self.sure)
+        return self.speed_m_s < REST_M_S and float(np.linalg.norm(self.twist[3:])) < REST_TURN_RAD_S and self.sure
 
     def translation_sigma(self, direction: np.ndarray, dt: float) -> float:
         """Standard deviation (m) of the motion over `dt` along a unit direction."""
-        try:
-            cov = np.linalg.inv(self.information)
-        except np.linalg.LinAlgError:
+        cov = self.covariance
+        if cov is None:
             return float("inf")
         d = np.asarray(direction, np.float64)
         return float(np.sqrt(max(d @ cov[:3, :3] @ d, 0.0))) * dt
@@ -347,7 +353,7 @@ def _still(motion: VisualMotion, tracks: Sequence[Tracks]) -> bool:
     """Whether the tracks saw the scene stand still: every camera's corners moved less than REST_PX and the
     rig slower than REST_M_S, or (noisy frames) a twist the tracks cannot tell from none, or one slow and
     sure enough (`VisualMotion.slow`)."""
-    lit = all(t.moved_px < REST_PX for t in tracks) and float(np.linalg.norm(motion.twist[:3])) < REST_M_S
+    lit = all(t.moved_px < REST_PX for t in tracks) and motion.speed_m_s < REST_M_S
     return lit or motion.indistinct or motion.slow
 
 

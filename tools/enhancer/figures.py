@@ -71,6 +71,14 @@ def _coarse(image: np.ndarray, factor: int) -> np.ndarray:
     return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
+# column of the scale table → the image scored, from LitNet's output o, the LIGHT frame li and the scale f
+SWAPS = {
+    "ours coarser than f, LIGHT's detail finer": lambda o, li, f: _coarse(o, f) + li - _coarse(li, f),
+    "LIGHT coarser than f, ours finer": lambda o, li, f: _coarse(li, f) + o - _coarse(o, f),
+    "LIGHT coarser than f alone": lambda o, li, f: _coarse(li, f),
+}
+
+
 def ssim_by_scale(enhancer: Enhancer, factors: tuple[int, ...] = (2, 4, 8, 16)) -> None:
     """Where the model's SSIM is lost: per held-out pair, its SSIM beside the dark frame's level; then, over
     all pairs, the model's output with the LIGHT frame's detail finer than `factor` px put in (what the
@@ -85,15 +93,11 @@ def ssim_by_scale(enhancer: Enhancer, factors: tuple[int, ...] = (2, 4, 8, 16)) 
         print(f"| {i} | {dark.mean():.1f} | {psnr(ours, light):.2f} | {ssim(ours, light):.3f} |")
         o, li = ours.astype(np.float32), light.astype(np.float32)
         for f in factors:
-            for kind, image in (("ours + LIGHT's finer", _coarse(o, f) + li - _coarse(li, f)),
-                                ("LIGHT + ours finer", _coarse(li, f) + o - _coarse(o, f)),
-                                ("LIGHT's coarser alone", _coarse(li, f))):
-                swaps.setdefault((f, kind), []).append(ssim(u8(image), light))
-    kinds = ("ours + LIGHT's finer", "LIGHT + ours finer", "LIGHT's coarser alone")
-    print("\n| scale f (px) | ours coarser than f, LIGHT's detail finer | LIGHT coarser than f, ours finer "
-          "| LIGHT coarser than f alone |\n|---|---|---|---|")
+            for kind, swap in SWAPS.items():
+                swaps.setdefault((f, kind), []).append(ssim(u8(swap(o, li, f)), light))
+    print("\n| scale f (px) | " + " | ".join(SWAPS) + " |\n|---|" + "---|" * len(SWAPS))
     for f in factors:
-        print(f"| {f} | " + " | ".join(f"{np.mean(swaps[f, k]):.3f}" for k in kinds) + " |")
+        print(f"| {f} | " + " | ".join(f"{np.mean(swaps[f, k]):.3f}" for k in SWAPS) + " |")
 
 
 def _labelled(image: np.ndarray, text: str, width: int = 640) -> np.ndarray:
