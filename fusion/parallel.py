@@ -9,10 +9,13 @@ scan, merged rotations) uses every core it may.
 
 from __future__ import annotations
 
+import functools
+import math
 import os
 import threading
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import TypeVar
 
 import numpy as np
@@ -20,6 +23,7 @@ import numpy as np
 PARALLEL_MIN_POINTS = 60_000  # frames with fewer points (a VLP-16 rotation: 30,000) use one core
 MAX_WORKERS = 4
 THREAD_PREFIX = "litmap-fusion"  # the pool's threads' names
+CGROUP_ROOT = Path("/sys/fs/cgroup")
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -27,12 +31,35 @@ _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 
 
-def available_cores() -> int:
-    """Cores this process may run on (its affinity mask, not the machine's count)."""
+def available_cores(cgroup_root: Path = CGROUP_ROOT) -> int:
+    """Cores this process may run on: its affinity mask, not the machine's count, and no more than its
+    control group's CPU quota allows (in a container started with `--cpus 2` on a 16-core computer both the
+    count and the mask say 16)."""
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
+        cores = os.cpu_count() or 1
+    quota = cgroup_cpu_quota(cgroup_root)
+    return max(1, min(cores, math.ceil(quota)) if quota is not None else cores)
+
+
+@functools.cache
+def cgroup_cpu_quota(root: Path = CGROUP_ROOT) -> float | None:
+    """The CPUs' worth of time the control group may use (cgroup v2's `cpu.max`, v1's CFS quota), None when
+    unlimited or unreadable. Inside a container its own group is the one mounted at `root`."""
+    try:
+        quota, period = (root / "cpu.max").read_text().split()[:2]  # v2: "max 100000" or "200000 100000"
+    except (OSError, ValueError):
+        try:  # v1: a quota of -1 when unlimited
+            quota = (root / "cpu" / "cpu.cfs_quota_us").read_text().strip()
+            period = (root / "cpu" / "cpu.cfs_period_us").read_text().strip()
+        except OSError:
+            return None
+    try:
+        q, p = float(quota), float(period)
+    except ValueError:  # "max"
+        return None
+    return q / p if q > 0 and p > 0 else None
 
 
 def workers_for(points: int, workers: int | None = None) -> int:

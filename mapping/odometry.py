@@ -125,6 +125,11 @@ class Trajectory:
     def __len__(self) -> int:
         return len(self.times)
 
+    def recent(self, n: int) -> Trajectory:
+        """The last `n` poses, as they are now: for work on the latest rotation that runs while the
+        trajectory grows (it asks about times within that rotation's poses, which stay as they were)."""
+        return Trajectory(self.times[-n:], self.poses[-n:])
+
     def __call__(self, t: np.ndarray) -> np.ndarray:
         """world_T_lidar (M, 4, 4) at times `t` (M,)."""
         t = np.atleast_1d(np.asarray(t, np.float64))

@@ -603,7 +603,7 @@ def bench_enhance(shared_data: Path | None, repeats: int = 3) -> list[BenchRow]:
     enhancer = Enhancer()
     enhancer(frames[0])
     memory = _rss_mb() - before
-    cores = os.cpu_count() or 1
+    cores = available_cores()
     side = stream[:cores] if len(stream) >= cores else [stream[0]] * cores
     one = best_rate(lambda: enhancer(side), len(side), repeats, 1.0)[0]
     alone = best_rate(lambda: enhancer(frames[0]), 1, repeats, 1.0)[0]

@@ -10,8 +10,11 @@ exposure normalisation (cameras that report no exposure balanced from the points
 cameras' views are found first where a frame is dark) → temporal smoothing (per camera) →
 fusion (occlusion-aware colouring) → map → log/export (`run.py`). An enhanced frame looks as if lit like
 the frames the camera's colour was calibrated on, so it takes the calibration without the exposure step.
-KISS-ICP registers in a process of its own (`mapping.registration`): while rotation k's scan registers
-there, rotation k−1 is coloured, mapped and logged here, and the corners of its frames are found.
+Rotations overlap: while rotation k's scan registers in KISS-ICP's own process (`mapping.registration`)
+and its frames (decoding since rotation k−1 was read: `streams`) are tracked here, rotation k−1 is
+coloured and mapped on a thread of its own (its kernels let go of Python's lock, as OpenCV does for the
+tracking) and the corners of its frames are found; then rotation k−1 is handed to the caller to log, and
+rotation k goes to the colouring thread.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -41,11 +45,13 @@ from fusion.overlap import overlap_gains
 from fusion.parallel import workers_for
 from fusion.sync import STILL_BLUR_PX, expected_blur_px
 from mapping.colour_map import ColourMap
-from mapping.odometry import Odometry, OdometryConfig, OdometryStep
+from mapping.odometry import Odometry, OdometryConfig, OdometryStep, Trajectory
 
 from .streams import RecordingStreams, Rotation
 
 BALANCE_SMOOTHING = 0.5  # share of a rotation's own overlap estimate in a camera's balancing gain
+COLOURING_THREAD = "colouring"  # the name of the thread that colours and maps rotations beside the odometry
+RECENT_POSES = 8  # the trajectory's poses the colouring of a rotation is given (its frames are within 0.25 s)
 
 
 @dataclass
@@ -114,14 +120,13 @@ class Pipeline:
         return {n: frame_colour(self.rig.camera(n), f, self.reference) for n, f in frames.items()}
 
     def balanced(self, scan: Scan, frames: dict[str, CameraFrame], colours: dict[str, FrameColour],
-                 views: ScanViews) -> dict[str, FrameColour]:
+                 views: ScanViews, poses: Trajectory | None) -> dict[str, FrameColour]:
         """`colours` with the frames that carry no exposure balanced against the other cameras from the points
         they share (`fusion.overlap`, from the cameras' `views` that fusion then takes too), each camera's
         gain smoothed over rotations (a rotation's estimate comes from a few hundred points; a camera that
         shares none this time keeps its last gain). Where no exposure ties a group of cameras down only
         their ratios are known: the group keeps the level its cameras had before, so that the map's
         brightness does not wander with which pairs overlapped."""
-        poses = self.odometry.trajectory if self.odometry else None
         found = {n: math.log(g) for n, g in overlap_gains(scan, self.rig.cameras, frames, colours, self.options,
                                                           poses, self.balance, views).items()}
         for name, x in found.items():
@@ -174,11 +179,13 @@ class Pipeline:
         return out
 
     def run(self) -> Iterator[Coloured]:
-        """Every rotation, coloured and mapped, in order. With odometry, a rotation is coloured (and the
-        caller logs it) while the next one's scan registers in KISS-ICP's own process; what each stage sees
-        is what it would see one rotation at a time (the trajectory up to its own rotation)."""
+        """Every rotation, coloured and mapped, in order. With odometry, a rotation is coloured on its own
+        thread while the next one registers (in KISS-ICP's own process) and is tracked; what each stage sees
+        is what it would see one rotation at a time (the trajectory up to its own rotation), and the caller
+        is given each rotation while no other is being coloured (the map holds the rotations given so far)."""
         clock = _Clock()
-        pending: Coloured | None = None
+        colouring = ThreadPoolExecutor(1, thread_name_prefix=COLOURING_THREAD)
+        pending: Future | None = None  # the last rotation, being coloured
         try:
             for rotation in self.streams.rotations(resolved=False):
                 stage_ms = {"read_sync": clock.lap_ms()}
@@ -190,28 +197,33 @@ class Pipeline:
                     continue
                 self.odometry.begin(rotation.scan)
                 self.odometry.remember()  # the last rotation's corners, found while this scan registers
-                odometry_ms = clock.lap_ms()
-                if pending is not None:
-                    yield self._finished(pending)
-                    clock.lap_ms()
                 pose = self.odometry.finish(lambda r=rotation: r.resolve().motion_frames)
-                stage_ms["odometry"] = odometry_ms + clock.lap_ms()
+                stage_ms["odometry"] = clock.lap_ms()
                 rotation.resolve()
                 self.streams.still = self.still(rotation.frames)  # for the next rotation's frames
+                world = self.odometry.world_points(rotation.scan)
                 stage_ms["decode_sync"] = clock.lap_ms()
+                if pending is not None:
+                    yield pending.result()
+                    clock.lap_ms()
                 # (the coloured scan, its stats and the frames used are `_colour`'s to fill in)
-                pending = Coloured(None, None, rotation, pose, {}, stage_ms=stage_ms, odometry=self.odometry.step)
+                result = Coloured(None, None, rotation, pose, {}, stage_ms=stage_ms, odometry=self.odometry.step)
+                pending = colouring.submit(self._finished, result, self.odometry.trajectory.recent(RECENT_POSES),
+                                           world)
             if pending is not None:
-                yield self._finished(pending)
+                yield pending.result()
         finally:
+            colouring.shutdown(wait=True, cancel_futures=True)
             if self.odometry is not None:
                 self.odometry.close()
 
-    def _finished(self, result: Coloured) -> Coloured:
-        return self._colour(result) if self.colouring else result
+    def _finished(self, result: Coloured, poses: Trajectory | None = None, world: np.ndarray | None = None
+                  ) -> Coloured:
+        return self._colour(result, poses, world) if self.colouring else result
 
-    def _colour(self, result: Coloured) -> Coloured:
-        """Colour correction, enhancement, smoothing, fusion and the map for a rotation whose pose is known."""
+    def _colour(self, result: Coloured, poses: Trajectory | None, world: np.ndarray | None) -> Coloured:
+        """Colour correction, enhancement, smoothing, fusion and the map for a rotation whose pose is known
+        (`poses`: the trajectory up to it; `world`: its points in the world, else as scanned)."""
         clock = _Clock()
         rig, rotation = self.rig, result.rotation
         scan = rotation.scan
@@ -219,7 +231,6 @@ class Pipeline:
             self.options = options_for_scan(scan)
         colours = self.colours(rotation.frames)
         clock.lap("colour")
-        poses = self.odometry.trajectory if self.odometry else None
         views = rows = None  # the cameras' views: found here once where the balance or the enhancement needs them
         balance = self.exposure_step and any(exposure_product(f) is None for f in rotation.frames.values())
         dark = self.enhancement is not None and any(self.enhancement.wanted(f) for f in rotation.frames.values())
@@ -230,7 +241,7 @@ class Pipeline:
             rows = self.frame_rows(views, rotation.frames) if dark else None
             clock.lap("views")
         if balance:
-            colours = self.balanced(scan, rotation.frames, colours, views)
+            colours = self.balanced(scan, rotation.frames, colours, views, poses)
             clock.lap("balance")
         frames, enhanced = self.enhance(rotation.frames, rows, scan.stamp)
         for name in enhanced:
@@ -242,8 +253,8 @@ class Pipeline:
                                     blur_threshold=rig.fusion.blur_threshold, views=views)
         clock.lap("fusion")
         if self.colour_map is not None:
-            world = self.odometry.world_points(scan) if self.odometry else scan.xyz
-            self.colour_map.update(world, coloured.rgb, coloured.coloured, coloured.camera, coloured.score)
+            self.colour_map.update(scan.xyz if world is None else world, coloured.rgb, coloured.coloured,
+                                   coloured.camera, coloured.score)
             clock.lap("map")
         whole = self.enhancement.whole if enhanced else ()
         return replace(result, scan=coloured, stats=stats, frames=frames, enhanced=enhanced, whole=whole,

@@ -4,9 +4,9 @@ The LiDAR's own clock is mapped onto the host's once, from all of the recording'
 so point times and camera stamps share one time line. Camera frames are read alongside in time order and
 held only around the rotation being coloured. Only the frames within the sync window of a camera's sweep
 are decoded, on a small thread pool (OpenCV decodes without holding Python's lock, so the decoding runs
-beside the odometry), and blur-scored from that decode; while the rig stands still (`still`, set from the
-odometry) nothing can be motion-blurred and the nearest frame is taken unscored. Memory stays bounded
-however long the recording.
+beside the odometry), blur-scored and their brightness measured from that decode; while the rig stands
+still (`still`, set from the odometry) nothing can be motion-blurred and the nearest frame is taken
+unscored. Memory stays bounded however long the recording.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from calib.camera import brightness
 from calib.lidar_models import SensorModel
 from calib.rig import LidarConfig, Rig, RigError, parse_rig
 from calib.types import CameraFrame, Scan
@@ -105,16 +106,41 @@ class FrameRecord:
     score: float | None = None  # blur score, computed when the frame first becomes a candidate
     sharp: bool = False  # the blur filter's verdict, given once, in capture order
     judged: bool = False
-    decoded: Future | None = None  # (BGR image or None when undecodable, blur score or None)
+    decoded: Future | None = None  # its `Decoded`, while rotations that may take it are being chosen
+    wanted: int = 0  # how many of those
 
 
-def _camera_frame(name: str, record: FrameRecord, image: np.ndarray) -> CameraFrame:
-    return CameraFrame(name, record.stamp, image, record.exposure_s, record.gain, record.score)
+@dataclass
+class Decoded:
+    image: np.ndarray | None  # BGR, None when the JPEG does not decode
+    score: float | None = None  # blur score, None when not asked for
+    brightness: float | None = None
 
 
-def _decode(jpeg: bytes, score: bool) -> tuple[np.ndarray | None, float | None]:
+def _camera_frame(name: str, record: FrameRecord, decoded: Decoded) -> CameraFrame:
+    frame = CameraFrame(name, record.stamp, decoded.image, record.exposure_s, record.gain, record.score)
+    if decoded.brightness is not None:
+        frame.brightness = decoded.brightness  # (found where it decoded, off the stages' thread)
+    return frame
+
+
+def _candidates(near: list[FrameRecord], t: float, still: bool) -> list[FrameRecord]:
+    """The frames within a camera's sync window that compete for its sweep at `t`: all of them, or while the
+    rig stands still (nothing can be motion-blurred) the nearest, and the next nearest should it not decode."""
+    return sorted(near, key=lambda r: abs(r.stamp - t))[:2] if still else near
+
+
+def _done(decoded: Decoded) -> Future:
+    future: Future = Future()
+    future.set_result(decoded)
+    return future
+
+
+def _decode(jpeg: bytes, score: bool) -> Decoded:
     image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
-    return image, (blur_score(image) if score and image is not None else None)
+    if image is None:
+        return Decoded(None)
+    return Decoded(image, blur_score(image) if score else None, brightness(image))
 
 
 @dataclass
@@ -288,10 +314,15 @@ class RecordingStreams:
         frames = CameraFrames(mcaps, [c.name for c in self.rig.cameras if c.calibrated], self.rig.latencies)
         window = self.rig.fusion.sync_window_s
         pool = ThreadPoolExecutor(DECODE_THREADS, thread_name_prefix=DECODE_THREAD_PREFIX) if frames.cameras else None
+        ahead: Rotation | None = None
         try:
             for scan in self.scans():
-                rotation = self._rotation(scan, frames, window, pool)
-                yield rotation.resolve() if resolved else rotation
+                rotation = self._rotation(scan, frames, window, pool)  # (decoding while the one before is used)
+                if ahead is not None:
+                    yield ahead.resolve() if resolved else ahead
+                ahead = rotation
+            if ahead is not None:
+                yield ahead.resolve() if resolved else ahead
         finally:
             if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)
@@ -306,6 +337,8 @@ class RecordingStreams:
         return sum(src.skipped for src in self.sources) + self.skipped_frames
 
     def _rotation(self, scan: Scan, frames: CameraFrames, window: float, pool: ThreadPoolExecutor | None) -> Rotation:
+        """A rotation whose candidate frames start decoding now, a rotation ahead of their use: scored if the
+        rig moved at the last word (`still`), which `_choose` then takes as it stands."""
         times = {c.name: sweep_time(scan, c) for c in self.rig.cameras if c.calibrated}
         still = self.still
         if times:
@@ -325,46 +358,52 @@ class RecordingStreams:
             buffer = frames.buffers[cam.name]
             reach = _camera_window(buffer, window)
             near = sorted((r for r in buffer if abs(r.stamp - t) <= reach), key=lambda r: r.stamp)
-            if still and near:  # nothing can be motion-blurred: the nearest frame, unscored (and the next
-                near = sorted(near, key=lambda r: abs(r.stamp - t))[:2]  # nearest, should it not decode)
-            for r in near:
+            for r in _candidates(near, t, still):
                 if r.decoded is None:
                     r.decoded = pool.submit(_decode, r.jpeg, not still)
+            for r in near:
+                r.wanted += 1
             pending.append((cam.name, t, near, reach))
         rotation.resolver = lambda: self._choose(rotation, pending)
         return rotation
 
     def _choose(self, rotation: Rotation, pending: list[tuple[str, float, list[FrameRecord], float]]) -> None:
+        still = self.still
         for name, t, near, window in pending:
-            candidates, images = [], {}
-            for r in near:
-                image, score = r.decoded.result()
+            candidates, decodes = [], {}
+            for r in _candidates(near, t, still):
+                decoded = r.decoded.result() if r.decoded is not None else _decode(r.jpeg, False)
+                r.decoded = _done(decoded)
+                image = decoded.image
                 if not r.judged:
                     r.judged = True
                     if image is None:
                         r.sharp = False
                         self.skipped_frames += 1
                         self._problem(f"{name}: an undecodable camera frame at {r.stamp:.3f} s was skipped")
-                    elif score is None:
-                        r.sharp = True  # still rig (or scored elsewhere): taken as sharp
+                    elif still:
+                        r.sharp = True  # nothing can be motion-blurred: taken as sharp
                     else:
-                        r.score = score
-                        r.sharp = self.filters[name].sharp(r.stamp, score)
-                images[id(r)] = image
+                        r.score = blur_score(image) if decoded.score is None else decoded.score
+                        r.sharp = self.filters[name].sharp(r.stamp, r.score)
+                decodes[id(r)] = decoded
                 candidates.append(Candidate(name, r.stamp, r.sharp, r))
-                r.decoded = None  # the image lives on in the rotation only (a candidate again is decoded again)
+            for r in near:
+                r.wanted -= 1
+                if not r.wanted:
+                    r.decoded = None  # the image lives on in the rotation only (a candidate again is decoded again)
             chosen = nearest_sharp(candidates, t, window)
-            decodable = [c for c in candidates if images[id(c.key)] is not None]
+            decodable = [c for c in candidates if decodes[id(c.key)].image is not None]
             rotation.blurred += sum(not c.sharp for c in decodable)
             if chosen is None:
                 rotation.missing[name] = ("blurred" if decodable else "undecodable frame") if candidates \
                     else f"no frame within {window * 1e3:.0f} ms"
                 if decodable:
                     nearest: FrameRecord = min(decodable, key=lambda c: abs(c.stamp - t)).key
-                    rotation.nearest[name] = _camera_frame(name, nearest, images[id(nearest)])
+                    rotation.nearest[name] = _camera_frame(name, nearest, decodes[id(nearest)])
                 continue
             record: FrameRecord = chosen.key
-            rotation.frames[name] = _camera_frame(name, record, images[id(record)])
+            rotation.frames[name] = _camera_frame(name, record, decodes[id(record)])
             rotation.jpegs[name] = record.jpeg
 
     def _problem(self, line: str) -> None:

@@ -22,12 +22,12 @@ frame's brightness but not for sampling.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
 from calib.camera import brightness
+from fusion.parallel import available_cores
 
 from .compose import compose
 
@@ -52,7 +52,7 @@ class Enhancer:
         self.path = Path(path)
         if not self.path.is_file():
             raise EnhancerError(f"{self.path}: no enhancement model here (run `make train-enhancer`)")
-        self.threads = threads or os.cpu_count() or 1
+        self.threads = threads or available_cores()
         options = ort.SessionOptions()
         options.intra_op_num_threads = 1
         options.inter_op_num_threads = 1

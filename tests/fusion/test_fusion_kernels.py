@@ -3,6 +3,8 @@ on random cameras (pinhole with 4, 5 or 8 coefficients, fisheye), so a change to
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -28,6 +30,7 @@ from fusion.parallel import (
     MAX_WORKERS,
     PARALLEL_MIN_POINTS,
     available_cores,
+    cgroup_cpu_quota,
     run_all,
     split_even,
     split_range,
@@ -277,6 +280,24 @@ def test_shares_of_the_work():
     assert workers_for(30_000) == 1 and workers_for(30_000, 2) == 2 and workers_for(10**6, 0) == 1
     assert workers_for(PARALLEL_MIN_POINTS) == min(MAX_WORKERS, available_cores())
     assert run_all(lambda x: x * x, range(7), 3) == [x * x for x in range(7)]
+
+
+def test_a_control_groups_cpu_quota_caps_the_cores(tmp_path):
+    """A container limited to 1.5 CPUs uses 2 threads however many cores its mask shows; no limit, all."""
+    mask = len(os.sched_getaffinity(0))
+    v2, v1, free, bare = (tmp_path / n for n in ("v2", "v1", "free", "bare"))
+    (v2 / "cpu").mkdir(parents=True)
+    (v2 / "cpu.max").write_text("150000 100000\n")
+    (v1 / "cpu").mkdir(parents=True)
+    (v1 / "cpu" / "cpu.cfs_quota_us").write_text("50000\n")
+    (v1 / "cpu" / "cpu.cfs_period_us").write_text("100000\n")
+    (free / "cpu").mkdir(parents=True)
+    (free / "cpu.max").write_text("max 100000\n")
+    bare.mkdir()
+    assert cgroup_cpu_quota(v2) == 1.5 and available_cores(v2) == min(mask, 2)
+    assert cgroup_cpu_quota(v1) == 0.5 and available_cores(v1) == 1
+    assert cgroup_cpu_quota(free) is None and available_cores(free) == mask
+    assert cgroup_cpu_quota(bare) is None and available_cores(bare) == mask
 
 
 def test_threads_give_the_same_colours_and_counts(scan, frames):

@@ -73,6 +73,7 @@ def test_thread_names_say_the_job():
     assert job_of("MainThread") == "main thread"
     assert job_of("enhance_3") == "enhancement"
     assert job_of("decode_1") == "frame decoding"
+    assert job_of("colouring_0") == "colouring and mapping"
     assert job_of("litmap-fusion_0") == "colouring and smoothing helpers"
     assert job_of("Thread-7") == OTHER
     assert job_of(None, "ChunkBatcher::c") == RERUN  # threads Python did not start, by their OS names
