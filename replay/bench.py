@@ -486,16 +486,21 @@ def loop_recording(src: Path, dst: Path, seconds: float) -> Path:
 
 
 def _peak_rss_mb(args: list[str]) -> tuple[float, float]:
-    """Peak resident memory (MB) and wall time of `litmap ARGS` in a fresh process."""
-    import resource
+    """Peak resident memory (MB) and wall time of `litmap ARGS` in a fresh process: that process's own
+    (`wait4`), not the largest of every child this one has had, as `RUSAGE_CHILDREN` gives."""
     import subprocess
     import sys
+    import tempfile
 
     start = time.perf_counter()
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    subprocess.run([sys.executable, "-m", "replay.cli", *args], check=True, capture_output=True, text=True)
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return max(peak, before) / 1024.0, time.perf_counter() - start
+    with tempfile.TemporaryFile() as err:
+        child = subprocess.Popen([sys.executable, "-m", "replay.cli", *args], stdout=subprocess.DEVNULL, stderr=err)
+        _pid, status, usage = os.wait4(child.pid, 0)
+        child.returncode = os.waitstatus_to_exitcode(status)
+        if child.returncode:
+            err.seek(0)
+            raise subprocess.CalledProcessError(child.returncode, child.args, stderr=err.read().decode())
+    return usage.ru_maxrss / 1024.0, time.perf_counter() - start
 
 
 def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:

@@ -372,8 +372,9 @@ class RecordingStreams:
         for name, t, near, window in pending:
             candidates, decodes = [], {}
             for r in _candidates(near, t, still):
-                decoded = r.decoded.result() if r.decoded is not None else _decode(r.jpeg, False)
-                r.decoded = _done(decoded)
+                if r.decoded is None:  # not decoded ahead (the rig stood still then): decoded now
+                    r.decoded = _done(_decode(r.jpeg, False))
+                decoded = r.decoded.result()
                 image = decoded.image
                 if not r.judged:
                     r.judged = True

@@ -92,6 +92,24 @@ def test_rotations_take_frames_within_16_ms(light):
     assert f"no frame within {window * 1e3:.0f} ms" in reasons and used and max(used) <= window
 
 
+def test_frames_decoded_ahead_are_judged_by_the_motion_at_their_use(light):
+    """A rotation's frames start decoding when it is read, while the rotation before is still in use: the
+    blur score is left out or taken by whether the rig stood still when they are used, not when read."""
+    streams = RecordingStreams(light.mcap, rig=default_rig(3).rig)
+    streams.still = True
+    rotations = streams.rotations(resolved=False)
+    next(rotations).resolve()  # the second rotation is read (its frames decoding, unscored) before this one is given
+    streams.still = False  # then the rig moves
+    second = next(rotations).resolve()
+    assert len(second.frames) == 4
+    for frame in second.frames.values():
+        assert frame.sharpness == blur_score(frame.image)
+    streams.still = True  # and stands again: the third's frames, scored ahead, are taken as sharp, unscored
+    third = next(rotations).resolve()
+    assert len(third.frames) == 4 and all(f.sharpness is None for f in third.frames.values())
+    rotations.close()
+
+
 def test_a_missing_camera_leaves_its_points_uncoloured(light):
     rig = default_rig(3).rig
     cams = list(rig.cameras)
