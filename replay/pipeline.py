@@ -192,7 +192,10 @@ class Pipeline:
                 if self.odometry is None:
                     rotation.resolve()
                     stage_ms["decode_sync"] = clock.lap_ms()
-                    yield self._finished(Coloured(None, None, rotation, np.eye(4), {}, stage_ms=stage_ms))
+                    views = self.views(rotation.scan, rotation.frames, None)
+                    _lap_if(stage_ms, "views", clock, views is not None)
+                    yield self._finished(Coloured(None, None, rotation, np.eye(4), {}, stage_ms=stage_ms), None, None,
+                                         views)
                     clock.lap_ms()
                     continue
                 self.odometry.begin(rotation.scan)
@@ -203,13 +206,15 @@ class Pipeline:
                 self.streams.still = self.still(rotation.frames)  # for the next rotation's frames
                 world = self.odometry.world_points(rotation.scan)
                 stage_ms["decode_sync"] = clock.lap_ms()
+                poses = self.odometry.trajectory.recent(RECENT_POSES)
+                views = self.views(rotation.scan, rotation.frames, poses)  # (here: the colouring thread has more)
+                _lap_if(stage_ms, "views", clock, views is not None)
                 if pending is not None:
                     yield pending.result()
                     clock.lap_ms()
                 # (the coloured scan, its stats and the frames used are `_colour`'s to fill in)
                 result = Coloured(None, None, rotation, pose, {}, stage_ms=stage_ms, odometry=self.odometry.step)
-                pending = colouring.submit(self._finished, result, self.odometry.trajectory.recent(RECENT_POSES),
-                                           world)
+                pending = colouring.submit(self._finished, result, poses, world, views)
             if pending is not None:
                 yield pending.result()
         finally:
@@ -217,30 +222,39 @@ class Pipeline:
             if self.odometry is not None:
                 self.odometry.close()
 
-    def _finished(self, result: Coloured, poses: Trajectory | None = None, world: np.ndarray | None = None
-                  ) -> Coloured:
-        return self._colour(result, poses, world) if self.colouring else result
+    def views(self, scan: Scan, frames: dict[str, CameraFrame], poses: Trajectory | None) -> ScanViews | None:
+        """The cameras' views of the scan where the exposure balance or the enhancement needs them before
+        fusion (which then takes them too), else None (fusion finds its own); `poses`: the trajectory up to
+        the scan, None for a still rig."""
+        if self.options is None:  # the beam spacing as this recording's LiDAR spun
+            self.options = options_for_scan(scan)
+        if not self.colouring or not (self._balancing(frames) or self._dark(frames)):
+            return None
+        cams = [c for c in self.rig.cameras if c.calibrated]
+        return scan_views(scan, cams, self.options, frame_stamps(cams, frames), poses, workers=workers_for(len(scan)))
 
-    def _colour(self, result: Coloured, poses: Trajectory | None, world: np.ndarray | None) -> Coloured:
+    def _balancing(self, frames: dict[str, CameraFrame]) -> bool:
+        return self.exposure_step and any(exposure_product(f) is None for f in frames.values())
+
+    def _dark(self, frames: dict[str, CameraFrame]) -> bool:
+        return self.enhancement is not None and any(self.enhancement.wanted(f) for f in frames.values())
+
+    def _finished(self, result: Coloured, poses: Trajectory | None, world: np.ndarray | None,
+                  views: ScanViews | None) -> Coloured:
+        return self._colour(result, poses, world, views) if self.colouring else result
+
+    def _colour(self, result: Coloured, poses: Trajectory | None, world: np.ndarray | None,
+                views: ScanViews | None) -> Coloured:
         """Colour correction, enhancement, smoothing, fusion and the map for a rotation whose pose is known
-        (`poses`: the trajectory up to it; `world`: its points in the world, else as scanned)."""
+        (`poses`: the trajectory up to it; `world`: its points in the world, else as scanned; `views`: the
+        cameras' views where they were found beforehand, `Pipeline.views`)."""
         clock = _Clock()
         rig, rotation = self.rig, result.rotation
         scan = rotation.scan
-        if self.options is None:  # the beam spacing as this recording's LiDAR spun
-            self.options = options_for_scan(scan)
         colours = self.colours(rotation.frames)
         clock.lap("colour")
-        views = rows = None  # the cameras' views: found here once where the balance or the enhancement needs them
-        balance = self.exposure_step and any(exposure_product(f) is None for f in rotation.frames.values())
-        dark = self.enhancement is not None and any(self.enhancement.wanted(f) for f in rotation.frames.values())
-        if balance or dark:
-            cams = [c for c in rig.cameras if c.calibrated]
-            views = scan_views(scan, cams, self.options, frame_stamps(cams, rotation.frames), poses,
-                               workers=workers_for(len(scan)))
-            rows = self.frame_rows(views, rotation.frames) if dark else None
-            clock.lap("views")
-        if balance:
+        rows = self.frame_rows(views, rotation.frames) if views is not None and self._dark(rotation.frames) else None
+        if self._balancing(rotation.frames):
             colours = self.balanced(scan, rotation.frames, colours, views, poses)
             clock.lap("balance")
         frames, enhanced = self.enhance(rotation.frames, rows, scan.stamp)
@@ -259,6 +273,13 @@ class Pipeline:
         whole = self.enhancement.whole if enhanced else ()
         return replace(result, scan=coloured, stats=stats, frames=frames, enhanced=enhanced, whole=whole,
                        stage_ms={**result.stage_ms, **clock.ms})
+
+
+def _lap_if(stage_ms: dict[str, float], stage: str, clock: _Clock, did: bool) -> None:
+    """The time since the clock's last lap as `stage`'s, where the stage did anything."""
+    ms = clock.lap_ms()
+    if did:
+        stage_ms[stage] = ms
 
 
 class _Clock:
