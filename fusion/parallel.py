@@ -24,6 +24,7 @@ PARALLEL_MIN_POINTS = 60_000  # frames with fewer points (a VLP-16 rotation: 30,
 MAX_WORKERS = 4
 THREAD_PREFIX = "litmap-fusion"  # the pool's threads' names
 CGROUP_ROOT = Path("/sys/fs/cgroup")
+OWN_GROUPS = Path("/proc/self/cgroup")
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -31,28 +32,53 @@ _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 
 
-def available_cores(cgroup_root: Path = CGROUP_ROOT) -> int:
+def available_cores(cgroup_root: Path = CGROUP_ROOT, own_groups: Path = OWN_GROUPS) -> int:
     """Cores this process may run on: its affinity mask, not the machine's count, and no more than its
-    control group's CPU quota allows (in a container started with `--cpus 2` on a 16-core computer both the
+    control groups' CPU quota allows (in a container started with `--cpus 2` on a 16-core computer both the
     count and the mask say 16)."""
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         cores = os.cpu_count() or 1
-    quota = cgroup_cpu_quota(cgroup_root)
+    quota = cgroup_cpu_quota(cgroup_root, own_groups)
     return max(1, min(cores, math.ceil(quota)) if quota is not None else cores)
 
 
 @functools.cache
-def cgroup_cpu_quota(root: Path = CGROUP_ROOT) -> float | None:
-    """The CPUs' worth of time the control group may use (cgroup v2's `cpu.max`, v1's CFS quota), None when
-    unlimited or unreadable. Inside a container its own group is the one mounted at `root`."""
+def cgroup_cpu_quota(root: Path = CGROUP_ROOT, own_groups: Path = OWN_GROUPS) -> float | None:
+    """The CPUs' worth of time this process's control group and the groups above it may use, the least of
+    their quotas (cgroup v2's `cpu.max`, v1's CFS quota); None when none is limited or none is readable.
+    `own_groups` (/proc/self/cgroup) says where the process's group lies under `root`; in a container with
+    its own cgroup namespace that is `root` itself."""
+    quotas = [q for d in _cgroup_dirs(root, own_groups) if (q := _quota_of(d)) is not None]
+    return min(quotas) if quotas else None
+
+
+def _cgroup_dirs(root: Path, own_groups: Path) -> list[Path]:
+    """The folders of this process's cpu control group and of every group above it."""
     try:
-        quota, period = (root / "cpu.max").read_text().split()[:2]  # v2: "max 100000" or "200000 100000"
+        lines = own_groups.read_text().splitlines()
+    except OSError:
+        lines = []
+    dirs = []
+    for line in lines:  # "0::/path" (v2) or "4:cpu,cpuacct:/path" (v1)
+        _id, controllers, path = (line.split(":", 2) + ["", ""])[:3]
+        base = root if not controllers else root / "cpu" if "cpu" in controllers.split(",") else None
+        if base is None:
+            continue
+        rel = Path(path.strip().lstrip("/"))
+        dirs += [base / rel, *(base / parent for parent in rel.parents)]
+    return dirs or [root, root / "cpu"]
+
+
+def _quota_of(group: Path) -> float | None:
+    """One group's CPU quota in CPUs, None when unlimited or not there."""
+    try:
+        quota, period = (group / "cpu.max").read_text().split()[:2]  # v2: "max 100000" or "200000 100000"
     except (OSError, ValueError):
         try:  # v1: a quota of -1 when unlimited
-            quota = (root / "cpu" / "cpu.cfs_quota_us").read_text().strip()
-            period = (root / "cpu" / "cpu.cfs_period_us").read_text().strip()
+            quota = (group / "cpu.cfs_quota_us").read_text().strip()
+            period = (group / "cpu.cfs_period_us").read_text().strip()
         except OSError:
             return None
     try:

@@ -125,10 +125,12 @@ class Trajectory:
     def __len__(self) -> int:
         return len(self.times)
 
-    def recent(self, n: int) -> Trajectory:
-        """The last `n` poses, as they are now: for work on the latest rotation that runs while the
-        trajectory grows (it asks about times within that rotation's poses, which stay as they were)."""
-        return Trajectory(self.times[-n:], self.poses[-n:])
+    def since(self, t: float) -> Trajectory:
+        """The poses from the segment holding time `t` on, as they are now: for work on the latest rotation
+        that runs while the trajectory grows, and asks about times from `t` on only (it gets the same
+        answers as from the whole trajectory at this moment)."""
+        first = max(bisect.bisect_left(self.times, float(t)) - 1, 0)
+        return Trajectory(self.times[first:], self.poses[first:])
 
     def __call__(self, t: np.ndarray) -> np.ndarray:
         """world_T_lidar (M, 4, 4) at times `t` (M,)."""

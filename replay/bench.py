@@ -485,22 +485,26 @@ def loop_recording(src: Path, dst: Path, seconds: float) -> Path:
     return dst
 
 
+# starts a command and prints its peak memory: a process begins with its parent's peak (fork, then exec keep
+# it), so the replay is started from this small one, not from the bench
+_PEAK_LAUNCHER = """import os, subprocess, sys
+child = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL)
+_pid, status, usage = os.wait4(child.pid, 0)
+print(usage.ru_maxrss)
+sys.exit(os.waitstatus_to_exitcode(status))
+"""
+
+
 def _peak_rss_mb(args: list[str]) -> tuple[float, float]:
-    """Peak resident memory (MB) and wall time of `litmap ARGS` in a fresh process: that process's own
-    (`wait4`), not the largest of every child this one has had, as `RUSAGE_CHILDREN` gives."""
+    """Peak resident memory (MB) and wall time of `litmap ARGS` in a fresh process: that process's own and
+    its children's (the registration), not the largest of every child the bench has had nor the bench's."""
     import subprocess
     import sys
-    import tempfile
 
     start = time.perf_counter()
-    with tempfile.TemporaryFile() as err:
-        child = subprocess.Popen([sys.executable, "-m", "replay.cli", *args], stdout=subprocess.DEVNULL, stderr=err)
-        _pid, status, usage = os.wait4(child.pid, 0)
-        child.returncode = os.waitstatus_to_exitcode(status)
-        if child.returncode:
-            err.seek(0)
-            raise subprocess.CalledProcessError(child.returncode, child.args, stderr=err.read().decode())
-    return usage.ru_maxrss / 1024.0, time.perf_counter() - start
+    out = subprocess.run([sys.executable, "-c", _PEAK_LAUNCHER, sys.executable, "-m", "replay.cli", *args],
+                         check=True, capture_output=True, text=True)
+    return int(out.stdout.split()[-1]) / 1024.0, time.perf_counter() - start
 
 
 def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:

@@ -22,12 +22,12 @@ from pathlib import Path
 from fusion.enhance.runtime import THREAD_PREFIX as ENHANCE_THREADS
 from fusion.parallel import THREAD_PREFIX as HELPER_THREADS
 
-from .pipeline import COLOURING_THREAD
+from .pipeline import COLOURING_THREAD_PREFIX
 from .streams import DECODE_THREAD_PREFIX
 
 PROC = Path("/proc")
 # job → the prefixes of the Python thread names that do it (the `thread_name_prefix` of their pools)
-JOBS = (("main thread", ("MainThread",)), ("colouring and mapping", (COLOURING_THREAD,)),
+JOBS = (("main thread", ("MainThread",)), ("colouring and mapping", (COLOURING_THREAD_PREFIX,)),
         ("enhancement", (ENHANCE_THREADS,)), ("frame decoding", (DECODE_THREAD_PREFIX,)),
         ("colouring and smoothing helpers", (HELPER_THREADS,)))
 CHILDREN = "child processes (LiDAR registration)"

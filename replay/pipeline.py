@@ -13,8 +13,8 @@ the frames the camera's colour was calibrated on, so it takes the calibration wi
 Rotations overlap: while rotation k's scan registers in KISS-ICP's own process (`mapping.registration`)
 and its frames (decoding since rotation k−1 was read: `streams`) are tracked here, rotation k−1 is
 coloured and mapped on a thread of its own (its kernels let go of Python's lock, as OpenCV does for the
-tracking) and the corners of its frames are found; then rotation k−1 is handed to the caller to log, and
-rotation k goes to the colouring thread.
+tracking), while the corners of k−1's frames are found here; then rotation k−1 is handed to the caller to
+log, and rotation k goes to the colouring thread.
 """
 
 from __future__ import annotations
@@ -50,8 +50,7 @@ from mapping.odometry import Odometry, OdometryConfig, OdometryStep, Trajectory
 from .streams import RecordingStreams, Rotation
 
 BALANCE_SMOOTHING = 0.5  # share of a rotation's own overlap estimate in a camera's balancing gain
-COLOURING_THREAD = "colouring"  # the name of the thread that colours and maps rotations beside the odometry
-RECENT_POSES = 8  # the trajectory's poses the colouring of a rotation is given (its frames are within 0.25 s)
+COLOURING_THREAD_PREFIX = "colouring"  # the thread that colours and maps rotations beside the odometry
 
 
 @dataclass
@@ -68,6 +67,7 @@ class Coloured:
     whole: tuple[str, ...] = ()  # of those, the ones enhanced whole (the others in their band of rows only)
     stage_ms: dict[str, float] = field(default_factory=dict)
     odometry: OdometryStep | None = None  # how the pose was found
+    problems: tuple[str, ...] = ()  # lines its colouring found for the recording's problems (once each)
 
 
 @dataclass
@@ -120,19 +120,21 @@ class Pipeline:
         return {n: frame_colour(self.rig.camera(n), f, self.reference) for n, f in frames.items()}
 
     def balanced(self, scan: Scan, frames: dict[str, CameraFrame], colours: dict[str, FrameColour],
-                 views: ScanViews, poses: Trajectory | None) -> dict[str, FrameColour]:
+                 views: ScanViews, poses: Trajectory | None) -> tuple[dict[str, FrameColour], list[str]]:
         """`colours` with the frames that carry no exposure balanced against the other cameras from the points
         they share (`fusion.overlap`, from the cameras' `views` that fusion then takes too), each camera's
         gain smoothed over rotations (a rotation's estimate comes from a few hundred points; a camera that
         shares none this time keeps its last gain). Where no exposure ties a group of cameras down only
         their ratios are known: the group keeps the level its cameras had before, so that the map's
-        brightness does not wander with which pairs overlapped."""
+        brightness does not wander with which pairs overlapped. Also the lines it has for the recording's
+        problems (a camera balanced for the first time)."""
         found = {n: math.log(g) for n, g in overlap_gains(scan, self.rig.cameras, frames, colours, self.options,
                                                           poses, self.balance, views).items()}
+        problems = []
         for name, x in found.items():
             if name not in self.balance:
-                self.streams.problems.append(f"{name}: the camera reports no exposure; its brightness is "
-                                             "balanced against the other cameras' from the points they share")
+                problems.append(f"{name}: the camera reports no exposure; its brightness is balanced against the "
+                                "other cameras' from the points they share")
             old = self.balance.get(name, x)
             self.balance[name] = old + BALANCE_SMOOTHING * (x - old)
         out = dict(colours)
@@ -140,7 +142,7 @@ class Pipeline:
             if name in self.balance:
                 fc = out[name]
                 out[name] = FrameColour(fc.affine, fc.exposure_scale * math.exp(self.balance[name]))
-        return out
+        return out, problems
 
     def still(self, frames: dict[str, CameraFrame]) -> bool:
         """Whether the rig moves too little for any camera's exposure to be motion-blurred (so that the
@@ -184,50 +186,61 @@ class Pipeline:
         is what it would see one rotation at a time (the trajectory up to its own rotation), and the caller
         is given each rotation while no other is being coloured (the map holds the rotations given so far)."""
         clock = _Clock()
-        colouring = ThreadPoolExecutor(1, thread_name_prefix=COLOURING_THREAD)
+        colouring = ThreadPoolExecutor(1, thread_name_prefix=COLOURING_THREAD_PREFIX)
         pending: Future | None = None  # the last rotation, being coloured
         try:
             for rotation in self.streams.rotations(resolved=False):
                 stage_ms = {"read_sync": clock.lap_ms()}
+                if self.options is None:  # the beam spacing as this recording's LiDAR spun
+                    self.options = options_for_scan(rotation.scan)
                 if self.odometry is None:
                     rotation.resolve()
                     stage_ms["decode_sync"] = clock.lap_ms()
                     views = self.views(rotation.scan, rotation.frames, None)
                     _lap_if(stage_ms, "views", clock, views is not None)
-                    yield self._finished(Coloured(None, None, rotation, np.eye(4), {}, stage_ms=stage_ms), None, None,
-                                         views)
+                    yield self._logged(self._finished(Coloured(None, None, rotation, np.eye(4), {}, stage_ms=stage_ms),
+                                                      None, None, views))
                     clock.lap_ms()
                     continue
                 self.odometry.begin(rotation.scan)
                 self.odometry.remember()  # the last rotation's corners, found while this scan registers
                 pose = self.odometry.finish(lambda r=rotation: r.resolve().motion_frames)
+                world = self.odometry.world_points(rotation.scan)  # (deskewed: the map takes them)
                 stage_ms["odometry"] = clock.lap_ms()
                 rotation.resolve()
                 self.streams.still = self.still(rotation.frames)  # for the next rotation's frames
-                world = self.odometry.world_points(rotation.scan)
                 stage_ms["decode_sync"] = clock.lap_ms()
-                poses = self.odometry.trajectory.recent(RECENT_POSES)
-                views = self.views(rotation.scan, rotation.frames, poses)  # (here: the colouring thread has more)
+                poses = self.odometry.trajectory.since(_earliest(rotation))
+                # (found on this thread: in the dark the colouring thread is the slower one)
+                views = self.views(rotation.scan, rotation.frames, poses)
                 _lap_if(stage_ms, "views", clock, views is not None)
                 if pending is not None:
-                    yield pending.result()
+                    done = pending.result()
+                    stage_ms["colouring_wait"] = clock.lap_ms()  # (this thread idle until the last one was coloured)
+                    yield self._logged(done)
                     clock.lap_ms()
                 # (the coloured scan, its stats and the frames used are `_colour`'s to fill in)
                 result = Coloured(None, None, rotation, pose, {}, stage_ms=stage_ms, odometry=self.odometry.step)
                 pending = colouring.submit(self._finished, result, poses, world, views)
             if pending is not None:
-                yield pending.result()
+                yield self._logged(pending.result())
         finally:
             colouring.shutdown(wait=True, cancel_futures=True)
             if self.odometry is not None:
                 self.odometry.close()
 
+    def _logged(self, result: Coloured) -> Coloured:
+        """`result`, its colouring's problem lines added to the recording's here, on the thread that reads
+        the recording (so that they come in one order every time)."""
+        for line in result.problems:
+            if line not in self.streams.problems:
+                self.streams.problems.append(line)
+        return result
+
     def views(self, scan: Scan, frames: dict[str, CameraFrame], poses: Trajectory | None) -> ScanViews | None:
         """The cameras' views of the scan where the exposure balance or the enhancement needs them before
         fusion (which then takes them too), else None (fusion finds its own); `poses`: the trajectory up to
         the scan, None for a still rig."""
-        if self.options is None:  # the beam spacing as this recording's LiDAR spun
-            self.options = options_for_scan(scan)
         if not self.colouring or not (self._balancing(frames) or self._dark(frames)):
             return None
         cams = [c for c in self.rig.cameras if c.calibrated]
@@ -254,8 +267,9 @@ class Pipeline:
         colours = self.colours(rotation.frames)
         clock.lap("colour")
         rows = self.frame_rows(views, rotation.frames) if views is not None and self._dark(rotation.frames) else None
+        problems: list[str] = []
         if self._balancing(rotation.frames):
-            colours = self.balanced(scan, rotation.frames, colours, views, poses)
+            colours, problems = self.balanced(scan, rotation.frames, colours, views, poses)
             clock.lap("balance")
         frames, enhanced = self.enhance(rotation.frames, rows, scan.stamp)
         for name in enhanced:
@@ -272,7 +286,13 @@ class Pipeline:
             clock.lap("map")
         whole = self.enhancement.whole if enhanced else ()
         return replace(result, scan=coloured, stats=stats, frames=frames, enhanced=enhanced, whole=whole,
-                       stage_ms={**result.stage_ms, **clock.ms})
+                       stage_ms={**result.stage_ms, **clock.ms}, problems=tuple(problems))
+
+
+def _earliest(rotation: Rotation) -> float:
+    """The earliest time the colouring of `rotation` asks the trajectory about: its first point or frame."""
+    return min([float(rotation.scan.time.min()), *(f.stamp for f in rotation.frames.values())]) \
+        if len(rotation.scan) else rotation.scan.stamp
 
 
 def _lap_if(stage_ms: dict[str, float], stage: str, clock: _Clock, did: bool) -> None:

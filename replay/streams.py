@@ -107,11 +107,13 @@ class FrameRecord:
     sharp: bool = False  # the blur filter's verdict, given once, in capture order
     judged: bool = False
     decoded: Future | None = None  # its `Decoded`, while rotations that may take it are being chosen
-    wanted: int = 0  # how many of those
+    users: int = 0  # how many of those
 
 
 @dataclass
 class Decoded:
+    """A frame's JPEG decoded in the pool, with what is measured there, off the stages' thread."""
+
     image: np.ndarray | None  # BGR, None when the JPEG does not decode
     score: float | None = None  # blur score, None when not asked for
     brightness: float | None = None
@@ -131,6 +133,7 @@ def _candidates(near: list[FrameRecord], t: float, still: bool) -> list[FrameRec
 
 
 def _done(decoded: Decoded) -> Future:
+    """`decoded` as the pool's answer (a frame decoded where it is chosen)."""
     future: Future = Future()
     future.set_result(decoded)
     return future
@@ -309,15 +312,25 @@ class RecordingStreams:
 
     def rotations(self, resolved: bool = True) -> Iterator[Rotation]:
         """Every rotation with its frames; `resolved=False` yields each as soon as its frames are being
-        decoded (call `Rotation.resolve()` before using them) so that other work can run meanwhile."""
+        decoded (call `Rotation.resolve()` before using them) so that other work can run meanwhile. Each is
+        read, and its frames start decoding, before the one before it is given."""
         mcaps = [src.path for src in self.sources if src.kind == "mcap"]
         frames = CameraFrames(mcaps, [c.name for c in self.rig.cameras if c.calibrated], self.rig.latencies)
         window = self.rig.fusion.sync_window_s
         pool = ThreadPoolExecutor(DECODE_THREADS, thread_name_prefix=DECODE_THREAD_PREFIX) if frames.cameras else None
-        ahead: Rotation | None = None
+        ahead: Rotation | None = None  # read, its frames decoding while the one before is used
+        scans = self.scans()
         try:
-            for scan in self.scans():
-                rotation = self._rotation(scan, frames, window, pool)  # (decoding while the one before is used)
+            while True:
+                try:
+                    scan = next(scans, None)
+                except Exception:
+                    if ahead is not None:  # what was read before the failure is given first
+                        yield ahead.resolve() if resolved else ahead
+                    raise
+                if scan is None:
+                    break
+                rotation = self._rotation(scan, frames, window, pool)
                 if ahead is not None:
                     yield ahead.resolve() if resolved else ahead
                 ahead = rotation
@@ -362,18 +375,21 @@ class RecordingStreams:
                 if r.decoded is None:
                     r.decoded = pool.submit(_decode, r.jpeg, not still)
             for r in near:
-                r.wanted += 1
+                r.users += 1
             pending.append((cam.name, t, near, reach))
-        rotation.resolver = lambda: self._choose(rotation, pending)
+        rotation.resolver = lambda: self._choose(rotation, pending, pool)
         return rotation
 
-    def _choose(self, rotation: Rotation, pending: list[tuple[str, float, list[FrameRecord], float]]) -> None:
+    def _choose(self, rotation: Rotation, pending: list[tuple[str, float, list[FrameRecord], float]],
+                pool: ThreadPoolExecutor) -> None:
         still = self.still
+        for _name, t, near, _window in pending:  # those not decoded ahead (the rig stood still then)
+            for r in _candidates(near, t, still):
+                if r.decoded is None:
+                    r.decoded = pool.submit(_decode, r.jpeg, not still)
         for name, t, near, window in pending:
             candidates, decodes = [], {}
             for r in _candidates(near, t, still):
-                if r.decoded is None:  # not decoded ahead (the rig stood still then): decoded now
-                    r.decoded = _done(_decode(r.jpeg, False))
                 decoded = r.decoded.result()
                 image = decoded.image
                 if not r.judged:
@@ -390,8 +406,8 @@ class RecordingStreams:
                 decodes[id(r)] = decoded
                 candidates.append(Candidate(name, r.stamp, r.sharp, r))
             for r in near:
-                r.wanted -= 1
-                if not r.wanted:
+                r.users -= 1
+                if not r.users:
                     r.decoded = None  # the image lives on in the rotation only (a candidate again is decoded again)
             chosen = nearest_sharp(candidates, t, window)
             decodable = [c for c in candidates if decodes[id(c.key)].image is not None]

@@ -4,6 +4,7 @@ on random cameras (pinhole with 4, 5 or 8 coefficients, fisheye), so a change to
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -283,21 +284,30 @@ def test_shares_of_the_work():
 
 
 def test_a_control_groups_cpu_quota_caps_the_cores(tmp_path):
-    """A container limited to 1.5 CPUs uses 2 threads however many cores its mask shows; no limit, all."""
+    """A container limited to 1.5 CPUs uses 2 threads however many cores its mask shows; a limit on a group
+    above the process's counts; no limit, all the mask's cores."""
     mask = len(os.sched_getaffinity(0))
-    v2, v1, free, bare = (tmp_path / n for n in ("v2", "v1", "free", "bare"))
-    (v2 / "cpu").mkdir(parents=True)
-    (v2 / "cpu.max").write_text("150000 100000\n")
-    (v1 / "cpu").mkdir(parents=True)
-    (v1 / "cpu" / "cpu.cfs_quota_us").write_text("50000\n")
-    (v1 / "cpu" / "cpu.cfs_period_us").write_text("100000\n")
-    (free / "cpu").mkdir(parents=True)
-    (free / "cpu.max").write_text("max 100000\n")
-    bare.mkdir()
-    assert cgroup_cpu_quota(v2) == 1.5 and available_cores(v2) == min(mask, 2)
-    assert cgroup_cpu_quota(v1) == 0.5 and available_cores(v1) == 1
-    assert cgroup_cpu_quota(free) is None and available_cores(free) == mask
-    assert cgroup_cpu_quota(bare) is None and available_cores(bare) == mask
+
+    def tree(name: str, groups: str, files: dict[str, str]) -> tuple[Path, Path]:
+        root = tmp_path / name
+        for rel, text in files.items():
+            (root / rel).parent.mkdir(parents=True, exist_ok=True)
+            (root / rel).write_text(text)
+        root.mkdir(exist_ok=True)
+        (tmp_path / f"{name}.cgroup").write_text(groups)
+        return root, tmp_path / f"{name}.cgroup"
+
+    v2 = tree("v2", "0::/\n", {"cpu.max": "150000 100000\n"})
+    v1 = tree("v1", "4:cpu,cpuacct:/\n3:memory:/x\n", {"cpu/cpu.cfs_quota_us": "50000\n",
+                                                       "cpu/cpu.cfs_period_us": "100000\n"})
+    parent = tree("parent", "0::/a/b\n", {"a/b/cpu.max": "max 100000\n", "a/cpu.max": "300000 100000\n"})
+    free = tree("free", "0::/\n", {"cpu.max": "max 100000\n"})
+    bare = tree("bare", "", {})
+    assert cgroup_cpu_quota(*v2) == 1.5 and available_cores(*v2) == min(mask, 2)
+    assert cgroup_cpu_quota(*v1) == 0.5 and available_cores(*v1) == 1
+    assert cgroup_cpu_quota(*parent) == 3.0 and available_cores(*parent) == min(mask, 3)
+    assert cgroup_cpu_quota(*free) is None and available_cores(*free) == mask
+    assert cgroup_cpu_quota(*bare) is None and available_cores(*bare) == mask
 
 
 def test_threads_give_the_same_colours_and_counts(scan, frames):
