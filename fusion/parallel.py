@@ -62,10 +62,13 @@ def _cgroup_dirs(root: Path, own_groups: Path) -> list[Path]:
         lines = []
     dirs = []
     for line in lines:  # "0::/path" (v2) or "4:cpu,cpuacct:/path" (v1)
-        _id, controllers, path = (line.split(":", 2) + ["", ""])[:3]
-        base = root if not controllers else root / "cpu" if "cpu" in controllers.split(",") else None
-        if base is None:
+        fields = line.split(":", 2)
+        if len(fields) != 3:
             continue
+        _id, controllers, path = fields
+        if controllers and "cpu" not in controllers.split(","):
+            continue  # a v1 hierarchy of another controller
+        base = root / "cpu" if controllers else root
         rel = Path(path.strip().lstrip("/"))
         dirs += [base / rel, *(base / parent for parent in rel.parents)]
     return dirs or [root, root / "cpu"]

@@ -149,7 +149,7 @@ class VisualMotion:
                 return False
         return True
 
-    @property
+    @cached_property
     def sure(self) -> bool:
         """Whether the tracks pin the twist down in every direction: its speed to within REST_M_S and its turn
         rate to within REST_TURN_RAD_S (one standard deviation), so that no move of the rig goes unseen (one

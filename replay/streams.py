@@ -132,11 +132,13 @@ def _candidates(near: list[FrameRecord], t: float, still: bool) -> list[FrameRec
     return sorted(near, key=lambda r: abs(r.stamp - t))[:2] if still else near
 
 
-def _done(decoded: Decoded) -> Future:
-    """`decoded` as the pool's answer (a frame decoded where it is chosen)."""
-    future: Future = Future()
-    future.set_result(decoded)
-    return future
+def _start_decoding(pending: list[tuple[str, float, list[FrameRecord], float]], still: bool,
+                    pool: ThreadPoolExecutor | None) -> None:
+    """Each camera's candidate frames not yet decoding sent to the pool, scored unless the rig stands still."""
+    for _name, t, near, _window in pending:
+        for r in _candidates(near, t, still):
+            if r.decoded is None:
+                r.decoded = pool.submit(_decode, r.jpeg, not still)
 
 
 def _decode(jpeg: bytes, score: bool) -> Decoded:
@@ -371,22 +373,17 @@ class RecordingStreams:
             buffer = frames.buffers[cam.name]
             reach = _camera_window(buffer, window)
             near = sorted((r for r in buffer if abs(r.stamp - t) <= reach), key=lambda r: r.stamp)
-            for r in _candidates(near, t, still):
-                if r.decoded is None:
-                    r.decoded = pool.submit(_decode, r.jpeg, not still)
             for r in near:
                 r.users += 1
             pending.append((cam.name, t, near, reach))
+        _start_decoding(pending, still, pool)
         rotation.resolver = lambda: self._choose(rotation, pending, pool)
         return rotation
 
     def _choose(self, rotation: Rotation, pending: list[tuple[str, float, list[FrameRecord], float]],
                 pool: ThreadPoolExecutor) -> None:
         still = self.still
-        for _name, t, near, _window in pending:  # those not decoded ahead (the rig stood still then)
-            for r in _candidates(near, t, still):
-                if r.decoded is None:
-                    r.decoded = pool.submit(_decode, r.jpeg, not still)
+        _start_decoding(pending, still, pool)  # those not decoded ahead (the rig stood still then)
         for name, t, near, window in pending:
             candidates, decodes = [], {}
             for r in _candidates(near, t, still):
