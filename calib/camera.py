@@ -191,6 +191,15 @@ def brightness(image: np.ndarray) -> float:
     return float(np.mean(img)) / 255.0
 
 
+def grey_image(image: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """An image in grey (OpenCV's BGR weights; a grey image as it is), reduced by `scale` with area
+    interpolation: what the odometry tracks corners in."""
+    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+    if scale != 1.0:
+        grey = cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    return grey
+
+
 def srgb_encode(linear: np.ndarray) -> np.ndarray:
     """Linear 0..1 → sRGB-encoded 0..1 (what an ideal camera outputs)."""
     x = np.clip(linear, 0.0, 1.0)

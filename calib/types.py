@@ -6,7 +6,7 @@ and mapping can all hand these around without pulling in each other's code.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -46,6 +46,7 @@ class CameraFrame:
     exposure_s: float | None = None
     gain: float | None = None
     sharpness: float | None = None  # blur score the sync stage computed, None until it has
+    _greys: dict[float, np.ndarray] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -60,6 +61,15 @@ class CameraFrame:
         from .camera import brightness
 
         return brightness(self.image)
+
+    def grey(self, scale: float = 1.0) -> np.ndarray:
+        """`calib.camera.grey_image` of the image at `scale`, found once per scale (the replay's decoding pool
+        finds the odometry's beside the decode, off the thread that tracks it)."""
+        if scale not in self._greys:
+            from .camera import grey_image
+
+            self._greys[scale] = grey_image(self.image, scale)
+        return self._greys[scale]
 
 
 @dataclass

@@ -172,13 +172,6 @@ class VisualMotion:
         return float(np.sqrt(max(d @ cov[:3, :3] @ d, 0.0))) * dt
 
 
-def grey_for_tracking(frame: CameraFrame, scale: float) -> np.ndarray:
-    grey = cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY) if frame.image.ndim == 3 else frame.image
-    if scale != 1.0:
-        grey = cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    return grey
-
-
 def _to_full(pixels: np.ndarray, scale: float) -> np.ndarray:
     """Tracking-resolution pixel centres → full-resolution pixel coordinates."""
     return (pixels.astype(np.float64) + 0.5) / scale - 0.5
@@ -298,7 +291,7 @@ def detect(frame: CameraFrame, camera: CameraConfig, points_cam: np.ndarray, cfg
            grey: np.ndarray | None = None) -> Landmarks:
     """Corners of a frame where the LiDAR sees (its points in the camera's frame at the frame's time), with
     their 3-D points in that frame."""
-    grey = grey_for_tracking(frame, cfg.scale) if grey is None else grey
+    grey = frame.grey(cfg.scale) if grey is None else grey
     empty = Landmarks(frame.stamp, grey, np.zeros((0, 2), np.float32), np.zeros((0, 3)))
     z = points_cam[:, 2]
     bx, by = view_bounds(camera)
@@ -365,14 +358,9 @@ def repeated(previous: np.ndarray, grey: np.ndarray) -> bool:
     return float(cv2.absdiff(previous, grey).mean()) < REPEAT_GREY_LEVELS
 
 
-def _residuals(twist: np.ndarray, tracks: Sequence[Tracks], lidar_T_cam: Sequence[np.ndarray]) -> np.ndarray:
-    """Reprojection residuals (pixels, 2 per track) of every camera's tracks under one twist."""
-    return _residuals_at(np.asarray(twist, np.float64)[None], tracks, lidar_T_cam)[0]
-
-
 def _residuals_at(twists: np.ndarray, tracks: Sequence[Tracks], lidar_T_cam: Sequence[np.ndarray]) -> np.ndarray:
     """`_residuals` under each of several twists (K, 6) at once: (K, 2 per track), a camera's points moved by
-    all K motions in one pass (the solver's finite differences ask for seven twists at a time)."""
+    all K motions in one pass (the numpy reference of `_TrackSet.residuals`)."""
     out = []
     for tr, l_c in zip(tracks, lidar_T_cam):
         motions = tr.camera.T_cam_lidar @ se3_exp_many(-twists * tr.dt) @ l_c  # the first frame → the second
@@ -380,6 +368,82 @@ def _residuals_at(twists: np.ndarray, tracks: Sequence[Tracks], lidar_T_cam: Seq
         z = np.where(p[..., 2] > 1e-3, p[..., 2], 1e-3)
         out.append(((p[..., :2] / z[..., None] - tr.seen) * tr.camera.K[0, 0]).reshape(len(twists), -1))
     return np.concatenate(out, axis=1) if out else np.zeros((len(twists), 0))
+
+
+@dataclass(frozen=True)
+class _TrackSet:
+    """Every camera's tracks in flat arrays, for the solver's numba residuals (its finite differences ask for
+    seven twists an iteration; in numpy the small arrays' overhead cost 6 ms a rotation)."""
+
+    points: np.ndarray  # (N, 3) all cameras' tracks, camera by camera
+    seen: np.ndarray  # (N, 2)
+    starts: np.ndarray  # (C + 1,) where each camera's tracks begin
+    dt: np.ndarray  # (C,)
+    cam_T_lidar: np.ndarray  # (C, 4, 4)
+    lidar_T_cam: np.ndarray  # (C, 4, 4)
+    focal: np.ndarray  # (C,)
+
+    @staticmethod
+    def of(tracks: Sequence[Tracks], lidar_T_cam: Sequence[np.ndarray]) -> _TrackSet:
+        return _TrackSet(np.ascontiguousarray(np.vstack([t.points for t in tracks]), np.float64),
+                         np.ascontiguousarray(np.vstack([t.seen for t in tracks]), np.float64),
+                         np.concatenate([[0], np.cumsum([len(t.points) for t in tracks])]).astype(np.int64),
+                         np.array([t.dt for t in tracks], np.float64),
+                         np.array([t.camera.T_cam_lidar for t in tracks], np.float64),
+                         np.array(lidar_T_cam, np.float64), np.array([t.camera.K[0, 0] for t in tracks], np.float64))
+
+    def residuals(self, twists: np.ndarray) -> np.ndarray:
+        """As `_residuals_at`: (K, 2N)."""
+        out = np.empty((len(twists), 2 * len(self.points)))
+        _residuals_kernel(np.ascontiguousarray(twists, np.float64), self.points, self.seen, self.starts, self.dt,
+                          self.cam_T_lidar, self.lidar_T_cam, self.focal, out)
+        return out
+
+
+@njit(cache=True, nogil=True)
+def _se3_exp_into(xi, out):
+    """`mapping.lie.se3_exp` of one twist (6,) into `out` (4, 4), summed as `se3_exp_many` sums it."""
+    x, y, z = xi[3], xi[4], xi[5]
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    kk = k @ k
+    theta2 = x * x + y * y + z * z
+    if theta2 < 1e-12:
+        a, rot = 0.5, 1.0
+        v = np.eye(3) + a * k + kk / 6.0
+    else:
+        theta = math.sqrt(theta2)
+        s, c = math.sin(theta), math.cos(theta)
+        a, rot = (1 - c) / theta2, s / theta
+        v = np.eye(3) + a * k + ((theta - s) / (theta2 * theta)) * kk
+    r = np.eye(3) + rot * k + a * kk
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = r[i, j]
+        out[i, 3] = v[i, 0] * xi[0] + v[i, 1] * xi[1] + v[i, 2] * xi[2]
+        out[3, i] = 0.0
+    out[3, 3] = 1.0
+
+
+@njit(cache=True, nogil=True)
+def _residuals_kernel(twists, points, seen, starts, dt, cam_T_lidar, lidar_T_cam, focal, out):
+    """Per twist and camera: the motion from the camera's first frame to its second, its tracks' points moved
+    by it and projected, their offsets from where they were seen (pixels)."""
+    step = np.empty(6)
+    motion = np.empty((4, 4))
+    for k in range(twists.shape[0]):
+        for c in range(len(dt)):
+            for i in range(6):
+                step[i] = -twists[k, i] * dt[c]
+            _se3_exp_into(step, motion)
+            m = cam_T_lidar[c] @ motion @ lidar_T_cam[c]
+            for n in range(starts[c], starts[c + 1]):
+                px, py, pz = points[n, 0], points[n, 1], points[n, 2]
+                qx = m[0, 0] * px + m[0, 1] * py + m[0, 2] * pz + m[0, 3]
+                qy = m[1, 0] * px + m[1, 1] * py + m[1, 2] * pz + m[1, 3]
+                qz = m[2, 0] * px + m[2, 1] * py + m[2, 2] * pz + m[2, 3]
+                qz = qz if qz > 1e-3 else 1e-3
+                out[k, 2 * n] = (qx / qz - seen[n, 0]) * focal[c]
+                out[k, 2 * n + 1] = (qy / qz - seen[n, 1]) * focal[c]
 
 
 def solve_twist(tracks: Sequence[Tracks], guess: np.ndarray, cfg: VisualConfig = VisualConfig(),
@@ -391,12 +455,13 @@ def solve_twist(tracks: Sequence[Tracks], guess: np.ndarray, cfg: VisualConfig =
     if n < cfg.min_tracks:
         return None
     l_c = [np.linalg.inv(t.camera.T_cam_lidar) for t in tracks]
+    flat = _TrackSet.of(tracks, l_c)
     xi = np.asarray(guess, np.float64).copy()
     keep = np.ones(2 * n, bool)
     steps = np.array([1e-4] * 3 + [1e-5] * 3)
     h = np.eye(6)
     for it in range(iterations):
-        at = _residuals_at(np.vstack([xi, xi + np.diag(steps)]), tracks, l_c)  # the twist, then each step off it
+        at = flat.residuals(np.vstack([xi, xi + np.diag(steps)]))  # the twist, then each step off it
         r = at[0]
         if it == iterations // 2:
             keep = np.repeat(np.hypot(r[0::2], r[1::2]) < cfg.reject_px, 2)
@@ -413,7 +478,7 @@ def solve_twist(tracks: Sequence[Tracks], guess: np.ndarray, cfg: VisualConfig =
         xi = xi + delta
         if np.abs(delta[:3]).max() < 1e-6 and np.abs(delta[3:]).max() < 1e-7 and it > iterations // 2:
             break
-    r = _residuals(xi, tracks, l_c)[keep]
+    r = flat.residuals(xi[None])[0][keep]
     sigma2 = max(float(np.mean(r ** 2)), 0.05 ** 2)
     counts = np.array([len(t.points) for t in tracks], np.float64)
     middle = float(np.average([t.start + 0.5 * t.dt for t in tracks], weights=counts))
@@ -482,7 +547,7 @@ class VisualOdometry:
 
         def one(item) -> tuple[str, Tracks | None]:
             name, frame, camera = item
-            grey = self._grey[name] = grey_for_tracking(frame, self.config.scale)
+            grey = self._grey[name] = frame.grey(self.config.scale)
             last = self.landmarks.get(name)
             if last is None:
                 return name, None

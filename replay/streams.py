@@ -20,7 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from calib.camera import brightness
+from calib.camera import brightness, grey_image
 from calib.lidar_models import SensorModel
 from calib.rig import LidarConfig, Rig, RigError, parse_rig
 from calib.types import CameraFrame, Scan
@@ -117,12 +117,15 @@ class Decoded:
     image: np.ndarray | None  # BGR, None when the JPEG does not decode
     score: float | None = None  # blur score, None when not asked for
     brightness: float | None = None
+    grey: tuple[float, np.ndarray] | None = None  # (scale, the image in grey at it) for the odometry
 
 
 def _camera_frame(name: str, record: FrameRecord, decoded: Decoded) -> CameraFrame:
     frame = CameraFrame(name, record.stamp, decoded.image, record.exposure_s, record.gain, record.score)
     if decoded.brightness is not None:
         frame.brightness = decoded.brightness  # (found where it decoded, off the stages' thread)
+    if decoded.grey is not None:
+        frame._greys[decoded.grey[0]] = decoded.grey[1]
     return frame
 
 
@@ -133,19 +136,20 @@ def _candidates(near: list[FrameRecord], t: float, still: bool) -> list[FrameRec
 
 
 def _start_decoding(pending: list[tuple[str, float, list[FrameRecord], float]], still: bool,
-                    pool: ThreadPoolExecutor | None) -> None:
+                    pool: ThreadPoolExecutor | None, grey_scale: float | None) -> None:
     """Each camera's candidate frames not yet decoding sent to the pool, scored unless the rig stands still."""
     for _name, t, near, _window in pending:
         for r in _candidates(near, t, still):
             if r.decoded is None:
-                r.decoded = pool.submit(_decode, r.jpeg, not still)
+                r.decoded = pool.submit(_decode, r.jpeg, not still, grey_scale)
 
 
-def _decode(jpeg: bytes, score: bool) -> Decoded:
+def _decode(jpeg: bytes, score: bool, grey_scale: float | None = None) -> Decoded:
     image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
     if image is None:
         return Decoded(None)
-    return Decoded(image, blur_score(image) if score else None, brightness(image))
+    grey = None if grey_scale is None else (grey_scale, grey_image(image, grey_scale))
+    return Decoded(image, blur_score(image) if score else None, brightness(image), grey)
 
 
 @dataclass
@@ -271,6 +275,7 @@ class RecordingStreams:
         self.filters = {c.name: BlurFilter(self.rig.fusion.blur_threshold) for c in self.rig.cameras}
         self.start_s, self.end_s = start_s, end_s
         self.still = False  # set by the pipeline from the odometry: nothing moves enough to blur a frame
+        self.grey_scale: float | None = None  # set by the pipeline: the odometry tracks frames in grey at this scale
         self.skipped_frames = 0  # camera messages or images that could not be decoded
 
     @property
@@ -376,14 +381,14 @@ class RecordingStreams:
             for r in near:
                 r.users += 1
             pending.append((cam.name, t, near, reach))
-        _start_decoding(pending, still, pool)
+        _start_decoding(pending, still, pool, self.grey_scale)
         rotation.resolver = lambda: self._choose(rotation, pending, pool)
         return rotation
 
     def _choose(self, rotation: Rotation, pending: list[tuple[str, float, list[FrameRecord], float]],
                 pool: ThreadPoolExecutor) -> None:
         still = self.still
-        _start_decoding(pending, still, pool)  # those not decoded ahead (the rig stood still then)
+        _start_decoding(pending, still, pool, self.grey_scale)  # those not decoded ahead (the rig stood still then)
         for name, t, near, window in pending:
             candidates, decodes = [], {}
             for r in _candidates(near, t, still):

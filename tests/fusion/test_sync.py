@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from calib.camera import grey_image
 from fusion.sync import BlurFilter, Candidate, blur_score, nearest_sharp
 from recorder.recording import RecordingReader
 from recorder.sim import default_rig, load_truth
@@ -105,8 +106,13 @@ def test_frames_decoded_ahead_are_judged_by_the_motion_at_their_use(light):
     for frame in second.frames.values():
         assert frame.sharpness == blur_score(frame.image)
     streams.still = True  # and stands again: the third's frames, scored ahead, are taken as sharp, unscored
+    streams.grey_scale = 0.5  # the odometry's tracking resolution: the fourth's frames come with it in grey
     third = next(rotations).resolve()
     assert len(third.frames) == 4 and all(f.sharpness is None for f in third.frames.values())
+    fourth = next(rotations).resolve()
+    for frame in fourth.frames.values():
+        assert set(frame._greys) == {0.5}  # made where the frame decoded
+        assert np.array_equal(frame.grey(0.5), grey_image(frame.image, 0.5))
     rotations.close()
 
 

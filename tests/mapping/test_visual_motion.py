@@ -90,6 +90,23 @@ def test_one_twist_from_four_cameras(outliers: float):
     assert 1e-5 < sigma < 1e-3  # the solver knows it is sure to a fraction of a millimetre
 
 
+def test_the_solvers_residuals_match_their_numpy_reference():
+    """The numba residuals the solver takes against the numpy reference, for the solver's seven twists at a
+    time (from none to a fast turn), cameras with different numbers of tracks and points close to the
+    camera's plane (held at 1 mm)."""
+    from mapping.visual import _residuals_at, _TrackSet
+
+    rng = np.random.default_rng(5)
+    tracks = _tracks(np.array([0.9, 0.0, 0.0, 0.0, 0.0, np.radians(30.0)]), rng, 0.3, 0.2)
+    tracks[1] = Tracks(tracks[1].camera, tracks[1].start, tracks[1].dt, tracks[1].points[:17], tracks[1].seen[:17])
+    tracks[2].points[:5, 2] = rng.uniform(-0.01, 0.002, 5)
+    lidar_T_cam = [np.linalg.inv(t.camera.T_cam_lidar) for t in tracks]
+    twists = np.vstack([np.zeros(6), rng.normal(0, 1.0, (5, 6)), [0, 0, 0, 0, 0, 1e-7]])
+    got, ref = _TrackSet.of(tracks, lidar_T_cam).residuals(twists), _residuals_at(twists, tracks, lidar_T_cam)
+    assert got.shape == ref.shape == (7, 2 * sum(len(t.points) for t in tracks))
+    assert np.allclose(got, ref, rtol=1e-12, atol=1e-9)
+
+
 def test_tracks_that_do_not_agree_give_no_motion():
     """With 40 % of the tracks wild (dark, noisy frames) the motion of the rest is not trusted."""
     rng = np.random.default_rng(2)
