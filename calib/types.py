@@ -71,6 +71,10 @@ class CameraFrame:
             self._greys[scale] = grey_image(self.image, scale)
         return self._greys[scale]
 
+    def keep_grey(self, scale: float, grey: np.ndarray) -> None:
+        """`grey(scale)` as found elsewhere (where the frame decoded)."""
+        self._greys[scale] = grey
+
 
 @dataclass
 class ColouredScan:

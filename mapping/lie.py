@@ -62,8 +62,8 @@ def se3_exp(xi: np.ndarray) -> np.ndarray:
 
 
 def se3_exp_many(xi: np.ndarray) -> np.ndarray:
-    """Twists (K, 6) → their motions (K, 4, 4), `se3_exp` of each at once (the odometry's solver asks for
-    seven at a time)."""
+    """Twists (K, 6) → their motions (K, 4, 4), `se3_exp` of each at once (the numpy reference of the
+    odometry solver's residuals takes seven at a time)."""
     xi = np.asarray(xi, np.float64).reshape(-1, 6)
     k = skew(xi[:, 3:])
     kk = k @ k

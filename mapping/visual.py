@@ -359,8 +359,9 @@ def repeated(previous: np.ndarray, grey: np.ndarray) -> bool:
 
 
 def _residuals_at(twists: np.ndarray, tracks: Sequence[Tracks], lidar_T_cam: Sequence[np.ndarray]) -> np.ndarray:
-    """`_residuals` under each of several twists (K, 6) at once: (K, 2 per track), a camera's points moved by
-    all K motions in one pass (the numpy reference of `_TrackSet.residuals`)."""
+    """Reprojection residuals (pixels, 2 per track) of every camera's tracks under each of several twists
+    (K, 6): (K, 2 per track), a camera's points moved by all K motions in one pass (the numpy reference of
+    `_TrackSet.residuals`)."""
     out = []
     for tr, l_c in zip(tracks, lidar_T_cam):
         motions = tr.camera.T_cam_lidar @ se3_exp_many(-twists * tr.dt) @ l_c  # the first frame → the second
@@ -373,7 +374,7 @@ def _residuals_at(twists: np.ndarray, tracks: Sequence[Tracks], lidar_T_cam: Seq
 @dataclass(frozen=True)
 class _TrackSet:
     """Every camera's tracks in flat arrays, for the solver's numba residuals (its finite differences ask for
-    seven twists an iteration; in numpy the small arrays' overhead cost 6 ms a rotation)."""
+    seven twists an iteration; numpy's small arrays took 0.44 ms a call, numba 0.045)."""
 
     points: np.ndarray  # (N, 3) all cameras' tracks, camera by camera
     seen: np.ndarray  # (N, 2)
@@ -385,6 +386,7 @@ class _TrackSet:
 
     @staticmethod
     def of(tracks: Sequence[Tracks], lidar_T_cam: Sequence[np.ndarray]) -> _TrackSet:
+        """Of at least one camera's tracks, with the inverses of their mountings."""
         return _TrackSet(np.ascontiguousarray(np.vstack([t.points for t in tracks]), np.float64),
                          np.ascontiguousarray(np.vstack([t.seen for t in tracks]), np.float64),
                          np.concatenate([[0], np.cumsum([len(t.points) for t in tracks])]).astype(np.int64),

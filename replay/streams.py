@@ -125,7 +125,7 @@ def _camera_frame(name: str, record: FrameRecord, decoded: Decoded) -> CameraFra
     if decoded.brightness is not None:
         frame.brightness = decoded.brightness  # (found where it decoded, off the stages' thread)
     if decoded.grey is not None:
-        frame._greys[decoded.grey[0]] = decoded.grey[1]
+        frame.keep_grey(*decoded.grey)
     return frame
 
 
@@ -137,7 +137,8 @@ def _candidates(near: list[FrameRecord], t: float, still: bool) -> list[FrameRec
 
 def _start_decoding(pending: list[tuple[str, float, list[FrameRecord], float]], still: bool,
                     pool: ThreadPoolExecutor | None, grey_scale: float | None) -> None:
-    """Each camera's candidate frames not yet decoding sent to the pool, scored unless the rig stands still."""
+    """Each camera's candidate frames not yet decoding sent to the pool, scored unless the rig stands still,
+    and made grey at `grey_scale` for the odometry (None: not)."""
     for _name, t, near, _window in pending:
         for r in _candidates(near, t, still):
             if r.decoded is None:
