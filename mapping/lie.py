@@ -6,7 +6,10 @@ at steady velocity for `dt` is `se3_exp(dt * twist)`; the odometry adds camera a
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 
 def log_rotation(r: np.ndarray) -> np.ndarray:
@@ -80,6 +83,31 @@ def se3_exp_many(xi: np.ndarray) -> np.ndarray:
     out[:, :3, :3] = np.eye(3) + rot * k + a * kk
     out[:, :3, 3] = (v @ xi[:, :3, None])[..., 0]
     return out
+
+
+@njit(cache=True, nogil=True)
+def se3_exp_into(xi, out):
+    """`se3_exp` of one twist (6,) into `out` (4, 4), for numba kernels: summed as `se3_exp_many` (its numpy
+    reference) sums it."""
+    x, y, z = xi[3], xi[4], xi[5]
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    kk = k @ k
+    theta2 = x * x + y * y + z * z
+    if theta2 < 1e-12:
+        a, rot = 0.5, 1.0
+        v = np.eye(3) + a * k + kk / 6.0
+    else:
+        theta = math.sqrt(theta2)
+        s, c = math.sin(theta), math.cos(theta)
+        a, rot = (1 - c) / theta2, s / theta
+        v = np.eye(3) + a * k + ((theta - s) / (theta2 * theta)) * kk
+    r = np.eye(3) + rot * k + a * kk
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = r[i, j]
+        out[i, 3] = v[i, 0] * xi[0] + v[i, 1] * xi[1] + v[i, 2] * xi[2]
+        out[3, i] = 0.0
+    out[3, 3] = 1.0
 
 
 def se3_log(m: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ from calib.rig import CameraConfig
 from calib.types import CameraFrame
 
 from .degeneracy import neighbourhood_plane
-from .lie import se3_exp_many
+from .lie import se3_exp_into, se3_exp_many
 
 MASK_POINTS = 3000
 CROP_MARGIN_PX = 8  # round the corner mask: beyond what the corner measure (Sobel 3, block 5) and its 3×3 maximum see
@@ -385,14 +385,14 @@ class _TrackSet:
     focal: np.ndarray  # (C,)
 
     @staticmethod
-    def of(tracks: Sequence[Tracks], lidar_T_cam: Sequence[np.ndarray]) -> _TrackSet:
-        """Of at least one camera's tracks, with the inverses of their mountings."""
+    def of(tracks: Sequence[Tracks]) -> _TrackSet:
+        """Of at least one camera's tracks."""
+        cam_T_lidar = np.array([t.camera.T_cam_lidar for t in tracks], np.float64)
         return _TrackSet(np.ascontiguousarray(np.vstack([t.points for t in tracks]), np.float64),
                          np.ascontiguousarray(np.vstack([t.seen for t in tracks]), np.float64),
                          np.concatenate([[0], np.cumsum([len(t.points) for t in tracks])]).astype(np.int64),
-                         np.array([t.dt for t in tracks], np.float64),
-                         np.array([t.camera.T_cam_lidar for t in tracks], np.float64),
-                         np.array(lidar_T_cam, np.float64), np.array([t.camera.K[0, 0] for t in tracks], np.float64))
+                         np.array([t.dt for t in tracks], np.float64), cam_T_lidar, np.linalg.inv(cam_T_lidar),
+                         np.array([t.camera.K[0, 0] for t in tracks], np.float64))
 
     def residuals(self, twists: np.ndarray) -> np.ndarray:
         """As `_residuals_at`: (K, 2N)."""
@@ -400,30 +400,6 @@ class _TrackSet:
         _residuals_kernel(np.ascontiguousarray(twists, np.float64), self.points, self.seen, self.starts, self.dt,
                           self.cam_T_lidar, self.lidar_T_cam, self.focal, out)
         return out
-
-
-@njit(cache=True, nogil=True)
-def _se3_exp_into(xi, out):
-    """`mapping.lie.se3_exp` of one twist (6,) into `out` (4, 4), summed as `se3_exp_many` sums it."""
-    x, y, z = xi[3], xi[4], xi[5]
-    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    kk = k @ k
-    theta2 = x * x + y * y + z * z
-    if theta2 < 1e-12:
-        a, rot = 0.5, 1.0
-        v = np.eye(3) + a * k + kk / 6.0
-    else:
-        theta = math.sqrt(theta2)
-        s, c = math.sin(theta), math.cos(theta)
-        a, rot = (1 - c) / theta2, s / theta
-        v = np.eye(3) + a * k + ((theta - s) / (theta2 * theta)) * kk
-    r = np.eye(3) + rot * k + a * kk
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = r[i, j]
-        out[i, 3] = v[i, 0] * xi[0] + v[i, 1] * xi[1] + v[i, 2] * xi[2]
-        out[3, i] = 0.0
-    out[3, 3] = 1.0
 
 
 @njit(cache=True, nogil=True)
@@ -436,7 +412,7 @@ def _residuals_kernel(twists, points, seen, starts, dt, cam_T_lidar, lidar_T_cam
         for c in range(len(dt)):
             for i in range(6):
                 step[i] = -twists[k, i] * dt[c]
-            _se3_exp_into(step, motion)
+            se3_exp_into(step, motion)
             m = cam_T_lidar[c] @ motion @ lidar_T_cam[c]
             for n in range(starts[c], starts[c + 1]):
                 px, py, pz = points[n, 0], points[n, 1], points[n, 2]
@@ -456,8 +432,7 @@ def solve_twist(tracks: Sequence[Tracks], guess: np.ndarray, cfg: VisualConfig =
     n = sum(len(t.points) for t in tracks)
     if n < cfg.min_tracks:
         return None
-    l_c = [np.linalg.inv(t.camera.T_cam_lidar) for t in tracks]
-    flat = _TrackSet.of(tracks, l_c)
+    flat = _TrackSet.of(tracks)
     xi = np.asarray(guess, np.float64).copy()
     keep = np.ones(2 * n, bool)
     steps = np.array([1e-4] * 3 + [1e-5] * 3)

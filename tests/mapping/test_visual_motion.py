@@ -102,7 +102,7 @@ def test_the_solvers_residuals_match_their_numpy_reference():
     tracks[2].points[:5, 2] = rng.uniform(-0.01, 0.002, 5)
     lidar_T_cam = [np.linalg.inv(t.camera.T_cam_lidar) for t in tracks]
     twists = np.vstack([np.zeros(6), rng.normal(0, 1.0, (5, 6)), [0, 0, 0, 0, 0, 1e-7]])
-    got, ref = _TrackSet.of(tracks, lidar_T_cam).residuals(twists), _residuals_at(twists, tracks, lidar_T_cam)
+    got, ref = _TrackSet.of(tracks).residuals(twists), _residuals_at(twists, tracks, lidar_T_cam)
     assert got.shape == ref.shape == (7, 2 * sum(len(t.points) for t in tracks))
     assert np.allclose(got, ref, rtol=1e-12, atol=1e-9)
 
