@@ -40,7 +40,7 @@ from fusion.colourise import (
     options_for_scan,
     scan_views,
 )
-from fusion.enhance.stage import EnhanceStage, band_rows
+from fusion.enhance.stage import REPLAY_RESOLUTION, RESOLUTIONS, EnhanceStage, band_rows
 from fusion.overlap import overlap_gains
 from fusion.parallel import workers_for
 from fusion.sync import STILL_BLUR_PX, expected_blur_px
@@ -91,14 +91,16 @@ class Pipeline:
     @staticmethod
     def open(paths: str | Path | list, rig: Rig | None = None, model: str | None = None, *, mapping: bool = True,
              start_s: float | None = None, end_s: float | None = None, voxel_m: float = 0.05,
-             enhance: str = "off", **kw) -> Pipeline:
-        """A pipeline over a recording; `enhance` auto (dark frames), on or off (see `EnhanceStage`)."""
+             enhance: str = "off", enhance_resolution: str = REPLAY_RESOLUTION, **kw) -> Pipeline:
+        """A pipeline over a recording; `enhance` auto (dark frames), on or off (see `EnhanceStage`), the network
+        run at `enhance_resolution` (`RESOLUTIONS`)."""
         streams = RecordingStreams(paths, rig, model, start_s, end_s)
         if enhance != "off" and any(c.calibrated for c in streams.rig.cameras):
             from fusion.enhance import Enhancer, EnhancerError
 
             try:
-                kw.setdefault("enhancement", EnhanceStage(Enhancer(), enhance, streams.rig.fusion.dark_threshold))
+                enhancer = Enhancer(downscale=RESOLUTIONS[enhance_resolution])
+                kw.setdefault("enhancement", EnhanceStage(enhancer, enhance, streams.rig.fusion.dark_threshold))
             except EnhancerError as err:
                 if enhance == "on":
                     raise

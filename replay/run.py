@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from calib.rig import Rig
+from fusion.enhance.stage import REPLAY_RESOLUTION
 
 from .export import TRAJECTORY_SUFFIXES, write_map, write_tum
 from .pipeline import Coloured, Pipeline
@@ -92,6 +93,7 @@ class ReplaySummary:
 def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None, model: str | None = None,
                      start_s: float | None = None, end_s: float | None = None, full: bool = False,
                      exports: Sequence[Path] = (), enhance: str = "auto",
+                     enhance_resolution: str = REPLAY_RESOLUTION,
                      progress: Callable[[float, float, float], None] | None = None,
                      observe: Callable[[Coloured], None] | None = None) -> ReplaySummary:
     """Replay `paths` (one recording, or its split files in order) into `out` (.rrd); `observe` sees every
@@ -99,7 +101,8 @@ def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None
     import time
 
     start = time.perf_counter()
-    pipeline = Pipeline.open(list(paths), rig, model, start_s=start_s, end_s=end_s, enhance=enhance)
+    pipeline = Pipeline.open(list(paths), rig, model, start_s=start_s, end_s=end_s, enhance=enhance,
+                             enhance_resolution=enhance_resolution)
     rig = pipeline.rig
     summary = ReplaySummary()
     if not rig.cameras and not pipeline.streams.problems:  # (a capture without a rig says so itself)

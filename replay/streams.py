@@ -131,18 +131,26 @@ def _camera_frame(name: str, record: FrameRecord, decoded: Decoded) -> CameraFra
 
 def _candidates(near: list[FrameRecord], t: float, still: bool) -> list[FrameRecord]:
     """The frames within a camera's sync window that compete for its sweep at `t`: all of them, or while the
-    rig stands still (nothing can be motion-blurred) the nearest, and the next nearest should it not decode."""
+    rig stands still (nothing can be motion-blurred) the nearest, and the next nearest should it not decode
+    (decoded only then: `_start_decoding` sends the nearest alone)."""
     return sorted(near, key=lambda r: abs(r.stamp - t))[:2] if still else near
 
 
 def _start_decoding(pending: list[tuple[str, float, list[FrameRecord], float]], still: bool,
                     pool: ThreadPoolExecutor | None, grey_scale: float | None) -> None:
-    """Each camera's candidate frames not yet decoding sent to the pool, scored unless the rig stands still,
-    and made grey at `grey_scale` for the odometry (None: not)."""
+    """Each camera's candidate frames not yet decoding sent to the pool (while the rig stands still, the
+    nearest alone), scored unless the rig stands still, and made grey at `grey_scale` for the odometry (None:
+    not)."""
     for _name, t, near, _window in pending:
-        for r in _candidates(near, t, still):
-            if r.decoded is None:
-                r.decoded = pool.submit(_decode, r.jpeg, not still, grey_scale)
+        for r in _candidates(near, t, still)[:1 if still else None]:
+            _submit(r, pool, not still, grey_scale)
+
+
+def _submit(record: FrameRecord, pool: ThreadPoolExecutor, score: bool, grey_scale: float | None) -> Future:
+    """The frame's decoding, sent to the pool unless it is there already."""
+    if record.decoded is None:
+        record.decoded = pool.submit(_decode, record.jpeg, score, grey_scale)
+    return record.decoded
 
 
 def _decode(jpeg: bytes, score: bool, grey_scale: float | None = None) -> Decoded:
@@ -393,7 +401,7 @@ class RecordingStreams:
         for name, t, near, window in pending:
             candidates, decodes = [], {}
             for r in _candidates(near, t, still):
-                decoded = r.decoded.result()
+                decoded = _submit(r, pool, not still, self.grey_scale).result()
                 image = decoded.image
                 if not r.judged:
                     r.judged = True
@@ -408,6 +416,8 @@ class RecordingStreams:
                         r.sharp = self.filters[name].sharp(r.stamp, r.score)
                 decodes[id(r)] = decoded
                 candidates.append(Candidate(name, r.stamp, r.sharp, r))
+                if still and image is not None:
+                    break  # standing still, the nearest frame that decodes is the one: the next is not decoded
             for r in near:
                 r.users -= 1
                 if not r.users:

@@ -23,6 +23,10 @@ from .runtime import Enhancer, frame_level, wants_enhancing
 from .smoothing import TemporalSmoother
 
 MODES = ("auto", "on", "off")
+# the resolutions the network may run at, each frame's sides divided by (`Enhancer(downscale=)`); the replay's
+# default is half: a quarter of the work, its colours within a CIEDE2000 unit of full resolution (README)
+RESOLUTIONS = {"full": 1, "half": 2}
+REPLAY_RESOLUTION = "half"
 ROW_MARGIN_PX = 16  # beyond the points' rows; fusion's sampling window reaches 6 px
 BAND_BLOCK_PX = 32  # a band's edges on the network's coarsest grid, as the whole frame's lie
 WHOLE_EVERY = 25  # a camera's frames enhanced in its band between two it enhances whole

@@ -97,6 +97,30 @@ def test_a_band_of_rows_is_enhanced_as_in_the_whole_frame(enhancer, held_out):
     assert 0.85 < min(levels) and max(levels) < 1.15
 
 
+def test_the_network_at_half_resolution_costs_little_quality(enhancer, held_out, figures):
+    """The replay's default (`Enhancer(downscale=2)`): a frame reduced to half its size, enhanced, and the answer
+    enlarged back, at the frame's size; on the held-out pairs within 1 dB and 0.07 SSIM of the full-resolution
+    network (measured 26.23 dB / 0.665 against 26.81 / 0.714), and a band of rows as in its whole frame."""
+    half = Enhancer(downscale=2)
+    out = half(list(held_out.dark))
+    p = np.array([psnr(o, li) for o, li in zip(out, held_out.light)])
+    s = np.array([ssim(o, li) for o, li in zip(out, held_out.light)])
+    print(f"half resolution: PSNR {p.mean():.2f} dB, SSIM {s.mean():.3f} (full: {figures['psnr'].mean():.2f} dB, "
+          f"{figures['ssim'].mean():.3f})")
+    assert all(o.shape == d.shape and o.dtype == np.uint8 for o, d in zip(out, held_out.dark))
+    assert figures["psnr"].mean() - 1.0 < p.mean() < figures["psnr"].mean()
+    assert figures["ssim"].mean() - 0.07 < s.mean() < figures["ssim"].mean()
+    assert np.all(p > figures["raw_psnr"] + 10)
+    whole = out[0]
+    r0, r1 = 224, 608
+    band = half([held_out.dark[0]], [(r0, r1)], [frame_level(whole[r0:r1]) / frame_level(whole)])[0]
+    assert np.abs(band[r0 + 32:r1 - 32].astype(int) - whole[r0 + 32:r1 - 32]).mean() < 2.5
+    odd = np.random.default_rng(0).integers(0, 40, (479, 641, 3), dtype=np.uint8)
+    assert half(odd).shape == odd.shape
+    with pytest.raises(ValueError, match="downscale"):
+        Enhancer(downscale=0)
+
+
 @pytest.mark.parametrize("value", [0, 255])
 def test_black_and_saturated_frames(enhancer, value):
     frame = np.full((720, 1280, 3), value, np.uint8)

@@ -115,11 +115,12 @@ def test_map_colours_against_the_truth(light, tmp_path):
 def test_dark_frames_are_enhanced_where_the_points_land(field_dark):
     """The replay enhances a dark frame only in the band of rows its camera's points land in (a camera's
     first frame, and those the file shows, whole): the map's colours come out as with every frame enhanced
-    whole, up to a level or two, on the still 0.5 lx field recording."""
+    whole, up to a level or two, on the still 0.5 lx field recording. The network at half resolution (the
+    default) colours within a CIEDE2000 unit of the network at full resolution."""
     from replay.pipeline import Pipeline
 
-    def coloured(shown):
-        pipeline = Pipeline.open(field_dark.mcap, enhance="on")
+    def coloured(shown, resolution="half"):
+        pipeline = Pipeline.open(field_dark.mcap, enhance="on", enhance_resolution=resolution)
         pipeline.shown = shown
         steps = [(step.scan.rgb.copy(), step.scan.coloured.copy(), step.enhanced,
                   {n: step.frames[n].image for n in step.enhanced}, step.whole) for step in pipeline.run()]
@@ -136,6 +137,7 @@ def test_dark_frames_are_enhanced_where_the_points_land(field_dark):
 
     whole, _ = coloured(lambda name, stamp: True)
     band, stage = coloured(None)
+    coloured(None, "full")
     assert len(whole) == len(band) >= 8
     assert len(stage.bands) == 4 and all(0.5 < s < 2.0 for s in stage.shares.values())
     diff, seen, in_band = [], set(), 0
@@ -154,10 +156,11 @@ def test_dark_frames_are_enhanced_where_the_points_land(field_dark):
     print(f"{in_band} of {frames} frames enhanced in their band; {len(diff)} coloured points: colours against "
           f"whole frames mean {diff.mean():.2f} levels, {100 * (diff > 4).mean():.2f} % more than 4 levels "
           f"apart, at most {diff.max()}; median CIEDE2000 against the truth {errors[1]:.2f} (whole frames "
-          f"{errors[0]:.2f})")
+          f"{errors[0]:.2f}; the network at full resolution {errors[2]:.2f})")
     assert in_band >= frames // 2
     assert diff.mean() < 2.0 and (diff > 4).mean() < 0.1 and diff.max() <= 32
     assert errors[1] < errors[0] + 0.3
+    assert errors[1] < errors[2] + 1.0
 
 
 def test_rrd_verifies_and_holds_the_review_entities(walk_replay):
