@@ -16,7 +16,8 @@ The replay may run the network at a reduced resolution (`downscale`): the frame 
 that factor (the mean of each 2 × 2 pixels for 2), enhanced, and the answer enlarged back to the frame's
 size bilinearly. The network's work falls with the square of the factor; the answer is smoother (the fine
 branch's detail is then 8 px across, not 4), which a LiDAR point's colour barely notices: the Puck samples
-every 0.2° along a ring and every 1.33° between rings, 2 and 14 px of the rig's 1280 px webcams. `litmap enhance` and the quality figures run it at full resolution.
+every 0.2° along a ring and every 1.33° between rings, 2 and 14 px of the rig's 1280 px webcams.
+`litmap enhance` and the quality figures run it at full resolution.
 
 A frame can be enhanced in a band of its rows only (`rows`): the replay's fusion samples a frame only where
 the LiDAR's points land, a band across the middle of each camera's view. The exposure step then needs the
