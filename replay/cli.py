@@ -277,7 +277,7 @@ def review(recording: Path, out: Path, model: str | None, every: int, force: boo
               help="Low-light enhancement: auto enhances frames darker than the rig's dark_threshold.")
 @click.option("--enhance-resolution", type=click.Choice(["half", "full"]), default="half",  # stage.RESOLUTIONS
               show_default=True, help="The resolution the enhancement network runs at: half is a quarter of the work "
-                                      "(about 1 CIEDE2000 unit more colour error measured), full the model's best.")
+                                      "(the map's colours within about a CIEDE2000 unit), full the model as trained.")
 @click.option("--full", is_flag=True, help="Every scan and frame in the file (large), not a review file.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("--force", is_flag=True, help=FORCE_HELP)

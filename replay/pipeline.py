@@ -94,6 +94,9 @@ class Pipeline:
              enhance: str = "off", enhance_resolution: str = REPLAY_RESOLUTION, **kw) -> Pipeline:
         """A pipeline over a recording; `enhance` auto (dark frames), on or off (see `EnhanceStage`), the network
         run at `enhance_resolution` (`RESOLUTIONS`)."""
+        if enhance_resolution not in RESOLUTIONS:
+            raise ValueError(f"enhancement resolution must be one of {', '.join(RESOLUTIONS)}, "
+                             f"got {enhance_resolution!r}")
         streams = RecordingStreams(paths, rig, model, start_s, end_s)
         if enhance != "off" and any(c.calibrated for c in streams.rig.cameras):
             from fusion.enhance import Enhancer, EnhancerError

@@ -131,8 +131,8 @@ def _camera_frame(name: str, record: FrameRecord, decoded: Decoded) -> CameraFra
 
 def _candidates(near: list[FrameRecord], t: float, still: bool) -> list[FrameRecord]:
     """The frames within a camera's sync window that compete for its sweep at `t`: all of them, or while the
-    rig stands still (nothing can be motion-blurred) the nearest, and the next nearest should it not decode
-    (decoded only then: `_start_decoding` sends the nearest alone)."""
+    rig stands still (nothing can be motion-blurred) the nearest, and the next nearest should the nearest not
+    decode or have been judged blurred while the rig moved (`_choose` decodes it only then)."""
     return sorted(near, key=lambda r: abs(r.stamp - t))[:2] if still else near
 
 
@@ -146,7 +146,7 @@ def _start_decoding(pending: list[tuple[str, float, list[FrameRecord], float]], 
             _submit(r, pool, not still, grey_scale)
 
 
-def _submit(record: FrameRecord, pool: ThreadPoolExecutor, score: bool, grey_scale: float | None) -> Future:
+def _submit(record: FrameRecord, pool: ThreadPoolExecutor | None, score: bool, grey_scale: float | None) -> Future:
     """The frame's decoding, sent to the pool unless it is there already."""
     if record.decoded is None:
         record.decoded = pool.submit(_decode, record.jpeg, score, grey_scale)
@@ -416,8 +416,8 @@ class RecordingStreams:
                         r.sharp = self.filters[name].sharp(r.stamp, r.score)
                 decodes[id(r)] = decoded
                 candidates.append(Candidate(name, r.stamp, r.sharp, r))
-                if still and image is not None:
-                    break  # standing still, the nearest frame that decodes is the one: the next is not decoded
+                if still and r.sharp:
+                    break  # standing still, the nearest sharp frame is the one: the next is not decoded
             for r in near:
                 r.users -= 1
                 if not r.users:

@@ -4,7 +4,7 @@ The ONNX graph takes whole frames as the camera gives them, (N, H, W, 3) uint8 B
 and channel order for the convolutions are inside the graph), and returns the network's maps at 1/8 and
 1/4 of the frame; `compose` makes the enhanced uint8 frame of them at full resolution. H and W must be
 multiples of the network's `block` (its metadata); other sizes are padded by reflection here and cropped
-back, never resized.
+back, never resized (but for an explicit `downscale`, below).
 
 The one step outside the graph is the exposure, as a camera's auto-exposure would set it: the frames the
 model learnt from were all exposed by the webcams' auto-exposure to about the same mean level, which the
@@ -56,7 +56,7 @@ class Enhancer:
     def __init__(self, path: str | Path = MODEL_PATH, threads: int | None = None, downscale: int = 1) -> None:
         import onnxruntime as ort
 
-        if downscale < 1:
+        if not isinstance(downscale, int) or downscale < 1:
             raise ValueError(f"downscale must be a whole factor of at least 1, got {downscale}")
         self.downscale = downscale  # the network runs on the frame reduced by this (module docstring)
         self.path = Path(path)

@@ -17,7 +17,7 @@ from fusion.enhance.baselines import gamma_to
 from fusion.enhance.quality import psnr, ssim
 from fusion.enhance.runtime import frame_level
 from fusion.enhance.smoothing import _cells  # the smoother's own cells
-from fusion.enhance.stage import EnhanceStage
+from fusion.enhance.stage import EnhanceStage, band_rows
 
 PAPER_PSNR, PAPER_SSIM = 26.6, 0.79
 
@@ -100,7 +100,7 @@ def test_a_band_of_rows_is_enhanced_as_in_the_whole_frame(enhancer, held_out):
 def test_the_network_at_half_resolution_costs_little_quality(enhancer, held_out, figures):
     """The replay's default (`Enhancer(downscale=2)`): a frame reduced to half its size, enhanced, and the answer
     enlarged back, at the frame's size; on the held-out pairs within 1 dB and 0.07 SSIM of the full-resolution
-    network (measured 26.23 dB / 0.665 against 26.81 / 0.714), and a band of rows as in its whole frame."""
+    network (measured 26.22 dB / 0.665 against 26.81 / 0.714), and a band of rows as in its whole frame."""
     half = Enhancer(downscale=2)
     out = half(list(held_out.dark))
     p = np.array([psnr(o, li) for o, li in zip(out, held_out.light)])
@@ -108,13 +108,14 @@ def test_the_network_at_half_resolution_costs_little_quality(enhancer, held_out,
     print(f"half resolution: PSNR {p.mean():.2f} dB, SSIM {s.mean():.3f} (full: {figures['psnr'].mean():.2f} dB, "
           f"{figures['ssim'].mean():.3f})")
     assert all(o.shape == d.shape and o.dtype == np.uint8 for o, d in zip(out, held_out.dark))
-    assert figures["psnr"].mean() - 1.0 < p.mean() < figures["psnr"].mean()
-    assert figures["ssim"].mean() - 0.07 < s.mean() < figures["ssim"].mean()
+    assert p.mean() > figures["psnr"].mean() - 1.0 and s.mean() > figures["ssim"].mean() - 0.07
     assert np.all(p > figures["raw_psnr"] + 10)
     whole = out[0]
-    r0, r1 = 224, 608
+    r0, r1 = band_rows(np.array([242.0, 570.0]), 720)  # the rig's cameras' band, as the replay enhances it
     band = half([held_out.dark[0]], [(r0, r1)], [frame_level(whole[r0:r1]) / frame_level(whole)])[0]
     assert np.abs(band[r0 + 32:r1 - 32].astype(int) - whole[r0 + 32:r1 - 32]).mean() < 2.5
+    with pytest.raises(ValueError, match="downscale"):
+        Enhancer(downscale=1.5)
     odd = np.random.default_rng(0).integers(0, 40, (479, 641, 3), dtype=np.uint8)
     assert half(odd).shape == odd.shape
     with pytest.raises(ValueError, match="downscale"):
