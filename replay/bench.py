@@ -510,12 +510,15 @@ def _peak_rss_mb(args: list[str]) -> tuple[float, float]:
 def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
     """The whole replay (decode → sync → colour → map → review .rrd) on simulated LIGHT and DARK recordings:
     4 s each as recorded (start-up included), then looped to `REPLAY_THROUGHPUT_SECONDS` against the
-    real-time targets, with the time per stage; then the peak memory of a replay of a recording 1 and 5
-    minutes long (memory must not grow with the length)."""
+    real-time targets, with the time per stage; DARK also with the enhancement network at full resolution (the
+    replay's default is half) and its map's colour error both ways; then the peak memory of a replay of a
+    recording 1 and 5 minutes long (memory must not grow with the length)."""
     import tempfile
 
     from calib.rig import save_rig
+    from fusion.enhance.stage import REPLAY_RESOLUTION
     from recorder.sim import default_rig, simulate
+    from replay.demo import map_error
     from replay.run import replay_recording
 
     rows = []
@@ -524,11 +527,12 @@ def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
         rig = default_rig(3).rig
         rig_path = save_rig(rig, tmp / "rig.yaml")
 
-        def fastest(path: Path):  # the least disturbed of `repeats` replays, with where its CPU went
-            runs = []
+        def fastest(path: Path, resolution: str = REPLAY_RESOLUTION):  # the least disturbed of `repeats`
+            runs = []  # replays, with where its CPU went
             for _ in range(max(1, repeats)):
                 with CpuSampler() as cpu:
-                    runs.append((replay_recording([path], tmp / "replay.rrd", rig=rig), cpu))
+                    runs.append((replay_recording([path], tmp / "replay.rrd", rig=rig,
+                                                  enhance_resolution=resolution), cpu))
             best, cpu = max(runs, key=lambda run: run[0].realtime)
             return best, cpu.use
 
@@ -540,7 +544,6 @@ def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
                                  "start-up)", short.realtime, "× real time"))
             looped = loop_recording(path, tmp / f"{label}_long.mcap", REPLAY_THROUGHPUT_SECONDS)
             best, cpu = fastest(looped)
-            looped.unlink()
             target = REPLAY_TARGETS[label]
             rows.append(BenchRow(f"replay {label}, looped to {REPLAY_THROUGHPUT_SECONDS:g} s ({best.rotations} "
                                  "rotations)", best.realtime, "× real time", f">= {target:g}", best.realtime >= target))
@@ -550,6 +553,17 @@ def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
             rows.append(BenchRow(f"  {label}: review .rrd", best.rrd_bytes / 1e6 / (best.recording_s / 60.0),
                                  "MB / min", "<= 50", best.rrd_bytes / 1e6 / (best.recording_s / 60.0) <= 50))
             rows += _cpu_rows(label, cpu, per, best.recording_s / per, target)
+            if label == "DARK":  # the anchor: the enhancement network at full resolution, and what half costs
+                anchor, _ = fastest(looped, "full")
+                rows.append(BenchRow(f"replay {label}, looped, the network at full resolution (anchor)",
+                                     anchor.realtime, "× real time"))
+                for resolution in (REPLAY_RESOLUTION, "full"):
+                    ply, traj = tmp / "map.ply", tmp / "traj.txt"
+                    replay_recording([path], tmp / "replay.rrd", rig=rig, enhance_resolution=resolution,
+                                     exports=[ply, traj])
+                    rows.append(BenchRow(f"  {label} {REPLAY_SECONDS:g} s, network at {resolution} resolution: map "
+                                         "median CIEDE2000 to the truth", map_error(path, ply, traj), "ΔE00"))
+            looped.unlink()
         for minutes in (1.0, MEMORY_MINUTES):
             long = loop_recording(tmp / "LIGHT.mcap", tmp / f"long{minutes:g}.mcap", 60.0 * minutes)
             peak, wall = _peak_rss_mb(["replay", str(long), "--rig", str(rig_path), "-o", str(tmp / "long.rrd"),

@@ -99,7 +99,8 @@ class DemoReport:
         return "\n".join(lines) + f"\nrig: {self.rig}"
 
 
-def _map_error(mcap: Path, ply: Path, traj: Path) -> float:
+def map_error(mcap: Path, ply: Path, traj: Path) -> float:
+    """Median CIEDE2000 of a replay's exported map (PLY) against the simulator's truth of `mcap`."""
     import open3d as o3d
 
     from recorder.sim.scoring import map_colour_error
@@ -218,7 +219,7 @@ def run_demo(out: Path, plan: DemoPlan, echo: Callable[[str], None] = print) -> 
         walk = name == "walk"
         report.rows.append(DemoRow(
             label, summary.recording_s, 100.0 * summary.coloured / max(summary.points, 1),
-            None if walk else _map_error(made[name], ply, traj), _walk_ate(made[name], traj) if walk else None,
+            None if walk else map_error(made[name], ply, traj), _walk_ate(made[name], traj) if walk else None,
             summary.realtime, summary.frames_enhanced, summary.rrd_mb_per_min))
     report.seconds = time.perf_counter() - start
     return report
