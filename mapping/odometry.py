@@ -265,6 +265,12 @@ class Odometry:
         self._deferred = False  # the begun scan's registration waits for the cameras' word (`begin`)
         self._held_for = 0  # rotations in a row the cameras held the pose without a registration
 
+    @property
+    def grey_scale(self) -> float | None:
+        """The scale the cameras track frames in grey at (where frames decode, that grey can be made beside the
+        decode: `RecordingStreams.grey_scale`); None without cameras."""
+        return self.visual.config.scale if self.visual is not None else None
+
     def register(self, scan: Scan, frames: Callable[[], Mapping[str, CameraFrame]] | None = None) -> np.ndarray:
         """The LiDAR's pose (world_T_lidar) at the rotation's last point; the trajectory grows by it.
         `frames` gives the rotation's camera frames when `finish` asks for them (so that they can decode

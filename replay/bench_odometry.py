@@ -64,7 +64,7 @@ def odometry_over(path: Path, rig: Rig | None, cameras: bool = True, end_s: floa
 
     streams = RecordingStreams(path, rig, model, end_s=end_s)
     odometry = Odometry(replace(OdometryConfig(), cameras=cameras), streams.rig.cameras)
-    streams.grey_scale = odometry.visual.config.scale if odometry.visual is not None else None
+    streams.grey_scale = odometry.grey_scale
     run = OdometryRun([], [])
     start = time.perf_counter()
     for rotation in streams.rotations(resolved=False):

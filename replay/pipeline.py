@@ -193,8 +193,7 @@ class Pipeline:
         clock = _Clock()
         colouring = ThreadPoolExecutor(1, thread_name_prefix=COLOURING_THREAD_PREFIX)
         pending: Future | None = None  # the last rotation, being coloured
-        visual = self.odometry.visual if self.odometry is not None else None
-        self.streams.grey_scale = visual.config.scale if visual is not None else None  # (made where frames decode)
+        self.streams.grey_scale = self.odometry.grey_scale if self.odometry is not None else None
         try:
             for rotation in self.streams.rotations(resolved=False):
                 stage_ms = {"read_sync": clock.lap_ms()}
