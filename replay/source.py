@@ -12,6 +12,7 @@ from calib.lidar_models import models_fitting_interval
 from recorder.imports import ImportFormatError, ImportReport, detect_format
 from recorder.recording import MAGIC as MCAP_MAGIC
 from recorder.recording import META_LIDAR_MODEL, METADATA_NAME, VELODYNE_TOPIC, RecordingReader
+from recorder.recording.index import RecordIndex
 from recorder.velodyne import (
     PACKET_SIZE,
     RETURN_DUAL,
@@ -25,7 +26,8 @@ from recorder.velodyne import (
 from recorder.velodyne.packet import valid_packets
 
 BATCH_PACKETS = 8192
-NAMED_MODEL_BATCHES = 4  # a model named is checked against this many batches of packets, no more
+FIRST_BATCH_PACKETS = 1024  # the sensor model is told from the first valid packets: 1.4 s of a Puck, not 11
+NAMED_MODEL_PACKETS = 4 * BATCH_PACKETS  # a model named is checked against this many packets, no more
 
 
 class SourceError(Exception):
@@ -45,17 +47,20 @@ class LidarSource:
     position_port: int = 8308
     salvage_suspect: bool = False  # read chunks that fail their CRC message by message (mcap)
     skipped: int = 0  # messages of the LiDAR topic whose payload is damaged (mcap)
+    # the file's scan (mcap): every pass over the packets, and the replay's camera frames, read it from there
+    index: RecordIndex | None = field(default=None, repr=False, compare=False)
 
     def _problem(self, line: str) -> None:
         if line and line not in self.problems:
             self.problems.append(line)
 
-    def batches(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-        """(packets (N, 1206) uint8, receive stamps (N,) float64 s), in time order."""
+    def batches(self, size: int = BATCH_PACKETS) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """(packets (N, 1206) uint8, receive stamps (N,) float64 s), in time order, `size` packets a batch
+        (the last one fewer)."""
         if self.kind == "mcap":
-            yield from self._mcap_batches()
+            yield from self._mcap_batches(size)
         else:
-            yield from self._capture_batches()
+            yield from self._capture_batches(size)
 
     def scans(self, model: SensorModel, cut_angle: float | None = None, time_source: str = "host") -> Iterator[Scan]:
         """Every rotation, decoded; corrupt packets end up as one line in `problems`."""
@@ -67,7 +72,7 @@ class LidarSource:
 
     def position_packets(self) -> Iterator[tuple[bytes, float]]:
         if self.kind == "mcap":
-            with RecordingReader(self.path, salvage_suspect=self.salvage_suspect) as reader:
+            with self.reader() as reader:
                 for data, stamp_ns in reader.position_packets():
                     yield data, stamp_ns * 1e-9
         else:
@@ -80,14 +85,18 @@ class LidarSource:
 
         return velodyne_packets(self.path, report, data_port=self.data_port, position_port=self.position_port)
 
-    def _mcap_batches(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-        with RecordingReader(self.path, salvage_suspect=self.salvage_suspect) as reader:
+    def reader(self) -> RecordingReader:
+        """A reader of the recording (mcap) that takes the file's scan from `index`."""
+        return RecordingReader(self.path, salvage_suspect=self.salvage_suspect, index=self.index)
+
+    def _mcap_batches(self, size: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        with self.reader() as reader:
             raw, stamps, count = [], [], 0
             for packets, stamps_ns, _log in reader.velodyne_messages():
                 raw.append(packets)
                 stamps.append(stamps_ns)
                 count += len(packets)
-                if count >= BATCH_PACKETS:
+                if count >= size:
                     yield np.concatenate(raw), np.concatenate(stamps) * 1e-9
                     raw, stamps, count = [], [], 0
             if raw:
@@ -96,7 +105,7 @@ class LidarSource:
                 self._problem(line)
             self.skipped = max(self.skipped, reader.undecodable)  # read once per pass, counted once
 
-    def _capture_batches(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    def _capture_batches(self, size: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         report = ImportReport(str(self.path), "")
         payloads: list[bytes] = []
         stamps: list[int] = []
@@ -105,7 +114,7 @@ class LidarSource:
                 continue
             payloads.append(bytes(payload))
             stamps.append(stamp_ns)
-            if len(payloads) >= BATCH_PACKETS:
+            if len(payloads) >= size:
                 yield _stack(payloads), np.array(stamps, dtype=np.float64) * 1e-9
                 payloads, stamps = [], []
         if payloads:
@@ -125,7 +134,7 @@ class LidarSource:
         # a model named is checked against the first few batches only: a file of garbage is not read
         # through once more before it is read for real
         chosen = name or meta_model
-        raw = self._first_valid(NAMED_MODEL_BATCHES if chosen else None)
+        raw = self._first_valid(NAMED_MODEL_PACKETS if chosen else None)
         fields = None if raw is None else PacketFields(raw)
         if chosen:
             model = get_model(chosen)
@@ -145,12 +154,14 @@ class LidarSource:
                               f"{self.path}: {claim} {model.name}, but the packet rate fits {fits}; pass --model")
         return model, source
 
-    def _first_valid(self, batches: int | None = None) -> np.ndarray | None:
-        """The first batch's valid packets (the product byte and packet rate of garbage mean nothing),
-        looking at no more than `batches` batches when given."""
-        for k, (raw, _stamps) in enumerate(self.batches()):
-            if batches is not None and k >= batches:
+    def _first_valid(self, packets: int | None = None) -> np.ndarray | None:
+        """The valid packets of the first small batch that has any (the product byte and packet rate of
+        garbage mean nothing), looking at no more than about `packets` packets when given."""
+        seen = 0
+        for raw, _stamps in self.batches(FIRST_BATCH_PACKETS):
+            if packets is not None and seen >= packets:
                 break
+            seen += len(raw)
             ok = valid_packets(raw)
             if ok.any():
                 return raw[ok]
@@ -178,7 +189,7 @@ def open_lidar(path: str | Path, *, data_port: int = 2368, position_port: int = 
                     why = f" ({summary.problems[0]})" if summary.problems else ""
                     raise SourceError(f"{path}: recording has no readable {VELODYNE_TOPIC} messages{why}")
             return LidarSource(path, "mcap", meta, data_port=data_port, position_port=position_port,
-                               salvage_suspect=salvage_suspect)
+                               salvage_suspect=salvage_suspect, index=reader.index)
     try:
         fmt = detect_format(path)
     except ImportFormatError as err:

@@ -196,9 +196,10 @@ class CameraFrames:
     """Frames of the rig's cameras in capture order, over all files of a recording, read ahead of the
     rotation being coloured."""
 
-    def __init__(self, paths: Sequence[Path], cameras: list[str], latency_s: Mapping[str, float] | None = None
-                 ) -> None:
-        self.readers = [RecordingReader(p) for p in paths]
+    def __init__(self, readers: Sequence[RecordingReader], cameras: list[str],
+                 latency_s: Mapping[str, float] | None = None) -> None:
+        """`readers`: one per file of the recording, in order; closed by `close()`."""
+        self.readers = list(readers)
         self.latency_s = dict(latency_s or {})  # per camera: a frame's stamp less this is its capture time
         self.max_latency_s = max(self.latency_s.values(), default=0.0)
         have = set().union(*(r.cameras() for r in self.readers)) if self.readers else set()
@@ -330,7 +331,7 @@ class RecordingStreams:
         """Every rotation with its frames; `resolved=False` yields each as soon as its frames are being
         decoded (call `Rotation.resolve()` before using them) so that other work can run meanwhile. Each is
         read, and its frames start decoding, before the one before it is given."""
-        mcaps = [src.path for src in self.sources if src.kind == "mcap"]
+        mcaps = [src.reader() for src in self.sources if src.kind == "mcap"]
         frames = CameraFrames(mcaps, [c.name for c in self.rig.cameras if c.calibrated], self.rig.latencies)
         window = self.rig.fusion.sync_window_s
         pool = ThreadPoolExecutor(DECODE_THREADS, thread_name_prefix=DECODE_THREAD_PREFIX) if frames.cameras else None

@@ -12,6 +12,7 @@ damaged index can hide nothing from `info` or `export` that `recover` finds.
 
 from __future__ import annotations
 
+import copy
 import io
 import os
 import struct
@@ -111,7 +112,8 @@ class RecordIndex:
             self.file = open(path, "rb")  # noqa: SIM115 - closed in close()
         except OSError as err:
             raise RecordingError(f"{path}: cannot open recording: {err.strerror}") from None
-        self.size = os.fstat(self.file.fileno()).st_size
+        self._identity = _identity(os.fstat(self.file.fileno()))
+        self.size = self._identity[0]
         if self.file.read(8) != MAGIC:
             self.file.close()
             raise RecordingError(f"{path}: not an MCAP recording (bad magic bytes)")
@@ -355,5 +357,25 @@ class RecordIndex:
                 c[1], c[2] = min(c[1], first), max(c[2], last)
         return out
 
+    def reopened(self) -> RecordIndex:
+        """This scan over a file handle of its own, for another reader of the same file (a replay reads its
+        LiDAR packets, its camera frames and its clock's packets side by side): the file is not walked again
+        unless it has changed since it was (a recording still being written is scanned afresh)."""
+        try:
+            file = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+        except OSError as err:
+            raise RecordingError(f"{self.path}: cannot open recording: {err.strerror}") from None
+        if _identity(os.fstat(file.fileno())) != self._identity:
+            file.close()
+            return RecordIndex(self.path)
+        twin = copy.copy(self)  # (a scan is not changed once made: its parts are shared)
+        twin.file = file
+        return twin
+
     def close(self) -> None:
         self.file.close()
+
+
+def _identity(stat: os.stat_result) -> tuple[int, int, int, int]:
+    """What tells a file's state apart: its size, modification time, inode and device."""
+    return stat.st_size, stat.st_mtime_ns, stat.st_ino, stat.st_dev

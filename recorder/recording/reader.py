@@ -197,9 +197,11 @@ class RecordingReader:
     first). ``salvage_suspect`` reads damaged chunks message by message instead of skipping them.
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, salvage_suspect: bool = False) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, salvage_suspect: bool = False,
+                 index: RecordIndex | None = None) -> None:
+        """`index`: another reader's `index` of this file, so that its scan is not made again."""
         self.path = Path(path)
-        self._index = RecordIndex(self.path)
+        self._index = index.reopened() if index is not None else RecordIndex(self.path)
         self.salvage_suspect = salvage_suspect
         self.truncated = not self._index.finalised
         self.problems: list[str] = []
@@ -210,6 +212,11 @@ class RecordingReader:
         for line in [idx.truncated_problem, *idx.damage, idx.index_note]:
             if line:
                 self._problem(line)
+
+    @property
+    def index(self) -> RecordIndex:
+        """The file's scan, for another reader of it (`RecordingReader(path, index=...)`)."""
+        return self._index
 
     @property
     def problem(self) -> str | None:

@@ -204,3 +204,28 @@ def test_many_messages_round_trip_in_order(tmp_path: Path) -> None:
         got_packets, got_stamps = r.velodyne_packets()
     assert got_packets.tobytes() == packets.tobytes()
     np.testing.assert_array_equal(got_stamps, stamps)
+
+
+def test_a_second_reader_takes_the_first_ones_scan_until_the_file_changes(tmp_path: Path) -> None:
+    """`RecordingReader(path, index=other.index)` reads what a reader of its own reads, without walking the
+    file again; once the file has changed (a recording still being written, cut or damaged since) it walks
+    it afresh and sees what is there now."""
+    path = tmp_path / "rec.mcap"
+    scans = _scans(np.random.default_rng(5), 120, 30)
+    with RecordingWriter(path, chunk_size=32 * 1024, compression="zstd") as w:
+        for p, s in scans:
+            w.write_velodyne_scan(p, s)
+    with RecordingReader(path) as first:
+        own = list(first.velodyne_messages())
+        with RecordingReader(path, index=first.index) as second:
+            assert second.index is not first.index and second.index.units is first.index.units  # not scanned again
+            shared = list(second.velodyne_messages())
+            assert second.index.file is not first.index.file  # each reads through its own file handle
+        assert len(shared) == len(own) == 120
+        for (p, s, t), (sp, ss, st) in zip(own, shared, strict=True):
+            assert np.array_equal(p, sp) and np.array_equal(s, ss) and t == st
+        blob = path.read_bytes()
+        path.write_bytes(blob[: len(blob) // 2])  # the file cut since the first reader scanned it
+        with RecordingReader(path, index=first.index) as third:
+            assert third.index.units is not first.index.units and third.truncated and third.problem
+            assert 0 < len(list(third.velodyne_messages())) < 120

@@ -370,3 +370,24 @@ def _coloured(image: np.ndarray) -> float:
     """Share of coloured pixels: Rerun's panels and an empty view are grey (under 1 %)."""
     rgb = image.astype(np.int16)
     return float(np.mean(rgb.max(axis=-1) - rgb.min(axis=-1) > 30))
+
+
+def test_a_replay_walks_its_recording_once(walk, tmp_path, monkeypatch):
+    """The replay reads a recording in several passes (the sensor model, the LiDAR clock over every packet,
+    the rotations, the camera frames beside them), and every pass takes the file's structure from the one
+    scan made when it was opened: a 5-minute recording's scan takes about a second here."""
+    from recorder.recording.index import RecordIndex
+    from replay.run import replay_recording
+
+    scanned: list[Path] = []
+    scan = RecordIndex._scan
+
+    def counted(self) -> None:
+        scanned.append(self.path)
+        scan(self)
+
+    monkeypatch.setattr(RecordIndex, "_scan", counted)
+    summary = replay_recording([walk.mcap], tmp_path / "out.rrd", rig=load_rig(_true_rig(1, tmp_path / "rig.yaml")),
+                               end_s=0.5)
+    assert summary.rotations >= 4 and summary.coloured > 0
+    assert scanned == [walk.mcap]
