@@ -180,6 +180,12 @@ def field_of_view_deg(k: np.ndarray, d: np.ndarray, width: int, height: int, mod
 # ------------------------------------------------------------------------------------ brightness, sRGB
 
 
+def rescaled_pixels(coords: np.ndarray, scale: float) -> np.ndarray:
+    """Pixel coordinates in an image `scale` times the size (a frame decoded at half size, the odometry's
+    tracking resolution): pixel centres stay on pixel centres."""
+    return (coords + 0.5) * scale - 0.5
+
+
 def brightness(image: np.ndarray) -> float:
     """Mean brightness on a 0..1 scale (all channels), the figure the dark threshold is compared with.
     OpenCV's per-channel means for 8-bit images of up to four channels (8× numpy's mean: the replay asks

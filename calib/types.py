@@ -37,7 +37,9 @@ class CameraFrame:
 
     `image` is (H, W, 3) uint8 in OpenCV's BGR order, as JPEGs decode; greyscale cameras give (H, W).
     Exposure and gain are what the camera reported with the frame (None when it reports nothing): fusion
-    uses them to give one surface one brightness whichever camera sees it.
+    uses them to give one surface one brightness whichever camera sees it. `scale`: the image's size as a
+    share of the camera's (0.5 for a frame decoded at half size, as the replay does by default): pixel
+    coordinates of the camera's model are scaled to it where the image is read.
     """
 
     camera: str
@@ -46,12 +48,23 @@ class CameraFrame:
     exposure_s: float | None = None
     gain: float | None = None
     sharpness: float | None = None  # blur score the sync stage computed, None until it has
+    scale: float = 1.0
     _greys: dict[float, np.ndarray] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def size(self) -> tuple[int, int]:
-        """(width, height) in pixels."""
+        """(width, height) of the image in pixels (not the camera's: see `scale`)."""
         return int(self.image.shape[1]), int(self.image.shape[0])
+
+    def image_at(self, width: int, height: int) -> np.ndarray:
+        """The image at its camera's size (`width` × `height`): as it is, or a smaller decode enlarged
+        bilinearly (for what works in the camera's pixels on the image itself: a review file's view under
+        the camera's pinhole, Algorithm 1)."""
+        if self.scale == 1.0:
+            return self.image
+        import cv2
+
+        return cv2.resize(self.image, (width, height), interpolation=cv2.INTER_LINEAR)
 
     @cached_property
     def brightness(self) -> float:
@@ -63,12 +76,12 @@ class CameraFrame:
         return brightness(self.image)
 
     def grey(self, scale: float = 1.0) -> np.ndarray:
-        """`calib.camera.grey_image` of the image at `scale`, found once per scale (the replay's decoding pool
-        finds the odometry's beside the decode, off the thread that tracks it)."""
+        """`calib.camera.grey_image` of the image at `scale` of the camera's size, found once per scale (the
+        replay's decoding pool finds the odometry's beside the decode, off the thread that tracks it)."""
         if scale not in self._greys:
             from .camera import grey_image
 
-            self._greys[scale] = grey_image(self.image, scale)
+            self._greys[scale] = grey_image(self.image, scale / self.scale)
         return self._greys[scale]
 
     def keep_grey(self, scale: float, grey: np.ndarray) -> None:

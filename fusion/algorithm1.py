@@ -37,7 +37,8 @@ def algorithm1(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str,
         frame = frames.get(cam.name)
         if frame is None or not cam.calibrated:
             continue
-        image = undistorted[cam.name] if undistorted is not None else undistort_frame(cam, frame.image)
+        image = (undistorted[cam.name] if undistorted is not None
+                 else undistort_frame(cam, frame.image_at(cam.width, cam.height)))
         if image.ndim == 2:
             image = image[:, :, None].repeat(3, axis=2)
         mean = cv2.blur(image, (3, 3), borderType=cv2.BORDER_REFLECT_101)

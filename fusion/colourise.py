@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calib.camera import max_valid_radius
+from calib.camera import max_valid_radius, rescaled_pixels
 from calib.lidar_models import SensorModel
 from calib.rig import CameraConfig
 from calib.types import CameraFrame, ColouredScan, Scan
@@ -476,8 +476,7 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
         idx = np.flatnonzero(best_camera == i)
         if len(idx):
             fc = (colour or {}).get(cam.name) or FrameColour.for_camera(cam)
-            _sample(frames[cam.name].image, best_u, best_v, idx, taps, float(options.chroma_limit), fc, backend,
-                    rgb_r)
+            _sample(frames[cam.name], best_u, best_v, idx, taps, float(options.chroma_limit), fc, backend, rgb_r)
         return len(idx)
 
     per_camera = dict(zip(names, run_all(sample_camera, range(len(cams)), workers)))
@@ -492,10 +491,17 @@ def colourise(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[str, 
     return ColouredScan(scan, rgb, coloured, camera_of, occluded, names, score), stats
 
 
-def _sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, idx: np.ndarray, taps: tuple[int, ...] | None,
+def _sample(frame: CameraFrame, u: np.ndarray, v: np.ndarray, idx: np.ndarray, taps: tuple[int, ...] | None,
             chroma_limit: float, fc: FrameColour, backend: str, out: np.ndarray) -> None:
-    """The colours of points `idx` into rows `idx` of `out` (N, 3) uint8 (`taps`: the chroma grid's offsets,
-    None for the box alone)."""
+    """The colours of points `idx` into rows `idx` of `out` (N, 3) uint8; `u`, `v` are the camera's pixels,
+    `taps` the chroma grid's offsets in them (None for the box alone). A frame smaller than its camera
+    (`CameraFrame.scale`) is read where they land in it, with the grid's offsets scaled (half away from
+    zero: 5 px of the camera are 3 of a half-size frame); its 3 × 3 box covers as many of its pixels."""
+    image = frame.image
+    if frame.scale != 1.0:
+        s = float(frame.scale)
+        u, v = (_scaled_at(w, idx, s) for w in (u, v))
+        taps = None if taps is None else tuple(int(math.copysign(math.floor(abs(t) * s + 0.5), t)) for t in taps)
     if image.ndim == 2:
         image = image[:, :, None].repeat(3, axis=2)  # greyscale cameras give grey colours
     affine = np.ascontiguousarray(fc.affine, np.float64)
@@ -507,6 +513,14 @@ def _sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, idx: np.ndarray, ta
                        float(fc.exposure_scale), DECODE_LUT, ENCODE_LUT, out)
     else:
         out[idx] = sample_numpy(image, u, v, idx, taps, mode, tables, affine, fc.exposure_scale, chroma_limit)
+
+
+def _scaled_at(coords: np.ndarray, idx: np.ndarray, scale: float) -> np.ndarray:
+    """Pixel coordinates of the camera at `idx` in an image `scale` of its size (pixel centres kept on pixel
+    centres); the other entries, which are not read, left 0."""
+    out = np.zeros_like(coords)
+    out[idx] = rescaled_pixels(coords[idx], np.float32(scale))
+    return out
 
 
 _NO_TABLES = np.zeros((3, 2), np.float32)

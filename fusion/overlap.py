@@ -46,7 +46,7 @@ def shared_colours(scan: Scan, cameras: Sequence[CameraConfig], frames: Mapping[
         idx = np.flatnonzero(view.visible)
         if len(idx):
             fc = colours.get(cam.name) or FrameColour.for_camera(cam)
-            _sample(frames[cam.name].image, view.u, view.v, idx, None, np.inf, fc, "numba", rgb)
+            _sample(frames[cam.name], view.u, view.v, idx, None, np.inf, fc, "numba", rgb)
         out.append(rgb)
     return views, out
 

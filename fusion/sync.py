@@ -46,7 +46,7 @@ STILL_BLUR_PX = 1.0
 NEAR_SURFACE_M = 0.5
 
 
-def _grey_half(image_or_jpeg: bytes | np.ndarray) -> np.ndarray:
+def _grey_half(image_or_jpeg: bytes | np.ndarray, scale: float = 1.0) -> np.ndarray:
     if isinstance(image_or_jpeg, (bytes, bytearray, memoryview)):
         grey = cv2.imdecode(np.frombuffer(image_or_jpeg, np.uint8), cv2.IMREAD_REDUCED_GRAYSCALE_2)
         if grey is None:
@@ -55,12 +55,16 @@ def _grey_half(image_or_jpeg: bytes | np.ndarray) -> np.ndarray:
     img = np.asarray(image_or_jpeg)
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    return cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_AREA).astype(np.float32)
+    if scale == 0.5:  # the frame was decoded at half size: the half-resolution image already
+        return img.astype(np.float32)
+    size = (int(img.shape[1] * 0.5 / scale), int(img.shape[0] * 0.5 / scale))
+    return cv2.resize(img, size, interpolation=cv2.INTER_AREA).astype(np.float32)
 
 
-def blur_score(image_or_jpeg: bytes | np.ndarray) -> float:
-    """Sharpness of a frame (JPEG bytes or a BGR/grey image), independent of its brightness; higher = sharper."""
-    half = _grey_half(image_or_jpeg)
+def blur_score(image_or_jpeg: bytes | np.ndarray, scale: float = 1.0) -> float:
+    """Sharpness of a frame (JPEG bytes or a BGR/grey image), independent of its brightness; higher = sharper.
+    `scale`: an image's size as a share of the frame's (0.5: decoded at half size, scored as it is)."""
+    half = _grey_half(image_or_jpeg, scale)
     smooth = cv2.GaussianBlur(half, (0, 0), 1.0)
     detail = float(cv2.Laplacian(smooth, cv2.CV_32F).var())
     contrast = float(cv2.GaussianBlur(smooth, (0, 0), 2.0).var())

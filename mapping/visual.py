@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 from scipy.spatial import cKDTree
 
-from calib.camera import project, undistort
+from calib.camera import project, rescaled_pixels, undistort
 from calib.rig import CameraConfig
 from calib.types import CameraFrame
 
@@ -300,7 +300,7 @@ def detect(frame: CameraFrame, camera: CameraConfig, points_cam: np.ndarray, cfg
         return empty
     k, d = camera.K, camera.D
     uv_full = project(front[:: max(1, len(front) // MASK_POINTS)], k, d, camera.model)  # the mask is coarse
-    mask = lidar_mask((uv_full + 0.5) * cfg.scale - 0.5, grey.shape)
+    mask = lidar_mask(rescaled_pixels(uv_full, cfg.scale), grey.shape)
     rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
     if not len(rows):
         return empty

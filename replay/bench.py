@@ -433,9 +433,12 @@ def bench_fusion(shared_data: Path | None, repeats: int = 5) -> list[BenchRow]:
                                  else "", ok))
         rows.append(BenchRow(f"{label}: ours / Algorithm 1", rates[ours] / rates[
             "Algorithm 1 (undistort + project + 3×3)"], "x"))
-    decode = best_rate(lambda: [cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_COLOR) for j in jpegs.values()],
-                       1, repeats, 0.3)[0]
-    rows.append(BenchRow("JPEG decoding of the four frames (not in the rates above)", decode, "Hz"))
+    from replay.streams import FRAME_DECODES
+
+    for scale, flag in ((1.0, "full size"), (0.5, "half size, the replay's default")):
+        decode = best_rate(lambda s=scale: [cv2.imdecode(np.frombuffer(j, np.uint8), FRAME_DECODES[s])
+                                            for j in jpegs.values()], 1, repeats, 0.3)[0]
+        rows.append(BenchRow(f"JPEG decoding of the four frames at {flag} (not in the rates above)", decode, "Hz"))
     return rows
 
 
@@ -510,16 +513,16 @@ def _peak_rss_mb(args: list[str]) -> tuple[float, float]:
 def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
     """The whole replay (decode → sync → colour → map → review .rrd) on simulated LIGHT and DARK recordings:
     4 s each as recorded (start-up included), then looped to `REPLAY_THROUGHPUT_SECONDS` against the
-    real-time targets, with the time per stage; DARK also with the enhancement network at full resolution (the
+    real-time targets, with the time per stage; each also with its frames at full resolution (the anchor: the
     replay's default is half) and its map's colour error both ways; then the peak memory of a replay of a
     recording 1 and 5 minutes long (memory must not grow with the length)."""
     import tempfile
 
     from calib.rig import save_rig
-    from fusion.enhance.stage import REPLAY_RESOLUTION
     from recorder.sim import default_rig, simulate
     from replay.demo import map_error
     from replay.run import replay_recording
+    from replay.streams import REPLAY_RESOLUTION
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp_name:
@@ -532,7 +535,7 @@ def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
             for _ in range(max(1, repeats)):
                 with CpuSampler() as cpu:
                     runs.append((replay_recording([path], tmp / "replay.rrd", rig=rig,
-                                                  enhance_resolution=resolution), cpu))
+                                                  resolution=resolution), cpu))
             best, cpu = max(runs, key=lambda run: run[0].realtime)
             return best, cpu.use
 
@@ -553,16 +556,14 @@ def bench_replay(shared_data: Path | None, repeats: int = 1) -> list[BenchRow]:
             rows.append(BenchRow(f"  {label}: review .rrd", best.rrd_bytes / 1e6 / (best.recording_s / 60.0),
                                  "MB / min", "<= 50", best.rrd_bytes / 1e6 / (best.recording_s / 60.0) <= 50))
             rows += _cpu_rows(label, cpu, per, best.recording_s / per, target)
-            if label == "DARK":  # the anchor: the enhancement network at full resolution, and what half costs
-                anchor, _ = fastest(looped, "full")
-                rows.append(BenchRow(f"replay {label}, looped, the network at full resolution (anchor)",
-                                     anchor.realtime, "× real time"))
-                for resolution in (REPLAY_RESOLUTION, "full"):
-                    ply, traj = tmp / "map.ply", tmp / "traj.txt"
-                    replay_recording([path], tmp / "replay.rrd", rig=rig, enhance_resolution=resolution,
-                                     exports=[ply, traj])
-                    rows.append(BenchRow(f"  {label} {REPLAY_SECONDS:g} s, network at {resolution} resolution: map "
-                                         "median CIEDE2000 to the truth", map_error(path, ply, traj), "ΔE00"))
+            anchor, _ = fastest(looped, "full")  # the anchor: frames at full resolution, and what half costs
+            rows.append(BenchRow(f"replay {label}, looped, frames at full resolution (anchor)", anchor.realtime,
+                                 "× real time"))
+            for resolution in (REPLAY_RESOLUTION, "full"):
+                ply, traj = tmp / "map.ply", tmp / "traj.txt"
+                replay_recording([path], tmp / "replay.rrd", rig=rig, resolution=resolution, exports=[ply, traj])
+                rows.append(BenchRow(f"  {label} {REPLAY_SECONDS:g} s, frames at {resolution} resolution: map median "
+                                     "CIEDE2000 to the truth", map_error(path, ply, traj), "ΔE00"))
             looped.unlink()
         for minutes in (1.0, MEMORY_MINUTES):
             long = loop_recording(tmp / "LIGHT.mcap", tmp / f"long{minutes:g}.mcap", 60.0 * minutes)
@@ -611,8 +612,8 @@ def _cpu_seconds(fn: Callable[[], object], n: int) -> float:
 
 
 def bench_enhance(shared_data: Path | None, repeats: int = 3) -> list[BenchRow]:
-    """Frames per second of the enhancement model at 1280×720 (at full resolution, as `litmap enhance` runs
-    it; the replay's runs it at half by default) on this machine's cores, one stream and four (one batch per
+    """Frames per second of the enhancement model at 1280×720 (frames as recorded, as `litmap enhance` runs
+    it; the replay gives it frames decoded at half size by default) on this machine's cores, one stream and four (one batch per
     rotation, as the replay runs it), beside the baselines; the memory it takes."""
     import cv2
 

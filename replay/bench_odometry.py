@@ -60,9 +60,9 @@ def odometry_over(path: Path, rig: Rig | None, cameras: bool = True, end_s: floa
     """Replay only the odometry of a recording, as the pipeline drives it (frames decoded during the LiDAR's
     registration, then handed over); `cameras=False` is KISS-ICP alone with the same settings. The rig is
     the recording's own unless given."""
-    from .streams import RecordingStreams
+    from .streams import REPLAY_RESOLUTION, RESOLUTIONS, RecordingStreams
 
-    streams = RecordingStreams(path, rig, model, end_s=end_s)
+    streams = RecordingStreams(path, rig, model, end_s=end_s, frame_scale=RESOLUTIONS[REPLAY_RESOLUTION])
     odometry = Odometry(replace(OdometryConfig(), cameras=cameras), streams.rig.cameras)
     streams.grey_scale = odometry.grey_scale
     run = OdometryRun([], [])

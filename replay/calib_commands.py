@@ -715,7 +715,7 @@ def _latency_odometry(recording: Path, rig: Rig):
 
     from .pipeline import Pipeline
 
-    pipeline = Pipeline.open(recording, rig, enhance="off", colour_map=None, colouring=False)
+    pipeline = Pipeline.open(recording, rig, enhance="off", resolution="full", colour_map=None, colouring=False)
     rotations = []
     with _progress(None, "odometry", "rotation") as bar:
         for step in pipeline.run():

@@ -275,15 +275,16 @@ def review(recording: Path, out: Path, model: str | None, every: int, force: boo
 @click.option("--end", "end_s", type=float, default=None, help="Seconds after the first rotation to stop at.")
 @click.option("--enhance", type=click.Choice(["auto", "on", "off"]), default="auto", show_default=True,
               help="Low-light enhancement: auto enhances frames darker than the rig's dark_threshold.")
-@click.option("--enhance-resolution", type=click.Choice(["half", "full"]), default="half",  # stage.RESOLUTIONS
-              show_default=True, help="The resolution the enhancement network runs at: half is a quarter of the work "
-                                      "(the map's colours within about a CIEDE2000 unit), full the model as trained.")
+@click.option("--resolution", type=click.Choice(["half", "full"]), default="half",  # streams.RESOLUTIONS
+              show_default=True, help="The resolution camera frames are decoded, enhanced and coloured at: half is a "
+                                      "quarter of the pixels (the map's colours within about a CIEDE2000 unit), full "
+                                      "as recorded.")
 @click.option("--full", is_flag=True, help="Every scan and frame in the file (large), not a review file.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("--force", is_flag=True, help=FORCE_HELP)
 def replay_cmd(recordings: tuple[Path, ...], out: Path, rig_path: Path | None, model: str | None,
                exports: tuple[Path, ...], start_s: float | None, end_s: float | None, enhance: str,
-               enhance_resolution: str, full: bool, as_json: bool, force: bool) -> None:
+               resolution: str, full: bool, as_json: bool, force: bool) -> None:
     """Colour and map a recording (or the numbered files of a split recording, in order): a coloured
     KISS-ICP map, a ready-to-review .rrd, and the map as PLY/LAS for survey software."""
     import math
@@ -317,7 +318,7 @@ def replay_cmd(recordings: tuple[Path, ...], out: Path, rig_path: Path | None, m
 
         summary = replay_recording(list(recordings), partial, rig=rig, model=model, start_s=start_s, end_s=end_s,
                                    full=full, exports=list(exports), enhance=enhance,
-                                   enhance_resolution=enhance_resolution, progress=progress)
+                                   resolution=resolution, progress=progress)
     summary.rrd_bytes = out.stat().st_size
     _warn(summary.warnings)
     if as_json:

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.camera import rescaled_pixels
 from calib.rig import Rig
 from calib.types import CameraFrame, ColouredScan, Scan
 from fusion.colour import FrameColour, exposure_product, frame_colour, reference_exposure
@@ -40,14 +41,14 @@ from fusion.colourise import (
     options_for_scan,
     scan_views,
 )
-from fusion.enhance.stage import REPLAY_RESOLUTION, RESOLUTIONS, EnhanceStage, band_rows
+from fusion.enhance.stage import EnhanceStage, band_rows
 from fusion.overlap import overlap_gains
 from fusion.parallel import workers_for
 from fusion.sync import STILL_BLUR_PX, expected_blur_px
 from mapping.colour_map import ColourMap
 from mapping.odometry import Odometry, OdometryConfig, OdometryStep, Trajectory
 
-from .streams import RecordingStreams, Rotation
+from .streams import REPLAY_RESOLUTION, RESOLUTIONS, RecordingStreams, Rotation
 
 BALANCE_SMOOTHING = 0.5  # share of a rotation's own overlap estimate in a camera's balancing gain
 COLOURING_THREAD_PREFIX = "colouring"  # the thread that colours and maps rotations beside the odometry
@@ -91,18 +92,17 @@ class Pipeline:
     @staticmethod
     def open(paths: str | Path | list, rig: Rig | None = None, model: str | None = None, *, mapping: bool = True,
              start_s: float | None = None, end_s: float | None = None, voxel_m: float = 0.05,
-             enhance: str = "off", enhance_resolution: str = REPLAY_RESOLUTION, **kw) -> Pipeline:
-        """A pipeline over a recording; `enhance` auto (dark frames), on or off (see `EnhanceStage`), the network
-        run at `enhance_resolution` (`RESOLUTIONS`)."""
-        if enhance_resolution not in RESOLUTIONS:
-            raise ValueError(f"enhancement resolution must be one of {', '.join(RESOLUTIONS)}, "
-                             f"got {enhance_resolution!r}")
-        streams = RecordingStreams(paths, rig, model, start_s, end_s)
+             enhance: str = "off", resolution: str = REPLAY_RESOLUTION, **kw) -> Pipeline:
+        """A pipeline over a recording; `enhance` auto (dark frames), on or off (see `EnhanceStage`); frames
+        decoded, enhanced and coloured at `resolution` (`RESOLUTIONS`)."""
+        if resolution not in RESOLUTIONS:
+            raise ValueError(f"resolution must be one of {', '.join(RESOLUTIONS)}, got {resolution!r}")
+        streams = RecordingStreams(paths, rig, model, start_s, end_s, RESOLUTIONS[resolution])
         if enhance != "off" and any(c.calibrated for c in streams.rig.cameras):
             from fusion.enhance import Enhancer, EnhancerError
 
             try:
-                enhancer = Enhancer(downscale=RESOLUTIONS[enhance_resolution])
+                enhancer = Enhancer()
                 kw.setdefault("enhancement", EnhanceStage(enhancer, enhance, streams.rig.fusion.dark_threshold))
             except EnhancerError as err:
                 if enhance == "on":
@@ -177,11 +177,14 @@ class Pipeline:
 
     @staticmethod
     def frame_rows(views: ScanViews, frames: dict[str, CameraFrame]) -> dict[str, tuple[int, int]]:
-        """Per camera, the band of its frame that the scan's points land in (`band_rows`): all that fusion
-        samples, so all that needs enhancing."""
+        """Per camera, the band of its frame that the scan's points land in (`band_rows`, in the frame's rows:
+        the camera's scaled to it): all that fusion samples, so all that needs enhancing."""
         out = {}
         for name, seen in zip(views.cameras, views.seen):
-            if name in frames and (rows := band_rows(seen.v, frames[name].image.shape[0])) is not None:
+            if name not in frames:
+                continue
+            frame = frames[name]
+            if (rows := band_rows(rescaled_pixels(seen.v, frame.scale), frame.image.shape[0])) is not None:
                 out[name] = rows
         return out
 

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from calib.rig import Rig
-from calib.types import ColouredScan
+from calib.types import CameraFrame, ColouredScan
 from mapping.colour_map import MapPoints
 from mapping.odometry import OdometryStep
 
@@ -109,7 +109,7 @@ class ReplayLog:
 
     def rotation(self, index: int, stamp: float, pose: np.ndarray, coloured: ColouredScan,
                  jpegs: dict[str, bytes], stats: dict[str, float], brightness: dict[str, tuple[float, float]],
-                 blur: dict[str, float], stage_ms: dict[str, float], enhanced: dict[str, np.ndarray],
+                 blur: dict[str, float], stage_ms: dict[str, float], enhanced: dict[str, CameraFrame],
                  odometry: OdometryStep | None = None) -> None:
         rr, s, sz = self.rr, self.stream, self.sizes
         s.set_time("rotation", sequence=index)
@@ -135,8 +135,10 @@ class ReplayLog:
         for name, jpeg in jpegs.items():
             if self.image_due(name, stamp):
                 s.log(f"world/rig/{name}/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
-                if name in enhanced:
-                    s.log(f"world/rig/{name}/enhanced", rr.Image(enhanced[name], color_model="BGR").compress(85))
+                if name in enhanced:  # (at its camera's size, so that it lies under its pinhole as the JPEG does)
+                    cam = self.rig.camera(name)
+                    image = enhanced[name].image_at(cam.width, cam.height)
+                    s.log(f"world/rig/{name}/enhanced", rr.Image(image, color_model="BGR").compress(85))
                 self._last_image[name] = stamp
         for key, value in stats.items():
             s.log(f"plots/share/{key}", rr.Scalars(value))

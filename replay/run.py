@@ -12,12 +12,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from calib.rig import Rig
-from fusion.enhance.stage import REPLAY_RESOLUTION
 
 from .export import TRAJECTORY_SUFFIXES, write_map, write_tum
 from .pipeline import Coloured, Pipeline
 from .rrd import ReplayLog, ReviewSizes
 from .source import SourceError
+from .streams import REPLAY_RESOLUTION
 
 
 @dataclass
@@ -93,7 +93,7 @@ class ReplaySummary:
 def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None, model: str | None = None,
                      start_s: float | None = None, end_s: float | None = None, full: bool = False,
                      exports: Sequence[Path] = (), enhance: str = "auto",
-                     enhance_resolution: str = REPLAY_RESOLUTION,
+                     resolution: str = REPLAY_RESOLUTION,
                      progress: Callable[[float, float, float], None] | None = None,
                      observe: Callable[[Coloured], None] | None = None) -> ReplaySummary:
     """Replay `paths` (one recording, or its split files in order) into `out` (.rrd); `observe` sees every
@@ -102,7 +102,7 @@ def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None
 
     start = time.perf_counter()
     pipeline = Pipeline.open(list(paths), rig, model, start_s=start_s, end_s=end_s, enhance=enhance,
-                             enhance_resolution=enhance_resolution)
+                             resolution=resolution)
     rig = pipeline.rig
     summary = ReplaySummary()
     if not rig.cameras and not pipeline.streams.problems:  # (a capture without a rig says so itself)
@@ -145,7 +145,7 @@ def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None
             blur = {n: f.sharpness for n, f in r.frames.items() if f.sharpness is not None}
             share = {"coloured": 100 * step.stats.share("coloured"), "occluded": 100 * step.stats.share("occluded")}
             log.rotation(r.scan.index, r.scan.stamp, step.pose, step.scan, jpegs, share, bright, blur,
-                         step.stage_ms, {n: step.frames[n].image for n in step.whole}, step.odometry)
+                         step.stage_ms, {n: step.frames[n] for n in step.whole}, step.odometry)
             if pipeline.colour_map is not None and log.map_due(r.scan.stamp):
                 log.map(r.scan.stamp, pipeline.colour_map.points())
             summary.stage_ms["log"] = summary.stage_ms.get("log", 0.0) + (time.perf_counter() - t0) * 1e3

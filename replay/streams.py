@@ -45,6 +45,13 @@ READ_AHEAD_S = 0.5  # frames are read this far past the rotation (their log time
 KEEP_BEHIND_S = 1.0
 SLOW_FPS = 20.0  # below this frame rate a camera's sync window is half its frame interval
 MAX_WINDOW_S = 0.25  # the widest sync window a slow camera gets
+# the shares of a frame's size its JPEG decodes at directly (libjpeg scales in its inverse DCT)
+FRAME_DECODES = {1.0: cv2.IMREAD_COLOR, 0.5: cv2.IMREAD_REDUCED_COLOR_2, 0.25: cv2.IMREAD_REDUCED_COLOR_4}
+# the resolutions a replay reads frames at (`litmap replay --resolution`), and its default: half the size
+# each way, a quarter of the pixels to decode, enhance and smooth (README, *Replay and mapping*, "Frames at
+# half size")
+RESOLUTIONS = {"full": 1.0, "half": 0.5}
+REPLAY_RESOLUTION = "half"
 
 
 def recording_rig(source: LidarSource) -> Rig | None:
@@ -115,13 +122,15 @@ class Decoded:
     """A frame's JPEG decoded in the pool, with what is measured there, off the stages' thread."""
 
     image: np.ndarray | None  # BGR, None when the JPEG does not decode
+    scale: float = 1.0  # the image's size as a share of the frame's (`FRAME_DECODES`)
     score: float | None = None  # blur score, None when not asked for
     brightness: float | None = None
     grey: tuple[float, np.ndarray] | None = None  # (scale, the image in grey at it) for the odometry
 
 
 def _camera_frame(name: str, record: FrameRecord, decoded: Decoded) -> CameraFrame:
-    frame = CameraFrame(name, record.stamp, decoded.image, record.exposure_s, record.gain, record.score)
+    frame = CameraFrame(name, record.stamp, decoded.image, record.exposure_s, record.gain, record.score,
+                        decoded.scale)
     if decoded.brightness is not None:
         frame.brightness = decoded.brightness  # (found where it decoded, off the stages' thread)
     if decoded.grey is not None:
@@ -137,28 +146,31 @@ def _candidates(near: list[FrameRecord], t: float, still: bool) -> list[FrameRec
 
 
 def _start_decoding(pending: list[tuple[str, float, list[FrameRecord], float]], still: bool,
-                    pool: ThreadPoolExecutor | None, grey_scale: float | None) -> None:
+                    pool: ThreadPoolExecutor | None, scale: float, grey_scale: float | None) -> None:
     """Each camera's candidate frames not yet decoding sent to the pool (while the rig stands still, the
-    nearest alone), scored unless the rig stands still, and made grey at `grey_scale` for the odometry (None:
-    not)."""
+    nearest alone), decoded at `scale` of their size, scored unless the rig stands still, and made grey at
+    `grey_scale` of it for the odometry (None: not)."""
     for _name, t, near, _window in pending:
         for r in _candidates(near, t, still)[:1 if still else None]:
-            _submit(r, pool, not still, grey_scale)
+            _submit(r, pool, not still, scale, grey_scale)
 
 
-def _submit(record: FrameRecord, pool: ThreadPoolExecutor | None, score: bool, grey_scale: float | None) -> Future:
+def _submit(record: FrameRecord, pool: ThreadPoolExecutor | None, score: bool, scale: float,
+            grey_scale: float | None) -> Future:
     """The frame's decoding, sent to the pool unless it is there already."""
     if record.decoded is None:
-        record.decoded = pool.submit(_decode, record.jpeg, score, grey_scale)
+        record.decoded = pool.submit(_decode, record.jpeg, score, scale, grey_scale)
     return record.decoded
 
 
-def _decode(jpeg: bytes, score: bool, grey_scale: float | None = None) -> Decoded:
-    image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+def _decode(jpeg: bytes, score: bool, scale: float = 1.0, grey_scale: float | None = None) -> Decoded:
+    """The JPEG decoded at `scale` of its size (by JPEG's own DCT scaling: a quarter of the pixels to make
+    for half, and no resizing after), its blur score when asked, brightness and grey image."""
+    image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), FRAME_DECODES[scale])
     if image is None:
         return Decoded(None)
-    grey = None if grey_scale is None else (grey_scale, grey_image(image, grey_scale))
-    return Decoded(image, blur_score(image) if score else None, brightness(image), grey)
+    grey = None if grey_scale is None else (grey_scale, grey_image(image, grey_scale / scale))
+    return Decoded(image, scale, blur_score(image, scale) if score else None, brightness(image), grey)
 
 
 @dataclass
@@ -267,7 +279,13 @@ class RecordingStreams:
     the recording between those seconds after its first rotation."""
 
     def __init__(self, paths: str | Path | Sequence[str | Path], rig: Rig | None = None, model: str | None = None,
-                 start_s: float | None = None, end_s: float | None = None) -> None:
+                 start_s: float | None = None, end_s: float | None = None, frame_scale: float = 1.0) -> None:
+        """`frame_scale`: the share of their size camera frames are decoded at (`FRAME_DECODES`; the replay's
+        is `RESOLUTIONS[REPLAY_RESOLUTION]`)."""
+        if frame_scale not in FRAME_DECODES:
+            raise ValueError(f"frames decode at {', '.join(f'{s:g}' for s in FRAME_DECODES)} of their size, "
+                             f"not {frame_scale:g}")
+        self.frame_scale = frame_scale
         self.paths = [Path(p) for p in ([paths] if isinstance(paths, (str, Path)) else paths)]
         if not self.paths:
             raise SourceError("no recording given")
@@ -391,18 +409,19 @@ class RecordingStreams:
             for r in near:
                 r.users += 1
             pending.append((cam.name, t, near, reach))
-        _start_decoding(pending, still, pool, self.grey_scale)
+        _start_decoding(pending, still, pool, self.frame_scale, self.grey_scale)
         rotation.resolver = lambda: self._choose(rotation, pending, pool)
         return rotation
 
     def _choose(self, rotation: Rotation, pending: list[tuple[str, float, list[FrameRecord], float]],
                 pool: ThreadPoolExecutor) -> None:
         still = self.still
-        _start_decoding(pending, still, pool, self.grey_scale)  # those not decoded ahead (the rig stood still then)
+        _start_decoding(pending, still, pool, self.frame_scale, self.grey_scale)  # those not decoded ahead (the
+        # rig stood still then)
         for name, t, near, window in pending:
             candidates, decodes = [], {}
             for r in _candidates(near, t, still):
-                decoded = _submit(r, pool, not still, self.grey_scale).result()
+                decoded = _submit(r, pool, not still, self.frame_scale, self.grey_scale).result()
                 image = decoded.image
                 if not r.judged:
                     r.judged = True
@@ -413,7 +432,7 @@ class RecordingStreams:
                     elif still:
                         r.sharp = True  # nothing can be motion-blurred: taken as sharp
                     else:
-                        r.score = blur_score(image) if decoded.score is None else decoded.score
+                        r.score = blur_score(image, decoded.scale) if decoded.score is None else decoded.score
                         r.sharp = self.filters[name].sharp(r.stamp, r.score)
                 decodes[id(r)] = decoded
                 candidates.append(Candidate(name, r.stamp, r.sharp, r))

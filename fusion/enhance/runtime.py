@@ -4,7 +4,7 @@ The ONNX graph takes whole frames as the camera gives them, (N, H, W, 3) uint8 B
 and channel order for the convolutions are inside the graph), and returns the network's maps at 1/8 and
 1/4 of the frame; `compose` makes the enhanced uint8 frame of them at full resolution. H and W must be
 multiples of the network's `block` (its metadata); other sizes are padded by reflection here and cropped
-back, never resized (but for an explicit `downscale`, below).
+back, never resized.
 
 The one step outside the graph is the exposure, as a camera's auto-exposure would set it: the frames the
 model learnt from were all exposed by the webcams' auto-exposure to about the same mean level, which the
@@ -12,12 +12,11 @@ network sees too little of the frame to know (its view is local). The model's me
 (`output_level`, the training targets' mean brightness); each enhanced frame is scaled towards it by one
 lookup table, by at most ±25 % (`LEVEL_RANGE`), so a saturated or a black frame stays what it is.
 
-The replay may run the network at a reduced resolution (`downscale`): the frame (or its band) reduced by
-that factor (the mean of each 2 × 2 pixels for 2), enhanced, and the answer enlarged back to the frame's
-size bilinearly. The network's work falls with the square of the factor; the answer is smoother (the fine
-branch's detail is then 8 px across, not 4), which a LiDAR point's colour barely notices: the Puck samples
-every 0.2° along a ring and every 1.33° between rings, 2 and 14 px of the rig's 1280 px webcams.
-`litmap enhance` and the quality figures run it at full resolution.
+The replay gives it frames decoded at half their size (`litmap replay --resolution`): the network's work
+falls with the pixels, and its answer is as smooth as a half-size frame (the fine branch's detail 8 px of
+the camera across, not 4), which a LiDAR point's colour barely notices: the Puck samples every 0.2° along a
+ring and every 1.33° between rings, 2 and 14 px of the rig's 1280 px webcams. `litmap enhance` and the
+quality figures run it on frames as recorded.
 
 A frame can be enhanced in a band of its rows only (`rows`): the replay's fusion samples a frame only where
 the LiDAR's points land, a band across the middle of each camera's view. The exposure step then needs the
@@ -53,12 +52,9 @@ class Enhancer:
     run and no spinning, with the frames of a batch run side by side on all cores (a frame's small
     convolutions split badly over threads: two threads on one frame took 1.8× the CPU of one)."""
 
-    def __init__(self, path: str | Path = MODEL_PATH, threads: int | None = None, downscale: int = 1) -> None:
+    def __init__(self, path: str | Path = MODEL_PATH, threads: int | None = None) -> None:
         import onnxruntime as ort
 
-        if not isinstance(downscale, int) or downscale < 1:
-            raise ValueError(f"downscale must be a whole factor of at least 1, got {downscale}")
-        self.downscale = downscale  # the network runs on the frame reduced by this (module docstring)
         self.path = Path(path)
         if not self.path.is_file():
             raise EnhancerError(f"{self.path}: no enhancement model here (run `make train-enhancer`)")
@@ -109,7 +105,7 @@ class Enhancer:
     def _one(self, frame: np.ndarray, rows: tuple[int, int] | None = None, share: float = 1.0) -> np.ndarray:
         h = frame.shape[0]
         r0, r1 = (max(0, rows[0]), min(h, rows[1])) if rows else (0, h)
-        y = self._reduced(frame[r0:r1])
+        y = self._network(frame[r0:r1])
         if self.level:
             y = _lut(y, self._exposure_gain(frame_level(y) / max(share, 1e-3)))
         if (r0, r1) == (0, h):
@@ -121,17 +117,6 @@ class Enhancer:
             if rest.stop > rest.start:
                 out[rest] = _lut(frame[rest], plain)
         return out
-
-    def _reduced(self, frame: np.ndarray) -> np.ndarray:
-        """The model's frame at the frame's size, the network run at 1/`downscale` of it."""
-        if self.downscale == 1:
-            return self._network(frame)
-        import cv2
-
-        h, w = frame.shape[:2]
-        small = cv2.resize(frame, (max(1, round(w / self.downscale)), max(1, round(h / self.downscale))),
-                           interpolation=cv2.INTER_AREA)
-        return cv2.resize(self._network(small), (w, h), interpolation=cv2.INTER_LINEAR)
 
     def _network(self, frame: np.ndarray) -> np.ndarray:
         """The model's frame, before the exposure step."""

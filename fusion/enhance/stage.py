@@ -23,13 +23,9 @@ from .runtime import Enhancer, frame_level, wants_enhancing
 from .smoothing import TemporalSmoother
 
 MODES = ("auto", "on", "off")
-# the resolutions the network may run at, each frame's sides divided by (`Enhancer(downscale=)`); the replay's
-# default is half: a quarter of the work (README, "At half resolution")
-RESOLUTIONS = {"full": 1, "half": 2}
-REPLAY_RESOLUTION = "half"
 ROW_MARGIN_PX = 16  # beyond the points' rows; fusion's sampling window reaches 6 px
-BAND_BLOCK_PX = 32  # a band's edges on the network's coarsest grid, as the whole frame's lie (at half
-# resolution on its 1/16 grid: 64-row blocks, on its 1/32, made no difference in the replay's colours)
+BAND_BLOCK_PX = 32  # a band's edges on the network's coarsest grid (1/32 of the frame it is given), as the
+# whole frame's lie
 WHOLE_EVERY = 25  # a camera's frames enhanced in its band between two it enhances whole
 
 

@@ -23,15 +23,17 @@ from recorder.sim.scoring import ColourScorer, ciede2000
 from replay.streams import RecordingStreams
 
 
-def colour_errors(recording, options_change=None, every_camera: bool = True) -> dict[str, np.ndarray | float]:
+def colour_errors(recording, options_change=None, every_camera: bool = True, frame_scale: float = 1.0
+                  ) -> dict[str, np.ndarray | float]:
     """Per-point CIEDE2000 of ours and of Algorithm 1 on points both coloured, and our coverage beyond the
     blind radius, over every full rotation of a recording made with the true rig. With `every_camera`
     False (the field profile's webcams, whose frames a rotation often lacks), every rotation with a frame
     counts, and the coverage is of the points a camera with a frame has in view; `missing` is then the
-    share of rotations × cameras without a frame."""
+    share of rotations × cameras without a frame. `frame_scale`: the share of their size frames decode at
+    (Algorithm 1 is given the same frames)."""
     scorer = ColourScorer(recording)
     rig = default_rig(scorer.doc["seed"], profile=profile_of(scorer.doc)).rig
-    streams = RecordingStreams(recording, rig=rig)
+    streams = RecordingStreams(recording, rig=rig, frame_scale=frame_scale)
     options = ColouriseOptions.for_model(streams.model)
     if options_change:
         options = replace(options, **options_change)
@@ -91,6 +93,24 @@ def test_the_limited_wide_chroma_is_what_beats_algorithm1(light, light_errors):
           f"{np.median(unlimited['ours']):.2f}, limited (default) {ours:.2f}; Algorithm 1 {anchor:.2f}")
     assert 0.85 * anchor <= np.median(plain["ours"]) <= 0.93 * anchor
     assert np.median(unlimited["ours"]) <= ours < np.median(plain["ours"]) - 0.5
+
+
+def test_frames_read_at_half_size_colour_about_as_well(light, light_errors, field_light):
+    """The replay decodes frames at half their size by default (JPEG's scaled decode: a quarter of the pixels to
+    make): fusion projects into the camera as calibrated and reads each frame where the points land in it, so
+    the same points are coloured. Their colour error against the truth (median ΔE00, measured): the ideal
+    cameras' sharp frames 4.48 against 4.19 as recorded (the 3 × 3 box then spans 6 × 6 of the camera's
+    pixels); the field webcams', which their ISP and JPEG have already smoothed, 3.57 against 3.62."""
+    half = colour_errors(light.mcap, frame_scale=0.5)
+    full = np.median(light_errors["ours"])
+    field = {s: colour_errors(field_light.mcap, every_camera=False, frame_scale=s) for s in (1.0, 0.5)}
+    print(f"LIGHT median ΔE00, frames at half size {np.median(half['ours']):.2f}, as recorded {full:.2f}; "
+          f"coverage {half['coverage']:.5f} against {light_errors['coverage']:.5f}; field webcams "
+          f"{np.median(field[0.5]['ours']):.2f} against {np.median(field[1.0]['ours']):.2f}")
+    assert len(half["ours"]) == len(light_errors["ours"])  # (Algorithm 1 too colours the same points)
+    assert half["coverage"] == light_errors["coverage"] and field[0.5]["coverage"] == field[1.0]["coverage"]
+    assert np.median(half["ours"]) < full + 0.35
+    assert np.median(field[0.5]["ours"]) < np.median(field[1.0]["ours"]) + 0.1
 
 
 def test_field_colours_beat_algorithm1_too(field_light):

@@ -97,29 +97,30 @@ def test_a_band_of_rows_is_enhanced_as_in_the_whole_frame(enhancer, held_out):
     assert 0.85 < min(levels) and max(levels) < 1.15
 
 
-def test_the_network_at_half_resolution_costs_little_quality(enhancer, held_out, figures):
-    """The replay's default (`Enhancer(downscale=2)`): a frame reduced to half its size, enhanced, and the answer
-    enlarged back, at the frame's size; on the held-out pairs within 1 dB and 0.07 SSIM of the full-resolution
-    network (measured 26.22 dB / 0.665 against 26.81 / 0.714), and a band of rows as in its whole frame."""
-    half = Enhancer(downscale=2)
-    out = half(list(held_out.dark))
-    p = np.array([psnr(o, li) for o, li in zip(out, held_out.light)])
-    s = np.array([ssim(o, li) for o, li in zip(out, held_out.light)])
-    print(f"half resolution: PSNR {p.mean():.2f} dB, SSIM {s.mean():.3f} (full: {figures['psnr'].mean():.2f} dB, "
-          f"{figures['ssim'].mean():.3f})")
-    assert all(o.shape == d.shape and o.dtype == np.uint8 for o, d in zip(out, held_out.dark))
-    assert p.mean() > figures["psnr"].mean() - 1.0 and s.mean() > figures["ssim"].mean() - 0.07
-    assert np.all(p > figures["raw_psnr"] + 10)
-    whole = out[0]
-    r0, r1 = band_rows(np.array([242.0, 570.0]), 720)  # the rig's cameras' band, as the replay enhances it
-    band = half([held_out.dark[0]], [(r0, r1)], [frame_level(whole[r0:r1]) / frame_level(whole)])[0]
+def test_frames_at_half_size_enhance_about_as_well(enhancer, held_out):
+    """The replay reads frames at half their size (`litmap replay --resolution half`, its default) and enhances
+    them so: the held-out DARK frames reduced to half (the mean of each 2 × 2 pixels, as JPEG's scaled decode
+    makes them), enhanced, score against the LIGHT frames reduced alike nearly what the full frames enhanced and
+    then reduced score (measured: 26.77 dB / 0.684 against 27.28 / 0.736; held within 1 dB and 0.07, as the
+    network run at half size inside the frame was before), and a band of rows comes out as in its whole frame."""
+    import cv2
+
+    def half(image: np.ndarray) -> np.ndarray:
+        return cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2), interpolation=cv2.INTER_AREA)
+
+    light = [half(li) for li in held_out.light]
+    at_half = enhancer([half(d) for d in held_out.dark])
+    reduced = [half(o) for o in enhancer(list(held_out.dark))]
+    p_half, p_full = (np.array([psnr(o, li) for o, li in zip(out, light)]) for out in (at_half, reduced))
+    s_half, s_full = (np.array([ssim(o, li) for o, li in zip(out, light)]) for out in (at_half, reduced))
+    print(f"at half size: PSNR {p_half.mean():.2f} dB, SSIM {s_half.mean():.3f}; full frames enhanced, then "
+          f"reduced: {p_full.mean():.2f} dB, {s_full.mean():.3f}")
+    assert all(o.shape == li.shape and o.dtype == np.uint8 for o, li in zip(at_half, light))
+    assert p_half.mean() > p_full.mean() - 1.0 and s_half.mean() > s_full.mean() - 0.07
+    whole = at_half[0]
+    r0, r1 = band_rows(np.array([121.0, 285.0]), 360)  # the rig's cameras' band at half size
+    band = enhancer([half(held_out.dark[0])], [(r0, r1)], [frame_level(whole[r0:r1]) / frame_level(whole)])[0]
     assert np.abs(band[r0 + 32:r1 - 32].astype(int) - whole[r0 + 32:r1 - 32]).mean() < 2.5
-    with pytest.raises(ValueError, match="downscale"):
-        Enhancer(downscale=1.5)
-    odd = np.random.default_rng(0).integers(0, 40, (479, 641, 3), dtype=np.uint8)
-    assert half(odd).shape == odd.shape
-    with pytest.raises(ValueError, match="downscale"):
-        Enhancer(downscale=0)
 
 
 @pytest.mark.parametrize("value", [0, 255])

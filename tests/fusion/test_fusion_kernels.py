@@ -159,8 +159,9 @@ def test_sampling_kernel(taps, limit, mode):
     assert fc.plain == (mode == "plain") and fc.per_channel == (mode != "3x3")
     t = taps or None
     out, ref = np.zeros((3000, 3), np.uint8), np.zeros((3000, 3), np.uint8)
-    _sample(image, u, v, idx, t, limit, fc, "numba", out)
-    _sample(image, u, v, idx, t, limit, fc, "numpy", ref)
+    frame = CameraFrame("cam", 0.0, image)
+    _sample(frame, u, v, idx, t, limit, fc, "numba", out)
+    _sample(frame, u, v, idx, t, limit, fc, "numpy", ref)
     assert not out[np.setdiff1d(np.arange(3000), idx)].any()  # only the rows asked for are written
     out, ref = out[idx], ref[idx]
     assert (np.abs(out.astype(int) - ref.astype(int)) > 1).sum() == 0  # float order may move a rounding
@@ -177,13 +178,13 @@ def test_sampling_kernel(taps, limit, mode):
     if taps and limit < np.inf and mode == "plain":  # the taps move no channel further than the limit (and
         # the two roundings) from the box's own colour; on random pixels they would move most by far more
         box = np.zeros((3000, 3), np.uint8)
-        _sample(image, u, v, idx, None, np.inf, fc, "numba", box)
+        _sample(frame, u, v, idx, None, np.inf, fc, "numba", box)
         moved = np.abs(out.astype(int) - box[idx].astype(int))
         assert moved.max() <= 4 and (moved >= 3).mean() > 0.5
     if mode == "plain" and not taps:  # the 3×3 box at an integer position is the plain mean of the 9 pixels
         iu, iv = int(u[idx[5]]), int(v[idx[5]])
         one = np.zeros((1, 3), np.uint8)
-        _sample(image, np.array([iu], np.float32), np.array([iv], np.float32), np.zeros(1, np.int64), t, limit, fc,
+        _sample(frame, np.array([iu], np.float32), np.array([iv], np.float32), np.zeros(1, np.int64), t, limit, fc,
                 "numba", one)
         ys, xs = slice(max(iv - 1, 0), iv + 2), slice(max(iu - 1, 0), iu + 2)
         if 1 <= iu < 119 and 1 <= iv < 89:
@@ -204,6 +205,31 @@ def test_ring_pass_kernel(scan, snap):
     else:
         assert moved.max() == 0
     assert 0.001 < a.edge.mean() < 0.2 and np.median(a.along) < 0.05 and np.percentile(a.across, 95) > 0.05
+
+
+def test_a_frame_at_half_size_is_read_where_the_points_land_in_it():
+    """A frame decoded at half its camera's size (`CameraFrame.scale`) is sampled at the camera's pixels scaled
+    to it: on an image of flat 32 px blocks and the same image at half size (flat 16 px blocks), points well
+    inside a block take its colour from both, with the box alone and with the chroma grid (5 px of the camera,
+    3 of the half-size frame)."""
+    import cv2
+
+    from fusion.colour import FrameColour
+    from fusion.colourise import _sample
+
+    rng = np.random.default_rng(3)
+    blocks = rng.integers(0, 256, (12, 16, 3), dtype=np.uint8)
+    full = np.repeat(np.repeat(blocks, 32, axis=0), 32, axis=1)  # 384 × 512
+    half = cv2.resize(full, (256, 192), interpolation=cv2.INTER_AREA)
+    by, bx = rng.integers(0, 12, 500), rng.integers(0, 16, 500)
+    u = (bx * 32 + rng.uniform(12.0, 20.0, 500)).astype(np.float32)  # the grid's boxes inside the block
+    v = (by * 32 + rng.uniform(12.0, 20.0, 500)).astype(np.float32)
+    idx = np.arange(500)
+    for taps in (None, (-5, 0, 5)):
+        a, b = np.zeros((500, 3), np.uint8), np.zeros((500, 3), np.uint8)
+        _sample(CameraFrame("cam", 0.0, full), u, v, idx, taps, np.inf, FrameColour(), "numba", a)
+        _sample(CameraFrame("cam", 0.0, half, scale=0.5), u, v, idx, taps, np.inf, FrameColour(), "numba", b)
+        assert np.array_equal(a, b) and np.array_equal(a, blocks[by, bx][:, ::-1])  # (BGR in, RGB out)
 
 
 def test_ring_order_and_slack_kernels(scan):

@@ -116,6 +116,28 @@ def test_frames_decoded_ahead_are_judged_by_the_motion_at_their_use(light):
     rotations.close()
 
 
+def test_frames_decoded_at_half_size_measure_as_at_full_size(light):
+    """Frames decoded at half their size (`RecordingStreams(frame_scale=0.5)`, the replay's default) by JPEG's own
+    scaling: the same frames are chosen, and what is measured of them there holds: brightness, blur score (on
+    the half-size image, which is what it is computed on anyway) and the odometry's grey image at half the
+    camera's size."""
+    rig = default_rig(3).rig
+    full, half = RecordingStreams(light.mcap, rig=rig), RecordingStreams(light.mcap, rig=rig, frame_scale=0.5)
+    for streams in (full, half):
+        streams.grey_scale = 0.5
+    pairs = [(a, b) for ra, rb in zip(full.rotations(), half.rotations())
+             for a, b in zip(ra.frames.values(), rb.frames.values())]
+    assert len(pairs) >= 8
+    for a, b in pairs:
+        assert (a.camera, a.stamp) == (b.camera, b.stamp) and b.scale == 0.5 and a.scale == 1.0
+        assert b.image.shape == (a.image.shape[0] // 2, a.image.shape[1] // 2, 3)
+        assert abs(a.brightness - b.brightness) < 0.002
+        assert abs(blur_score(b.image, 0.5) / blur_score(a.image) - 1.0) < 0.1
+        grey = b.grey(0.5)
+        assert grey.shape == a.grey(0.5).shape and np.abs(grey.astype(int) - a.grey(0.5)).mean() < 1.5
+        assert b.grey(0.25).shape == a.grey(0.25).shape
+
+
 def test_a_missing_camera_leaves_its_points_uncoloured(light):
     rig = default_rig(3).rig
     cams = list(rig.cameras)

@@ -37,15 +37,15 @@ def test_help_everywhere() -> None:
         assert "Usage:" in litmap(command, "--help").stdout
 
 
-def test_the_replays_enhancement_resolutions_are_the_stages() -> None:
-    """The command line spells the resolutions itself (importing the enhancer would slow every command's start):
-    they must be the enhancement stage's, with its default."""
-    from fusion.enhance.stage import REPLAY_RESOLUTION, RESOLUTIONS
+def test_the_replays_resolutions_are_the_streams() -> None:
+    """The command line spells the resolutions itself (importing the replay's streams would slow every
+    command's start): they must be the streams', with their default."""
     from replay.cli import main
+    from replay.streams import REPLAY_RESOLUTION, RESOLUTIONS
 
-    option = next(p for p in main.commands["replay"].params if p.name == "enhance_resolution")
+    option = next(p for p in main.commands["replay"].params if p.name == "resolution")
     assert set(option.type.choices) == set(RESOLUTIONS) and option.default == REPLAY_RESOLUTION
-    assert "--enhance-resolution" in litmap("replay", "--help").stdout
+    assert "--resolution" in litmap("replay", "--help").stdout
 
 
 def test_import_info_export_real_capture(shared_data: Path, tmp_path: Path) -> None:

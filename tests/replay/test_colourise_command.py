@@ -124,7 +124,7 @@ def test_same_colours_as_the_recording_path(shared_data, tmp_path):
         for msg in r.messages():
             w.write_raw(msg.topic, msg.schema_name, bytes(msg.data), msg.log_time_ns, msg.publish_time_ns)
         w.write_compressed_image("cam", jpeg.tobytes(), stamp_ns)
-    coloured = next(iter(Pipeline.open(with_cam, rig=rig).run()))
+    coloured = next(iter(Pipeline.open(with_cam, rig=rig, resolution="full").run()))  # (the CLI's photo is whole)
     assert "cam" in coloured.rotation.frames and coloured.stats.coloured > 1000
     # the CLI path: the same rotation exported, the same photo, the same rig
     litmap("export", with_cam, "-o", tmp_path / "frames", "--model", "VLP-16")

@@ -115,12 +115,12 @@ def test_map_colours_against_the_truth(light, tmp_path):
 def test_dark_frames_are_enhanced_where_the_points_land(field_dark):
     """The replay enhances a dark frame only in the band of rows its camera's points land in (a camera's
     first frame, and those the file shows, whole): the map's colours come out as with every frame enhanced
-    whole, up to a level or two, on the still 0.5 lx field recording. The network at half resolution (the
-    default) colours within a CIEDE2000 unit of the network at full resolution."""
+    whole, up to a level or two, on the still 0.5 lx field recording. Frames at half size (the default) colour
+    within a CIEDE2000 unit of frames as recorded."""
     from replay.pipeline import Pipeline
 
     def coloured(shown, resolution="half"):
-        pipeline = Pipeline.open(field_dark.mcap, enhance="on", enhance_resolution=resolution)
+        pipeline = Pipeline.open(field_dark.mcap, enhance="on", resolution=resolution)
         pipeline.shown = shown
         steps = [(step.scan.rgb.copy(), step.scan.coloured.copy(), step.enhanced,
                   {n: step.frames[n].image for n in step.enhanced}, step.whole) for step in pipeline.run()]
@@ -156,7 +156,7 @@ def test_dark_frames_are_enhanced_where_the_points_land(field_dark):
     print(f"{in_band} of {frames} frames enhanced in their band; {len(diff)} coloured points: colours against "
           f"whole frames mean {diff.mean():.2f} levels, {100 * (diff > 4).mean():.2f} % more than 4 levels "
           f"apart, at most {diff.max()}; median CIEDE2000 against the truth {errors[1]:.2f} (whole frames "
-          f"{errors[0]:.2f}; the network at full resolution {errors[2]:.2f})")
+          f"{errors[0]:.2f}; frames at full resolution {errors[2]:.2f})")
     assert in_band >= frames // 2
     assert diff.mean() < 2.0 and (diff > 4).mean() < 0.1 and diff.max() <= 32
     assert errors[1] < errors[0] + 0.3
@@ -391,3 +391,16 @@ def test_a_replay_walks_its_recording_once(walk, tmp_path, monkeypatch):
                                end_s=0.5)
     assert summary.rotations >= 4 and summary.coloured > 0
     assert scanned == [walk.mcap]
+
+
+def test_frames_read_at_half_size_go_into_the_file_at_the_cameras_size(tmp_path):
+    """An enhanced frame the replay read at half size is logged at its camera's size (`CameraFrame.image_at`),
+    so that it lies under the camera's `Pinhole` as the recorded JPEG does; a frame as recorded goes as it is."""
+    from calib.types import CameraFrame
+
+    cam = default_rig(3).rig.cameras[0]
+    half = np.random.default_rng(0).integers(0, 255, (cam.height // 2, cam.width // 2, 3), dtype=np.uint8)
+    full = CameraFrame(cam.name, 0.0, half, scale=0.5).image_at(cam.width, cam.height)
+    assert full.shape == (cam.height, cam.width, 3) and abs(float(full.mean()) - float(half.mean())) < 1.0
+    same = np.zeros((cam.height, cam.width, 3), np.uint8)
+    assert CameraFrame(cam.name, 0.0, same).image_at(cam.width, cam.height) is same
