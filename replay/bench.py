@@ -613,8 +613,8 @@ def _cpu_seconds(fn: Callable[[], object], n: int) -> float:
 
 def bench_enhance(shared_data: Path | None, repeats: int = 3) -> list[BenchRow]:
     """Frames per second of the enhancement model at 1280×720 (frames as recorded, as `litmap enhance` runs
-    it; the replay gives it frames decoded at half size by default) on this machine's cores, one stream and four (one batch per
-    rotation, as the replay runs it), beside the baselines; the memory it takes."""
+    it; the replay gives it frames decoded at half size by default) on this machine's cores, one stream and
+    four (one batch per rotation, as the replay runs it), beside the baselines; the memory it takes."""
     import cv2
 
     from fusion.enhance import Enhancer
