@@ -411,7 +411,8 @@ def bench_fusion(shared_data: Path | None, repeats: int = 5) -> list[BenchRow]:
     options = options_for_scan(scan)
     no_occlusion = replace(options, occlusion=False)
     many = workers_for(len(big))
-    undistorted = {n: undistort_frame(rig.camera(n), f.image) for n, f in frames.items()}
+    undistorted = {n: undistort_frame(rig.camera(n), f.image_at(rig.camera(n).width, rig.camera(n).height))
+                   for n, f in frames.items()}
     rows = []
     for label, points, target, workers in ((f"{len(scan):,}-point rotation", scan, FUSION_TARGET_HZ, 1),
                                            (f"{len(big):,}-point frame", big, FUSION_BIG_TARGET_HZ, many)):

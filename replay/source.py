@@ -86,8 +86,11 @@ class LidarSource:
         return velodyne_packets(self.path, report, data_port=self.data_port, position_port=self.position_port)
 
     def reader(self) -> RecordingReader:
-        """A reader of the recording (mcap) that takes the file's scan from `index`."""
-        return RecordingReader(self.path, salvage_suspect=self.salvage_suspect, index=self.index)
+        """A reader of the recording (mcap) that takes the file's scan from `index` (and keeps a new one, where
+        the file had changed since)."""
+        reader = RecordingReader(self.path, salvage_suspect=self.salvage_suspect, index=self.index)
+        self.index = reader.index
+        return reader
 
     def _mcap_batches(self, size: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         with self.reader() as reader:
@@ -131,8 +134,8 @@ class LidarSource:
         whose packet rate the packets do not have is refused however it was chosen: the rate follows the
         firing cycle, whatever the spin rate, so a 16-laser stream is never decoded as a 32-laser one."""
         meta_model = self.metadata.get(METADATA_NAME, {}).get(META_LIDAR_MODEL)
-        # a model named is checked against the first few batches only: a file of garbage is not read
-        # through once more before it is read for real
+        # a model named is checked against the first packets only (`NAMED_MODEL_PACKETS`): a file of garbage
+        # is not read through once more before it is read for real
         chosen = name or meta_model
         raw = self._first_valid(NAMED_MODEL_PACKETS if chosen else None)
         fields = None if raw is None else PacketFields(raw)

@@ -46,7 +46,7 @@ KEEP_BEHIND_S = 1.0
 SLOW_FPS = 20.0  # below this frame rate a camera's sync window is half its frame interval
 MAX_WINDOW_S = 0.25  # the widest sync window a slow camera gets
 # the shares of a frame's size its JPEG decodes at directly (libjpeg scales in its inverse DCT)
-FRAME_DECODES = {1.0: cv2.IMREAD_COLOR, 0.5: cv2.IMREAD_REDUCED_COLOR_2, 0.25: cv2.IMREAD_REDUCED_COLOR_4}
+FRAME_DECODES = {1.0: cv2.IMREAD_COLOR, 0.5: cv2.IMREAD_REDUCED_COLOR_2}
 # the resolutions a replay reads frames at (`litmap replay --resolution`), and its default: half the size
 # each way, a quarter of the pixels to decode, enhance and smooth (README, *Replay and mapping*, "Frames at
 # half size")
@@ -349,8 +349,14 @@ class RecordingStreams:
         """Every rotation with its frames; `resolved=False` yields each as soon as its frames are being
         decoded (call `Rotation.resolve()` before using them) so that other work can run meanwhile. Each is
         read, and its frames start decoding, before the one before it is given."""
-        mcaps = [src.reader() for src in self.sources if src.kind == "mcap"]
-        frames = CameraFrames(mcaps, [c.name for c in self.rig.cameras if c.calibrated], self.rig.latencies)
+        mcaps: list[RecordingReader] = []
+        try:  # (a file replaced since it was opened may fail here: the readers made so far are closed)
+            mcaps += [src.reader() for src in self.sources if src.kind == "mcap"]
+            frames = CameraFrames(mcaps, [c.name for c in self.rig.cameras if c.calibrated], self.rig.latencies)
+        except BaseException:
+            for reader in mcaps:
+                reader.close()
+            raise
         window = self.rig.fusion.sync_window_s
         pool = ThreadPoolExecutor(DECODE_THREADS, thread_name_prefix=DECODE_THREAD_PREFIX) if frames.cameras else None
         ahead: Rotation | None = None  # read, its frames decoding while the one before is used

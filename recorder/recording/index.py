@@ -368,8 +368,10 @@ class RecordIndex:
         if _identity(os.fstat(file.fileno())) != self._identity:
             file.close()
             return RecordIndex(self.path)
-        twin = copy.copy(self)  # (a scan is not changed once made: its parts are shared)
+        twin = copy.copy(self)  # (the scan's units are shared: nothing changes them once made)
         twin.file = file
+        # a reader adds the definitions it finds in a damaged chunk (`RecordingReader._definition`): its own
+        twin.schemas, twin.channels = dict(self.schemas), dict(self.channels)
         return twin
 
     def close(self) -> None:

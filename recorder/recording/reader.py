@@ -201,6 +201,8 @@ class RecordingReader:
                  index: RecordIndex | None = None) -> None:
         """`index`: another reader's `index` of this file, so that its scan is not made again."""
         self.path = Path(path)
+        if index is not None and index.path.resolve() != self.path.resolve():
+            raise ValueError(f"the scan of {index.path} given to read {self.path}")
         self._index = index.reopened() if index is not None else RecordIndex(self.path)
         self.salvage_suspect = salvage_suspect
         self.truncated = not self._index.finalised

@@ -224,6 +224,10 @@ def test_a_second_reader_takes_the_first_ones_scan_until_the_file_changes(tmp_pa
         assert len(shared) == len(own) == 120
         for (p, s, t), (sp, ss, st) in zip(own, shared, strict=True):
             assert np.array_equal(p, sp) and np.array_equal(s, ss) and t == st
+        other = tmp_path / "other.mcap"
+        other.write_bytes(path.read_bytes())
+        with pytest.raises(ValueError, match="other.mcap"):
+            RecordingReader(other, index=first.index)  # a scan is of one file
         blob = path.read_bytes()
         path.write_bytes(blob[: len(blob) // 2])  # the file cut since the first reader scanned it
         with RecordingReader(path, index=first.index) as third:
