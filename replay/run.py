@@ -30,6 +30,7 @@ class ReplaySummary:
     frames_blurred: int = 0
     frames_missing: int = 0
     frames_enhanced: int = 0
+    frame_resolution: str = ""  # the resolution camera frames were read at (`streams.RESOLUTIONS`)
     skipped_messages: int = 0
     map_points: int = 0
     trajectory_m: float = 0.0
@@ -74,6 +75,8 @@ class ReplaySummary:
             ("occluded (left uncoloured)", f"{100 * self.occluded / max(self.points, 1):.2f} %"),
             ("frames used / blurred / missing", f"{self.frames_used} / {self.frames_blurred} / {self.frames_missing}"),
             ("frames enhanced", f"{self.frames_enhanced}"),
+            ("frames read at", "half their size (--resolution full: as recorded)" if self.frame_resolution == "half"
+             else "their recorded size"),
             ("damaged messages skipped", f"{self.skipped_messages}"),
             ("map points (voxels)", f"{self.map_points:,}"),
             ("trajectory", f"{self.trajectory_m:.2f} m"),
@@ -104,7 +107,7 @@ def replay_recording(paths: Sequence[Path], out: Path, *, rig: Rig | None = None
     pipeline = Pipeline.open(list(paths), rig, model, start_s=start_s, end_s=end_s, enhance=enhance,
                              resolution=resolution)
     rig = pipeline.rig
-    summary = ReplaySummary()
+    summary = ReplaySummary(frame_resolution=resolution)
     if not rig.cameras and not pipeline.streams.problems:  # (a capture without a rig says so itself)
         summary.warnings.append("the rig has no cameras: the map is geometry only")
     elif rig.cameras and not any(c.calibrated for c in rig.cameras):

@@ -89,6 +89,12 @@ def test_walk_is_coloured_and_counted(walk, walk_replay):
     assert not summary["warnings"]
     assert set(summary["stage_ms"]) >= {"read_sync", "odometry", "decode_sync", "fusion", "map", "log"}
     assert summary["rrd_bytes"] == (Path(summary["exports"][0]).parent / "out.rrd").stat().st_size
+    assert summary["frame_resolution"] == "half"  # the default, and the table says so
+    from replay.run import ReplaySummary
+
+    rows = ReplaySummary(frame_resolution="half").table().splitlines()
+    assert any(r.startswith("frames read at ") and r.endswith(" half their size (--resolution full: as recorded)")
+               for r in rows)
 
 
 def test_map_colours_against_the_truth(light, tmp_path):
