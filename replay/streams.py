@@ -351,7 +351,8 @@ class RecordingStreams:
         read, and its frames start decoding, before the one before it is given."""
         mcaps: list[RecordingReader] = []
         try:  # (a file replaced since it was opened may fail here: the readers made so far are closed)
-            mcaps += [src.reader() for src in self.sources if src.kind == "mcap"]
+            for src in (src for src in self.sources if src.kind == "mcap"):
+                mcaps.append(src.reader())
             frames = CameraFrames(mcaps, [c.name for c in self.rig.cameras if c.calibrated], self.rig.latencies)
         except BaseException:
             for reader in mcaps:

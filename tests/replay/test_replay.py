@@ -410,3 +410,23 @@ def test_frames_read_at_half_size_go_into_the_file_at_the_cameras_size(tmp_path)
     assert full.shape == (cam.height, cam.width, 3) and abs(float(full.mean()) - float(half.mean())) < 1.0
     same = np.zeros((cam.height, cam.width, 3), np.uint8)
     assert CameraFrame(cam.name, 0.0, same).image_at(cam.width, cam.height) is same
+
+
+def test_a_file_replaced_after_it_was_opened_is_one_line_and_leaves_no_file_open(walk, tmp_path):
+    """The second file of a split recording replaced by something else between opening the recording and
+    reading its rotations: the reader says so in one line, and the readers already made are closed."""
+    import os
+
+    from recorder.recording import RecordingError
+    from replay.streams import RecordingStreams
+
+    first, second = tmp_path / "rec-000.mcap", tmp_path / "rec-001.mcap"
+    shutil.copy(walk.mcap, first)
+    shutil.copy(walk.mcap, second)
+    streams = RecordingStreams([first, second], load_rig(_true_rig(1, tmp_path / "rig.yaml")))
+    second.write_bytes(b"not a recording any more")
+    before = len(os.listdir("/proc/self/fd"))
+    with pytest.raises(RecordingError, match="rec-001.mcap") as err:
+        next(streams.rotations())
+    assert "\n" not in str(err.value)
+    assert len(os.listdir("/proc/self/fd")) == before
