@@ -55,8 +55,6 @@ def _grey_half(image_or_jpeg: bytes | np.ndarray, scale: float = 1.0) -> np.ndar
     img = np.asarray(image_or_jpeg)
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    if scale == 0.5:  # the frame was decoded at half size: the half-resolution image already
-        return img.astype(np.float32)
     size = (int(img.shape[1] * 0.5 / scale), int(img.shape[0] * 0.5 / scale))
     return cv2.resize(img, size, interpolation=cv2.INTER_AREA).astype(np.float32)
 

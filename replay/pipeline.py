@@ -102,8 +102,7 @@ class Pipeline:
             from fusion.enhance import Enhancer, EnhancerError
 
             try:
-                enhancer = Enhancer()
-                kw.setdefault("enhancement", EnhanceStage(enhancer, enhance, streams.rig.fusion.dark_threshold))
+                kw.setdefault("enhancement", EnhanceStage(Enhancer(), enhance, streams.rig.fusion.dark_threshold))
             except EnhancerError as err:
                 if enhance == "on":
                     raise

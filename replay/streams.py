@@ -169,8 +169,9 @@ def _decode(jpeg: bytes, score: bool, scale: float = 1.0, grey_scale: float | No
     image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), FRAME_DECODES[scale])
     if image is None:
         return Decoded(None)
-    grey = None if grey_scale is None else (grey_scale, grey_image(image, grey_scale / scale))
-    return Decoded(image, scale, blur_score(image, scale) if score else None, brightness(image), grey)
+    plain = grey_image(image) if score or grey_scale is not None else None  # (in grey once, for both)
+    grey = None if grey_scale is None else (grey_scale, grey_image(plain, grey_scale / scale))
+    return Decoded(image, scale, blur_score(plain, scale) if score else None, brightness(image), grey)
 
 
 @dataclass

@@ -108,11 +108,7 @@ class RecordIndex:
         self._chunk_indexes: dict[int, ChunkIndex] = {}
         self._statistics: Statistics | None = None
         self._footer: tuple[int, int, int] | None = None  # (footer offset, summary start, summary crc)
-        try:
-            self.file = open(path, "rb")  # noqa: SIM115 - closed in close()
-        except OSError as err:
-            raise RecordingError(f"{path}: cannot open recording: {err.strerror}") from None
-        self._identity = _identity(os.fstat(self.file.fileno()))
+        self.file, self._identity = _opened(path)
         self.size = self._identity[0]
         if self.file.read(8) != MAGIC:
             self.file.close()
@@ -361,11 +357,8 @@ class RecordIndex:
         """This scan over a file handle of its own, for another reader of the same file (a replay reads its
         LiDAR packets, its camera frames and its clock's packets side by side): the file is not walked again
         unless it has changed since it was (a recording still being written is scanned afresh)."""
-        try:
-            file = open(self.path, "rb")  # noqa: SIM115 - closed in close()
-        except OSError as err:
-            raise RecordingError(f"{self.path}: cannot open recording: {err.strerror}") from None
-        if _identity(os.fstat(file.fileno())) != self._identity:
+        file, identity = _opened(self.path)
+        if identity != self._identity:
             file.close()
             return RecordIndex(self.path)
         twin = copy.copy(self)  # (the scan's units are shared: nothing changes them once made)
@@ -378,6 +371,12 @@ class RecordIndex:
         self.file.close()
 
 
-def _identity(stat: os.stat_result) -> tuple[int, int, int, int]:
-    """What tells a file's state apart: its size, modification time, inode and device."""
-    return stat.st_size, stat.st_mtime_ns, stat.st_ino, stat.st_dev
+def _opened(path: Path) -> tuple[io.BufferedReader, tuple[int, int, int, int]]:
+    """The file open for reading, and what tells its state apart: its size, modification time, inode and
+    device (the size first)."""
+    try:
+        file = open(path, "rb")  # noqa: SIM115 - closed by the index's close()
+    except OSError as err:
+        raise RecordingError(f"{path}: cannot open recording: {err.strerror}") from None
+    stat = os.fstat(file.fileno())
+    return file, (stat.st_size, stat.st_mtime_ns, stat.st_ino, stat.st_dev)
