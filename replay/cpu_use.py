@@ -21,6 +21,7 @@ from pathlib import Path
 
 from fusion.enhance.runtime import THREAD_PREFIX as ENHANCE_THREADS
 from fusion.parallel import THREAD_PREFIX as HELPER_THREADS
+from recorder.recording.reader import CHUNK_READER_PREFIX
 
 from .pipeline import COLOURING_THREAD_PREFIX
 from .streams import DECODE_THREAD_PREFIX
@@ -29,7 +30,7 @@ PROC = Path("/proc")
 # job → the prefixes of the Python thread names that do it (the `thread_name_prefix` of their pools)
 JOBS = (("main thread", ("MainThread",)), ("colouring and mapping", (COLOURING_THREAD_PREFIX,)),
         ("enhancement", (ENHANCE_THREADS,)), ("frame decoding", (DECODE_THREAD_PREFIX,)),
-        ("colouring and smoothing helpers", (HELPER_THREADS,)))
+        ("colouring and smoothing helpers", (HELPER_THREADS,)), ("reading the recording", (CHUNK_READER_PREFIX,)))
 CHILDREN = "child processes (LiDAR registration)"
 RERUN = "Rerun's logging threads"
 RERUN_THREADS = ("file_writer", "ChunkBatcher", "RecordingStream", "tokio-rt", "jemalloc")  # their OS names

@@ -12,8 +12,10 @@ from __future__ import annotations
 import heapq
 import os
 import struct
+import threading
 import zlib
 from collections.abc import Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -189,6 +191,29 @@ def _zstd_prefix(data: memoryview, step: int = 1 << 14) -> bytes:
     return b"".join(out)
 
 
+CHUNK_READER_PREFIX = "chunk-reading"  # the thread that loads the next chunk ahead of the one being read
+_loader: ThreadPoolExecutor | None = None
+_loader_lock = threading.Lock()
+
+
+def _chunk_loader() -> ThreadPoolExecutor:
+    """The one thread, process-wide, that loads chunks ahead for every reader."""
+    global _loader
+    with _loader_lock:
+        if _loader is None:
+            _loader = ThreadPoolExecutor(1, thread_name_prefix=CHUNK_READER_PREFIX)
+        return _loader
+
+
+def _forget_loader() -> None:
+    global _loader, _loader_lock
+    _loader, _loader_lock = None, threading.Lock()  # a forked child has the pool object, not its thread
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_loader)
+
+
 class RecordingReader:
     """Reads a litmap recording, finalised, cut short or damaged.
 
@@ -210,6 +235,7 @@ class RecordingReader:
         self.chunk_damage: dict[int, ChunkDamage] = {}
         self.suspect_messages = 0
         self.undecodable = 0  # messages whose payload is not what their schema says (skipped)
+        self._loading: set[Future] = set()  # chunks being loaded ahead (`_load_ahead`)
         idx = self._index
         for line in [idx.truncated_problem, *idx.damage, idx.index_note]:
             if line:
@@ -233,6 +259,9 @@ class RecordingReader:
             self.problems.append(line)
 
     def close(self) -> None:
+        for future in list(self._loading):  # (nothing reads the file once it is closed)
+            if not future.cancel():
+                future.exception()
         self._index.close()
 
     def __enter__(self) -> RecordingReader:
@@ -249,15 +278,16 @@ class RecordingReader:
             return False
         return all(idx.channels[c].topic not in wanted for c in unit.channel_ids)
 
-    def _unit_records(self, unit: Unit) -> Iterator[tuple[int, memoryview]]:
-        """The records of one unit; a damaged chunk is reported once and skipped or salvaged."""
+    def _unit_records(self, unit: Unit, loading: Future | None = None) -> Iterator[tuple[int, memoryview]]:
+        """The records of one unit (`loading`: its chunk's data being loaded ahead); a damaged chunk is
+        reported once and skipped or salvaged."""
         idx = self._index
         if not unit.is_chunk:
             idx.file.seek(unit.offset + 9)
             yield 0x05, memoryview(idx.file.read(unit.length))
             return
         try:
-            data = self._chunk_data(unit)
+            data = loading.result() if loading is not None else self._chunk_data(unit)
         except _ChunkError as err:
             damage = self.chunk_damage.get(unit.offset)
             if damage is None:
@@ -280,10 +310,11 @@ class RecordingReader:
         yield from _chunk_records(data)
 
     def _chunk_data(self, unit: Unit) -> bytes | memoryview:
+        """The chunk's records, decompressed and checked (on any thread: the file is read by offset)."""
         idx = self._index
-        idx.file.seek(unit.offset + 9)
         # a cut chunk's length field may be damaged too: never ask for more than the file holds
-        body = memoryview(idx.file.read(max(0, min(unit.length, idx.size - unit.offset - 9))))
+        body = memoryview(os.pread(idx.file.fileno(), max(0, min(unit.length, idx.size - unit.offset - 9)),
+                                   unit.offset + 9))
         header = chunk_header(body, unit.length) if unit.complete else None
         if unit.complete and header is None:
             raise _ChunkError("has a damaged header")
@@ -332,12 +363,15 @@ class RecordingReader:
             suffix_min[i] = m
         heap: list[tuple[int, int, RawMessage]] = []
         counter = 0
+        ahead: tuple[int, Future] | None = None  # (unit number, its chunk's data): the next chunk, loading
         for i, unit in enumerate(units):
             while heap and heap[0][0] < suffix_min[i]:
                 yield heapq.heappop(heap)[2]
             if self._skippable(unit, wanted):
                 continue
-            for opcode, body in self._unit_records(unit):
+            loading = ahead[1] if ahead is not None and ahead[0] == i else None
+            ahead = self._load_ahead(units, i, wanted)
+            for opcode, body in self._unit_records(unit, loading):
                 if opcode != 0x05:
                     self._definition(opcode, body)
                     continue
@@ -354,6 +388,26 @@ class RecordingReader:
                 counter += 1
         while heap:
             yield heapq.heappop(heap)[2]
+
+    def _load_ahead(self, units: list[Unit], i: int, wanted: set[str] | None) -> tuple[int, Future] | None:
+        """The next chunk after unit `i` that `messages` will read, sent to load (read, decompress, check)
+        on the reading thread while unit `i`'s records are taken: it lets go of Python's lock for all
+        three, so the reading overlaps the caller's work (a replay's main thread spent an eighth of its time
+        there). A chunk whose channels are not known yet is loaded too (it may turn out skippable)."""
+        for j in range(i + 1, len(units)):
+            unit = units[j]
+            if not unit.is_chunk:
+                return None  # (a loose record is read in place)
+            try:
+                if self._skippable(unit, wanted):
+                    continue
+            except KeyError:
+                pass
+            future = _chunk_loader().submit(self._chunk_data, unit)
+            self._loading.add(future)
+            future.add_done_callback(self._loading.discard)
+            return j, future
+        return None
 
     # ------------------------------------------------------------------------------------ summaries
     def summary(self, *, from_index: bool = True) -> RecordingSummary:

@@ -233,3 +233,59 @@ def test_a_second_reader_takes_the_first_ones_scan_until_the_file_changes(tmp_pa
         with RecordingReader(path, index=first.index) as third:
             assert third.index.units is not first.index.units and third.truncated and third.problem
             assert 0 < len(list(third.velodyne_messages())) < 120
+
+
+def _fork_count(path: str, queue) -> None:
+    with RecordingReader(path) as r:
+        queue.put(sum(1 for _ in r.velodyne_messages()))
+
+
+def test_chunks_read_ahead_read_as_in_place_damage_included(tmp_path: Path) -> None:
+    """Each chunk after the first is loaded (read, decompressed, checked) on a thread while the one before is
+    taken apart: what comes out is what mcap's own reader reads, less the one damaged chunk, which is reported
+    by its offset as when it was read in place; two readers of one file interleave; a reader closed while a
+    chunk loads closes its file; and a forked process (the simulator's workers) reads with a loader of its own."""
+    import multiprocessing
+
+    path = tmp_path / "rec.mcap"
+    scans = _scans(np.random.default_rng(6), 150, 20)
+    rng = np.random.default_rng(7)
+    with RecordingWriter(path, chunk_size=32 * 1024, compression="zstd") as w:
+        for p, s in scans:
+            w.write_velodyne_scan(p, s, log_time_ns=int(s[-1]))
+            w.write_compressed_image("front", rng.integers(0, 256, 3000, dtype=np.uint8).tobytes(), int(s[-1]),
+                                     log_time_ns=int(s[-1]) + 1)
+    with RecordingReader(path) as r:
+        chunks = [u for u in r.index.units if u.is_chunk]
+    assert len(chunks) > 20
+    bad = chunks[len(chunks) // 2]
+    blob = bytearray(path.read_bytes())
+    blob[bad.offset + bad.length - 100] ^= 0xFF  # inside its compressed records: its CRC (or zstd) fails
+    path.write_bytes(bytes(blob))
+    with open(path, "rb") as f:  # mcap's reader reads the file as written, damage and all (it checks no CRC)
+        theirs = [(ch.topic, m.log_time, bytes(m.data)) for _, ch, m in make_reader(f).iter_messages()
+                  if not bad.start_ns <= m.log_time <= bad.end_ns]
+    with RecordingReader(path) as lidar, RecordingReader(path, index=lidar.index) as camera:
+        ours_lidar = lidar.messages(["/velodyne_packets"])
+        ours_camera = camera.messages(["/front/image_raw/compressed"])
+        got = []
+        for a, b in zip(ours_lidar, ours_camera):  # side by side, as a replay reads its LiDAR and its frames
+            got += [(m.topic, m.log_time_ns, bytes(m.data)) for m in (a, b)]
+        got += [(m.topic, m.log_time_ns, bytes(m.data)) for m in [*ours_lidar, *ours_camera]]
+        assert sorted(got) == sorted(theirs)
+        for reader in (lidar, camera):
+            assert list(reader.chunk_damage) == [bad.offset]
+            assert reader.damaged and f"{bad.offset}" in reader.problem
+    reader = RecordingReader(path)
+    messages = reader.messages()
+    for _ in range(3):
+        next(messages)  # (the next chunk is loading now)
+    reader.close()
+    assert reader.index.file.closed
+    context = multiprocessing.get_context("fork")
+    queue = context.Queue()
+    child = context.Process(target=_fork_count, args=(str(path), queue))
+    child.start()
+    child.join(timeout=60)
+    assert child.exitcode == 0, "a forked process could not read the recording"
+    assert queue.get(timeout=5) == sum(1 for t, *_ in theirs if t == "/velodyne_packets")
