@@ -7,7 +7,16 @@ import numpy as np
 import pytest
 
 from mapping.lie import se3_exp
-from mapping.visual import Tracks, VisualConfig, VisualOdometry, plane_depths, plane_depths_reference, solve_twist
+from mapping.visual import (
+    REPEAT_GREY_LEVELS,
+    Tracks,
+    VisualConfig,
+    VisualOdometry,
+    plane_depths,
+    plane_depths_reference,
+    repeated,
+    solve_twist,
+)
 from recorder.sim import default_rig
 
 RING_STEP_DEG = 1.33  # the Puck Hi-Res's spacing
@@ -105,6 +114,24 @@ def test_the_solvers_residuals_match_their_numpy_reference():
     got, ref = _TrackSet.of(tracks).residuals(twists), _residuals_at(twists, tracks, lidar_T_cam)
     assert got.shape == ref.shape == (7, 2 * sum(len(t.points) for t in tracks))
     assert np.allclose(got, ref, rtol=1e-12, atol=1e-9)
+
+
+def test_a_resent_picture_is_told_from_a_new_capture_of_a_still_scene():
+    """A camera's picture sent again differs by nothing (or by JPEG's rounding), a new capture of the same still
+    scene by its sensor noise; the test is the mean absolute difference, as numpy computes it."""
+    rng = np.random.default_rng(4)
+    scene = rng.integers(20, 230, (360, 640)).astype(np.float64)
+
+    def capture(sigma: float) -> np.ndarray:
+        return np.clip(np.rint(scene + rng.normal(0, sigma, scene.shape)), 0, 255).astype(np.uint8)
+
+    first = capture(1.5)
+    nudged = first.copy()
+    nudged[::7, ::3] += 1  # a re-encoded copy: one level here and there
+    for other, resent in ((first, True), (nudged, True), (capture(1.5), False), (capture(0.5), False)):
+        mean = float(np.abs(first.astype(np.int16) - other).mean())
+        assert repeated(first, other) == (mean < REPEAT_GREY_LEVELS) == resent
+    assert not repeated(first, first[:, :320])  # another size is another picture
 
 
 def test_tracks_that_do_not_agree_give_no_motion():
