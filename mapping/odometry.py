@@ -87,6 +87,10 @@ class OdometryConfig:
     hold_check_m: float = 0.05
     hold_check_rad: float = 0.01
 
+    def registration_process(self) -> RegistrationProcess:
+        """KISS-ICP's own process for these settings, started now, for an `Odometry` made later."""
+        return RegistrationProcess(self.kiss(), self.icp_iterations_with_cameras)
+
     def kiss(self):
         from kiss_icp.config import KISSConfig
         from kiss_icp.config.config import DataConfig, MappingConfig, RegistrationConfig
@@ -246,13 +250,14 @@ class Odometry:
     motion model, so that the map stays consistent with the trajectory and the next guess starts right."""
 
     def __init__(self, config: OdometryConfig = OdometryConfig(), cameras: Sequence[CameraConfig] = (),
-                 own_process: bool = False) -> None:
+                 own_process: bool = False, registration: RegistrationProcess | None = None) -> None:
         """`own_process`: KISS-ICP registers in a process of its own (`registration`), so that `begin` returns
-        at once and the caller's other work runs meanwhile; the poses are the same."""
+        at once and the caller's other work runs meanwhile; the poses are the same. `registration`: that
+        process, started beforehand (`registration_process`; its interpreter takes ~0.7 s to start)."""
         self.config = config
-        self.own_process = own_process
-        kind = RegistrationProcess if own_process else LidarRegistration
-        self.registration = kind(config.kiss(), config.icp_iterations_with_cameras)
+        self.own_process = own_process or registration is not None
+        kind = RegistrationProcess if self.own_process else LidarRegistration
+        self.registration = registration or kind(config.kiss(), config.icp_iterations_with_cameras)
         self.trajectory = Trajectory()
         usable = {c.name: c for c in cameras if c.calibrated}
         self.visual = VisualOdometry(usable, config.visual) if config.cameras and usable else None
@@ -263,6 +268,9 @@ class Odometry:
         self._seen: tuple[Scan, Mapping[str, CameraFrame]] | None = None  # the last frames the cameras tracked
         self._unhelped = 0  # rotations in a row the cameras were asked and did not help
         self._deferred = False  # the begun scan's registration waits for the cameras' word (`begin`)
+        self._checking = False  # the begun scan registers as a check of a hold (`begin`)
+        self._check: np.ndarray | None = None  # the pose held at a check whose answer is not taken yet
+        self._hold_ended = False  # a check found the rig moved: the next scan registers whatever the cameras say
         self._held_for = 0  # rotations in a row the cameras held the pose without a registration
 
     @property
@@ -287,19 +295,41 @@ class Odometry:
         While the cameras settle the open directions (they did on the last rotation) it stops after a few
         iterations (see the config); a run of rotations without them is KISS-ICP's own, rotation for rotation.
         While the cameras hold a standing rig's pose it does not start: `finish` asks them first, and the
-        scan registers only if they see the rig move (or a check is due: `hold_check_every`)."""
+        scan registers only if they see the rig move, or as a check (`hold_check_every`). Nothing waits for
+        a check while the cameras still see the rig stand: its answer is taken here once it is in (a
+        rotation or two on) or before any other scan registers, and one that saw the LiDAR move ends the
+        hold then."""
+        if self._check is not None and (self.registration.ready() or not self._holding(scan)
+                                        or self._held_for + 1 >= self.config.hold_check_every):
+            self._settle_check()
         quick = self.visual is not None and self.step is not None and self.step.source == "lidar+cameras"
-        self._deferred = (len(scan) > 0 and self.step is not None and self.step.held
-                          and self._held_for + 1 < self.config.hold_check_every)
-        if len(scan) and not self._deferred:
-            self.registration.begin(scan.xyz, scan.time, quick)
+        holding = self._holding(scan)
+        self._hold_ended = False
+        self._deferred = holding and self._held_for + 1 < self.config.hold_check_every
+        self._checking = holding and not self._deferred
+        if len(scan) and not self._deferred:  # (a check's answer is its pose: `_settle_check`)
+            self.registration.begin(scan.xyz, scan.time, quick, constraints=not self._checking)
         self._begun = (scan, quick)
+
+    def _holding(self, scan: Scan) -> bool:
+        """Whether the cameras hold the pose going into `scan` (it then registers only as a check)."""
+        return len(scan) > 0 and self.step is not None and self.step.held and not self._hold_ended
+
+    def _settle_check(self) -> None:
+        """A check's answer: its scan goes into KISS-ICP's map where the rig was held, or where the LiDAR put
+        it if that is further than KISS-ICP wanders at rest (then the hold ends)."""
+        held, self._check = self._check, None
+        aligned = self.registration.result()
+        moved = not _within_wander(np.linalg.inv(held) @ aligned.pose, self.config)
+        self.registration.commit(aligned.pose if moved else held)
+        self._hold_ended = moved
 
     def finish(self, frames: Callable[[], Mapping[str, CameraFrame]] | None = None) -> np.ndarray:
         """The begun scan's pose: the LiDAR's, with the cameras' motion along what it leaves open; the last
         pose where the cameras see the rig stand still."""
         (scan, quick), self._begun = self._begun, None
         deferred, self._deferred = self._deferred, False
+        checking, self._checking = self._checking, False
         if len(scan) == 0:
             pose = self.trajectory.poses[-1] if len(self.trajectory) else np.eye(4)
             return self._step(scan.stamp, pose, OdometryStep(Constraints(np.zeros(3), np.eye(3), 0), "lidar",
@@ -308,17 +338,24 @@ class Odometry:
         asked = frames is not None and self.visual is not None
         wanted = cameras_wanted(self._unhelped, self.config) if asked else "track"
         seen = frames() if asked and wanted != "rest" else {}
-        if deferred:  # (after a held step the cameras are asked: they helped, so `wanted` is "track")
+        if deferred or checking:  # (after a held step the cameras are asked: they helped, so `wanted` is "track")
             held = self._held(seen, t) if seen else None
-            if held is not None:  # still standing: the last pose, and no registration
-                self._held_for += 1
+            if held is not None:  # still standing: the last pose, and no registration (or a check's, unwaited)
+                self._held_for = 0 if checking else self._held_for + 1
+                if checking:
+                    self._check = held[0]
                 return self._step(t, *held, seen=seen, scan=scan)
-            self.registration.begin(scan.xyz, scan.time, quick)  # it moved: the scan registers after all
+            if deferred:
+                if self._check is not None:  # (a check's answer goes into KISS-ICP's map first)
+                    self._settle_check()
+                self.registration.begin(scan.xyz, scan.time, quick)  # it moved: the scan registers after all
             # (its frames are tracked again against the LiDAR's answer: once, as the rig starts)
         elif wanted == "track" and seen and len(self.trajectory) and self.own_process:
             self.visual.prepare(seen, self._steady_twist())  # tracked while KISS-ICP registers
         self._held_for = 0
         aligned = self.registration.result()
+        if aligned.constraints is None:  # a check, and the cameras saw the rig move: the scan's whole answer
+            aligned = replace(aligned, constraints=self.registration.constraints())
         if wanted == "track":
             pose, step = self._with_cameras(aligned.pose, aligned.constraints, seen, t)
         else:  # resting: the LiDAR's pose; on the rotation before a retry, its frames' corners for that retry

@@ -43,7 +43,7 @@ class Aligned:
     """A scan registered against the map: the LiDAR's pose at its last point, and what the scan constrains."""
 
     pose: np.ndarray
-    constraints: Constraints
+    constraints: Constraints | None  # None where not asked for (a check of a held pose needs the pose alone)
 
 
 class LidarRegistration:
@@ -61,7 +61,7 @@ class LidarRegistration:
         self._state: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None
         self._result: Aligned | None = None
 
-    def begin(self, xyz: np.ndarray, times: np.ndarray, quick: bool) -> None:
+    def begin(self, xyz: np.ndarray, times: np.ndarray, quick: bool, constraints: bool = True) -> None:
         icp = self.icp
         # KISS-ICP copies a C-ordered float64 array in one go, anything else point by point (10 ms a rotation)
         deskewed = icp.preprocessor.preprocess(np.ascontiguousarray(xyz, np.float64),
@@ -71,10 +71,18 @@ class LidarRegistration:
         guess = icp.last_pose @ icp.last_delta
         pose = self._align(self._quick if quick else icp.registration, source, guess, sigma)
         self._state = (source, downsampled, guess, sigma)
-        self._result = Aligned(pose, scan_constraints(source))
+        self._result = Aligned(pose, scan_constraints(source) if constraints else None)
 
     def result(self) -> Aligned:
         return self._result
+
+    def ready(self) -> bool:
+        """Whether `result` would return at once."""
+        return True
+
+    def constraints(self) -> Constraints:
+        """What the begun scan constrains, where `begin` was not asked for it."""
+        return scan_constraints(self._state[0])
 
     def refine(self, pose: np.ndarray) -> np.ndarray:
         source, _, _, sigma = self._state
@@ -102,8 +110,9 @@ class RegistrationProcess:
     `result` waits for it; `commit` returns at once too. The process is a fresh interpreter that imports
     this module alone (not the caller's main script, as multiprocessing's spawn would) and talks over a
     socket pair; it ignores Ctrl-C (the caller stops it) and ends when the caller's end of the socket closes.
-    `close` does not wait for it to end (its interpreter takes ~0.16 s to exit): a thread reaps it, killing it
-    after 5 s; a caller that exits first leaves it to end on its own, which it does on the closed socket."""
+    `close` does not wait for it to end (it skips its interpreter's teardown: `leave`): a thread reaps it,
+    killing it after 5 s; a caller that exits first leaves it to end on its own, which it does on the closed
+    socket."""
 
     def __init__(self, kiss_config: Any, quick_iterations: int) -> None:
         ours, theirs = socket.socketpair()
@@ -113,17 +122,29 @@ class RegistrationProcess:
         root = str(Path(__file__).resolve().parents[1])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
         self._process = subprocess.Popen(
-            [sys.executable, "-c", "import sys; from mapping.registration import serve; serve(int(sys.argv[1]))",
+            [sys.executable, "-c",
+             "import sys; from mapping.registration import serve, leave; serve(int(sys.argv[1])); leave()",
              str(theirs.fileno())], pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, env=env)
         theirs.close()
         self._conn = Connection(ours.detach())
         self._send((kiss_config, quick_iterations))
 
-    def begin(self, xyz: np.ndarray, times: np.ndarray, quick: bool) -> None:
+    def begin(self, xyz: np.ndarray, times: np.ndarray, quick: bool, constraints: bool = True) -> None:
         # as they are (a scan's float32 points are half the bytes; the registration widens them itself)
-        self._send(("begin", np.ascontiguousarray(xyz), np.ascontiguousarray(times, np.float64), quick))
+        self._send(("begin", np.ascontiguousarray(xyz), np.ascontiguousarray(times, np.float64), quick,
+                    constraints))
 
     def result(self) -> Aligned:
+        return self._receive()
+
+    def ready(self) -> bool:
+        try:
+            return self._conn.poll()
+        except OSError:
+            return True  # (`result` says what went wrong)
+
+    def constraints(self) -> Constraints:
+        self._send(("constraints",))
         return self._receive()
 
     def refine(self, pose: np.ndarray) -> np.ndarray:
@@ -169,6 +190,15 @@ def _reap(process: subprocess.Popen, timeout_s: float = 5.0) -> None:
         process.wait()
 
 
+def leave() -> None:
+    """The registration process's end once it has served: at once, without the interpreter's teardown of
+    numba, scipy and KISS-ICP (0.1 s of a core, at the end of every replay); it holds nothing to flush or
+    write but its standard streams."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
+
+
 def serve(fd: int) -> None:
     """The registration process: one `LidarRegistration`, its calls as messages, until "close" or EOF."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -192,6 +222,8 @@ def serve(fd: int) -> None:
                 conn.send(("ok", registration.result()))
             elif kind == "refine":
                 conn.send(("ok", registration.refine(message[1])))
+            elif kind == "constraints":
+                conn.send(("ok", registration.constraints()))
             elif kind == "commit":
                 registration.commit(message[1])
         except Exception as err:  # the caller raises it as one line

@@ -97,18 +97,27 @@ class Pipeline:
         decoded, enhanced and coloured at `resolution` (`RESOLUTIONS`)."""
         if resolution not in RESOLUTIONS:
             raise ValueError(f"resolution must be one of {', '.join(RESOLUTIONS)}, got {resolution!r}")
-        streams = RecordingStreams(paths, rig, model, start_s, end_s, RESOLUTIONS[resolution])
-        if enhance != "off" and any(c.calibrated for c in streams.rig.cameras):
-            from fusion.enhance import Enhancer, EnhancerError
+        config = OdometryConfig()
+        # KISS-ICP's process starts first: its interpreter's start (~0.7 s) runs while the recording opens
+        registration = config.registration_process() if mapping and "odometry" not in kw else None
+        try:
+            streams = RecordingStreams(paths, rig, model, start_s, end_s, RESOLUTIONS[resolution])
+            if enhance != "off" and any(c.calibrated for c in streams.rig.cameras):
+                from fusion.enhance import Enhancer, EnhancerError
 
-            try:
-                kw.setdefault("enhancement", EnhanceStage(Enhancer(), enhance, streams.rig.fusion.dark_threshold))
-            except EnhancerError as err:
-                if enhance == "on":
-                    raise
-                streams.problems.append(f"{err}: dark frames are not enhanced")
+                try:
+                    kw.setdefault("enhancement", EnhanceStage(Enhancer(), enhance, streams.rig.fusion.dark_threshold))
+                except EnhancerError as err:
+                    if enhance == "on":
+                        raise
+                    streams.problems.append(f"{err}: dark frames are not enhanced")
+        except BaseException:
+            if registration is not None:
+                registration.close()
+            raise
+        if registration is not None:
+            kw["odometry"] = Odometry(config, streams.rig.cameras, registration=registration)
         if mapping:
-            kw.setdefault("odometry", Odometry(OdometryConfig(), streams.rig.cameras, own_process=True))
             kw.setdefault("colour_map", ColourMap(voxel_m))
         return Pipeline(streams, **kw)
 

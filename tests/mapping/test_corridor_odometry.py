@@ -208,6 +208,82 @@ def test_a_still_rig_is_held_where_it_stands_and_not_registered_again(light):
     assert held == 0 and registered == rotations  # a check that sees the LiDAR move ends (here: forbids) a hold
 
 
+def _holds_over(still: list, walk, config: OdometryConfig) -> list[bool]:
+    """Per rotation of `walk`, whether the odometry held the pose, with the frames of `still`'s rotations
+    moved onto the walk's clock (cameras that see a still scene while the LiDAR moves)."""
+    from mapping.odometry import Odometry
+    from replay.streams import RecordingStreams
+
+    rig = default_rig(3).rig
+    odometry = Odometry(config, rig.cameras)
+    held = []
+    for i, rotation in enumerate(RecordingStreams(walk.mcap, rig).rotations(resolved=False)):
+        scene = still[min(i, len(still) - 1)]
+        shift = rotation.scan.stamp - scene.scan.stamp
+
+        def frames(scene=scene, shift=shift):
+            return {n: replace(f, stamp=f.stamp + shift) for n, f in scene.motion_frames.items()}
+
+        odometry.register(rotation.scan, frames)
+        held.append(odometry.step.held)
+    return held
+
+
+def test_a_check_that_sees_the_lidar_move_ends_the_hold_one_rotation_on(light, walk):
+    """The cameras see a still scene (the still evaluation recording's frames) while the LiDAR's scans are
+    the walk's, whose rig starts moving: the cameras hold the pose, and the check's registration, taken at
+    the rotation after the check (nothing waits for it), ends the hold there; a check that lets the LiDAR
+    wander a metre does not."""
+    from replay.streams import RecordingStreams
+
+    still = list(RecordingStreams(light.mcap, default_rig(3).rig).rotations())
+    checked = replace(OdometryConfig(), hold_check_every=3)
+    held = _holds_over(still, walk, checked)
+    unchecked = _holds_over(still, walk, replace(checked, hold_check_m=1.0, hold_check_rad=1.0))
+    def runs(held: list[bool]) -> np.ndarray:  # the lengths of the runs of held rotations
+        edges = np.flatnonzero(np.diff(np.r_[0, np.array(held, int), 0])).reshape(-1, 2)
+        return np.diff(edges, axis=1).ravel()
+
+    line = "".join("H" if h else "." for h in held)
+    print(f"\nheld: {line}, unchecked {''.join('H' if h else '.' for h in unchecked)}")
+    assert runs(held).max() == checked.hold_check_every + 1  # held until the check's answer, a rotation on
+    assert runs(unchecked).max() > checked.hold_check_every + 1 and unchecked[-1]  # held to the end
+
+
+def test_a_check_where_the_cameras_see_the_rig_move_takes_the_scans_whole_answer(light, walk):
+    """A check registers its scan for the pose alone; where the cameras see the rig move at that very
+    rotation (here: the still scene's frames until the first check, the walk's own from then on), the
+    rotation is not held and takes what the scan constrains after all."""
+    from mapping.odometry import Odometry
+    from replay.streams import RecordingStreams
+
+    rig = default_rig(3).rig
+    still = list(RecordingStreams(light.mcap, rig).rotations())
+    odometry = Odometry(replace(OdometryConfig(), hold_check_every=3), rig.cameras)
+    checks, begin = [], odometry.registration.begin
+
+    def counted(*args, constraints=True):  # the real registration, its checks counted
+        checks.append(not constraints)
+        return begin(*args, constraints=constraints)
+
+    odometry.registration.begin = counted
+    steps = []
+    for i, rotation in enumerate(RecordingStreams(walk.mcap, rig).rotations(resolved=False)):
+        scene = still[min(i, len(still) - 1)]
+        shift = rotation.scan.stamp - scene.scan.stamp
+
+        def frames(rotation=rotation, scene=scene, shift=shift):
+            if any(checks):  # from the first check on, the walk's own frames
+                return rotation.resolve().motion_frames
+            return {n: replace(f, stamp=f.stamp + shift) for n, f in scene.motion_frames.items()}
+
+        before = len(checks)
+        odometry.register(rotation.scan, frames)
+        steps.append((any(checks[before:]), odometry.step))
+    (check,) = [step for was_check, step in steps if was_check][:1]
+    assert not check.held and check.constraints is not None and check.constraints.points > 0
+
+
 def test_a_still_rig_in_the_dark_keeps_its_corners_despite_the_noise(field_dark):
     """At 0.5 lx the webcams' corners jitter by 0.1–0.4 px between frames of a still scene, more than a lit
     frame's rest test allows; a twist the tracks cannot tell from none counts as rest, so the corners are

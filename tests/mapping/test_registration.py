@@ -45,3 +45,31 @@ def test_a_dead_registration_process_is_one_clear_error(walk):
         odometry.register(next(rotations).scan)
     odometry.close()
     rotations.close()
+
+
+def test_a_scan_registered_for_its_pose_alone_gives_what_it_constrains_when_asked(walk):
+    """A hold's check registers its scan for the pose alone (no normals); asked afterwards, the process gives
+    what the scan constrains, as a registration asked for both at once does, in this process or its own."""
+    from mapping.registration import LidarRegistration, RegistrationProcess
+
+    scans = [r.scan for _, r in zip(range(3), RecordingStreams(walk.mcap, default_rig(1).rig).rotations())]
+    config = OdometryConfig()
+    answers = {}
+    for kind in (LidarRegistration, RegistrationProcess):
+        for split in (False, True):
+            registration = kind(config.kiss(), config.icp_iterations_with_cameras)
+            try:
+                for scan in scans:
+                    registration.begin(scan.xyz, scan.time, False, constraints=not split)
+                    aligned = registration.result()
+                    assert (aligned.constraints is None) == split
+                    constraints = registration.constraints() if split else aligned.constraints
+                    registration.commit(aligned.pose)
+            finally:
+                registration.close()
+            answers[kind.__name__, split] = (aligned.pose, constraints)
+    (pose, want), *others = answers.values()
+    assert want.points > 100
+    for other_pose, got in others:
+        assert np.abs(other_pose - pose).max() < 1e-9 and got.points == want.points
+        assert np.allclose(got.shares, want.shares, atol=1e-12) and np.allclose(got.directions, want.directions)
