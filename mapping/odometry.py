@@ -247,7 +247,9 @@ class Odometry:
     """KISS-ICP over rotations, and where a scan leaves a direction unconstrained (a corridor's axis), the
     cameras' motion in that direction; the trajectory keeps the result. `register` reads top to bottom as
     the algorithm: KISS-ICP's own steps, with the fused pose (not the LiDAR's) going into its map and its
-    motion model, so that the map stays consistent with the trajectory and the next guess starts right."""
+    motion model, so that the map stays consistent with the trajectory and the next guess starts right
+    (but for a hold's check that finds the rig moved: its scan goes into the map where the LiDAR saw it, while
+    the trajectory keeps the rotations held until that answer came in)."""
 
     def __init__(self, config: OdometryConfig = OdometryConfig(), cameras: Sequence[CameraConfig] = (),
                  own_process: bool = False, registration: RegistrationProcess | None = None) -> None:
@@ -256,8 +258,8 @@ class Odometry:
         process, started beforehand (`registration_process`; its interpreter takes ~0.7 s to start)."""
         self.config = config
         self.own_process = own_process or registration is not None
-        kind = RegistrationProcess if self.own_process else LidarRegistration
-        self.registration = registration or kind(config.kiss(), config.icp_iterations_with_cameras)
+        self.registration = registration or (config.registration_process() if self.own_process else
+                                             LidarRegistration(config.kiss(), config.icp_iterations_with_cameras))
         self.trajectory = Trajectory()
         usable = {c.name: c for c in cameras if c.calibrated}
         self.visual = VisualOdometry(usable, config.visual) if config.cameras and usable else None
@@ -269,7 +271,8 @@ class Odometry:
         self._unhelped = 0  # rotations in a row the cameras were asked and did not help
         self._deferred = False  # the begun scan's registration waits for the cameras' word (`begin`)
         self._checking = False  # the begun scan registers as a check of a hold (`begin`)
-        self._check: np.ndarray | None = None  # the pose held at a check whose answer is not taken yet
+        # the pose held at a check whose answer is not taken yet, and whether the check registered quickly
+        self._check: tuple[np.ndarray, bool] | None = None
         self._hold_ended = False  # a check found the rig moved: the next scan registers whatever the cameras say
         self._held_for = 0  # rotations in a row the cameras held the pose without a registration
 
@@ -318,10 +321,13 @@ class Odometry:
     def _settle_check(self) -> None:
         """A check's answer: its scan goes into KISS-ICP's map where the rig was held, or where the LiDAR put
         it if that is further than KISS-ICP wanders at rest (then the hold ends)."""
-        held, self._check = self._check, None
+        (held, quick), self._check = self._check, None
         aligned = self.registration.result()
         moved = not _within_wander(np.linalg.inv(held) @ aligned.pose, self.config)
-        self.registration.commit(aligned.pose if moved else held)
+        if moved and quick:  # the cameras' word no longer stands: KISS-ICP's whole registration
+            self.registration.commit(self.registration.refine(aligned.pose))
+        else:
+            self.registration.commit(aligned.pose if moved else held)
         self._hold_ended = moved
 
     def finish(self, frames: Callable[[], Mapping[str, CameraFrame]] | None = None) -> np.ndarray:
@@ -343,7 +349,7 @@ class Odometry:
             if held is not None:  # still standing: the last pose, and no registration (or a check's, unwaited)
                 self._held_for = 0 if checking else self._held_for + 1
                 if checking:
-                    self._check = held[0]
+                    self._check = (held[0], quick)
                 return self._step(t, *held, seen=seen, scan=scan)
             if deferred:
                 if self._check is not None:  # (a check's answer goes into KISS-ICP's map first)
@@ -354,7 +360,7 @@ class Odometry:
             self.visual.prepare(seen, self._steady_twist())  # tracked while KISS-ICP registers
         self._held_for = 0
         aligned = self.registration.result()
-        if aligned.constraints is None:  # a check, and the cameras saw the rig move: the scan's whole answer
+        if aligned.constraints is None:  # a check whose rotation was not held after all: the scan's whole answer
             aligned = replace(aligned, constraints=self.registration.constraints())
         if wanted == "track":
             pose, step = self._with_cameras(aligned.pose, aligned.constraints, seen, t)
@@ -441,7 +447,8 @@ class Odometry:
                                                 f"camera motion implausible (speed changed {jump:.2f} m/s)")
         self._last_motion = motion
         # the cameras saw the scene stand still, sure of every direction: so did the rig, whatever the scan
-        # says, unless it moved the rig further than KISS-ICP wanders at rest (a check: `hold_check_every`)
+        # says, unless it moved the rig further than KISS-ICP wanders at rest (a registered scan's test; a
+        # held rig's periodic check is judged in `_settle_check`)
         if self.visual.stands_still and _within_wander(lidar_delta, self.config):
             return previous, OdometryStep(constraints, "lidar+cameras", motion.tracks, held=True)
         open_, turn = constraints.degenerate, constraints.degenerate_rotation

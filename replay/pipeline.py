@@ -111,12 +111,12 @@ class Pipeline:
                     if enhance == "on":
                         raise
                     streams.problems.append(f"{err}: dark frames are not enhanced")
+            if registration is not None:
+                kw["odometry"] = Odometry(config, streams.rig.cameras, registration=registration)
         except BaseException:
             if registration is not None:
                 registration.close()
             raise
-        if registration is not None:
-            kw["odometry"] = Odometry(config, streams.rig.cameras, registration=registration)
         if mapping:
             kw.setdefault("colour_map", ColourMap(voxel_m))
         return Pipeline(streams, **kw)

@@ -15,7 +15,7 @@ import struct
 import threading
 import zlib
 from collections.abc import Iterable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import CancelledError, Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -235,7 +235,7 @@ class RecordingReader:
         self.chunk_damage: dict[int, ChunkDamage] = {}
         self.suspect_messages = 0
         self.undecodable = 0  # messages whose payload is not what their schema says (skipped)
-        self._loading: set[Future] = set()  # chunks being loaded ahead (`_load_ahead`)
+        self._loading: dict[Future, int] = {}  # chunks being loaded ahead (`_load_ahead`), by the loader's pid
         idx = self._index
         for line in [idx.truncated_problem, *idx.damage, idx.index_note]:
             if line:
@@ -259,9 +259,10 @@ class RecordingReader:
             self.problems.append(line)
 
     def close(self) -> None:
-        for future in list(self._loading):  # (nothing reads the file once it is closed)
-            if not future.cancel():
+        for future, pid in list(self._loading.items()):  # (nothing reads the file once it is closed)
+            if pid == os.getpid() and not future.cancel():  # (a forked child has no thread finishing its parent's)
                 future.exception()
+        self._loading.clear()
         self._index.close()
 
     def __enter__(self) -> RecordingReader:
@@ -287,7 +288,7 @@ class RecordingReader:
             yield 0x05, memoryview(idx.file.read(unit.length))
             return
         try:
-            data = loading.result() if loading is not None else self._chunk_data(unit)
+            data = self._loaded(unit, loading)
         except _ChunkError as err:
             damage = self.chunk_damage.get(unit.offset)
             if damage is None:
@@ -308,6 +309,15 @@ class RecordingReader:
             self._problem(damage.message(self.path))
             return
         yield from _chunk_records(data)
+
+    def _loaded(self, unit: Unit, loading: Future | None) -> bytes | memoryview:
+        """The chunk's records: as loaded ahead, else (not loaded ahead, or the load cancelled by `close`) here."""
+        if loading is not None:
+            try:
+                return loading.result()
+            except CancelledError:
+                pass
+        return self._chunk_data(unit)
 
     def _chunk_data(self, unit: Unit) -> bytes | memoryview:
         """The chunk's records, decompressed and checked (on any thread: the file is read by offset)."""
@@ -363,13 +373,13 @@ class RecordingReader:
             suffix_min[i] = m
         heap: list[tuple[int, int, RawMessage]] = []
         counter = 0
-        ahead: tuple[int, Future] | None = None  # (unit number, its chunk's data): the next chunk, loading
+        ahead: tuple[int, Future, int] | None = None  # the next chunk loading: (unit number, its data, pid)
         for i, unit in enumerate(units):
             while heap and heap[0][0] < suffix_min[i]:
                 yield heapq.heappop(heap)[2]
             if self._skippable(unit, wanted):
                 continue
-            loading = ahead[1] if ahead is not None and ahead[0] == i else None
+            loading = ahead[1] if ahead is not None and ahead[0] == i and ahead[2] == os.getpid() else None
             ahead = self._load_ahead(units, i, wanted)
             for opcode, body in self._unit_records(unit, loading):
                 if opcode != 0x05:
@@ -389,7 +399,7 @@ class RecordingReader:
         while heap:
             yield heapq.heappop(heap)[2]
 
-    def _load_ahead(self, units: list[Unit], i: int, wanted: set[str] | None) -> tuple[int, Future] | None:
+    def _load_ahead(self, units: list[Unit], i: int, wanted: set[str] | None) -> tuple[int, Future, int] | None:
         """The next chunk after unit `i` that `messages` will read, sent to load (read, decompress, check)
         on the reading thread while unit `i`'s records are taken: it lets go of Python's lock for all
         three, so the reading overlaps the caller's work (a replay's main thread spent an eighth of its time
@@ -404,9 +414,9 @@ class RecordingReader:
             except KeyError:
                 pass
             future = _chunk_loader().submit(self._chunk_data, unit)
-            self._loading.add(future)
-            future.add_done_callback(self._loading.discard)
-            return j, future
+            self._loading[future] = os.getpid()
+            future.add_done_callback(lambda done: self._loading.pop(done, None))
+            return j, future, os.getpid()
         return None
 
     # ------------------------------------------------------------------------------------ summaries

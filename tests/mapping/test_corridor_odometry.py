@@ -178,7 +178,7 @@ def _held_run(mcap, config: OdometryConfig | None = None):
     streams = RecordingStreams(mcap, default_rig(3).rig)
     odometry = Odometry(config or OdometryConfig(), streams.rig.cameras)
     registered, begin = [], odometry.registration.begin
-    odometry.registration.begin = lambda *args: (registered.append(1), begin(*args))[1]  # the real one, counted
+    odometry.registration.begin = lambda *args, **kw: (registered.append(1), begin(*args, **kw))[1]  # counted
     held = 0
     for rotation in streams.rotations(resolved=False):
         before = odometry.trajectory.poses[-1] if len(odometry.trajectory) else None
@@ -208,58 +208,23 @@ def test_a_still_rig_is_held_where_it_stands_and_not_registered_again(light):
     assert held == 0 and registered == rotations  # a check that sees the LiDAR move ends (here: forbids) a hold
 
 
-def _holds_over(still: list, walk, config: OdometryConfig) -> list[bool]:
-    """Per rotation of `walk`, whether the odometry held the pose, with the frames of `still`'s rotations
-    moved onto the walk's clock (cameras that see a still scene while the LiDAR moves)."""
+@pytest.fixture(scope="module")
+def still_rotations(light):
+    from replay.streams import RecordingStreams
+
+    return list(RecordingStreams(light.mcap, default_rig(3).rig).rotations())
+
+
+def _still_frames_over(still: list, walk, config: OdometryConfig, own_process: bool = False,
+                       walk_frames_from_check: bool = False) -> list[tuple]:
+    """Per rotation of `walk`: (its odometry step, whether its scan registered as a hold's check), with the
+    frames of `still`'s rotations moved onto the walk's clock (cameras that see a still scene while the LiDAR
+    moves), or from the first check on the walk's own frames (`walk_frames_from_check`)."""
     from mapping.odometry import Odometry
     from replay.streams import RecordingStreams
 
     rig = default_rig(3).rig
-    odometry = Odometry(config, rig.cameras)
-    held = []
-    for i, rotation in enumerate(RecordingStreams(walk.mcap, rig).rotations(resolved=False)):
-        scene = still[min(i, len(still) - 1)]
-        shift = rotation.scan.stamp - scene.scan.stamp
-
-        def frames(scene=scene, shift=shift):
-            return {n: replace(f, stamp=f.stamp + shift) for n, f in scene.motion_frames.items()}
-
-        odometry.register(rotation.scan, frames)
-        held.append(odometry.step.held)
-    return held
-
-
-def test_a_check_that_sees_the_lidar_move_ends_the_hold_one_rotation_on(light, walk):
-    """The cameras see a still scene (the still evaluation recording's frames) while the LiDAR's scans are
-    the walk's, whose rig starts moving: the cameras hold the pose, and the check's registration, taken at
-    the rotation after the check (nothing waits for it), ends the hold there; a check that lets the LiDAR
-    wander a metre does not."""
-    from replay.streams import RecordingStreams
-
-    still = list(RecordingStreams(light.mcap, default_rig(3).rig).rotations())
-    checked = replace(OdometryConfig(), hold_check_every=3)
-    held = _holds_over(still, walk, checked)
-    unchecked = _holds_over(still, walk, replace(checked, hold_check_m=1.0, hold_check_rad=1.0))
-    def runs(held: list[bool]) -> np.ndarray:  # the lengths of the runs of held rotations
-        edges = np.flatnonzero(np.diff(np.r_[0, np.array(held, int), 0])).reshape(-1, 2)
-        return np.diff(edges, axis=1).ravel()
-
-    line = "".join("H" if h else "." for h in held)
-    print(f"\nheld: {line}, unchecked {''.join('H' if h else '.' for h in unchecked)}")
-    assert runs(held).max() == checked.hold_check_every + 1  # held until the check's answer, a rotation on
-    assert runs(unchecked).max() > checked.hold_check_every + 1 and unchecked[-1]  # held to the end
-
-
-def test_a_check_where_the_cameras_see_the_rig_move_takes_the_scans_whole_answer(light, walk):
-    """A check registers its scan for the pose alone; where the cameras see the rig move at that very
-    rotation (here: the still scene's frames until the first check, the walk's own from then on), the
-    rotation is not held and takes what the scan constrains after all."""
-    from mapping.odometry import Odometry
-    from replay.streams import RecordingStreams
-
-    rig = default_rig(3).rig
-    still = list(RecordingStreams(light.mcap, rig).rotations())
-    odometry = Odometry(replace(OdometryConfig(), hold_check_every=3), rig.cameras)
+    odometry = Odometry(config, rig.cameras, own_process=own_process)
     checks, begin = [], odometry.registration.begin
 
     def counted(*args, constraints=True):  # the real registration, its checks counted
@@ -268,19 +233,58 @@ def test_a_check_where_the_cameras_see_the_rig_move_takes_the_scans_whole_answer
 
     odometry.registration.begin = counted
     steps = []
-    for i, rotation in enumerate(RecordingStreams(walk.mcap, rig).rotations(resolved=False)):
-        scene = still[min(i, len(still) - 1)]
-        shift = rotation.scan.stamp - scene.scan.stamp
+    try:
+        for i, rotation in enumerate(RecordingStreams(walk.mcap, rig).rotations(resolved=False)):
+            scene = still[min(i, len(still) - 1)]
+            shift = rotation.scan.stamp - scene.scan.stamp
 
-        def frames(rotation=rotation, scene=scene, shift=shift):
-            if any(checks):  # from the first check on, the walk's own frames
-                return rotation.resolve().motion_frames
-            return {n: replace(f, stamp=f.stamp + shift) for n, f in scene.motion_frames.items()}
+            def frames(rotation=rotation, scene=scene, shift=shift):
+                if walk_frames_from_check and any(checks):
+                    return rotation.resolve().motion_frames
+                return {n: replace(f, stamp=f.stamp + shift) for n, f in scene.motion_frames.items()}
 
-        before = len(checks)
-        odometry.register(rotation.scan, frames)
-        steps.append((any(checks[before:]), odometry.step))
-    (check,) = [step for was_check, step in steps if was_check][:1]
+            before = len(checks)
+            odometry.register(rotation.scan, frames)
+            steps.append((odometry.step, any(checks[before:])))
+    finally:
+        odometry.close()
+    return steps
+
+
+def _held_runs(steps: list[tuple]) -> np.ndarray:
+    """The lengths of the runs of held rotations."""
+    held = np.array([step.held for step, _ in steps], int)
+    return np.diff(np.flatnonzero(np.diff(np.r_[0, held, 0])).reshape(-1, 2), axis=1).ravel()
+
+
+def test_a_check_that_sees_the_lidar_move_ends_the_hold_one_rotation_on(still_rotations, walk):
+    """The cameras see a still scene (the still evaluation recording's frames) while the LiDAR's scans are
+    the walk's, whose rig starts moving: the cameras hold the pose, and the check's registration, taken at
+    the rotation after the check (nothing waits for it), ends the hold there; a check that lets the LiDAR
+    wander a metre does not. In its own process the answer comes in a rotation or more later (before the next
+    check at the latest: here after the walk's last rotation), and every rotation is answered all the same."""
+    checked = replace(OdometryConfig(), hold_check_every=3)
+    every = checked.hold_check_every
+    steps = _still_frames_over(still_rotations, walk, checked)
+    there = _still_frames_over(still_rotations, walk, checked, own_process=True)
+    unchecked = _still_frames_over(still_rotations, walk, replace(checked, hold_check_m=1.0, hold_check_rad=1.0))
+    for name, run in (("here", steps), ("own process", there), ("unchecked", unchecked)):
+        print(f"{name}: {''.join(('C' if check else 'H') if step.held else '.' for step, check in run)}")
+    assert any(check for _, check in steps) and _held_runs(steps).max() == every + 1  # the answer, a rotation on
+    assert len(there) == len(steps) and any(check for _, check in there)
+    assert every + 1 <= _held_runs(there).max() <= 2 * every + 1
+    assert _held_runs(unchecked).max() > every + 1 and unchecked[-1][0].held  # held to the end
+
+
+@pytest.mark.parametrize("own_process", [False, True])
+def test_a_check_where_the_cameras_see_the_rig_move_takes_the_scans_whole_answer(still_rotations, walk,
+                                                                                own_process):
+    """A check registers its scan for the pose alone; where the cameras see the rig move at that very
+    rotation (here: the still scene's frames until the first check, the walk's own from then on), the
+    rotation is not held and takes what the scan constrains after all."""
+    steps = _still_frames_over(still_rotations, walk, replace(OdometryConfig(), hold_check_every=3), own_process,
+                               walk_frames_from_check=True)
+    (check,) = [step for step, was_check in steps if was_check][:1]
     assert not check.held and check.constraints is not None and check.constraints.points > 0
 
 

@@ -281,11 +281,15 @@ def test_chunks_read_ahead_read_as_in_place_damage_included(tmp_path: Path) -> N
     for _ in range(3):
         next(messages)  # (the next chunk is loading now)
     reader.close()
-    assert reader.index.file.closed
+    with pytest.raises(ValueError, match="closed file"):
+        list(messages)  # read on after its close: the closed file, said as such
     context = multiprocessing.get_context("fork")
     queue = context.Queue()
     child = context.Process(target=_fork_count, args=(str(path), queue))
     child.start()
-    child.join(timeout=60)
-    assert child.exitcode == 0, "a forked process could not read the recording"
-    assert queue.get(timeout=5) == sum(1 for t, *_ in theirs if t == "/velodyne_packets")
+    try:
+        child.join(timeout=30)
+        assert child.exitcode == 0, "a forked process could not read the recording"
+        assert queue.get(timeout=5) == sum(1 for t, *_ in theirs if t == "/velodyne_packets")
+    finally:
+        child.kill()
