@@ -170,6 +170,19 @@ def test_a_still_rig_keeps_its_corners(light):
     assert carried >= 0.6 * len(odometry.trajectory.poses)
 
 
+def _registrations(odometry) -> list[bool]:
+    """Per scan the odometry registers from now on, whether it registered as a hold's check (the real
+    registration, its calls counted)."""
+    calls, begin = [], odometry.registration.begin
+
+    def counted(*args, constraints=True):
+        calls.append(not constraints)
+        return begin(*args, constraints=constraints)
+
+    odometry.registration.begin = counted
+    return calls
+
+
 def _held_run(mcap, config: OdometryConfig | None = None):
     """(the odometry, rotations held, scans registered) of a recording with the simulator's rig."""
     from mapping.odometry import Odometry
@@ -177,8 +190,7 @@ def _held_run(mcap, config: OdometryConfig | None = None):
 
     streams = RecordingStreams(mcap, default_rig(3).rig)
     odometry = Odometry(config or OdometryConfig(), streams.rig.cameras)
-    registered, begin = [], odometry.registration.begin
-    odometry.registration.begin = lambda *args, **kw: (registered.append(1), begin(*args, **kw))[1]  # counted
+    registered = _registrations(odometry)
     held = 0
     for rotation in streams.rotations(resolved=False):
         before = odometry.trajectory.poses[-1] if len(odometry.trajectory) else None
@@ -225,13 +237,7 @@ def _still_frames_over(still: list, walk, config: OdometryConfig, own_process: b
 
     rig = default_rig(3).rig
     odometry = Odometry(config, rig.cameras, own_process=own_process)
-    checks, begin = [], odometry.registration.begin
-
-    def counted(*args, constraints=True):  # the real registration, its checks counted
-        checks.append(not constraints)
-        return begin(*args, constraints=constraints)
-
-    odometry.registration.begin = counted
+    checks = _registrations(odometry)
     steps = []
     try:
         for i, rotation in enumerate(RecordingStreams(walk.mcap, rig).rotations(resolved=False)):
